@@ -1,0 +1,36 @@
+"""Resolve a backend name or object to something with ``solve(problem, program, active=, weights=,
+warm_start=) -> ProgramSolution``. The algorithms only call ``solve``; they never touch a solver's
+internals."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from ..problems.fractional import Problem
+from ..solvers.results import ProgramSolution
+
+BACKENDS = ("exact", "pdhg")
+
+
+class Backend(Protocol):
+    name: str
+
+    def solve(self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None) -> ProgramSolution:
+        """Solve ``"feasibility"`` or ``"l1"`` on one problem restricted to ``mask & active``."""
+
+
+def resolve_backend(backend) -> Backend:
+    """``"exact"`` (cvxpy: HiGHS / Clarabel, needs the test extra), ``"pdhg"`` (JAX), or a backend object."""
+    if not isinstance(backend, str):
+        if not hasattr(backend, "solve"):
+            raise TypeError(f"backend must be a name in {BACKENDS} or an object with a solve method, got {backend!r}")
+        return backend
+    if backend == "exact":
+        from ..reference.exact import ExactBackend
+
+        return ExactBackend()
+    if backend == "pdhg":
+        from ..solvers.pdhg import PDHGBackend
+
+        return PDHGBackend()
+    raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

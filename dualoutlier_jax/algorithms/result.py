@@ -1,0 +1,114 @@
+"""The result of an outlier-removal algorithm, shared by Algorithm 1, Algorithm 2 and the baselines."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..solvers.certificates import FeasibilityCertificate, InfeasibilityCertificate
+
+
+class RemovalStatus(str, enum.Enum):
+    """Outcome of an outlier-removal run. ``message`` says what it means and what to do."""
+
+    CERTIFIED = "certified"
+    NOT_CERTIFIED = "not_certified"
+    SOLVER_FAILED = "solver_failed"
+    ITERATION_LIMIT = "iteration_limit"
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    RemovalStatus.CERTIFIED: (
+        "Every removed set of Algorithm 1 is certified infeasible and the inlier set has residuals <= delta "
+        "(within rtol) at the returned x."
+    ),
+    RemovalStatus.NOT_CERTIFIED: (
+        "The run finished but a certificate failed (see the certificates and feasibility fields); tighten the "
+        "solver tolerance or use backend='exact'."
+    ),
+    RemovalStatus.SOLVER_FAILED: "A program solve failed; the message field names the solver's status.",
+    RemovalStatus.ITERATION_LIMIT: "max_iterations was reached before the remaining set became feasible.",
+}
+
+
+@dataclass
+class OutlierRemovalResult:
+    """What an outlier-removal run returns (numpy arrays, single problem).
+
+    Attributes:
+        method: ``"iterated-dual"`` (Algorithm 1) or ``"l1"`` (Algorithm 2), or a baseline's name.
+        norm: ``"linf"`` or ``"l2"``.
+        backend: name of the program solver.
+        inliers: ``(m,)`` bool, True for kept measurements (False for removed ones and padding).
+        x: the solution for the inliers (internal parametrisation of the problem class).
+        removed_per_iteration: indices removed by each step (one entry for Algorithm 2).
+        n_solves: number of programs solved.
+        max_inlier_residual: largest inlier residual at ``x`` in the user's units.
+        delta: threshold in the user's units.
+        status: a :class:`RemovalStatus`.
+        certificates: infeasibility certificate of each removed set (Algorithm 1).
+        feasibility: the check of the inlier set at ``x``.
+        seconds: wall time of the run.
+        message: details when the status is not ``CERTIFIED``.
+        solver_iterations: iterations of each program solve.
+    """
+
+    method: str
+    norm: str
+    backend: str
+    inliers: np.ndarray
+    x: np.ndarray
+    removed_per_iteration: list[np.ndarray]
+    n_solves: int
+    max_inlier_residual: float
+    delta: float
+    status: RemovalStatus
+    certificates: list[InfeasibilityCertificate]
+    feasibility: FeasibilityCertificate
+    seconds: float
+    message: str = ""
+    solver_iterations: list[int] = field(default_factory=list)
+
+    @property
+    def n_removed(self) -> int:
+        return int(sum(len(r) for r in self.removed_per_iteration))
+
+    @property
+    def removed(self) -> np.ndarray:
+        """Indices of all removed measurements, in removal order."""
+        if not self.removed_per_iteration:
+            return np.zeros(0, dtype=int)
+        return np.concatenate(self.removed_per_iteration).astype(int)
+
+    @property
+    def certified(self) -> bool:
+        return self.status == RemovalStatus.CERTIFIED
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (plain Python types)."""
+        return {
+            "method": self.method,
+            "norm": self.norm,
+            "backend": self.backend,
+            "inliers": [bool(v) for v in self.inliers],
+            "n_removed": self.n_removed,
+            "n_remaining": int(np.sum(self.inliers)),
+            "n_solves": int(self.n_solves),
+            "seconds": float(self.seconds),
+            "max_inlier_residual": float(self.max_inlier_residual),
+            "delta": float(self.delta),
+            "status": self.status.value,
+            "message": self.message,
+            "removed_per_iteration": [[int(i) for i in r] for r in self.removed_per_iteration],
+            "certificates": [
+                {"valid": bool(c.valid), "lower_bound": float(c.lower_bound), "size": int(len(c.measurements))}
+                for c in self.certificates
+            ],
+            "x": [float(v) for v in np.asarray(self.x).reshape(-1)],
+        }

@@ -1,0 +1,105 @@
+"""Shared input validation and Hartley normalisation for the problem builders.
+
+Hartley normalisation of image points ``u_i`` (pixels) is the similarity
+
+    T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]],   s = sqrt(2) / mean_i ||u_i - c||,
+
+with ``c`` the centroid, so that the normalised points have centroid 0 and mean distance sqrt(2).
+A residual measured in normalised units is ``s`` times the residual in pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_finite_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a float64 array of ``shape`` (``None`` = any length), or ValueError naming ``name``
+    and the first offending index."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != len(shape) or any(want is not None and got != want for got, want in zip(arr.shape, shape)):
+        want = "(" + ", ".join("m" if w is None else str(w) for w in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = index[0] if len(index) == 1 else index
+        raise ValueError(f"{name} has a non-finite entry at index {where}")
+    return arr
+
+
+def as_index_array(value, name: str, length: int, upper: int | None = None) -> np.ndarray:
+    """``value`` as an int64 array of ``length`` integers in ``[0, upper)``; ValueError otherwise."""
+    raw = np.asarray(value)
+    if raw.ndim != 1 or raw.shape[0] != length:
+        raise ValueError(f"{name} must have shape ({length},), got {raw.shape}")
+    if raw.dtype.kind == "f":
+        if not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
+            index = int(np.flatnonzero(~np.isfinite(raw) | (raw != np.round(raw)))[0])
+            raise ValueError(f"{name} must hold integers; entry {index} is {raw[index]!r}")
+    elif raw.dtype.kind not in "iu":
+        raise ValueError(f"{name} must hold integers, got dtype {raw.dtype}")
+    arr = raw.astype(np.int64)
+    if length and arr.min() < 0:
+        index = int(np.flatnonzero(arr < 0)[0])
+        raise ValueError(f"{name}[{index}] = {arr[index]} is negative")
+    if upper is not None and length and arr.max() >= upper:
+        index = int(np.flatnonzero(arr >= upper)[0])
+        raise ValueError(f"{name}[{index}] = {arr[index]} is out of range [0, {upper})")
+    return arr
+
+
+def check_delta(delta, name: str = "delta") -> float:
+    """``delta`` as a positive finite float."""
+    try:
+        value = float(delta)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a positive finite number, got {delta!r}") from err
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {delta!r}")
+    return value
+
+
+def hartley_transform(points: np.ndarray, name: str, *, allow_degenerate: bool = False) -> np.ndarray:
+    """The 3x3 Hartley similarity ``T`` of the ``(m, 2)`` points (see module docstring).
+
+    Raises ValueError when all points coincide (mean distance 0) unless ``allow_degenerate``, in
+    which case only the centroid is removed (``s = 1``).
+    """
+    centroid = points.mean(axis=0)
+    spread = float(np.mean(np.linalg.norm(points - centroid, axis=1)))
+    size = max(1.0, float(np.max(np.abs(points))))
+    if spread <= 1e-12 * size:
+        if not allow_degenerate:
+            raise ValueError(f"{name}: all points coincide; the Hartley normalisation is undefined")
+        scale = 1.0
+    else:
+        scale = np.sqrt(2.0) / spread
+    return np.array(
+        [[scale, 0.0, -scale * centroid[0]], [0.0, scale, -scale * centroid[1]], [0.0, 0.0, 1.0]]
+    )
+
+
+def apply_similarity(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``T`` (a Hartley similarity) applied to ``(m, 2)`` inhomogeneous points."""
+    return points @ T[:2, :2].T + T[:2, 2]
+
+
+def check_collinear(normalised: np.ndarray, name: str) -> None:
+    """ValueError when the (already centred) points lie on one line (rank-1 scatter)."""
+    sv = np.linalg.svd(normalised - normalised.mean(axis=0), compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        raise ValueError(f"{name}: all points are collinear; a homography is not determined by them")
+
+
+def normalised_camera_scale(M: np.ndarray, name: str) -> np.ndarray:
+    """Per camera factor ``sign(det M_i) / ||m3_i||`` for ``M (C, 3, 3)``: after multiplying camera
+    ``i`` by it, ``m3_i`` has unit norm and ``m3_i^T X + p34`` is the depth of ``X`` (positive in
+    front). ValueError naming the camera when ``M_i`` is singular."""
+    det = np.linalg.det(M)
+    size = np.linalg.norm(M.reshape(M.shape[0], -1), axis=1)
+    bad = np.abs(det) <= 1e-12 * np.maximum(size, 1e-300) ** 3
+    if bad.any():
+        index = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name}[{index}] has a singular left 3x3 block (not a finite projective camera)")
+    return np.sign(det) / np.linalg.norm(M[:, 2, :], axis=1)

@@ -1,0 +1,307 @@
+"""The problem pytree shared by every problem class: quasi-convex fractional residuals.
+
+Every measurement ``i`` has a residual
+
+    r_i(x) = ||A_i x + b_i||_p / (c_i^T x + d_i),     p = inf (LP) or 2 (SOCP),
+
+that must satisfy ``r_i(x) <= delta``, optionally together with depth bounds
+``lower_i <= c_i^T x + d_i <= upper_i`` (known-rotation structure and motion). ``A_i`` is ``k x n``
+with ``k`` the measurement dimension (1 for 1D cameras, 2 for images).
+
+Storage is block-sparse: measurement ``i`` touches the ``q`` columns ``cols[i]`` of ``x`` only, with
+local coefficients ``A[i] (k, q)`` and ``c[i] (q,)``. Small dense problems use ``q == n`` and
+``cols[i] == arange(n)`` (``dense=True``), so the same pytree serves a batch of ten thousand
+homographies and one structure-and-motion problem with 15,000 unknowns.
+
+A batch is the same pytree with a leading axis on every array leaf; padded measurements have
+``mask == False`` and zero coefficients. Static fields (``n``, ``norm``, ...) are shared by the batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Norm = Literal["linf", "l2"]
+NORMS = ("linf", "l2")
+
+
+class Problem(eqx.Module):
+    """Measurements with fractional residuals, in the solver's internal (normalised) units.
+
+    Attributes:
+        A: ``(m, k, q)`` numerator coefficients on the local columns.
+        b: ``(m, k)`` numerator constants.
+        c: ``(m, q)`` denominator coefficients on the local columns.
+        d: ``(m,)`` denominator constants.
+        cols: ``(m, q)`` int32 global column of each local column.
+        mask: ``(m,)`` bool, True for real measurements, False for padding.
+        delta: scalar threshold in internal units.
+        residual_scale: ``(m,)`` factor from internal residual units to the user's units (pixels).
+        depth_lower, depth_upper: ``(m,)`` bounds on ``c_i^T x + d_i`` (used when ``has_depth``).
+        depth_weight: scalar multiplying the depth rows in the programs (their cost relative to
+            reprojection rows in the L1 objective).
+        aux: dict of arrays a problem class needs to decode ``x`` (normalising transforms).
+        n: number of unknowns (static).
+        norm: ``"linf"`` (max-norm residual, LP) or ``"l2"`` (Euclidean, SOCP) (static).
+        dense: True when ``cols[i] == arange(n)`` for every ``i`` (static).
+        has_depth: True when the depth bounds are part of the problem (static).
+        kind: name of the problem class, e.g. ``"homography"`` (static).
+        angular: True when user units are degrees of angle, ``atan`` of the ratio (static).
+    """
+
+    A: jax.Array
+    b: jax.Array
+    c: jax.Array
+    d: jax.Array
+    cols: jax.Array
+    mask: jax.Array
+    delta: jax.Array
+    residual_scale: jax.Array
+    depth_lower: jax.Array
+    depth_upper: jax.Array
+    depth_weight: jax.Array
+    aux: dict
+    n: int = eqx.field(static=True)
+    norm: str = eqx.field(static=True)
+    dense: bool = eqx.field(static=True)
+    has_depth: bool = eqx.field(static=True)
+    kind: str = eqx.field(static=True)
+    angular: bool = eqx.field(static=True, default=False)
+
+    @property
+    def num_measurements(self) -> int:
+        """Padded number of measurements ``m`` (the last-but-two axis of ``A``)."""
+        return self.A.shape[-3]
+
+    @property
+    def measurement_dim(self) -> int:
+        """``k``: rows of each ``A_i`` (2 for image measurements)."""
+        return self.A.shape[-2]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading batch axes (``()`` for a single problem)."""
+        return self.A.shape[:-3]
+
+    @property
+    def delta_user(self) -> jax.Array:
+        """The threshold in the user's units (pixels, or degrees for angular problems)."""
+        scale = jnp.max(jnp.where(self.mask, self.residual_scale, 0.0), axis=-1)
+        if self.angular:
+            return jnp.degrees(jnp.arctan(self.delta)) * jnp.ones_like(scale)
+        return self.delta * scale
+
+
+def make_problem(
+    A,
+    b,
+    c,
+    d,
+    *,
+    delta,
+    norm: str,
+    kind: str,
+    cols=None,
+    n: int | None = None,
+    mask=None,
+    residual_scale=None,
+    depth_lower=None,
+    depth_upper=None,
+    depth_weight: float = 1.0,
+    aux: dict | None = None,
+    angular: bool = False,
+) -> Problem:
+    """Assemble and validate a single (unbatched) :class:`Problem` from numpy arrays."""
+    if norm not in NORMS:
+        raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
+    A = np.asarray(A, dtype=np.float64)
+    if A.ndim != 3:
+        raise ValueError(f"A must have shape (m, k, q), got {A.shape}")
+    m, k, q = A.shape
+    b = np.asarray(b, dtype=np.float64).reshape(m, k)
+    c = np.asarray(c, dtype=np.float64).reshape(m, q)
+    d = np.asarray(d, dtype=np.float64).reshape(m)
+    dense = cols is None
+    if dense:
+        n = q
+        cols = np.broadcast_to(np.arange(q, dtype=np.int32), (m, q))
+    else:
+        cols = np.asarray(cols, dtype=np.int32).reshape(m, q)
+        if n is None:
+            raise ValueError("n is required with cols")
+        if m and (cols.min() < 0 or cols.max() >= n):
+            raise ValueError(f"cols must lie in [0, {n}); got range [{cols.min()}, {cols.max()}]")
+    mask = np.ones(m, bool) if mask is None else np.asarray(mask, bool).reshape(m)
+    residual_scale = np.ones(m) if residual_scale is None else np.broadcast_to(
+        np.asarray(residual_scale, np.float64), (m,)
+    )
+    has_depth = depth_lower is not None or depth_upper is not None
+    lower = np.broadcast_to(np.asarray(-np.inf if depth_lower is None else depth_lower, np.float64), (m,))
+    upper = np.broadcast_to(np.asarray(np.inf if depth_upper is None else depth_upper, np.float64), (m,))
+    if has_depth and not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        raise ValueError("depth_lower and depth_upper must both be finite when depth bounds are used")
+    if has_depth and np.any(lower >= upper):
+        raise ValueError("depth_lower must be < depth_upper")
+    for name, arr in (("A", A), ("b", b), ("c", c), ("d", d)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            index = int(np.argwhere(bad.reshape(m, -1).any(axis=1))[0, 0])
+            raise ValueError(f"{name} has a non-finite entry at measurement {index}")
+    delta = float(delta)
+    if not np.isfinite(delta) or delta <= 0:
+        raise ValueError(f"delta must be a positive finite number, got {delta}")
+    if depth_weight <= 0 or not np.isfinite(depth_weight):
+        raise ValueError(f"depth_weight must be positive, got {depth_weight}")
+    return Problem(
+        A=jnp.asarray(A),
+        b=jnp.asarray(b),
+        c=jnp.asarray(c),
+        d=jnp.asarray(d),
+        cols=jnp.asarray(cols),
+        mask=jnp.asarray(mask),
+        delta=jnp.asarray(delta),
+        residual_scale=jnp.asarray(np.array(residual_scale)),
+        depth_lower=jnp.asarray(np.where(np.isfinite(lower), lower, 0.0)),
+        depth_upper=jnp.asarray(np.where(np.isfinite(upper), upper, 0.0)),
+        depth_weight=jnp.asarray(float(depth_weight)),
+        aux={key: jnp.asarray(value) for key, value in (aux or {}).items()},
+        n=int(n),
+        norm=norm,
+        dense=dense,
+        has_depth=has_depth,
+        kind=kind,
+        angular=angular,
+    )
+
+
+def with_norm(problem: Problem, norm: str) -> Problem:
+    """The same measurements with the other residual norm (``"linf"`` or ``"l2"``)."""
+    if norm not in NORMS:
+        raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
+    return dataclasses.replace(problem, norm=norm)
+
+
+def with_mask(problem: Problem, mask) -> Problem:
+    """The problem restricted to ``mask & problem.mask``."""
+    return eqx.tree_at(lambda p: p.mask, problem, jnp.logical_and(problem.mask, jnp.asarray(mask, bool)))
+
+
+def _local_x(problem: Problem, x: jax.Array) -> jax.Array:
+    if problem.dense:
+        return x
+    return x[problem.cols]
+
+
+def numerators(problem: Problem, x: jax.Array) -> jax.Array:
+    """``A_i x + b_i`` for every measurement, shape ``(m, k)`` (single problem)."""
+    if problem.dense:
+        return jnp.einsum("mkq,q->mk", problem.A, x) + problem.b
+    return jnp.einsum("mkq,mq->mk", problem.A, x[problem.cols]) + problem.b
+
+
+def denominators(problem: Problem, x: jax.Array) -> jax.Array:
+    """``c_i^T x + d_i`` for every measurement, shape ``(m,)`` (single problem)."""
+    if problem.dense:
+        return problem.c @ x + problem.d
+    return jnp.sum(problem.c * x[problem.cols], axis=-1) + problem.d
+
+
+def residual_ratios(problem: Problem, x: jax.Array) -> jax.Array:
+    """Residuals in internal units; ``inf`` where the denominator is not positive (point behind
+    the camera, or on its principal plane), 0 for padding."""
+    num = numerators(problem, x)
+    den = denominators(problem, x)
+    size = jnp.max(jnp.abs(num), axis=-1) if problem.norm == "linf" else jnp.linalg.norm(num, axis=-1)
+    ratio = jnp.where(den > 0, size / jnp.where(den > 0, den, 1.0), jnp.inf)
+    return jnp.where(problem.mask, ratio, 0.0)
+
+
+def residuals(problem: Problem, x: jax.Array) -> jax.Array:
+    """Residuals in the user's units (pixels; degrees for angular problems), shape ``(m,)``.
+
+    Padded measurements get 0; a measurement whose denominator is not positive gets ``inf``.
+    Works on a single problem; ``jax.vmap`` it for a batch.
+    """
+    ratio = residual_ratios(problem, x)
+    if problem.angular:
+        return jnp.degrees(jnp.arctan(ratio))
+    return ratio * problem.residual_scale
+
+
+def depth_violations(problem: Problem, x: jax.Array) -> jax.Array:
+    """``max(0, lower - depth, depth - upper)`` per measurement (0 without depth bounds)."""
+    if not problem.has_depth:
+        return jnp.zeros(problem.num_measurements)
+    den = denominators(problem, x)
+    viol = jnp.maximum(0.0, jnp.maximum(problem.depth_lower - den, den - problem.depth_upper))
+    return jnp.where(problem.mask, viol, 0.0)
+
+
+def num_rows_per_measurement(problem: Problem) -> int:
+    """LP rows per measurement: ``2k`` residual rows (linf only) plus 2 depth rows if present."""
+    rows = 2 * problem.measurement_dim if problem.norm == "linf" else 0
+    return rows + (2 if problem.has_depth else 0)
+
+
+def stack_problems(problems: list[Problem]) -> Problem:
+    """Pad a list of single problems to a common ``m`` and stack them along a new leading axis.
+
+    All problems must share ``n``, ``k``, ``q`` and the static fields. Padded measurements have
+    ``mask = False``, zero coefficients and ``d = 1``.
+    """
+    if not problems:
+        raise ValueError("problems must be a non-empty list (an empty batch has nothing to solve)")
+    first = problems[0]
+    for index, problem in enumerate(problems):
+        if problem.batch_shape:
+            raise ValueError(f"problems[{index}] is already batched")
+        same = (problem.n, problem.norm, problem.dense, problem.has_depth, problem.kind, problem.angular)
+        ref = (first.n, first.norm, first.dense, first.has_depth, first.kind, first.angular)
+        if same != ref or problem.A.shape[1:] != first.A.shape[1:]:
+            raise ValueError(f"problems[{index}] differs from problems[0] in size or static fields")
+        if set(problem.aux) != set(first.aux):
+            raise ValueError(f"problems[{index}] has different aux keys")
+    m_max = max(p.num_measurements for p in problems)
+
+    def pad(problem: Problem) -> Problem:
+        extra = m_max - problem.num_measurements
+        if extra == 0:
+            return problem
+
+        def grow(leaf, fill):
+            widths = [(0, extra)] + [(0, 0)] * (leaf.ndim - 1)
+            return jnp.pad(leaf, widths, constant_values=fill)
+
+        return eqx.tree_at(
+            lambda p: (p.A, p.b, p.c, p.d, p.cols, p.mask, p.residual_scale, p.depth_lower, p.depth_upper),
+            problem,
+            (
+                grow(problem.A, 0.0),
+                grow(problem.b, 0.0),
+                grow(problem.c, 0.0),
+                grow(problem.d, 1.0),
+                grow(problem.cols, 0) if not problem.dense else jnp.broadcast_to(
+                    jnp.arange(problem.n, dtype=problem.cols.dtype), (m_max, problem.n)
+                ),
+                grow(problem.mask, False),
+                grow(problem.residual_scale, 1.0),
+                grow(problem.depth_lower, 0.0),
+                grow(problem.depth_upper, 1.0),
+            ),
+        )
+
+    padded = [pad(p) for p in problems]
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)
+
+
+def unstack_problems(batch: Problem) -> list[Problem]:
+    """Split a batch with one leading axis into single problems (padding kept)."""
+    if len(batch.batch_shape) != 1:
+        raise ValueError(f"expected one batch axis, got batch shape {batch.batch_shape}")
+    return [jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], batch) for i in range(batch.batch_shape[0])]

@@ -1,0 +1,122 @@
+"""Homography estimation with one-sided transfer error in the destination image.
+
+For correspondences ``src_i <-> dst_i`` (pixels) with ``dst ~ H src``, both point sets are Hartley
+normalised separately, ``p_i = T_src src_i`` and ``(u'_i, v'_i) = T_dst dst_i``, and the unknown is the
+normalised homography ``H' = T_dst H T_src^{-1}`` in the affine chart ``h'_33 = 1``:
+``x = (h'_11, h'_12, h'_13, h'_21, h'_22, h'_23, h'_31, h'_32)``. With ``h'_j`` the rows of ``H'``,
+
+    r_i(x) = || (h'_1 p - u' h'_3 p,  h'_2 p - v' h'_3 p) ||_p / (h'_3 p),
+
+i.e. ``A_i = [[px, py, 1, 0, 0, 0, -u' px, -u' py], [0, 0, 0, px, py, 1, -v' px, -v' py]]``,
+``b_i = (-u', -v')``, ``c_i = (0, 0, 0, 0, 0, 0, px, py)``, ``d_i = 1``. This is the distance between
+``dst_i`` and ``H src_i`` in normalised units; dividing by the scale ``s_dst`` of ``T_dst`` gives pixels,
+so ``residual_scale = 1 / s_dst`` and the internal threshold is ``delta_px * s_dst``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._normalise import apply_similarity, as_finite_array, check_collinear, check_delta, hartley_transform
+from .fractional import Problem, make_problem
+
+NUM_UNKNOWNS = 8
+
+
+def homography_problem(src, dst, delta, norm: str = "linf", mask=None) -> Problem:
+    """The :class:`Problem` for ``dst ~ H src`` with the residual ``||dst_i - H src_i||`` in pixels.
+
+    Args:
+        src: ``(m, 2)`` points in the source image (pixels).
+        dst: ``(m, 2)`` matching points in the destination image (pixels).
+        delta: inlier threshold in destination-image pixels (max-norm for ``"linf"``, Euclidean for
+            ``"l2"``).
+        norm: ``"linf"`` (LP) or ``"l2"`` (SOCP).
+        mask: optional ``(m,)`` bool; False marks padding. The normalisations are computed from the
+            masked-in points only.
+
+    Raises:
+        ValueError: on non-finite or mis-shaped points, different lengths, fewer than ``n + 1 = 9``
+            (masked-in) correspondences, or coincident / collinear point sets.
+    """
+    src = as_finite_array(src, "src", (None, 2))
+    dst = as_finite_array(dst, "dst", (None, 2))
+    if src.shape[0] != dst.shape[0]:
+        raise ValueError(f"src and dst must have the same length, got {src.shape[0]} and {dst.shape[0]}")
+    m = src.shape[0]
+    if mask is None:
+        mask = np.ones(m, bool)
+    else:
+        mask = np.asarray(mask)
+        if mask.shape != (m,):
+            raise ValueError(f"mask must have shape ({m},), got {mask.shape}")
+        mask = mask.astype(bool)
+    active = int(mask.sum())
+    if active < NUM_UNKNOWNS + 1:
+        raise ValueError(
+            f"src/dst: need at least n + 1 = {NUM_UNKNOWNS + 1} correspondences for a homography "
+            f"(8 unknowns), got {active}"
+        )
+    delta = check_delta(delta)
+    T_src = hartley_transform(src[mask], "src")
+    T_dst = hartley_transform(dst[mask], "dst")
+    p = apply_similarity(T_src, src)
+    q = apply_similarity(T_dst, dst)
+    check_collinear(p[mask], "src")
+    check_collinear(q[mask], "dst")
+    px, py = p[:, 0], p[:, 1]
+    u, v = q[:, 0], q[:, 1]
+    one, zero = np.ones(m), np.zeros(m)
+    row_u = np.stack([px, py, one, zero, zero, zero, -u * px, -u * py], axis=1)
+    row_v = np.stack([zero, zero, zero, px, py, one, -v * px, -v * py], axis=1)
+    A = np.stack([row_u, row_v], axis=1)
+    b = np.stack([-u, -v], axis=1)
+    c = np.stack([zero, zero, zero, zero, zero, zero, px, py], axis=1)
+    d = np.ones(m)
+    # Padding keeps its (finite) coefficients; the mask excludes it.
+    s_dst = T_dst[0, 0]
+    return make_problem(
+        A,
+        b,
+        c,
+        d,
+        delta=delta * s_dst,
+        norm=norm,
+        kind="homography",
+        mask=mask,
+        residual_scale=np.full(m, 1.0 / s_dst),
+        aux={"T_src": T_src, "T_dst": T_dst},
+    )
+
+
+def homography_from_x(problem: Problem, x) -> jnp.ndarray:
+    """The pixel homography ``H = T_dst^{-1} H' T_src`` (``dst ~ H src``) with ``H' = [x, 1]`` as 3x3.
+
+    Works with jnp arrays (jit / vmap); for a batch, pass the batched problem and ``x (B, 8)``.
+    """
+    x = jnp.asarray(x)
+    H_norm = jnp.concatenate([x, jnp.ones(x.shape[:-1] + (1,), x.dtype)], axis=-1)
+    H_norm = H_norm.reshape(x.shape[:-1] + (3, 3))
+    return jnp.linalg.inv(problem.aux["T_dst"]) @ H_norm @ problem.aux["T_src"]
+
+
+def x_from_homography(problem: Problem, H) -> jnp.ndarray:
+    """The chart coordinates ``x`` of a pixel homography ``H`` (``dst ~ H src``, any scale or sign).
+
+    ``H' = T_dst H T_src^{-1}`` is divided by ``H'_33`` and its first 8 entries returned.
+
+    Raises:
+        ValueError: when ``H`` is not a finite 3x3 matrix or ``|H'_33|`` is tiny relative to ``||H'||``
+            (``H`` is outside the chart ``h'_33 = 1``). Single problem only.
+    """
+    H = as_finite_array(H, "H", (3, 3))
+    T_src = np.asarray(problem.aux["T_src"])
+    T_dst = np.asarray(problem.aux["T_dst"])
+    if T_src.shape != (3, 3):
+        raise ValueError("x_from_homography takes a single problem; index the batch first")
+    H_norm = T_dst @ H @ np.linalg.inv(T_src)
+    if abs(H_norm[2, 2]) <= 1e-10 * np.linalg.norm(H_norm):
+        raise ValueError("H: normalised H'_33 is (nearly) zero, so H is outside the chart h'_33 = 1")
+    H_norm = H_norm / H_norm[2, 2]
+    return jnp.asarray(H_norm.reshape(9)[:NUM_UNKNOWNS])

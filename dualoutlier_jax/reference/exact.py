@@ -1,0 +1,175 @@
+"""Exact reference backend: cvxpy with HiGHS (dual simplex, vertex duals) for LPs and Clarabel for
+SOCPs.
+
+This module imports cvxpy lazily and is never imported by the package's ``__init__``; cvxpy, highspy
+and clarabel are test / benchmark dependencies (``pip install -e .[test]``). It solves exactly the
+programs documented in :mod:`dualoutlier_jax.solvers.results`, on the rows and cones of
+:func:`dualoutlier_jax.problems.rows.explicit_program`, so a first-order backend handed the same
+problem is compared on the same ``G, g`` (same chart, same normalisation).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..problems.fractional import Problem, num_rows_per_measurement
+from ..problems.rows import explicit_program
+from ..solvers.results import PROGRAMS, ProgramSolution, Status
+
+
+def _cvxpy():
+    try:
+        import cvxpy
+    except ImportError as error:  # pragma: no cover - exercised only without the test extra
+        raise ImportError(
+            "the exact backend needs cvxpy, highspy and clarabel: pip install 'dualoutlier_jax[test]'"
+        ) from error
+    return cvxpy
+
+
+@dataclass(frozen=True)
+class ExactBackend:
+    """Exact solves through cvxpy: HiGHS dual simplex for ``linf`` (LP), Clarabel for ``l2`` (SOCP).
+
+    Attributes:
+        lp_solver: cvxpy solver name for LPs (default ``"HIGHS"``).
+        socp_solver: cvxpy solver name for SOCPs (default ``"CLARABEL"``).
+        lp_options: options handed to the LP solver (default: dual simplex, so duals are vertices).
+        socp_options: options handed to the SOCP solver.
+    """
+
+    lp_solver: str = "HIGHS"
+    socp_solver: str = "CLARABEL"
+    lp_options: tuple = (("solver", "simplex"), ("simplex_strategy", 1), ("output_flag", False))
+    socp_options: tuple = ()
+    name: str = "exact"
+
+    def solve(self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None) -> ProgramSolution:
+        """Solve ``program`` (``"feasibility"`` or ``"l1"``) over the measurements ``mask & active``.
+
+        ``weights`` (``(m,)``, ``>= 0``) weight each measurement's slacks in ``"l1"``. ``warm_start`` is
+        accepted for interface compatibility and ignored (the simplex starts cold).
+        """
+        if program not in PROGRAMS:
+            raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
+        cp = _cvxpy()
+        m = problem.num_measurements
+        k = problem.measurement_dim
+        r = num_rows_per_measurement(problem)
+        ep = explicit_program(problem, active)
+        start = time.perf_counter()
+        x = cp.Variable(problem.n)
+        constraints = []
+        objective_terms = []
+        R = ep.G.shape[0]
+        M = ep.cone_owner.shape[0]
+        if weights is None:
+            weights = np.ones(m)
+        weights = np.asarray(weights, dtype=np.float64)
+        if program == "feasibility":
+            s = cp.Variable()
+            row_slack_expr = s
+            cone_slack_expr = s
+            constraints.append(s >= 0)
+            objective_terms.append(s)
+        else:
+            row_slack_expr = cp.Variable(R, nonneg=True) if R else None
+            cone_slack_expr = cp.Variable(M, nonneg=True) if M else None
+            if R:
+                objective_terms.append(weights[ep.row_owner] @ row_slack_expr)
+            if M:
+                objective_terms.append(weights[ep.cone_owner] @ cone_slack_expr)
+        row_con = cone_con = None
+        if R:
+            row_con = ep.G @ x - ep.g <= row_slack_expr
+            constraints.append(row_con)
+        if M:
+            num = cp.reshape(ep.cone_A @ x + ep.cone_b, (M, k), order="C")
+            den = ep.delta * (ep.cone_c @ x + ep.cone_d) + cone_slack_expr
+            cone_con = cp.SOC(den, num, axis=1)
+            constraints.append(cone_con)
+        if not objective_terms:
+            raise ValueError("no active measurements: the program is empty")
+        prog = cp.Problem(cp.Minimize(sum(objective_terms)), constraints)
+        is_lp = M == 0
+        solver = self.lp_solver if is_lp else self.socp_solver
+        options = dict(self.lp_options if is_lp else self.socp_options)
+        if is_lp and solver == "HIGHS":
+            options = {"highs_options": options}
+        message = ""
+        try:
+            prog.solve(solver=solver, **options)
+        except Exception as error:  # cvxpy raises SolverError and others; report, do not crash
+            message = f"{type(error).__name__}: {error}"
+        seconds = time.perf_counter() - start
+        status = Status.OPTIMAL if prog.status == "optimal" else Status.SOLVER_ERROR
+        if prog.status == "optimal_inaccurate":
+            status = Status.NUMERICAL_ERROR
+        if x.value is None:
+            nan = np.full(problem.n, np.nan)
+            return _empty_solution(problem, nan, status, seconds, message or f"cvxpy status {prog.status}")
+        xv = np.asarray(x.value, dtype=np.float64)
+        row_dual = np.zeros((m, r))
+        row_slack = np.zeros((m, r))
+        cone_z = np.zeros(m)
+        cone_w = np.zeros((m, k))
+        cone_slack = np.zeros(m)
+        if R:
+            y = np.asarray(row_con.dual_value, dtype=np.float64).reshape(R)
+            viol = np.maximum(0.0, ep.G @ xv - ep.g)
+            _scatter_rows(problem, ep, y, row_dual)
+            _scatter_rows(problem, ep, viol, row_slack)
+        if M:
+            z_dual, w_dual = cone_con.dual_value
+            cone_z[ep.cone_owner] = np.asarray(z_dual, dtype=np.float64).reshape(M)
+            cone_w[ep.cone_owner] = np.asarray(w_dual, dtype=np.float64).reshape(M, k)
+            num_v = (ep.cone_A @ xv + ep.cone_b).reshape(M, k)
+            den_v = ep.delta * (ep.cone_c @ xv + ep.cone_d)
+            cone_slack[ep.cone_owner] = np.maximum(0.0, np.linalg.norm(num_v, axis=1) - den_v)
+        iterations = int(getattr(prog.solver_stats, "num_iters", None) or -1)
+        return ProgramSolution(
+            x=xv,
+            value=float(prog.value),
+            row_dual=row_dual,
+            row_slack=row_slack,
+            cone_z=cone_z,
+            cone_w=cone_w,
+            cone_slack=cone_slack,
+            status=status,
+            iterations=iterations,
+            seconds=seconds,
+            message=message,
+        )
+
+
+def _scatter_rows(problem: Problem, ep, values: np.ndarray, out: np.ndarray) -> None:
+    """Place flat row values (ordered as in ``explicit_program``) into the ``(m, r)`` layout."""
+    M_rows = 2 * ep.k if problem.norm == "linf" else 0
+    idx = ep.measurements
+    num_active = len(idx)
+    pos = 0
+    if M_rows:
+        out[idx, :M_rows] = values[: num_active * M_rows].reshape(num_active, M_rows)
+        pos = num_active * M_rows
+    if problem.has_depth:
+        out[idx, M_rows : M_rows + 2] = values[pos : pos + 2 * num_active].reshape(num_active, 2)
+
+
+def _empty_solution(problem: Problem, x, status, seconds, message) -> ProgramSolution:
+    m, k, r = problem.num_measurements, problem.measurement_dim, num_rows_per_measurement(problem)
+    return ProgramSolution(
+        x=x,
+        value=float("nan"),
+        row_dual=np.zeros((m, r)),
+        row_slack=np.zeros((m, r)),
+        cone_z=np.zeros(m),
+        cone_w=np.zeros((m, k)),
+        cone_slack=np.zeros(m),
+        status=status,
+        iterations=-1,
+        seconds=seconds,
+        message=message,
+    )

@@ -1,0 +1,167 @@
+"""Certificates that make every removal checkable, independent of the solver that produced it.
+
+Infeasibility of a measurement set S (the set removed by one Algorithm 1 step). For dual multipliers
+``y_r >= 0`` on the linear rows of S and ``(z_i, w_i)`` with ``||w_i||_2 <= z_i`` on its cones, every
+``(x, s)`` feasible for the feasibility program restricted to S satisfies
+
+    F(x) = sum_i [delta z_i (c_i^T x + d_i) + w_i^T (A_i x + b_i)] - sum_r y_r (G_r x - g_r) >= -s (1^T y + 1^T z).
+
+``F(x) = e^T x + kappa`` is affine. If ``e = 0`` and ``kappa < 0`` then ``s >= -kappa / (1^T y + 1^T z) > 0``
+for every x: S cannot be made consistent (no x has all residuals of S <= delta), so S contains at least
+one outlier (the paper's Section 2.2). The solver's duals are cleaned first: signs clipped, ``w``
+pulled into its cone, and ``e`` driven to zero by a least-squares correction of ``w`` and of the
+supported ``y`` (the correction is checked, not trusted). The certificate is valid when the corrected
+multipliers satisfy every sign and cone condition exactly and ``||e||_inf <= equality_tol`` times the
+size of the data; ``lower_bound = -kappa / (1^T y + 1^T z)`` is then a lower bound on the optimal ``s``.
+
+Feasibility of the kept set: an ``x`` whose residuals are all ``<= delta (1 + rtol)`` in the user's
+units, with depth bounds held within ``rtol``; checked on the residuals themselves, not on a gap.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..problems.fractional import Problem, depth_violations, residuals
+from ..problems.rows import explicit_program
+from .results import ProgramSolution
+
+
+class InfeasibilityCertificate(NamedTuple):
+    """Proof that a measurement set has no common solution within delta.
+
+    Attributes:
+        valid: True when the multipliers prove ``min s >= lower_bound > 0``.
+        lower_bound: lower bound on the optimal ``s`` of the restricted feasibility program
+            (internal units); <= 0 means nothing was proved.
+        equality_residual: ``||e||_inf`` after the correction, relative to the data's size.
+        measurements: indices of the set S.
+        message: why the certificate failed (empty when valid).
+    """
+
+    valid: bool
+    lower_bound: float
+    equality_residual: float
+    measurements: np.ndarray
+    message: str = ""
+
+
+class FeasibilityCertificate(NamedTuple):
+    """Check of an inlier set at a point ``x``.
+
+    Attributes:
+        valid: True when every inlier residual is ``<= delta (1 + rtol)`` and depth bounds hold.
+        max_residual: largest inlier residual in the user's units (pixels).
+        max_depth_violation: largest depth-bound violation among the inliers (internal units).
+        delta: the threshold in the user's units.
+    """
+
+    valid: bool
+    max_residual: float
+    max_depth_violation: float
+    delta: float
+
+
+def _flat_row_duals(problem: Problem, ep, row_dual: np.ndarray) -> np.ndarray:
+    """The ``(m, r)`` dual layout of :class:`ProgramSolution` in the flat order of ``explicit_program``."""
+    idx = ep.measurements
+    res_rows = 2 * ep.k if problem.norm == "linf" else 0
+    parts = []
+    if res_rows:
+        parts.append(row_dual[idx, :res_rows].reshape(-1))
+    if problem.has_depth:
+        parts.append(row_dual[idx, res_rows : res_rows + 2].reshape(-1))
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def certify_infeasible(
+    problem: Problem,
+    subset,
+    solution: ProgramSolution,
+    *,
+    equality_tol: float = 1e-9,
+    support_tol: float = 1e-12,
+) -> InfeasibilityCertificate:
+    """Certify that the measurements in ``subset`` (bool ``(m,)``) are jointly infeasible.
+
+    Uses the feasibility-program duals of ``solution`` restricted to ``subset``; see the module
+    docstring for the inequality that is verified. Single problem, numpy.
+    """
+    subset = np.asarray(subset, bool) & np.asarray(problem.mask, bool)
+    idx = np.flatnonzero(subset)
+    if idx.size == 0:
+        return InfeasibilityCertificate(False, 0.0, 0.0, idx, "empty set")
+    ep = explicit_program(problem, subset)
+    G = ep.G.toarray()
+    y = np.clip(_flat_row_duals(problem, ep, np.asarray(solution.row_dual)), 0.0, None)
+    delta = ep.delta
+    k = ep.k
+    if ep.cone_owner.size:
+        z = np.clip(np.asarray(solution.cone_z)[ep.cone_owner], 0.0, None)
+        w = np.asarray(solution.cone_w)[ep.cone_owner].reshape(-1, k).copy()
+        norms = np.linalg.norm(w, axis=1)
+        shrink = np.where(norms > z, z / np.where(norms > 0, norms, 1.0), 1.0)
+        w *= shrink[:, None]
+        cone_A = ep.cone_A.toarray()
+        cone_C = ep.cone_c.toarray()
+    else:
+        z = np.zeros(0)
+        w = np.zeros((0, k))
+        cone_A = np.zeros((0, ep.n))
+        cone_C = np.zeros((0, ep.n))
+    total = y.sum() + z.sum()
+    if total <= 0:
+        return InfeasibilityCertificate(False, 0.0, 0.0, idx, "the duals vanish on this set")
+    scale = max(np.abs(G).max(initial=0.0), np.abs(cone_A).max(initial=0.0), delta * np.abs(cone_C).max(initial=0.0))
+    scale = max(scale, 1e-300)
+
+    def coefficient(y, z, w):
+        return delta * cone_C.T @ z + cone_A.T @ w.reshape(-1) - G.T @ y
+
+    support = y > support_tol * total
+    for _ in range(20):
+        e = coefficient(y, z, w)
+        if np.abs(e).max(initial=0.0) <= 1e-15 * scale * total:
+            break
+        # Least-squares correction of the supported y, of w and of z: [-G_S^T, A^T, delta C^T] step = -e,
+        # then restore the signs (y >= 0) and the cones (z_i >= ||w_i||) and repeat.
+        M = np.hstack([-G[support].T, cone_A.T, delta * cone_C.T])
+        step = np.linalg.lstsq(M, -e, rcond=None)[0]
+        ns, nw = int(support.sum()), w.size
+        y[support] += step[:ns]
+        w = w + step[ns : ns + nw].reshape(w.shape)
+        z = z + step[ns + nw :]
+        y = np.clip(y, 0.0, None)
+        if w.size:
+            z = np.maximum(z, np.linalg.norm(w, axis=1))
+    e = coefficient(y, z, w)
+    total = y.sum() + z.sum()
+    residual = float(np.abs(e).max(initial=0.0) / (scale * total))
+    kappa = float(delta * ep.cone_d @ z + ep.cone_b @ w.reshape(-1) + ep.g @ y)
+    lower = -kappa / total
+    if residual > equality_tol:
+        return InfeasibilityCertificate(
+            False, lower, residual, idx, f"dual equality residual {residual:.2e} above {equality_tol:.0e}"
+        )
+    if lower <= 0:
+        return InfeasibilityCertificate(False, lower, residual, idx, "the dual bound is not positive")
+    return InfeasibilityCertificate(True, lower, residual, idx)
+
+
+def certify_feasible(problem: Problem, inliers, x, *, rtol: float = 1e-6) -> FeasibilityCertificate:
+    """Check that ``x`` has residual ``<= delta (1 + rtol)`` on every inlier (user's units), and that
+    the depth bounds hold within ``rtol`` (times the bound's size) on the inliers."""
+    inliers = np.asarray(inliers, bool) & np.asarray(problem.mask, bool)
+    x = np.asarray(x, dtype=np.float64)
+    delta = float(np.asarray(problem.delta_user))
+    if not np.all(np.isfinite(x)):
+        return FeasibilityCertificate(False, float("inf"), float("inf"), delta)
+    res = np.asarray(residuals(problem, x))
+    max_res = float(res[inliers].max(initial=0.0))
+    depth = np.asarray(depth_violations(problem, x))
+    max_depth = float(depth[inliers].max(initial=0.0))
+    depth_scale = float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)) if problem.has_depth else 1.0
+    valid = max_res <= delta * (1.0 + rtol) and max_depth <= rtol * max(depth_scale, 1e-12)
+    return FeasibilityCertificate(bool(valid), max_res, max_depth, delta)

@@ -1,0 +1,97 @@
+"""Solver statuses and the solution of one program, shared by every backend.
+
+The programs (in internal units, for the active measurements ``i`` with rows ``r`` of ``i``):
+
+* ``"feasibility"`` (Algorithm 1, eq. (6)-(7) bounded by ``s >= 0``)::
+
+      min_{x, s >= 0} s   s.t.  G_r x - g_r <= s,  ||A_i x + b_i||_2 <= delta (c_i^T x + d_i) + s
+
+  whose dual is ``max -g^T y - (delta d^T z + b^T w)`` over ``y >= 0``, ``||w_i|| <= z_i``,
+  ``1^T y + 1^T z <= 1`` with ``G^T y = delta C^T z + A^T w`` (the capped simplex of NOTES section 1).
+* ``"l1"`` (Algorithm 2, eq. (14)-(16)): one slack per row and per cone, ``min sum_i w_i sum_{r in i} s_r``,
+  ``s >= 0``; its duals lie in the box ``0 <= y_r <= w_i``, ``z_i <= w_i``.
+
+Duals and slacks are returned per measurement so that every backend agrees on the layout:
+``row_dual[i, j]`` for the ``j``-th linear row of measurement ``i`` in the order of
+:mod:`dualoutlier_jax.problems.rows` (max-norm rows ``+e_0, -e_0, +e_1, -e_1, ...`` then the depth
+rows ``lower, upper``), and ``cone_z[i], cone_w[i]`` for the Euclidean cone of measurement ``i``.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import numpy as np
+
+PROGRAMS = ("feasibility", "l1")
+
+
+class Status(enum.IntEnum):
+    """Outcome of one program solve. ``message`` says what it means and what to do."""
+
+    OPTIMAL = 0
+    ITERATION_LIMIT = 1
+    NUMERICAL_ERROR = 2
+    SOLVER_ERROR = 3
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    Status.OPTIMAL: "Solved to the requested tolerance.",
+    Status.ITERATION_LIMIT: (
+        "The iteration or time limit was reached before the tolerance; raise max_iterations or loosen "
+        "the tolerance, and check the problem's conditioning (normalised coordinates)."
+    ),
+    Status.NUMERICAL_ERROR: (
+        "A non-finite value appeared or the solver lost accuracy; check the input for extreme "
+        "coordinates and use float64."
+    ),
+    Status.SOLVER_ERROR: (
+        "The underlying solver failed or returned no solution; the message field says why. Try another "
+        "backend."
+    ),
+}
+
+
+class ProgramSolution(NamedTuple):
+    """Primal and dual solution of one ``"feasibility"`` or ``"l1"`` program (numpy arrays).
+
+    Attributes:
+        x: ``(n,)`` primal point.
+        value: optimal objective (internal units).
+        row_dual: ``(m, r)`` duals of the linear rows (zeros for inactive measurements).
+        row_slack: ``(m, r)`` ``max(0, G_r x - g_r)``.
+        cone_z, cone_w: ``(m,)`` and ``(m, k)`` duals of the Euclidean cones (zeros for ``linf``).
+        cone_slack: ``(m,)`` ``max(0, ||A_i x + b_i|| - delta (c_i^T x + d_i))`` (zeros for ``linf``).
+        status: a :class:`Status`.
+        iterations: solver iterations (simplex/IPM/PDHG; -1 when the solver does not report them).
+        seconds: wall time of the solve.
+        message: free text from the solver (empty when there is nothing to add).
+    """
+
+    x: np.ndarray
+    value: float
+    row_dual: np.ndarray
+    row_slack: np.ndarray
+    cone_z: np.ndarray
+    cone_w: np.ndarray
+    cone_slack: np.ndarray
+    status: Status
+    iterations: int
+    seconds: float
+    message: str = ""
+
+    @property
+    def measurement_dual(self) -> np.ndarray:
+        """Dual mass per measurement: ``sum_r y_r + z_i`` (>= 0)."""
+        return np.clip(self.row_dual, 0.0, None).sum(axis=-1) + np.clip(self.cone_z, 0.0, None)
+
+    @property
+    def measurement_slack(self) -> np.ndarray:
+        """Largest slack over the rows and the cone of each measurement."""
+        row = self.row_slack.max(axis=-1) if self.row_slack.shape[-1] else np.zeros(self.cone_slack.shape)
+        return np.maximum(row, self.cone_slack)
