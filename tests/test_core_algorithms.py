@@ -135,3 +135,14 @@ def test_bad_input_errors():
         stack_problems([])
     with pytest.raises(ValueError, match="backend"):
         iterated_dual(random_problem(0)[0], "simplex")
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_highspy_and_cvxpy_interfaces_agree(program):
+    problem, _ = random_problem(5)
+    direct = ExactBackend(lp_interface="highspy").solve(problem, program)
+    via_cvxpy = ExactBackend(lp_interface="cvxpy").solve(problem, program)
+    assert direct.value == pytest.approx(via_cvxpy.value, rel=1e-7, abs=1e-10)
+    np.testing.assert_allclose(direct.measurement_slack, via_cvxpy.measurement_slack, atol=1e-7)
+    if program == "feasibility":
+        np.testing.assert_allclose(direct.measurement_dual, via_cvxpy.measurement_dual, atol=1e-7)

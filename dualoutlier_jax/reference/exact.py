@@ -39,13 +39,20 @@ class ExactBackend:
         socp_solver: cvxpy solver name for SOCPs (default ``"CLARABEL"``).
         lp_options: options handed to the LP solver (default: dual simplex, so duals are vertices).
         socp_options: options handed to the SOCP solver.
+        lp_interface: ``"highspy"`` (default: the LP goes to HiGHS directly, no canonicalisation) or
+            ``"cvxpy"`` (through cvxpy with ``lp_solver``).
     """
 
     lp_solver: str = "HIGHS"
     socp_solver: str = "CLARABEL"
     lp_options: tuple = (("solver", "simplex"), ("simplex_strategy", 1), ("output_flag", False))
     socp_options: tuple = ()
+    lp_interface: str = "highspy"
     name: str = "exact"
+
+    def __post_init__(self):
+        if self.lp_interface not in ("highspy", "cvxpy"):
+            raise ValueError(f"lp_interface must be 'highspy' or 'cvxpy', got {self.lp_interface!r}")
 
     def solve(self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None) -> ProgramSolution:
         """Solve ``program`` (``"feasibility"`` or ``"l1"``) over the measurements ``mask & active``.
@@ -55,20 +62,22 @@ class ExactBackend:
         """
         if program not in PROGRAMS:
             raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
-        cp = _cvxpy()
         m = problem.num_measurements
         k = problem.measurement_dim
         r = num_rows_per_measurement(problem)
         ep = explicit_program(problem, active)
+        if weights is None:
+            weights = np.ones(m)
+        weights = np.asarray(weights, dtype=np.float64)
+        if ep.cone_owner.shape[0] == 0 and self.lp_interface == "highspy":
+            return self._solve_lp_highspy(problem, program, ep, weights)
+        cp = _cvxpy()
         start = time.perf_counter()
         x = cp.Variable(problem.n)
         constraints = []
         objective_terms = []
         R = ep.G.shape[0]
         M = ep.cone_owner.shape[0]
-        if weights is None:
-            weights = np.ones(m)
-        weights = np.asarray(weights, dtype=np.float64)
         if program == "feasibility":
             s = cp.Variable()
             row_slack_expr = s
@@ -138,6 +147,38 @@ class ExactBackend:
             cone_z=cone_z,
             cone_w=cone_w,
             cone_slack=cone_slack,
+            status=status,
+            iterations=iterations,
+            seconds=seconds,
+            message=message,
+        )
+
+
+    def _solve_lp_highspy(self, problem: Problem, program: str, ep, weights: np.ndarray) -> ProgramSolution:
+        from .highs_direct import solve_lp_highs
+
+        m, k, r = problem.num_measurements, problem.measurement_dim, num_rows_per_measurement(problem)
+        R = ep.G.shape[0]
+        if R == 0:
+            raise ValueError("no active measurements: the program is empty")
+        single = program == "feasibility"
+        costs = np.ones(1) if single else weights[ep.row_owner]
+        options = {key: value for key, value in self.lp_options if key != "output_flag"}
+        x, value, y, status, iterations, seconds, message = solve_lp_highs(ep.G, ep.g, costs, single, options)
+        if x is None:
+            return _empty_solution(problem, np.full(problem.n, np.nan), status, seconds, message)
+        row_dual = np.zeros((m, r))
+        row_slack = np.zeros((m, r))
+        _scatter_rows(problem, ep, y, row_dual)
+        _scatter_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
+        return ProgramSolution(
+            x=x,
+            value=value,
+            row_dual=row_dual,
+            row_slack=row_slack,
+            cone_z=np.zeros(m),
+            cone_w=np.zeros((m, k)),
+            cone_slack=np.zeros(m),
             status=status,
             iterations=iterations,
             seconds=seconds,
