@@ -48,12 +48,14 @@ class KnownRotationScene(NamedTuple):
 
 
 class Figure1Scene(NamedTuple):
-    """1D cameras at ``centers`` measuring ``bearings_deg`` towards ``point`` (the last is the outlier)."""
+    """1D cameras at ``centers`` measuring ``bearings_deg`` towards ``point`` (the last is the outlier);
+    ``delta_deg`` is the threshold at which the scene shows the behaviour of the paper's Figure 1."""
 
     centers: np.ndarray
     bearings_deg: np.ndarray
     is_outlier: np.ndarray
     point: np.ndarray
+    delta_deg: float
 
 
 def look_at(center: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -131,8 +133,9 @@ def paper_homography_scene(
     rng = np.random.default_rng(seed)
     plane = rng.uniform(-0.5, 0.5, size=(num_points, 2))
     X = np.concatenate([plane, np.zeros((num_points, 1))], axis=1)
-    cameras = np.stack([_fit_to_image(rng, _sphere_direction(rng, min_elevation_deg), X, image_size)
-                        for _ in range(2)])
+    cameras = np.stack(
+        [_fit_to_image(rng, _sphere_direction(rng, min_elevation_deg), X, image_size) for _ in range(2)]
+    )
     src = project(cameras[0], X) + noise_px * rng.normal(size=(num_points, 2))
     dst = project(cameras[1], X) + noise_px * rng.normal(size=(num_points, 2))
     num_out = int(round(outlier_fraction * num_points))
@@ -257,19 +260,26 @@ def known_rotation_scene(
     )
 
 
-def figure1_scene(seed=0, noise_deg: float = 1.0, outlier_deg: float = 30.0) -> Figure1Scene:
+def figure1_scene(seed=0, noise_deg: float = 1.0, outlier_deg: float = -30.0) -> Figure1Scene:
     """The 1D triangulation of Figure 1 (NOTES section 6): a 2D point at the origin, five cameras at
-    ``x = -8, -4, 0, 4, 8`` on the line ``y = -8`` with bearing noise ``noise_deg`` (Gaussian, sigma),
-    and a sixth camera at ``(-8, 0)`` whose bearing is off by ``outlier_deg``. Bearings in degrees,
-    counter-clockwise from the x axis; the exact layout of the paper's figure is not stated there.
+    ``x = -2, -1, 0, 1, 2`` on the line ``y = -8`` with Gaussian bearing noise ``noise_deg`` (sigma),
+    and a sixth camera at ``(-8, -8)`` whose bearing is off by ``outlier_deg``. Bearings in degrees,
+    counter-clockwise from the x axis.
+
+    The paper does not give the layout; this one was chosen so that, at ``delta_deg = 2``, the exact L1
+    program (Algorithm 2) violates four inliers and keeps the outlier, while Algorithm 1 removes the
+    outlier and two inliers (checked with HiGHS for seed 0 and 29 of seeds 0-29). The nearly parallel
+    inlier rays leave the depth of the point poorly determined, which is what lets L1 be fooled.
     """
     rng = np.random.default_rng(seed)
     point = np.zeros(2)
-    centers = np.array([[-8.0, -8.0], [-4.0, -8.0], [0.0, -8.0], [4.0, -8.0], [8.0, -8.0], [-8.0, 0.0]])
+    centers = np.array([[-2.0, -8.0], [-1.0, -8.0], [0.0, -8.0], [1.0, -8.0], [2.0, -8.0], [-8.0, -8.0]])
     ray = point - centers
     bearings = np.degrees(np.arctan2(ray[:, 1], ray[:, 0]))
     bearings[:5] += noise_deg * rng.normal(size=5)
     bearings[5] += outlier_deg
     is_outlier = np.zeros(6, bool)
     is_outlier[5] = True
-    return Figure1Scene(centers=centers, bearings_deg=bearings, is_outlier=is_outlier, point=point)
+    return Figure1Scene(
+        centers=centers, bearings_deg=bearings, is_outlier=is_outlier, point=point, delta_deg=2.0
+    )

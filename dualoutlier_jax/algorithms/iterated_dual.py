@@ -27,7 +27,7 @@ def iterated_dual(
     backend="exact",
     *,
     max_iterations: int | None = None,
-    dual_tol: float = 1e-7,
+    dual_tol: float = 1e-6,
     feasible_tol: float = 1e-9,
     rtol: float = 1e-6,
     progress=None,

@@ -17,7 +17,10 @@ def as_finite_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarr
     """``value`` as a float64 array of ``shape`` (``None`` = any length), or ValueError naming ``name``
     and the first offending index."""
     arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != len(shape) or any(want is not None and got != want for got, want in zip(arr.shape, shape)):
+    wrong = arr.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(arr.shape, shape, strict=True)
+    )
+    if wrong:
         want = "(" + ", ".join("m" if w is None else str(w) for w in shape) + ")"
         raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
     bad = ~np.isfinite(arr)
@@ -75,9 +78,7 @@ def hartley_transform(points: np.ndarray, name: str, *, allow_degenerate: bool =
         scale = 1.0
     else:
         scale = np.sqrt(2.0) / spread
-    return np.array(
-        [[scale, 0.0, -scale * centroid[0]], [0.0, scale, -scale * centroid[1]], [0.0, 0.0, 1.0]]
-    )
+    return np.array([[scale, 0.0, -scale * centroid[0]], [0.0, scale, -scale * centroid[1]], [0.0, 0.0, 1.0]])
 
 
 def apply_similarity(T: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ problem is compared on the same ``G, g`` (same chart, same normalisation).
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +39,8 @@ class ExactBackend:
         lp_solver: cvxpy solver name for LPs (default ``"HIGHS"``).
         socp_solver: cvxpy solver name for SOCPs (default ``"CLARABEL"``).
         lp_options: options handed to the LP solver (default: dual simplex, so duals are vertices).
-        socp_options: options handed to the SOCP solver.
+        socp_options: options handed to the SOCP solver (default: Clarabel's tolerances tightened from 1e-8
+            to 1e-9, so that the interior-point duals of non-supporting cones fall far below the support).
         lp_interface: ``"highspy"`` (default: the LP goes to HiGHS directly, no canonicalisation) or
             ``"cvxpy"`` (through cvxpy with ``lp_solver``).
     """
@@ -46,7 +48,7 @@ class ExactBackend:
     lp_solver: str = "HIGHS"
     socp_solver: str = "CLARABEL"
     lp_options: tuple = (("solver", "simplex"), ("simplex_strategy", 1), ("output_flag", False))
-    socp_options: tuple = ()
+    socp_options: tuple = (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9))
     lp_interface: str = "highspy"
     name: str = "exact"
 
@@ -109,10 +111,18 @@ class ExactBackend:
         if is_lp and solver == "HIGHS":
             options = {"highs_options": options}
         message = ""
-        try:
-            prog.solve(solver=solver, **options)
-        except Exception as error:  # cvxpy raises SolverError and others; report, do not crash
-            message = f"{type(error).__name__}: {error}"
+        # Tight tolerances first; Clarabel sometimes stops "inaccurate" there, then its defaults are used.
+        attempts = [options, {}] if (not is_lp and options) else [options]
+        for attempt in attempts:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    prog.solve(solver=solver, **attempt)
+                message = ""
+            except Exception as error:  # cvxpy raises SolverError and others; report, do not crash
+                message = f"{type(error).__name__}: {error}"
+            if prog.status == "optimal":
+                break
         seconds = time.perf_counter() - start
         status = Status.OPTIMAL if prog.status == "optimal" else Status.SOLVER_ERROR
         if prog.status == "optimal_inaccurate":

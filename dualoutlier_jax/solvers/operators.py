@@ -1,0 +1,186 @@
+"""Matrix-free linear maps of one :class:`~dualoutlier_jax.problems.fractional.Problem`, in JAX.
+
+The saddle function of both programs is (NOTES section 1)
+
+    L(x, y, z, w) = sum_r y_r (G_r x - g_r) + sum_i [w_i^T (A_i x + b_i) - z_i delta (c_i^T x + d_i)]
+
+with linear rows ``G x - g`` in the ``(m, r)`` layout of :mod:`dualoutlier_jax.solvers.results` and,
+for ``norm == "l2"``, one cone per measurement. ``K x = (G x, A x, -delta C x)`` is applied from the
+block structure: dense problems contract ``(m, r, n)`` coefficients with ``x``; sparse ones gather
+``x[cols]`` and scatter the transpose back with a segment sum, so ``G`` is never formed.
+Columns are scaled, ``x = D x_scaled``; the operator stores the scaled local coefficients.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..problems.fractional import Problem
+
+
+class Operator(NamedTuple):
+    """Local coefficients of ``K`` for one problem (``q`` local columns, ``r`` rows per measurement).
+
+    ``row_ok (m, r)`` and ``cone_ok (m,)`` are False for inactive or padded measurements, whose
+    coefficients are zeroed. ``row_upper``/``cone_upper`` are the box bounds of the ``"l1"`` duals
+    (the measurement weights).
+    """
+
+    coef: jax.Array
+    rhs: jax.Array
+    row_ok: jax.Array
+    row_upper: jax.Array
+    cone_A: jax.Array
+    cone_b: jax.Array
+    cone_c: jax.Array
+    cone_d: jax.Array
+    cone_ok: jax.Array
+    cone_upper: jax.Array
+    cols: jax.Array
+    scale: jax.Array
+
+
+def rows_per_measurement(problem: Problem) -> int:
+    """Linear rows per measurement: ``2k`` max-norm rows (``linf``) then 2 depth rows (``has_depth``)."""
+    return (2 * problem.measurement_dim if problem.norm == "linf" else 0) + (2 if problem.has_depth else 0)
+
+
+def linear_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """Local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)``, ordered as
+    :mod:`dualoutlier_jax.problems.rows` (``+e_0, -e_0, +e_1, -e_1, ...``, then depth ``lower, upper``)."""
+    A, b, c, d = problem.A, problem.b, problem.c, problem.d
+    m, k, q = A.shape
+    delta = problem.delta
+    coefs, rhss = [], []
+    if problem.norm == "linf":
+        plus = A - delta * c[:, None, :]
+        minus = -A - delta * c[:, None, :]
+        coefs.append(jnp.stack([plus, minus], axis=2).reshape(m, 2 * k, q))
+        rhss.append(jnp.stack([delta * d[:, None] - b, delta * d[:, None] + b], axis=2).reshape(m, 2 * k))
+    if problem.has_depth:
+        weight = problem.depth_weight
+        coefs.append(jnp.stack([-weight * c, weight * c], axis=1))
+        rhss.append(jnp.stack([weight * (d - problem.depth_lower), weight * (problem.depth_upper - d)], axis=1))
+    if not coefs:
+        return jnp.zeros((m, 0, q), A.dtype), jnp.zeros((m, 0), A.dtype)
+    return jnp.concatenate(coefs, axis=1), jnp.concatenate(rhss, axis=1)
+
+
+def _gather(problem: Problem, x: jax.Array) -> jax.Array:
+    """``x`` on the local columns: ``(q,)`` for dense problems (shared), ``(m, q)`` otherwise."""
+    return x if problem.dense else x[problem.cols]
+
+
+def _scatter(problem: Problem, local: jax.Array) -> jax.Array:
+    """Adjoint of :func:`_gather` for ``local (m, q)``: sum over measurements into ``(n,)``."""
+    if problem.dense:
+        return jnp.sum(local, axis=0)
+    return jax.ops.segment_sum(local.reshape(-1), problem.cols.reshape(-1), num_segments=problem.n)
+
+
+def column_norms(problem: Problem, coef, cone_A, cone_c) -> jax.Array:
+    """Euclidean norm of every column of ``K`` (unscaled), from the local blocks."""
+    local = jnp.sum(coef**2, axis=1) + jnp.sum(cone_A**2, axis=1) + (problem.delta * cone_c) ** 2
+    return jnp.sqrt(_scatter(problem, local))
+
+
+def build_operator(problem: Problem, active: jax.Array, weights: jax.Array, scaled: bool = True) -> Operator:
+    """The column-scaled operator of ``problem`` restricted to ``mask & active`` (single problem).
+
+    The column scaling ``D_j = 1 / ||K_:j||_2`` (columns of unit norm, 1 for empty columns) is the
+    column-only equilibration; rows are left alone because scaling them would change the dual sets.
+    """
+    ok = jnp.logical_and(problem.mask, active)
+    coef, rhs = linear_rows(problem)
+    r = coef.shape[1]
+    row_ok = jnp.broadcast_to(ok[:, None], (ok.shape[0], r))
+    coef = jnp.where(ok[:, None, None], coef, 0.0)
+    rhs = jnp.where(row_ok, rhs, 0.0)
+    if problem.norm == "l2":
+        cone_A = jnp.where(ok[:, None, None], problem.A, 0.0)
+        cone_b = jnp.where(ok[:, None], problem.b, 0.0)
+        cone_c = jnp.where(ok[:, None], problem.c, 0.0)
+        cone_d = jnp.where(ok, problem.d, 0.0)
+        cone_ok = ok
+    else:
+        m, q = problem.c.shape
+        cone_A = jnp.zeros((m, 0, q), problem.A.dtype)
+        cone_b = jnp.zeros((m, 0), problem.A.dtype)
+        cone_c = jnp.zeros((m, q), problem.A.dtype)
+        cone_d = jnp.zeros((m,), problem.A.dtype)
+        cone_ok = jnp.zeros((m,), bool)
+    norms = column_norms(problem, coef, cone_A, cone_c)
+    scale = jnp.where(norms > 0, 1.0 / jnp.where(norms > 0, norms, 1.0), 1.0) if scaled else jnp.ones_like(norms)
+    local_scale = scale if problem.dense else scale[problem.cols]
+    ls_rows = local_scale[None, None, :] if problem.dense else local_scale[:, None, :]
+    ls_c = local_scale[None, :] if problem.dense else local_scale
+    upper = jnp.where(ok, weights, 0.0)
+    return Operator(
+        coef=coef * ls_rows,
+        rhs=rhs,
+        row_ok=row_ok,
+        row_upper=jnp.broadcast_to(upper[:, None], row_ok.shape),
+        cone_A=cone_A * ls_rows,
+        cone_b=cone_b,
+        cone_c=cone_c * ls_c,
+        cone_d=cone_d,
+        cone_ok=cone_ok,
+        cone_upper=jnp.where(cone_ok, weights, 0.0),
+        cols=problem.cols,
+        scale=scale,
+    )
+
+
+def forward(problem: Problem, op: Operator, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(G x - g, A x + b, delta (c^T x + d))`` in scaled coordinates: ``(m, r)``, ``(m, k)``, ``(m,)``."""
+    xl = _gather(problem, x)
+    if problem.dense:
+        gx = jnp.einsum("mrq,q->mr", op.coef, xl)
+        ax = jnp.einsum("mkq,q->mk", op.cone_A, xl)
+        cx = op.cone_c @ xl
+    else:
+        gx = jnp.einsum("mrq,mq->mr", op.coef, xl)
+        ax = jnp.einsum("mkq,mq->mk", op.cone_A, xl)
+        cx = jnp.sum(op.cone_c * xl, axis=-1)
+    return gx - op.rhs, ax + op.cone_b, problem.delta * (cx + op.cone_d)
+
+
+def adjoint(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w: jax.Array) -> jax.Array:
+    """``G^T y + A^T w - delta C^T z`` (scaled coordinates), the x-gradient of the saddle function."""
+    local = (
+        jnp.einsum("mrq,mr->mq", op.coef, y)
+        + jnp.einsum("mkq,mk->mq", op.cone_A, w)
+        - problem.delta * z[:, None] * op.cone_c
+    )
+    return _scatter(problem, local)
+
+
+def dual_constant(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w: jax.Array) -> jax.Array:
+    """The dual objective ``-g^T y + b^T w - delta d^T z`` (valid when the adjoint vanishes)."""
+    return -jnp.sum(op.rhs * y) + jnp.sum(op.cone_b * w) - problem.delta * jnp.sum(op.cone_d * z)
+
+
+def operator_norm(problem: Problem, op: Operator, iterations: int = 40, seed: int = 0) -> jax.Array:
+    """Estimate of ``||K||_2`` by power iteration on ``K^T K`` (matrix-free), padded by 1%."""
+    n = problem.n
+    v0 = jax.random.normal(jax.random.PRNGKey(seed), (n,), dtype=op.coef.dtype)
+    v0 = v0 / jnp.linalg.norm(v0)
+
+    def kt_k(v):
+        gx, ax, cx = forward(problem, op, v)
+        gx = gx + op.rhs
+        ax = ax - op.cone_b
+        cz = -(cx - problem.delta * op.cone_d)
+        return adjoint(problem, op, gx, cz, ax)
+
+    def body(_, carry):
+        v, _ = carry
+        u = kt_k(v)
+        norm = jnp.linalg.norm(u)
+        return jnp.where(norm > 0, u / jnp.where(norm > 0, norm, 1.0), v), norm
+
+    _, lam = jax.lax.fori_loop(0, iterations, body, (v0, jnp.zeros((), v0.dtype)))
+    return 1.01 * jnp.sqrt(jnp.maximum(lam, 1e-300))
