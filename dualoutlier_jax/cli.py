@@ -109,68 +109,117 @@ def build_parser() -> argparse.ArgumentParser:
     common = _Parser(add_help=False)
     group = common.add_argument_group("common options")
     group.add_argument("--delta", type=_positive_float, default=5.0, help="inlier threshold in pixels (default 5)")
-    group.add_argument("--backend", choices=BACKEND_NAMES, default=None,
-                       help="program solver: 'exact' (cvxpy / HiGHS / Clarabel) or 'pdhg' (JAX); default "
-                            "'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact'")
-    group.add_argument("--json", metavar="PATH", default=None,
-                       help="write the results as JSON to PATH ('-' for stdout, instead of the table)")
+    group.add_argument(
+        "--backend",
+        choices=BACKEND_NAMES,
+        default=None,
+        help="program solver: 'exact' (cvxpy / HiGHS / Clarabel) or 'pdhg' (JAX); default "
+        "'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact'",
+    )
+    group.add_argument(
+        "--json",
+        metavar="PATH",
+        default=None,
+        help="write the results as JSON to PATH ('-' for stdout, instead of the table)",
+    )
     group.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     group.add_argument("--seed", type=int, default=0, help="random seed (demo scenes; default 0)")
 
     single = _Parser(add_help=False)
     group = single.add_argument_group("method")
-    group.add_argument("--method", choices=METHODS, default="l1",
-                       help="'iterated-dual' (Algorithm 1) or 'l1' (Algorithm 2, one program; default)")
-    group.add_argument("--norm", choices=NORMS, default="linf",
-                       help="residual norm: 'linf' (LP, default) or 'l2' (SOCP)")
+    group.add_argument(
+        "--method",
+        choices=METHODS,
+        default="l1",
+        help="'iterated-dual' (Algorithm 1) or 'l1' (Algorithm 2, one program; default)",
+    )
+    group.add_argument(
+        "--norm", choices=NORMS, default="linf", help="residual norm: 'linf' (LP, default) or 'l2' (SOCP)"
+    )
 
     parser = _Parser(
         prog=PROG,
         description="Outlier removal for multiview geometry by duality (Olsson, Eriksson, Hartley, CVPR 2010). "
-                    "Without a subcommand, runs 'demo'.",
+        "Without a subcommand, runs 'demo'.",
     )
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="{demo,homography,sfm}", parser_class=_Parser)
 
-    demo = sub.add_parser("demo", parents=[common], help="the paper's Table 1 on synthetic homographies",
-                          description="Algorithms 1 and 2 with LP (linf) and SOCP (l2) residuals on a batch of "
-                                      "the paper's synthetic homographies (600 points, 10%% extra outliers, "
-                                      "2 px noise), printed beside the paper's Table 1.")
+    demo = sub.add_parser(
+        "demo",
+        parents=[common],
+        help="the paper's Table 1 on synthetic homographies",
+        description="Algorithms 1 and 2 with LP (linf) and SOCP (l2) residuals on a batch of "
+        "the paper's synthetic homographies (600 points, 10%% extra outliers, "
+        "2 px noise), printed beside the paper's Table 1.",
+    )
     demo.add_argument("--reps", type=_positive_int, default=5, help="number of synthetic scenes (default 5)")
     demo.add_argument("--method", choices=METHODS, default=None, help="run only this method (default both)")
     demo.add_argument("--norm", choices=NORMS, default=None, help="run only this norm (default both)")
-    demo.add_argument("--points", type=_positive_int, default=PAPER_SETTINGS["points"],
-                      help="inlier correspondences per scene (default 600, as in the paper)")
-    demo.add_argument("--outlier-fraction", type=_fraction, default=PAPER_SETTINGS["outlier_fraction"],
-                      help="extra outliers as a fraction of the points (default 0.1)")
-    demo.add_argument("--noise", type=_nonnegative_float, default=PAPER_SETTINGS["noise"],
-                      help="Gaussian noise sigma in pixels (default 2)")
+    demo.add_argument(
+        "--points",
+        type=_positive_int,
+        default=PAPER_SETTINGS["points"],
+        help="inlier correspondences per scene (default 600, as in the paper)",
+    )
+    demo.add_argument(
+        "--outlier-fraction",
+        type=_fraction,
+        default=PAPER_SETTINGS["outlier_fraction"],
+        help="extra outliers as a fraction of the points (default 0.1)",
+    )
+    demo.add_argument(
+        "--noise",
+        type=_nonnegative_float,
+        default=PAPER_SETTINGS["noise"],
+        help="Gaussian noise sigma in pixels (default 2)",
+    )
 
-    homography = sub.add_parser("homography", parents=[common, single],
-                                help="remove outliers from point correspondences (x2 ~ H x1)",
-                                description="Read correspondences 'x1 y1 x2 y2' (one per line, whitespace or "
-                                            "comma separated, '#' comments, optional header) and remove the "
-                                            "matches that no homography x2 ~ H x1 fits within --delta pixels, "
-                                            "the residual being measured in image 2.")
+    homography = sub.add_parser(
+        "homography",
+        parents=[common, single],
+        help="remove outliers from point correspondences (x2 ~ H x1)",
+        description="Read correspondences 'x1 y1 x2 y2' (one per line, whitespace or "
+        "comma separated, '#' comments, optional header) and remove the "
+        "matches that no homography x2 ~ H x1 fits within --delta pixels, "
+        "the residual being measured in image 2.",
+    )
     homography.add_argument("file", metavar="FILE", help="text file with columns x1 y1 x2 y2")
 
-    sfm = sub.add_parser("sfm", parents=[common, single], help="known-rotation structure and motion",
-                         description="Structure and motion with known camera rotations (Q_i = P_i[:, :3]); "
-                                     "unknowns are the points and the camera translations. Input: the Oxford "
-                                     "dinosaur files (--tracks viff.xy --cameras dino_Ps.mat) or the generic "
-                                     "format (--cameras P.npz --observations obs.csv).")
-    sfm.add_argument("--cameras", required=True, metavar="PATH",
-                     help="dino_Ps.mat (with --tracks) or an .npz with key P of shape (C, 3, 4)")
+    sfm = sub.add_parser(
+        "sfm",
+        parents=[common, single],
+        help="known-rotation structure and motion",
+        description="Structure and motion with known camera rotations (Q_i = P_i[:, :3]); "
+        "unknowns are the points and the camera translations. Input: the Oxford "
+        "dinosaur files (--tracks viff.xy --cameras dino_Ps.mat) or the generic "
+        "format (--cameras P.npz --observations obs.csv).",
+    )
+    sfm.add_argument(
+        "--cameras",
+        required=True,
+        metavar="PATH",
+        help="dino_Ps.mat (with --tracks) or an .npz with key P of shape (C, 3, 4)",
+    )
     source = sfm.add_mutually_exclusive_group(required=True)
     source.add_argument("--tracks", metavar="PATH", help="viff.xy: one track per line, x y per view, -1 -1 = missing")
     source.add_argument("--observations", metavar="PATH", help="CSV with header camera,point,u,v")
-    sfm.add_argument("--depth-bounds", nargs=2, type=float, default=(0.1, 100.0), metavar=("LOWER", "UPPER"),
-                     help="bounds on every depth, in world units after scaling each camera to a unit q3 "
-                          "(default 0.1 100)")
-    sfm.add_argument("--depth-weight", type=_positive_float, default=1.0,
-                     help="weight of the depth rows relative to the residual rows (default 1)")
+    sfm.add_argument(
+        "--depth-bounds",
+        nargs=2,
+        type=float,
+        default=(0.1, 100.0),
+        metavar=("LOWER", "UPPER"),
+        help="bounds on every depth, in world units after scaling each camera to a unit q3 (default 0.1 100)",
+    )
+    sfm.add_argument(
+        "--depth-weight",
+        type=_positive_float,
+        default=1.0,
+        help="weight of the depth rows relative to the residual rows (default 1)",
+    )
     return parser
 
 
@@ -248,8 +297,7 @@ def _check_backend(name: str, norms) -> None:
     elif name == "pdhg":
         ok, why = pdhg_available()
         if not ok:
-            raise CLIError(f"the pdhg backend is not available ({why}); use --backend exact",
-                           EXIT_MISSING_DEPENDENCY)
+            raise CLIError(f"the pdhg backend is not available ({why}); use --backend exact", EXIT_MISSING_DEPENDENCY)
 
 
 def _json_ready(value):
@@ -323,15 +371,21 @@ def _run_demo(args) -> int:
     columns = [c for c in DEMO_COLUMNS if (args.method in (None, c[2])) and (args.norm in (None, c[3]))]
     backend = _resolve_backend_name(args)
     _check_backend(backend, {c[3] for c in columns})
-    paper_setting = (args.points == PAPER_SETTINGS["points"] and args.outlier_fraction == PAPER_SETTINGS[
-        "outlier_fraction"] and args.noise == PAPER_SETTINGS["noise"])
-    _log(args, f"demo: {args.reps} synthetic homographies ({_scene_text(args)}), delta {args.delta:g} px, "
-               f"backend {backend}")
+    paper_setting = (
+        args.points == PAPER_SETTINGS["points"]
+        and args.outlier_fraction == PAPER_SETTINGS["outlier_fraction"]
+        and args.noise == PAPER_SETTINGS["noise"]
+    )
+    _log(
+        args,
+        f"demo: {args.reps} synthetic homographies ({_scene_text(args)}), delta {args.delta:g} px, backend {backend}",
+    )
     runs = {key: [] for key, *_ in columns}
     for rep in range(args.reps):
         seed = args.seed + rep
-        scene = paper_homography_scene(seed, num_points=args.points, outlier_fraction=args.outlier_fraction,
-                                       noise_px=args.noise)
+        scene = paper_homography_scene(
+            seed, num_points=args.points, outlier_fraction=args.outlier_fraction, noise_px=args.noise
+        )
         planted = np.asarray(scene.is_outlier, bool)
         for key, label, method, norm in columns:
             problem = homography_problem(scene.src, scene.dst, args.delta, norm=norm)
@@ -348,8 +402,11 @@ def _run_demo(args) -> int:
                 n_planted_inliers_removed=int((~planted & ~inliers).sum()),
             )
             runs[key].append(record)
-            _log(args, f"  scene {rep + 1}/{args.reps} (seed {seed}) {label}: removed {record['n_removed']}, "
-                       f"{record['n_solves']} programs, {record['seconds']:.2f} s, {record['status']}")
+            _log(
+                args,
+                f"  scene {rep + 1}/{args.reps} (seed {seed}) {label}: removed {record['n_removed']}, "
+                f"{record['n_solves']} programs, {record['seconds']:.2f} s, {record['status']}",
+            )
     summary = {}
     for key, label, method, norm in columns:
         records = runs[key]
@@ -362,8 +419,9 @@ def _run_demo(args) -> int:
             "remaining": float(np.mean([r["n_remaining"] for r in records])),
             "programs": float(np.mean([r["n_solves"] for r in records])),
             "seconds": float(np.mean([r["seconds"] for r in records])),
-            "outlier_recall": (sum(r["n_planted_outliers_removed"] for r in records) / planted_total
-                               if planted_total else None),
+            "outlier_recall": (
+                sum(r["n_planted_outliers_removed"] for r in records) / planted_total if planted_total else None
+            ),
             "certified": int(sum(r["status"] == "certified" for r in records)),
             "reps": len(records),
         }
@@ -402,8 +460,12 @@ def _demo_table(args, backend, columns, summary, paper_setting) -> str:
     head1 = f"{'':<16}" + "".join(f"{label:^{2 * cell}}" for _, label, *_ in columns)
     head2 = f"{'':<16}" + "".join(f"{'ours':>{cell}}{'paper':>{cell}}" for _ in columns)
     lines += [head1.rstrip(), head2.rstrip()]
-    rows = (("removed", "removed", 2), ("remaining", "remaining", 2), ("programs solved", "programs", 2),
-            ("time (s)", "seconds", 3))
+    rows = (
+        ("removed", "removed", 2),
+        ("remaining", "remaining", 2),
+        ("programs solved", "programs", 2),
+        ("time (s)", "seconds", 3),
+    )
     for label, field, digits in rows:
         text = f"{label:<16}"
         for key, *_ in columns:
@@ -443,8 +505,11 @@ def _run_homography(args) -> int:
     backend = _resolve_backend_name(args)
     _check_backend(backend, {args.norm})
     x1, x2 = _load(load_pairs_txt, args.file)
-    _log(args, f"homography: {len(x1)} correspondences from {args.file}, method {args.method}, norm {args.norm}, "
-               f"delta {args.delta:g} px, backend {backend}")
+    _log(
+        args,
+        f"homography: {len(x1)} correspondences from {args.file}, method {args.method}, norm {args.norm}, "
+        f"delta {args.delta:g} px, backend {backend}",
+    )
     problem = homography_problem(x1, x2, args.delta, norm=args.norm)
     result = _run_method(args.method, problem, backend, progress=_progress(args))
     payload = result.to_dict()
@@ -452,8 +517,9 @@ def _run_homography(args) -> int:
     if np.all(np.isfinite(result.x)):
         H = np.asarray(homography_from_x(problem, result.x), dtype=np.float64)
         H = H / np.linalg.norm(H)
-    payload.update(command="homography", input=str(args.file), n_measurements=len(x1),
-                   H=None if H is None else H.tolist())
+    payload.update(
+        command="homography", input=str(args.file), n_measurements=len(x1), H=None if H is None else H.tolist()
+    )
     if _table_to_stdout(args):
         print(_result_table(payload, "correspondences"))
         if H is not None:
@@ -469,11 +535,12 @@ def _load(loader, *paths):
     """Call a reader; errors it does not phrase itself (a corrupt .mat or .npz) become one line naming the files."""
     try:
         return loader(*paths)
-    except (OSError, ValueError):
-        raise
-    except Exception as error:  # scipy / numpy / zipfile errors on a corrupt file
-        names = " / ".join(str(p) for p in paths)
-        raise CLIError(f"cannot read {names}: {type(error).__name__}: {error}") from None
+    except Exception as error:  # the readers' own ValueError, or scipy / numpy / zipfile errors on a corrupt file
+        message = str(error) or type(error).__name__
+        if not any(str(p) in message for p in paths):
+            kind = "" if isinstance(error, (OSError, ValueError)) else f"{type(error).__name__}: "
+            message = f"cannot read {' / '.join(str(p) for p in paths)}: {kind}{message}"
+        raise CLIError(message) from None
 
 
 def _progress(args):
@@ -524,10 +591,21 @@ def _run_sfm(args) -> int:
         source = f"{args.cameras} + {args.observations}"
     lower, upper = args.depth_bounds
     n_obs = int(len(data.uv))
-    _log(args, f"sfm: {data.cameras.shape[0]} cameras, {n_obs} observations from {source}, method {args.method}, "
-               f"norm {args.norm}, delta {args.delta:g} px, backend {backend}")
-    problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, args.delta,
-                                     norm=args.norm, depth_bounds=(lower, upper), depth_weight=args.depth_weight)
+    _log(
+        args,
+        f"sfm: {data.cameras.shape[0]} cameras, {n_obs} observations from {source}, method {args.method}, "
+        f"norm {args.norm}, delta {args.delta:g} px, backend {backend}",
+    )
+    problem = known_rotation_problem(
+        data.cameras,
+        data.cam_idx,
+        data.point_idx,
+        data.uv,
+        args.delta,
+        norm=args.norm,
+        depth_bounds=(lower, upper),
+        depth_weight=args.depth_weight,
+    )
     _log(args, f"  {problem.n} unknowns")
     result = _run_method(args.method, problem, backend, progress=_progress(args))
     payload = result.to_dict()
@@ -555,7 +633,10 @@ def _run_sfm(args) -> int:
         translations=translations,
     )
     if _table_to_stdout(args):
-        extra = (("rms inliers at x (px)", _fmt(rms, 4)), ("rms after BA (px)", "- (bundle adjustment not implemented)"))
+        extra = (
+            ("rms inliers at x (px)", _fmt(rms, 4)),
+            ("rms after BA (px)", "- (bundle adjustment not implemented)"),
+        )
         print(_result_table(payload, "observations", extra))
     if args.json is not None:
         _write_json(args, payload)
@@ -582,6 +663,8 @@ def main(argv=None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as stop:  # --help and --version
             return int(stop.code or 0) if not isinstance(stop.code, str) else EXIT_USAGE
+        if args.json not in (None, "-") and not Path(args.json).parent.is_dir():
+            raise CLIError(f"cannot write {args.json}: no such directory {Path(args.json).parent}")
         runner = {"demo": _run_demo, "homography": _run_homography, "sfm": _run_sfm}[args.command]
         code = runner(args)
         _log(args, f"done in {time.perf_counter() - started:.1f} s")
@@ -599,8 +682,7 @@ def main(argv=None) -> int:
     except Exception as error:  # noqa: BLE001 - the CLI reports, it does not dump a traceback
         if os.environ.get("DUALOUTLIER_TRACEBACK"):
             raise
-        message = (f"unexpected {type(error).__name__}: {error} "
-                   "(set DUALOUTLIER_TRACEBACK=1 for the traceback)")
+        message = f"unexpected {type(error).__name__}: {error} (set DUALOUTLIER_TRACEBACK=1 for the traceback)"
         code = EXIT_FAILED
     sys.stdout.flush()
     print(f"{PROG}: error: {_one_line(message)}", file=sys.stderr, flush=True)

@@ -39,7 +39,8 @@ def iterated_dual(
         backend: ``"exact"``, ``"pdhg"`` or a backend object.
         max_iterations: cap on the number of programs (default: number of measurements).
         dual_tol: a measurement counts as dual-supported when its mass exceeds ``dual_tol`` times the
-            total dual mass (vertex duals are 0 or far from 0; wrong-sign noise is discarded).
+            total dual mass; when that set is not certified infeasible, the smaller thresholds 1e-9 and
+            1e-12 are tried (wrong-sign noise is always discarded).
         feasible_tol: the active set is taken as feasible when ``s* <= feasible_tol * delta``.
         rtol: relative tolerance of the final residual check.
         progress: optional callable ``progress(iteration, n_removed_total)`` called after each step.
@@ -82,13 +83,12 @@ def iterated_dual(
         if solution.value <= feasible_tol * delta_internal:
             status = RemovalStatus.CERTIFIED
             break
-        mass = solution.measurement_dual * active
-        support = active & (mass > dual_tol * mass.sum())
+        support, certificate = _certified_support(problem, solution, active, dual_tol)
         if not support.any():
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: s* = {solution.value:.3e} > 0 but no dual is positive"
             break
-        certificates.append(certify_infeasible(problem, support, solution))
+        certificates.append(certificate)
         removed.append(np.flatnonzero(support))
         active &= ~support
         if progress is not None:
@@ -118,3 +118,30 @@ def iterated_dual(
         message=message,
         solver_iterations=iterations,
     )
+
+
+def _certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: float):
+    """The measurements with nonzero dual mass, and the certificate that they are infeasible.
+
+    A measurement is in the support when its mass exceeds ``tol`` times the total mass. The first
+    ``tol`` of ``(dual_tol, 1e-9, 1e-12)`` whose set is certified wins: small but real vertex duals
+    (simplex duals are exact to ~1e-10) join the set only when the certificate needs them, while the
+    noise of an interior-point or first-order dual stays out.
+    """
+    mass = solution.measurement_dual * active
+    total = mass.sum()
+    first = None
+    for tol in sorted({dual_tol, 1e-9, 1e-12}, reverse=True):
+        if tol > dual_tol:
+            continue
+        support = active & (mass > tol * total)
+        if not support.any():
+            continue
+        certificate = certify_infeasible(problem, support, solution)
+        if certificate.valid:
+            return support, certificate
+        if first is None:
+            first = (support, certificate)
+    if first is None:
+        return np.zeros_like(active), None
+    return first

@@ -47,7 +47,13 @@ class ExactBackend:
 
     lp_solver: str = "HIGHS"
     socp_solver: str = "CLARABEL"
-    lp_options: tuple = (("solver", "simplex"), ("simplex_strategy", 1), ("output_flag", False))
+    lp_options: tuple = (
+        ("solver", "simplex"),
+        ("simplex_strategy", 1),
+        ("output_flag", False),
+        ("primal_feasibility_tolerance", 1e-10),
+        ("dual_feasibility_tolerance", 1e-10),
+    )
     socp_options: tuple = (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9))
     lp_interface: str = "highspy"
     name: str = "exact"

@@ -138,6 +138,8 @@ def certify_infeasible(
             z = np.maximum(z, np.linalg.norm(w, axis=1))
     e = coefficient(y, z, w)
     total = y.sum() + z.sum()
+    if not (np.isfinite(total) and total > 0):
+        return InfeasibilityCertificate(False, 0.0, float("inf"), idx, "the corrected duals vanish")
     residual = float(np.abs(e).max(initial=0.0) / (scale * total))
     kappa = float(delta * ep.cone_d @ z + ep.cone_b @ w.reshape(-1) + ep.g @ y)
     lower = -kappa / total

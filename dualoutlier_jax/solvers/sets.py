@@ -20,24 +20,34 @@ def project_box(v: jax.Array, upper: jax.Array) -> jax.Array:
     return jnp.clip(v, 0.0, upper)
 
 
-def project_capped_simplex(v: jax.Array, ok: jax.Array) -> jax.Array:
+def project_capped_simplex(v: jax.Array, ok: jax.Array, max_rounds: int = 200) -> jax.Array:
     """Exact projection of ``v`` (any shape) onto ``{y >= 0, 1^T y <= 1, y = 0 where not ok}``.
 
     If the clipped vector already sums to at most 1 it is the answer; otherwise the projection is the
-    one onto the simplex ``1^T y = 1``, found by the sort-and-threshold rule.
+    one onto the simplex ``1^T y = 1``, ``max(v - theta, 0)``, with ``theta`` found by Michelot's
+    fixed point ``theta <- (sum_{v > theta} v - 1) / |{v > theta}|``: it increases monotonically from
+    below and stops, exactly, once the set ``{v > theta}`` no longer changes (no sort needed).
     """
-    flat = v.reshape(-1)
     okf = ok.reshape(-1)
-    clipped = jnp.where(okf, jnp.maximum(flat, 0.0), 0.0)
-    masked = jnp.where(okf, flat, -jnp.inf)
-    u = -jnp.sort(-masked)
-    valid = jnp.isfinite(u)
-    css = jnp.cumsum(jnp.where(valid, u, 0.0))
-    j = jnp.arange(1, u.shape[0] + 1, dtype=v.dtype)
-    cond = valid & (u - (css - 1.0) / j > 0)
-    rho = jnp.max(jnp.where(cond, jnp.arange(u.shape[0]), 0))
-    theta = (css[rho] - 1.0) / (rho + 1.0)
-    simplex = jnp.where(okf, jnp.maximum(flat - theta, 0.0), 0.0)
+    flat = jnp.where(okf, v.reshape(-1), -jnp.inf)
+    clipped = jnp.maximum(flat, 0.0)
+
+    def update(theta):
+        sel = flat > theta
+        count = jnp.sum(sel)
+        return (jnp.sum(jnp.where(sel, flat, 0.0)) - 1.0) / jnp.maximum(count, 1)
+
+    def cond(carry):
+        theta, previous, rounds = carry
+        return (theta > previous) & (rounds < max_rounds)
+
+    def body(carry):
+        theta, _, rounds = carry
+        return update(theta), theta, rounds + 1
+
+    theta0 = update(jnp.asarray(-jnp.inf, v.dtype))
+    theta, _, _ = jax.lax.while_loop(cond, body, (update(theta0), theta0, jnp.zeros((), jnp.int32)))
+    simplex = jnp.maximum(flat - theta, 0.0)
     out = jnp.where(jnp.sum(clipped) <= 1.0, clipped, simplex)
     return out.reshape(v.shape)
 
@@ -65,15 +75,16 @@ def project_capped_soc(z: jax.Array, w: jax.Array, upper: jax.Array) -> tuple[ja
 
 
 def project_coupled_simplex_soc(
-    y: jax.Array, y_ok: jax.Array, z: jax.Array, w: jax.Array, cone_ok: jax.Array, bisections: int = 60
+    y: jax.Array, y_ok: jax.Array, z: jax.Array, w: jax.Array, cone_ok: jax.Array, max_rounds: int = 200
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Projection onto ``{y >= 0, ||w_i|| <= z_i, 1^T y + 1^T z <= 1}`` (masked entries set to 0).
 
     The projection is ``y(theta) = max(y - theta, 0)``, ``(z, w)(theta) = P_soc(z - theta, w)`` with the
-    smallest ``theta >= 0`` making the total at most 1. The total is piecewise linear and
-    nonincreasing in ``theta``: bisection brackets the root and a final secant step on the bracket
-    (exact once it holds no breakpoint) finishes it.
+    smallest ``theta >= 0`` making the total at most 1. The total is convex, piecewise linear and
+    nonincreasing in ``theta`` (slopes -1, -1/2, 0 per cone), so Newton's method from ``theta = 0``
+    increases monotonically, never passes the root, and stops exactly after finitely many steps.
     """
+    norm = jnp.linalg.norm(w, axis=-1)
 
     def parts(theta):
         yt = jnp.where(y_ok, jnp.maximum(y - theta, 0.0), 0.0)
@@ -82,25 +93,25 @@ def project_coupled_simplex_soc(
         wt = jnp.where(cone_ok[:, None], wt, 0.0)
         return yt, zt, wt
 
-    def total(theta):
+    def newton(theta):
         yt, zt, _ = parts(theta)
-        return jnp.sum(yt) + jnp.sum(zt)
+        excess = jnp.sum(yt) + jnp.sum(zt) - 1.0
+        gap = z - theta
+        slope = jnp.sum(y_ok & (y > theta)) + jnp.sum(
+            jnp.where(cone_ok, jnp.where(gap > norm, 1.0, jnp.where(gap > -norm, 0.5, 0.0)), 0.0)
+        )
+        return theta + jnp.where(slope > 0, excess / jnp.where(slope > 0, slope, 1.0), 0.0)
 
-    hi0 = jnp.maximum(
-        jnp.max(jnp.where(y_ok, y, 0.0), initial=0.0),
-        jnp.max(jnp.where(cone_ok, z + jnp.linalg.norm(w, axis=-1), 0.0), initial=0.0),
-    )
+    def cond(carry):
+        theta, previous, rounds = carry
+        return (theta > previous) & (rounds < max_rounds)
 
-    def body(_, bracket):
-        lo, hi = bracket
-        mid = 0.5 * (lo + hi)
-        above = total(mid) > 1.0
-        return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
+    def body(carry):
+        theta, _, rounds = carry
+        return newton(theta), theta, rounds + 1
 
-    lo, hi = jax.lax.fori_loop(0, bisections, body, (jnp.zeros_like(hi0), hi0))
-    f_lo, f_hi = total(lo), total(hi)
-    denom = f_lo - f_hi
-    theta = jnp.where(denom > 0, lo + (f_lo - 1.0) * (hi - lo) / jnp.where(denom > 0, denom, 1.0), hi)
-    theta = jnp.clip(theta, lo, hi)
-    theta = jnp.where(total(0.0) <= 1.0, 0.0, theta)
-    return parts(theta)
+    start = jnp.zeros((), y.dtype)
+    first = newton(start)
+    theta, _, _ = jax.lax.while_loop(cond, body, (newton(first), first, jnp.zeros((), jnp.int32)))
+    theta = jnp.maximum(first, theta)
+    return parts(jnp.maximum(theta, 0.0))

@@ -1,0 +1,261 @@
+"""Exact finishing step for the LP programs (``norm == "linf"``), float64 numpy on the host.
+
+Given a point ``x0`` from PDHG, an active-set method on the explicit rows ``G x - g`` walks to an
+exact vertex and proves it optimal with vertex duals (NOTES section 3), so the answer does not depend
+on PDHG's accuracy, only its cost does (a good start needs few pivots).
+
+* ``"l1"``: ``min_x f(x) = sum_r u_r max(0, G_r x - g_r)``. A crash phase moves ``x0`` to a vertex,
+  adding one row per step by an exact line minimisation inside the null space of the rows already
+  active. At a vertex with active rows ``A`` (``G_A`` nonsingular, ``G_A x = g_A``) and violated rows
+  ``V``, the duals ``y_V = u_V``, ``y = 0`` on the satisfied rows and ``G_A^T y_A = -G_V^T u_V`` are
+  optimal iff ``0 <= y_A <= u_A``; otherwise the most violating active row is released and the exact
+  line minimisation along the edge picks the entering row (a simplex method for L1 fitting).
+* ``"feasibility"``: ``min_{x, s >= 0} s`` s.t. ``G x - g <= s``: the exchange (simplex) method on
+  ``(x, s)`` with vertex systems ``[G_A, -1]`` of ``n + 1`` rows; the duals solve ``G_A^T y = 0``,
+  ``1^T y = 1`` and the vertex is optimal iff ``y >= 0``. When ``s`` reaches 0 the program's value is 0
+  and ``y = 0`` is an optimal dual.
+
+Rank-deficient ``G`` (unknowns no row touches, gauge freedoms) is handled by working in an orthonormal
+basis of its row space. Every successful result is verified: sign and box conditions, ``G^T y``
+and the primal-dual gap; a failure is returned with ``ok = False`` and a reason.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Polish(NamedTuple):
+    """Result of a finishing step: ``x``, row duals ``y`` (same order as the rows handed in), the
+    primal value at ``x``, pivots used, ``ok`` and a message when not ok."""
+
+    x: np.ndarray
+    y: np.ndarray
+    value: float
+    pivots: int
+    ok: bool
+    message: str = ""
+
+
+def _row_space(G: np.ndarray) -> np.ndarray | None:
+    """An orthonormal basis of the row space of ``G`` (``None`` when ``G`` has full column rank)."""
+    if G.shape[0] == 0:
+        return np.zeros((G.shape[1], 0))
+    _, sv, vt = np.linalg.svd(G, full_matrices=False)
+    rank = int(np.sum(sv > sv[0] * 1e-11)) if sv.size and sv[0] > 0 else 0
+    if rank == G.shape[1]:
+        return None
+    return vt[:rank].T
+
+
+def _line_min(res: np.ndarray, a: np.ndarray, u: np.ndarray, slope0: float, future: np.ndarray):
+    """Minimise the convex piecewise-linear ``t -> sum u_r max(0, res_r + t a_r)`` from its slope
+    ``slope0`` just after the start, over the breakpoints ``t_r = -res_r / a_r`` of the rows ``future``.
+
+    Returns ``(t, row)``: the first breakpoint where the slope becomes nonnegative, or ``(None, -1)``.
+    """
+    idx = np.flatnonzero(future)
+    if idx.size == 0:
+        return None, -1
+    t = -res[idx] / a[idx]
+    order = np.argsort(t, kind="stable")
+    slope = slope0 + np.cumsum(u[idx[order]] * np.abs(a[idx[order]]))
+    hit = np.flatnonzero(slope >= 0)
+    if hit.size == 0:
+        return None, -1
+    pos = order[hit[0]]
+    return float(t[pos]), int(idx[pos])
+
+
+def _classify_tol(G: np.ndarray, g: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return 1e-12 * (np.abs(G) @ np.abs(x) + np.abs(g) + 1e-300)
+
+
+def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int = 500) -> Polish:
+    """Exact vertex of ``min_x sum_r u_r max(0, G_r x - g_r)`` from ``x0`` (see module docstring)."""
+    G = np.asarray(G, float)
+    g = np.asarray(g, float)
+    u = np.asarray(u, float)
+    n_full = G.shape[1]
+    keep = u > 0
+    basis = _row_space(G[keep])
+    if basis is None:
+        Gr, x_perp, z = G, np.zeros(n_full), np.asarray(x0, float).copy()
+    else:
+        Gr = G @ basis
+        z = basis.T @ x0
+        x_perp = x0 - basis @ z
+    Gk, gk, uk = Gr[keep], g[keep], u[keep]
+    R, n = Gk.shape
+    y_full = np.zeros(G.shape[0])
+    if n == 0:
+        value = float(np.sum(u * np.maximum(0.0, -g)))
+        y_full[keep] = np.where(-gk > 0, uk, 0.0)
+        return Polish(x_perp + (basis @ z if basis is not None else 0.0), y_full, value, 0, True)
+    pivots = 0
+    active: list[int] = []
+    for _ in range(n):
+        res = Gk @ z - gk
+        if active:
+            _, sv, vt = np.linalg.svd(Gk[active], full_matrices=True)
+            null = vt[len(active):].T
+        else:
+            null = np.eye(n)
+        on = res > _classify_tol(Gk, gk, z)
+        grad = Gk[on].T @ uk[on]
+        d = -null @ (null.T @ grad)
+        if np.linalg.norm(d) <= 1e-14 * (1.0 + np.linalg.norm(grad)):
+            d = null[:, 0]
+        a = Gk @ d
+        future = np.abs(a) > 1e-14 * np.linalg.norm(Gk, axis=1).clip(1e-300) * np.linalg.norm(d)
+        future[active] = False
+        slope_inf = float(np.sum(uk[future & (a < 0)] * a[future & (a < 0)]))
+        t, row = _line_min(res, np.where(future, a, 1.0), uk, slope_inf, future)
+        if row < 0:
+            return Polish(x0, y_full, np.nan, pivots, False, "crash: no breakpoint (unbounded direction)")
+        z = z + t * d
+        active.append(row)
+        pivots += 1
+    A = np.array(active)
+    for _ in range(max_pivots):
+        try:
+            z = np.linalg.solve(Gk[A], gk[A])
+        except np.linalg.LinAlgError:
+            return Polish(x0, y_full, np.nan, pivots, False, "singular active set")
+        res = Gk @ z - gk
+        res[A] = 0.0
+        viol = res > _classify_tol(Gk, gk, z)
+        viol[A] = False
+        rhs = -Gk[viol].T @ uk[viol]
+        yA = np.linalg.solve(Gk[A].T, rhs)
+        slack_tol = 1e-9 * max(1.0, float(uk.max()))
+        bad = np.maximum(-yA, yA - uk[A])
+        j = int(np.argmax(bad))
+        if bad[j] <= slack_tol:
+            y = np.where(viol, uk, 0.0)
+            y[A] = np.clip(yA, 0.0, uk[A])
+            value = float(np.sum(uk * np.maximum(res, 0.0)))
+            dual = float(-gk @ y)
+            if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
+                return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
+            y_full[keep] = y
+            x = x_perp + (basis @ z if basis is not None else z)
+            return Polish(x, y_full, value, pivots, True)
+        sigma = -1.0 if yA[j] < 0 else 1.0
+        e = np.zeros(n)
+        e[j] = sigma
+        d = np.linalg.solve(Gk[A], e)
+        a = Gk @ d
+        a[A] = 0.0
+        a[A[j]] = sigma
+        tr = np.where(a != 0, -res / np.where(a != 0, a, 1.0), -np.inf)
+        future = (a != 0) & (tr > 0)
+        future[A] = False
+        on_now = np.where(a != 0, np.where(future, a < 0, a > 0), res > 0)
+        on_now[A] = False
+        slope0 = float(np.sum(uk[on_now] * a[on_now])) + (uk[A[j]] if sigma > 0 else 0.0)
+        t, row = _line_min(res, np.where(a != 0, a, 1.0), uk, slope0, future)
+        pivots += 1
+        if row < 0:
+            return Polish(x0, y_full, np.nan, pivots, False, "pivot: no entering row")
+        A = A.copy()
+        A[j] = row
+    return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {max_pivots} pivots")
+
+
+def polish_feasibility(G: np.ndarray, g: np.ndarray, x0: np.ndarray, max_pivots: int = 500) -> Polish:
+    """Exact solution of ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (module docstring)."""
+    G = np.asarray(G, float)
+    g = np.asarray(g, float)
+    x0 = np.asarray(x0, float)
+    y_full = np.zeros(G.shape[0])
+    basis = _row_space(G)
+    if basis is None:
+        Gr, x_perp, z = G, np.zeros(G.shape[1]), x0.copy()
+    else:
+        Gr = G @ basis
+        z = basis.T @ x0
+        x_perp = x0 - basis @ z
+
+    def to_x(z):
+        return x_perp + (basis @ z if basis is not None else z)
+
+    R, n = Gr.shape
+    res = Gr @ z - g
+    if R == 0 or res.max() <= 0:
+        return Polish(to_x(z), y_full, 0.0, 0, True)
+    s = float(res.max())
+    active = [int(np.argmax(res))]
+    pivots = 0
+    ones = np.ones
+    while len(active) < n + 1:
+        GA = Gr[active]
+        dz, *_ = np.linalg.lstsq(GA, -ones(len(active)), rcond=None)
+        if np.abs(GA @ dz + 1.0).max() > 1e-9:
+            break
+        b = Gr @ dz + 1.0
+        slack = s - res
+        step = np.where(b > 1e-14, slack / np.where(b > 1e-14, b, 1.0), np.inf)
+        step[active] = np.inf
+        row = int(np.argmin(step))
+        t = float(step[row])
+        pivots += 1
+        if t >= s:
+            z = z + s * dz
+            return Polish(to_x(z), y_full, 0.0, pivots, True)
+        z = z + t * dz
+        s -= t
+        res = Gr @ z - g
+        active.append(row)
+    A = np.array(active)
+    for _ in range(max_pivots):
+        size = len(A)
+        M = np.hstack([Gr[A], -ones((size, 1))])
+        if size == n + 1:
+            try:
+                sol = np.linalg.solve(M, g[A])
+            except np.linalg.LinAlgError:
+                return Polish(x0, y_full, np.nan, pivots, False, "singular active set")
+            z, s = sol[:n], float(sol[n])
+        res = Gr @ z - g
+        rhs = np.zeros(n + 1)
+        rhs[n] = -1.0
+        y, *_ = np.linalg.lstsq(M.T, rhs, rcond=None)
+        if np.abs(M.T @ y - rhs).max() > 1e-9:
+            return Polish(x0, y_full, np.nan, pivots, False, "degenerate active set without a dual")
+        j = int(np.argmin(y))
+        if s <= 0:
+            return Polish(to_x(z), y_full, 0.0, pivots, True)
+        if y[j] >= -1e-12 or size < n + 1:
+            if y[j] < -1e-12:
+                return Polish(x0, y_full, np.nan, pivots, False, "degenerate active set with negative dual")
+            y = np.clip(y, 0.0, None)
+            y = y / y.sum()
+            value = max(0.0, float(res.max()))
+            dual = float(-g[A] @ y)
+            if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
+                return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
+            y_full[A] = y
+            return Polish(to_x(z), y_full, value, pivots, True)
+        e = np.zeros(n + 1)
+        e[j] = -1.0
+        d = np.linalg.solve(M, e)
+        dz, ds = d[:n], float(d[n])
+        b = Gr @ dz - ds
+        slack = s - res
+        step = np.where(b > 1e-14, slack / np.where(b > 1e-14, b, 1.0), np.inf)
+        step[A] = np.inf
+        row = int(np.argmin(step))
+        t = float(step[row])
+        t_zero = s / -ds if ds < 0 else np.inf
+        pivots += 1
+        if t_zero <= t:
+            z = z + t_zero * dz
+            return Polish(to_x(z), y_full, 0.0, pivots, True)
+        if not np.isfinite(t):
+            return Polish(x0, y_full, np.nan, pivots, False, "pivot: no entering row")
+        A = A.copy()
+        A[j] = row
+    return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {max_pivots} pivots")

@@ -1,0 +1,405 @@
+"""First-order backend: restarted PDHG on the saddle form, with an exact vertex finish for LPs.
+
+Programs (NOTES section 1; the same as :class:`~dualoutlier_jax.reference.exact.ExactBackend`, see
+:mod:`dualoutlier_jax.solvers.results`), for the active measurements of one problem:
+
+    min_x max_{(y, z, w) in Y}  L(x, y, z, w) = y^T (G x - g) + sum_i [w_i^T (A_i x + b_i) - z_i delta (c_i^T x + d_i)]
+
+* ``"feasibility"``: ``Y = {y >= 0, ||w_i|| <= z_i, 1^T y + 1^T z <= 1}``, value ``min_{x, s >= 0} s``;
+* ``"l1"``: ``Y = {0 <= y_r <= u_i, ||w_i|| <= z_i <= u_i}`` with ``u_i`` the measurement weight.
+
+For ``norm == "linf"`` there are no cones. The iteration (``x`` column-scaled, ``x = D x_scaled``)::
+
+    x+ = x - tau K^T (y, z, w);   (y, z, w)+ = P_Y((y, z, w) + sigma (K (2 x+ - x) - h))
+
+with ``tau = eta / omega``, ``sigma = eta omega``, ``eta = 0.95 / ||K||`` (power iteration) and the
+primal weight ``omega`` updated at restarts. Every ``check_every`` iterations the current point and
+the running average are scored by ``E = sqrt(||K^T y||^2 / omega^2 + gap^2)``; the better one becomes
+a restart point when ``E`` fell by 0.2 since the last restart, or by 0.8 and stopped falling, or
+after 36% of all iterations (PDLP's adaptive restarts).
+
+Termination test, on the scored candidate: the primal value ``P(x) = max_Y L(x, .)`` (exact: a max
+of residuals, or a weighted sum of slacks) and the dual value ``D = -g^T y + b^T w - delta d^T z``
+satisfy ``|P - D| <= tol (1 + |P| + |D|)`` and ``||K^T y|| <= tol (1 + 1^T y + 1^T z)``; or ``P(x) = 0``
+(then ``y = 0`` is optimal). Status ``OPTIMAL``, ``ITERATION_LIMIT`` after ``max_iterations`` or
+``NUMERICAL_ERROR`` on a non-finite iterate, per problem (also under ``vmap``).
+
+For ``linf`` problems with ``n <= polish_max_n`` the PDHG point is then finished exactly by
+:mod:`dualoutlier_jax.solvers.finish` (vertex duals, support at most ``n + 1`` rows for
+``"feasibility"``). PDHG runs first to ``screen_tol``; if the finish fails it continues to ``tol``
+and the finish is tried again; if that fails too the PDHG solution is returned with its own status
+and a message. ``l2`` (SOCP) problems get the PDHG solution only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..problems.fractional import Problem, unstack_problems
+from .finish import polish_feasibility, polish_l1
+from .operators import Operator, adjoint, build_operator, dual_constant, forward, linear_rows, operator_norm
+from .results import PROGRAMS, ProgramSolution, Status
+from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
+
+_OPTIMAL, _LIMIT, _NAN = 0, 1, 2
+
+
+class PDHGState(NamedTuple):
+    """Loop state of one problem (scaled coordinates)."""
+
+    x: jax.Array
+    y: jax.Array
+    z: jax.Array
+    w: jax.Array
+    sx: jax.Array
+    sy: jax.Array
+    sz: jax.Array
+    sw: jax.Array
+    count: jax.Array
+    rx: jax.Array
+    ry: jax.Array
+    rz: jax.Array
+    rw: jax.Array
+    kkt_restart: jax.Array
+    kkt_prev: jax.Array
+    omega: jax.Array
+    iteration: jax.Array
+    done: jax.Array
+    status: jax.Array
+    restarts: jax.Array
+
+
+class PDHGOutput(NamedTuple):
+    """Arrays returned by :func:`pdhg_core` (unscaled ``x``; a leading batch axis under ``vmap``).
+
+    ``w`` follows the certificate's sign convention (cone duals ``(z_i, w_i)`` paired as
+    ``z_i t_i + w_i^T u_i`` with ``(t_i, u_i)`` in the cone), i.e. the negative of the saddle's ``w``.
+    """
+
+    x: jax.Array
+    y: jax.Array
+    z: jax.Array
+    w: jax.Array
+    primal: jax.Array
+    dual: jax.Array
+    rel_gap: jax.Array
+    rel_dual: jax.Array
+    iterations: jax.Array
+    status: jax.Array
+    restarts: jax.Array
+
+
+def _project(problem: Problem, op: Operator, program: str, y, z, w):
+    if program == "l1":
+        y = project_box(y, op.row_upper)
+        if problem.norm == "l2":
+            z, w = project_capped_soc(z, w, op.cone_upper)
+            z = jnp.where(op.cone_ok, z, 0.0)
+            w = jnp.where(op.cone_ok[:, None], w, 0.0)
+        return y, z, w
+    if problem.norm == "l2":
+        return project_coupled_simplex_soc(y, op.row_ok, z, w, op.cone_ok)
+    return project_capped_simplex(y, op.row_ok), z, w
+
+
+def _primal_value(problem: Problem, op: Operator, program: str, x):
+    gx, ax, tx = forward(problem, op, x)
+    cone_res = jnp.linalg.norm(ax, axis=-1) - tx if problem.norm == "l2" else jnp.zeros_like(tx)
+    if program == "l1":
+        value = jnp.sum(op.row_upper * jnp.maximum(gx, 0.0))
+        return value + jnp.sum(op.cone_upper * jnp.maximum(cone_res, 0.0))
+    rows = jnp.max(jnp.where(op.row_ok, gx, -jnp.inf), initial=-jnp.inf)
+    cones = jnp.max(jnp.where(op.cone_ok, cone_res, -jnp.inf), initial=-jnp.inf)
+    return jnp.maximum(0.0, jnp.maximum(rows, cones))
+
+
+def _score(problem, op, program, omega, x, y, z, w):
+    primal = _primal_value(problem, op, program, x)
+    dual = dual_constant(problem, op, y, z, w)
+    dres = jnp.linalg.norm(adjoint(problem, op, y, z, w))
+    gap = primal - dual
+    mass = jnp.sum(jnp.abs(y)) + jnp.sum(jnp.abs(z))
+    rel_gap = jnp.abs(gap) / (1.0 + jnp.abs(primal) + jnp.abs(dual))
+    rel_dual = dres / (1.0 + mass)
+    kkt = jnp.sqrt((dres / omega) ** 2 + gap**2)
+    return kkt, primal, dual, rel_gap, rel_dual
+
+
+@functools.partial(jax.jit, static_argnames=("program", "check_every"))
+def pdhg_core(
+    problem: Problem,
+    active: jax.Array,
+    weights: jax.Array,
+    x0: jax.Array,
+    y0: jax.Array,
+    tol,
+    max_iterations,
+    *,
+    program: str,
+    check_every: int = 64,
+) -> PDHGOutput:
+    """Restarted PDHG for one problem (pure, jitted; ``jax.vmap`` it over a batched problem).
+
+    ``x0 (n,)`` (unscaled) and ``y0 (m, r)`` start the iteration; inactive rows are ignored. See the
+    module docstring for the program, the iteration and the termination test.
+    """
+    op = build_operator(problem, active, weights)
+    dtype = op.coef.dtype
+    eta = 0.95 / operator_norm(problem, op)
+    m, k = problem.b.shape
+    k_cone = k if problem.norm == "l2" else 0
+    x = jnp.where(jnp.isfinite(x0), x0, 0.0) / op.scale
+    y, z, w = _project(problem, op, program, jnp.where(op.row_ok, y0, 0.0), jnp.zeros(m, dtype),
+                       jnp.zeros((m, k_cone), dtype))
+    omega = jnp.ones((), dtype)
+    kkt0 = _score(problem, op, program, omega, x, y, z, w)[0]
+    zero = jnp.zeros((), dtype)
+    state = PDHGState(
+        x=x, y=y, z=z, w=w, sx=jnp.zeros_like(x), sy=jnp.zeros_like(y), sz=jnp.zeros_like(z),
+        sw=jnp.zeros_like(w), count=zero, rx=x, ry=y, rz=z, rw=w, kkt_restart=kkt0, kkt_prev=kkt0,
+        omega=omega, iteration=jnp.zeros((), jnp.int32), done=jnp.zeros((), bool),
+        status=jnp.asarray(_LIMIT, jnp.int32), restarts=jnp.zeros((), jnp.int32),
+    )
+
+    def step(_, carry):
+        x, y, z, w, sx, sy, sz, sw, omega = carry
+        tau, sigma = eta / omega, eta * omega
+        x_new = x - tau * adjoint(problem, op, y, z, w)
+        gx, ax, tx = forward(problem, op, 2.0 * x_new - x)
+        y_new, z_new, w_new = _project(problem, op, program, y + sigma * gx, z - sigma * tx, w + sigma * ax)
+        return x_new, y_new, z_new, w_new, sx + x_new, sy + y_new, sz + z_new, sw + w_new, omega
+
+    def outer(s: PDHGState) -> PDHGState:
+        carry = (s.x, s.y, s.z, s.w, s.sx, s.sy, s.sz, s.sw, s.omega)
+        x, y, z, w, sx, sy, sz, sw, _ = jax.lax.fori_loop(0, check_every, step, carry)
+        count = s.count + check_every
+        iteration = s.iteration + check_every
+        ax_, ay, az, aw = sx / count, sy / count, sz / count, sw / count
+        cur = _score(problem, op, program, s.omega, x, y, z, w)
+        avg = _score(problem, op, program, s.omega, ax_, ay, az, aw)
+        use_avg = avg[0] < cur[0]
+        pick = lambda a, b: jnp.where(use_avg, a, b)
+        cx, cy, cz, cw = pick(ax_, x), pick(ay, y), pick(az, z), pick(aw, w)
+        kkt, primal, _, rel_gap, rel_dual = (pick(a, b) for a, b in zip(avg, cur))
+        finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)) & jnp.isfinite(kkt)
+        converged = ((rel_gap <= tol) & (rel_dual <= tol)) | (primal <= 0.0)
+        restart = (
+            (kkt <= 0.2 * s.kkt_restart)
+            | ((kkt <= 0.8 * s.kkt_restart) & (kkt > s.kkt_prev))
+            | (count >= 0.36 * iteration)
+            | converged
+        )
+        dx = jnp.linalg.norm(cx - s.rx)
+        dy = jnp.sqrt(jnp.sum((cy - s.ry) ** 2) + jnp.sum((cz - s.rz) ** 2) + jnp.sum((cw - s.rw) ** 2))
+        ok_w = (dx > 1e-10) & (dy > 1e-10)
+        new_omega = jnp.where(ok_w, jnp.exp(0.5 * jnp.log(jnp.where(ok_w, dy / jnp.where(ok_w, dx, 1.0), 1.0))
+                                            + 0.5 * jnp.log(s.omega)), s.omega)
+        omega = jnp.where(restart & ~converged, new_omega, s.omega)
+        rs = lambda a, b: jnp.where(restart, a, b)
+        new = PDHGState(
+            x=rs(cx, x), y=rs(cy, y), z=rs(cz, z), w=rs(cw, w),
+            sx=rs(jnp.zeros_like(sx), sx), sy=rs(jnp.zeros_like(sy), sy), sz=rs(jnp.zeros_like(sz), sz),
+            sw=rs(jnp.zeros_like(sw), sw), count=rs(zero, count),
+            rx=rs(cx, s.rx), ry=rs(cy, s.ry), rz=rs(cz, s.rz), rw=rs(cw, s.rw),
+            kkt_restart=rs(kkt, s.kkt_restart), kkt_prev=kkt, omega=omega, iteration=iteration,
+            done=converged | ~finite | (iteration >= max_iterations),
+            status=jnp.where(~finite, _NAN, jnp.where(converged, _OPTIMAL, _LIMIT)).astype(jnp.int32),
+            restarts=s.restarts + restart.astype(jnp.int32),
+        )
+        return jax.tree_util.tree_map(lambda old, upd: jnp.where(s.done, old, upd), s, new)
+
+    final = jax.lax.while_loop(lambda s: ~s.done, outer, state)
+    kkt, primal, dual, rel_gap, rel_dual = _score(problem, op, program, final.omega, final.x, final.y, final.z,
+                                                  final.w)
+    feasible = primal <= 0.0
+    y_out = jnp.where(feasible, 0.0, final.y)
+    z_out = jnp.where(feasible, 0.0, final.z)
+    w_out = jnp.where(feasible, 0.0, -final.w)
+    return PDHGOutput(
+        x=final.x * op.scale, y=y_out, z=z_out, w=w_out, primal=primal, dual=jnp.where(feasible, 0.0, dual),
+        rel_gap=jnp.where(feasible, 0.0, rel_gap), rel_dual=jnp.where(feasible, 0.0, rel_dual),
+        iterations=final.iteration, status=final.status, restarts=final.restarts,
+    )
+
+
+def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
+    """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements."""
+    coef, rhs = (np.asarray(a) for a in linear_rows(problem))
+    cols = np.asarray(problem.cols)
+    xl = x[cols]
+    row = np.maximum(0.0, np.einsum("mrq,mq->mr", coef, xl) - rhs) * active[:, None]
+    cone = np.zeros(problem.num_measurements)
+    if problem.norm == "l2":
+        num = np.einsum("mkq,mq->mk", np.asarray(problem.A), xl) + np.asarray(problem.b)
+        den = float(problem.delta) * (np.sum(np.asarray(problem.c) * xl, axis=1) + np.asarray(problem.d))
+        cone = np.maximum(0.0, np.linalg.norm(num, axis=1) - den) * active
+    return row, cone
+
+
+def _dense_rows(problem: Problem):
+    """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, for the host finish."""
+    coef, rhs = (np.asarray(a) for a in linear_rows(problem))
+    m, r, q = coef.shape
+    if problem.dense:
+        return coef.reshape(m * r, q), rhs.reshape(-1)
+    G = np.zeros((m * r, problem.n))
+    rows = np.repeat(np.arange(m * r), q)
+    cols = np.repeat(np.asarray(problem.cols), r, axis=0).reshape(-1)
+    np.add.at(G, (rows, cols), coef.reshape(-1))
+    return G, rhs.reshape(-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class PDHGBackend:
+    """Restarted PDHG (JAX) with an exact active-set finish for LPs; see the module docstring.
+
+    Attributes:
+        tol: relative gap and dual-residual tolerance of the PDHG termination test.
+        screen_tol: looser tolerance of the first PDHG phase before the exact finish (LPs only).
+        max_iterations: iteration cap of PDHG (over both phases).
+        check_every: iterations between termination and restart checks.
+        polish: run the exact finish on ``linf`` problems.
+        polish_max_n: largest ``n`` for the dense finish (larger problems return PDHG's solution).
+        max_pivots: pivot cap of the finish.
+    """
+
+    tol: float = 1e-8
+    screen_tol: float = 1e-4
+    max_iterations: int = 20000
+    check_every: int = 64
+    polish: bool = True
+    polish_max_n: int = 400
+    max_pivots: int = 1000
+    name: str = "pdhg"
+
+    def _inputs(self, problem: Problem, active, weights, warm_start):
+        m, r = problem.num_measurements, linear_rows(problem)[1].shape[-1]
+        active = np.ones(m, bool) if active is None else np.asarray(active, bool).reshape(m)
+        weights = np.ones(m) if weights is None else np.asarray(weights, float).reshape(m)
+        x0 = np.zeros(problem.n)
+        y0 = np.zeros((m, r))
+        if warm_start is not None:
+            wx = np.asarray(warm_start.x, float)
+            if wx.shape == (problem.n,) and np.all(np.isfinite(wx)):
+                x0 = wx
+            wy = np.asarray(warm_start.row_dual, float)
+            if wy.shape == (m, r) and np.all(np.isfinite(wy)):
+                y0 = wy
+        return active, weights, x0, y0
+
+    def solve(self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None) -> ProgramSolution:
+        """Solve ``program`` (``"feasibility"`` or ``"l1"``) over ``mask & active`` of one problem.
+
+        ``weights (m,)`` weight each measurement's slacks in ``"l1"``; ``warm_start`` (a
+        :class:`ProgramSolution`) provides the starting ``x`` and row duals.
+        """
+        if program not in PROGRAMS:
+            raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
+        if problem.batch_shape:
+            raise ValueError("solve takes a single problem; use solve_batch for a batch")
+        start = time.perf_counter()
+        active, weights, x0, y0 = self._inputs(problem, active, weights, warm_start)
+        ok = active & np.asarray(problem.mask, bool)
+        if not ok.any():
+            raise ValueError("no active measurements: the program is empty")
+        finishing = self.polish and problem.norm == "linf" and problem.n <= self.polish_max_n
+        first_tol = self.screen_tol if finishing else self.tol
+        out = pdhg_core(problem, jnp.asarray(active), jnp.asarray(weights), jnp.asarray(x0), jnp.asarray(y0),
+                        first_tol, self.max_iterations, program=program, check_every=self.check_every)
+        out = jax.device_get(out)
+        iterations = int(out.iterations)
+        if finishing:
+            sol, message = self._finish(problem, program, ok, weights, out)
+            if sol is None and int(out.status) != _NAN and iterations < self.max_iterations:
+                out = jax.device_get(pdhg_core(
+                    problem, jnp.asarray(active), jnp.asarray(weights), jnp.asarray(out.x), jnp.asarray(out.y),
+                    self.tol, self.max_iterations - iterations, program=program, check_every=self.check_every))
+                iterations += int(out.iterations)
+                sol, message = self._finish(problem, program, ok, weights, out)
+            if sol is not None:
+                return sol._replace(iterations=iterations, seconds=time.perf_counter() - start)
+            return self._from_output(problem, ok, out, iterations, time.perf_counter() - start,
+                                     f"exact finish failed ({message}); PDHG solution returned")
+        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, "")
+
+    def _finish(self, problem: Problem, program: str, ok, weights, out):
+        G, g = _dense_rows(problem)
+        r = G.shape[0] // problem.num_measurements
+        row_ok = np.repeat(ok, r)
+        Ga, ga = G[row_ok], g[row_ok]
+        x0 = np.asarray(out.x, float)
+        if not np.all(np.isfinite(x0)):
+            return None, "non-finite PDHG point"
+        if program == "l1":
+            pol = polish_l1(Ga, ga, np.repeat(weights, r)[row_ok], x0, self.max_pivots)
+        else:
+            pol = polish_feasibility(Ga, ga, x0, self.max_pivots)
+        if not pol.ok:
+            return None, pol.message
+        y = np.zeros(G.shape[0])
+        y[row_ok] = pol.y
+        m = problem.num_measurements
+        row_slack, cone_slack = _slacks(problem, ok, pol.x)
+        k = problem.measurement_dim
+        sol = ProgramSolution(
+            x=pol.x, value=float(pol.value), row_dual=y.reshape(m, r), row_slack=row_slack,
+            cone_z=np.zeros(m), cone_w=np.zeros((m, k)), cone_slack=cone_slack, status=Status.OPTIMAL,
+            iterations=0, seconds=0.0, message=f"exact vertex finish: {pol.pivots} pivots",
+        )
+        return sol, ""
+
+    def _from_output(self, problem: Problem, ok, out, iterations: int, seconds: float, message: str):
+        x = np.asarray(out.x, float)
+        row_slack, cone_slack = _slacks(problem, ok, x)
+        status = Status(int(out.status))
+        detail = f"PDHG: rel gap {float(out.rel_gap):.1e}, rel dual residual {float(out.rel_dual):.1e}"
+        return ProgramSolution(
+            x=x, value=float(out.primal), row_dual=np.asarray(out.y) * ok[:, None], row_slack=row_slack,
+            cone_z=np.asarray(out.z) * ok, cone_w=np.asarray(out.w) * ok[:, None], cone_slack=cone_slack,
+            status=status, iterations=iterations, seconds=seconds,
+            message=f"{message}; {detail}" if message else detail,
+        )
+
+    def solve_batch(self, problem_batch: Problem, program: str, active=None, weights=None) -> list[ProgramSolution]:
+        """Solve ``program`` for every problem of a batch (one leading axis): PDHG ``vmap``-ed over
+        the batch in one call, then the exact finish per problem on the host (``linf``)."""
+        if program not in PROGRAMS:
+            raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
+        if len(problem_batch.batch_shape) != 1:
+            raise ValueError(f"expected one batch axis, got {problem_batch.batch_shape}")
+        start = time.perf_counter()
+        problems = unstack_problems(problem_batch)
+        B = len(problems)
+        actives = [None] * B if active is None else list(np.asarray(active, bool))
+        weights_list = [None] * B if weights is None else list(np.asarray(weights, float))
+        inputs = [self._inputs(p, a, w, None) for p, a, w in zip(problems, actives, weights_list)]
+        act, wts, x0, y0 = (jnp.asarray(np.stack(col)) for col in zip(*inputs))
+        finishing = self.polish and problem_batch.norm == "linf" and problem_batch.n <= self.polish_max_n
+        tol = self.screen_tol if finishing else self.tol
+        core = functools.partial(pdhg_core, program=program, check_every=self.check_every)
+        outs = jax.device_get(jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, None))(
+            problem_batch, act, wts, x0, y0, tol, self.max_iterations))
+        batch_seconds = time.perf_counter() - start
+        results = []
+        for i, problem in enumerate(problems):
+            out_i = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], outs)
+            ok = inputs[i][0] & np.asarray(problem.mask, bool)
+            if finishing:
+                t0 = time.perf_counter()
+                sol, _ = self._finish(problem, program, ok, inputs[i][1], out_i)
+                if sol is None:
+                    sol = self.solve(problem, program, active=inputs[i][0], weights=inputs[i][1])
+                else:
+                    sol = sol._replace(iterations=int(out_i.iterations),
+                                       seconds=batch_seconds / B + time.perf_counter() - t0)
+                results.append(sol)
+            else:
+                results.append(self._from_output(problem, ok, out_i, int(out_i.iterations), batch_seconds / B, ""))
+        return results
