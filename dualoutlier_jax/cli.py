@@ -233,9 +233,9 @@ def _log(args, message: str) -> None:
 
 
 @contextlib.contextmanager
-def _solver_output_to_stderr():
-    """Send anything written to file descriptor 1 (solver banners from C code) to stderr instead, so that
-    stdout carries only the results."""
+def _solver_output_to_stderr(quiet: bool = False):
+    """Send anything written to file descriptor 1 (solver banners from C code) to stderr instead (to
+    ``os.devnull`` when ``quiet``), so that stdout carries only the results."""
     try:
         fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
         saved = os.dup(fd)
@@ -246,7 +246,11 @@ def _solver_output_to_stderr():
         sys.stdout.flush()
         with contextlib.suppress(Exception):
             sys.__stdout__.flush()
-        os.dup2(sys.stderr.fileno() if _has_fileno(sys.stderr) else 2, fd)
+        if quiet:
+            with open(os.devnull, "w") as sink:
+                os.dup2(sink.fileno(), fd)
+        else:
+            os.dup2(sys.stderr.fileno() if _has_fileno(sys.stderr) else 2, fd)
         yield
     finally:
         with contextlib.suppress(Exception):
@@ -300,6 +304,15 @@ def _check_backend(name: str, norms) -> None:
             raise CLIError(f"the pdhg backend is not available ({why}); use --backend exact", EXIT_MISSING_DEPENDENCY)
 
 
+def _preload_backend(name: str) -> None:
+    """Import the solver modules before anything is timed (the exact backend imports them lazily)."""
+    modules = ["cvxpy", "highspy", "clarabel", "dualoutlier_jax.reference.exact"] if name == "exact" else []
+    modules.append("dualoutlier_jax.solvers.pdhg" if name == "pdhg" else "dualoutlier_jax.algorithms")
+    for module in modules:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(module)
+
+
 def _json_ready(value):
     """Plain JSON types; non-finite floats become null (strict JSON has no NaN or Infinity)."""
     if isinstance(value, dict):
@@ -335,10 +348,10 @@ def _table_to_stdout(args) -> bool:
     return args.json != "-"
 
 
-def _run_method(method: str, problem, backend: str, progress=None):
+def _run_method(args, method: str, problem, backend: str, progress=None):
     from .algorithms import iterated_dual, l1
 
-    with _solver_output_to_stderr():
+    with _solver_output_to_stderr(args.quiet):
         if method == "iterated-dual":
             return iterated_dual(problem, backend, progress=progress)
         return l1(problem, backend)
@@ -380,6 +393,7 @@ def _run_demo(args) -> int:
         args,
         f"demo: {args.reps} synthetic homographies ({_scene_text(args)}), delta {args.delta:g} px, backend {backend}",
     )
+    _preload_backend(backend)
     runs = {key: [] for key, *_ in columns}
     for rep in range(args.reps):
         seed = args.seed + rep
@@ -389,7 +403,7 @@ def _run_demo(args) -> int:
         planted = np.asarray(scene.is_outlier, bool)
         for key, label, method, norm in columns:
             problem = homography_problem(scene.src, scene.dst, args.delta, norm=norm)
-            result = _run_method(method, problem, backend)
+            result = _run_method(args, method, problem, backend)
             record = result.to_dict()
             inliers = np.asarray(result.inliers, bool)
             record.update(
@@ -424,6 +438,11 @@ def _run_demo(args) -> int:
             ),
             "certified": int(sum(r["status"] == "certified" for r in records)),
             "reps": len(records),
+            "not_certified": [
+                {"seed": r["seed"], "status": r["status"], "message": r["message"]}
+                for r in records
+                if r["status"] != "certified"
+            ],
         }
     payload = {
         "command": "demo",
@@ -485,12 +504,19 @@ def _demo_table(args, backend, columns, summary, paper_setting) -> str:
         "Means per scene. Outlier recall: planted outliers removed / planted outliers. Certified: runs whose",
         "removed sets (Alg. 1) and final inlier set passed their certificates. Paper: Olsson, Eriksson,",
         "Hartley (CVPR 2010), Table 1, 100 scenes, its threshold not stated; its times are SeDuMi on 2010",
-        "hardware.",
+        "hardware. Our times (wall time inside the algorithm) include one-off JAX compilation in the first scene.",
     ]
-    if backend == "pdhg":
-        lines.append("Our times include JAX compilation in the first scene.")
     if not paper_setting:
         lines.append("The paper's numbers are shown only for its setting (600 points, 0.1 outliers, 2 px noise).")
+    for key, label, *_ in columns:
+        failed = summary[key]["not_certified"]
+        if failed:
+            statuses = sorted({f["status"] for f in failed})
+            first = failed[0]
+            lines.append(
+                f"{label}: {len(failed)} of {summary[key]['reps']} runs not certified ({', '.join(statuses)}); "
+                f"seed {first['seed']}: {_one_line(first['message'])[:160]}"
+            )
     return "\n".join(lines)
 
 
@@ -511,7 +537,7 @@ def _run_homography(args) -> int:
         f"delta {args.delta:g} px, backend {backend}",
     )
     problem = homography_problem(x1, x2, args.delta, norm=args.norm)
-    result = _run_method(args.method, problem, backend, progress=_progress(args))
+    result = _run_method(args, args.method, problem, backend, progress=_progress(args))
     payload = result.to_dict()
     H = None
     if np.all(np.isfinite(result.x)):
@@ -607,7 +633,7 @@ def _run_sfm(args) -> int:
         depth_weight=args.depth_weight,
     )
     _log(args, f"  {problem.n} unknowns")
-    result = _run_method(args.method, problem, backend, progress=_progress(args))
+    result = _run_method(args, args.method, problem, backend, progress=_progress(args))
     payload = result.to_dict()
     inliers = np.asarray(result.inliers, bool)
     rms = None

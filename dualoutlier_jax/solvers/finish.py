@@ -40,14 +40,16 @@ class Polish(NamedTuple):
 
 
 def _row_space(G: np.ndarray) -> np.ndarray | None:
-    """An orthonormal basis of the row space of ``G`` (``None`` when ``G`` has full column rank)."""
+    """An orthonormal basis of the row space of ``G`` (``None`` when ``G`` has full column rank),
+    from the eigenvectors of the small ``n x n`` Gram matrix."""
     if G.shape[0] == 0:
         return np.zeros((G.shape[1], 0))
-    _, sv, vt = np.linalg.svd(G, full_matrices=False)
-    rank = int(np.sum(sv > sv[0] * 1e-11)) if sv.size and sv[0] > 0 else 0
+    eigval, eigvec = np.linalg.eigh(G.T @ G)
+    top = eigval[-1]
+    rank = int(np.sum(eigval > top * 1e-20)) if top > 0 else 0
     if rank == G.shape[1]:
         return None
-    return vt[:rank].T
+    return eigvec[:, eigval > top * 1e-20]
 
 
 def _line_min(res: np.ndarray, a: np.ndarray, u: np.ndarray, slope0: float, future: np.ndarray):
@@ -165,8 +167,68 @@ def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_p
     return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {max_pivots} pivots")
 
 
-def polish_feasibility(G: np.ndarray, g: np.ndarray, x0: np.ndarray, max_pivots: int = 500) -> Polish:
-    """Exact solution of ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (module docstring)."""
+def _dual_exchange(Gr: np.ndarray, g: np.ndarray, A: np.ndarray, max_pivots: int):
+    """Stiefel's exchange (a dual simplex) for ``min_{z, s} s`` s.t. ``Gr z - g <= s`` from a reference
+    set ``A`` of ``n + 1`` rows whose duals (``Gr_A^T y = 0``, ``1^T y = 1``) are ``>= 0``.
+
+    The levelled error ``s_A = -g_A^T y`` is a lower bound that rises with every exchange; the most
+    violated row enters and the ratio test on the duals picks the row that leaves. Returns
+    ``(z, s, A, y, pivots)`` with ``y = None`` when it fails.
+    """
+    n = Gr.shape[1]
+    rhs = np.zeros(n + 1)
+    rhs[n] = -1.0
+    scale = np.abs(Gr).max() + np.abs(g).max() + 1e-300
+    for pivot in range(max_pivots + 1):
+        M = np.hstack([Gr[A], -np.ones((n + 1, 1))])
+        try:
+            sol = np.linalg.solve(M, g[A])
+            y = np.linalg.solve(M.T, rhs)
+        except np.linalg.LinAlgError:
+            return None, None, A, None, pivot
+        if y.min() < -1e-9:
+            return None, None, A, None, pivot
+        z, s = sol[:n], float(sol[n])
+        excess = Gr @ z - g - s
+        excess[A] = 0.0
+        r = int(np.argmax(excess))
+        if excess[r] <= 1e-12 * scale * (1.0 + np.abs(z).sum()):
+            return z, s, A, np.clip(y, 0.0, None), pivot
+        lam = np.linalg.solve(M.T, np.append(Gr[r], -1.0))
+        positive = lam > 1e-14
+        if not positive.any():
+            return None, None, A, None, pivot
+        ratio = np.where(positive, np.clip(y, 0.0, None) / np.where(positive, lam, 1.0), np.inf)
+        A = A.copy()
+        A[int(np.argmin(ratio))] = r
+    return None, None, A, None, max_pivots
+
+
+def _reference_set(Gr: np.ndarray, order: np.ndarray) -> np.ndarray | None:
+    """The first ``n + 1`` rows in ``order`` whose augmented rows ``[Gr_r, -1]`` are independent."""
+    n = Gr.shape[1]
+    chosen: list[int] = []
+    basis = np.zeros((0, n + 1))
+    for r in order:
+        row = np.append(Gr[r], -1.0)
+        resid = row - basis.T @ (basis @ row) if basis.shape[0] else row
+        if np.linalg.norm(resid) > 1e-9 * np.linalg.norm(row):
+            basis = np.vstack([basis, resid / np.linalg.norm(resid)])
+            chosen.append(int(r))
+            if len(chosen) == n + 1:
+                return np.array(chosen)
+    return None
+
+
+def polish_feasibility(
+    G: np.ndarray, g: np.ndarray, x0: np.ndarray, max_pivots: int = 500, y0: np.ndarray | None = None
+) -> Polish:
+    """Exact solution of ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (module docstring).
+
+    With approximate duals ``y0`` the exchange method starts from the ``n + 1`` rows of largest dual
+    (ties broken by residual); when those duals are not all of one sign it falls back to the primal
+    simplex from ``x0``.
+    """
     G = np.asarray(G, float)
     g = np.asarray(g, float)
     x0 = np.asarray(x0, float)
@@ -186,6 +248,19 @@ def polish_feasibility(G: np.ndarray, g: np.ndarray, x0: np.ndarray, max_pivots:
     res = Gr @ z - g
     if R == 0 or res.max() <= 0:
         return Polish(to_x(z), y_full, 0.0, 0, True)
+    if y0 is not None:
+        order = np.lexsort((-res, -np.asarray(y0, float)))
+        A0 = _reference_set(Gr, order)
+        if A0 is not None:
+            z_ex, s_ex, A_ex, y_ex, pivots = _dual_exchange(Gr, g, A0, max_pivots)
+            if y_ex is not None:
+                if s_ex <= 0:
+                    return Polish(to_x(z_ex), y_full, 0.0, pivots, True)
+                value = float(max(0.0, (Gr @ z_ex - g).max()))
+                dual = float(-g[A_ex] @ y_ex)
+                if abs(value - dual) <= 1e-9 * (1.0 + abs(value)):
+                    y_full[A_ex] = y_ex / y_ex.sum()
+                    return Polish(to_x(z_ex), y_full, value, pivots, True)
     s = float(res.max())
     active = [int(np.argmax(res))]
     pivots = 0

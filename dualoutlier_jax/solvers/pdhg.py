@@ -44,11 +44,21 @@ import numpy as np
 
 from ..problems.fractional import Problem, unstack_problems
 from .finish import polish_feasibility, polish_l1
-from .operators import Operator, adjoint, build_operator, dual_constant, forward, linear_rows, operator_norm
+from .operators import (
+    Operator,
+    adjoint,
+    build_operator,
+    dual_constant,
+    forward,
+    linear_rows,
+    operator_norm,
+    rows_per_measurement,
+)
 from .results import PROGRAMS, ProgramSolution, Status
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
 
 _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
+_linear_rows = jax.jit(linear_rows)
 
 
 class PDHGState(NamedTuple):
@@ -231,7 +241,7 @@ def pdhg_core(
 
 def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
     """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements."""
-    coef, rhs = (np.asarray(a) for a in linear_rows(problem))
+    coef, rhs = (np.asarray(a) for a in jax.device_get(_linear_rows(problem)))
     cols = np.asarray(problem.cols)
     xl = x[cols]
     row = np.maximum(0.0, np.einsum("mrq,mq->mr", coef, xl) - rhs) * active[:, None]
@@ -245,7 +255,7 @@ def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
 
 def _dense_rows(problem: Problem):
     """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, for the host finish."""
-    coef, rhs = (np.asarray(a) for a in linear_rows(problem))
+    coef, rhs = (np.asarray(a) for a in jax.device_get(_linear_rows(problem)))
     m, r, q = coef.shape
     if problem.dense:
         return coef.reshape(m * r, q), rhs.reshape(-1)
@@ -280,7 +290,7 @@ class PDHGBackend:
     name: str = "pdhg"
 
     def _inputs(self, problem: Problem, active, weights, warm_start):
-        m, r = problem.num_measurements, linear_rows(problem)[1].shape[-1]
+        m, r = problem.num_measurements, rows_per_measurement(problem)
         active = np.ones(m, bool) if active is None else np.asarray(active, bool).reshape(m)
         weights = np.ones(m) if weights is None else np.asarray(weights, float).reshape(m)
         x0 = np.zeros(problem.n)
@@ -340,7 +350,7 @@ class PDHGBackend:
         if program == "l1":
             pol = polish_l1(Ga, ga, np.repeat(weights, r)[row_ok], x0, self.max_pivots)
         else:
-            pol = polish_feasibility(Ga, ga, x0, self.max_pivots)
+            pol = polish_feasibility(Ga, ga, x0, self.max_pivots, y0=np.asarray(out.y).reshape(-1)[row_ok])
         if not pol.ok:
             return None, pol.message
         y = np.zeros(G.shape[0])
