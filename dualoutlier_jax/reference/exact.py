@@ -62,11 +62,15 @@ class ExactBackend:
         if self.lp_interface not in ("highspy", "cvxpy"):
             raise ValueError(f"lp_interface must be 'highspy' or 'cvxpy', got {self.lp_interface!r}")
 
-    def solve(self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None) -> ProgramSolution:
+    def solve(
+        self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None, slack_lower: float = 0.0
+    ) -> ProgramSolution:
         """Solve ``program`` (``"feasibility"`` or ``"l1"``) over the measurements ``mask & active``.
 
         ``weights`` (``(m,)``, ``>= 0``) weight each measurement's slacks in ``"l1"``. ``warm_start`` is
-        accepted for interface compatibility and ignored (the simplex starts cold).
+        accepted for interface compatibility and ignored (the simplex starts cold). ``slack_lower``
+        replaces the bound ``s >= 0`` of ``"feasibility"`` by ``s >= slack_lower`` (``<= 0``; the
+        min-max programs of the L-infinity baselines use a negative one).
         """
         if program not in PROGRAMS:
             raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
@@ -77,8 +81,10 @@ class ExactBackend:
         if weights is None:
             weights = np.ones(m)
         weights = np.asarray(weights, dtype=np.float64)
+        if slack_lower > 0 or not np.isfinite(slack_lower):
+            raise ValueError(f"slack_lower must be finite and <= 0, got {slack_lower}")
         if ep.cone_owner.shape[0] == 0 and self.lp_interface == "highspy":
-            return self._solve_lp_highspy(problem, program, ep, weights)
+            return self._solve_lp_highspy(problem, program, ep, weights, slack_lower)
         cp = _cvxpy()
         start = time.perf_counter()
         x = cp.Variable(problem.n)
@@ -90,7 +96,7 @@ class ExactBackend:
             s = cp.Variable()
             row_slack_expr = s
             cone_slack_expr = s
-            constraints.append(s >= 0)
+            constraints.append(s >= slack_lower)
             objective_terms.append(s)
         else:
             row_slack_expr = cp.Variable(R, nonneg=True) if R else None
@@ -170,7 +176,9 @@ class ExactBackend:
         )
 
 
-    def _solve_lp_highspy(self, problem: Problem, program: str, ep, weights: np.ndarray) -> ProgramSolution:
+    def _solve_lp_highspy(
+        self, problem: Problem, program: str, ep, weights: np.ndarray, slack_lower: float
+    ) -> ProgramSolution:
         from .highs_direct import solve_lp_highs
 
         m, k, r = problem.num_measurements, problem.measurement_dim, num_rows_per_measurement(problem)
@@ -180,7 +188,9 @@ class ExactBackend:
         single = program == "feasibility"
         costs = np.ones(1) if single else weights[ep.row_owner]
         options = {key: value for key, value in self.lp_options if key != "output_flag"}
-        x, value, y, status, iterations, seconds, message = solve_lp_highs(ep.G, ep.g, costs, single, options)
+        x, value, y, status, iterations, seconds, message = solve_lp_highs(
+            ep.G, ep.g, costs, single, options, slack_lower=slack_lower
+        )
         if x is None:
             return _empty_solution(problem, np.full(problem.n, np.nan), status, seconds, message)
         row_dual = np.zeros((m, r))

@@ -18,8 +18,10 @@ import scipy.sparse as sp
 from ..solvers.results import Status
 
 
-def solve_lp_highs(G: sp.csr_matrix, g: np.ndarray, costs_s: np.ndarray, single_slack: bool, options: dict):
-    """Solve ``min cost^T s`` s.t. ``G x - g <= s`` (``s`` one scalar or one per row), ``s >= 0``.
+def solve_lp_highs(
+    G: sp.csr_matrix, g: np.ndarray, costs_s: np.ndarray, single_slack: bool, options: dict, slack_lower: float = 0.0
+):
+    """Solve ``min cost^T s`` s.t. ``G x - g <= s`` (``s`` one scalar or one per row), ``s >= slack_lower``.
 
     Returns ``(x, value, y, status, iterations, seconds, message)``.
     """
@@ -38,7 +40,7 @@ def solve_lp_highs(G: sp.csr_matrix, g: np.ndarray, costs_s: np.ndarray, single_
     lp.num_row_ = R
     inf = highspy.kHighsInf
     lp.col_cost_ = np.concatenate([np.zeros(n), np.asarray(costs_s, dtype=np.float64).reshape(num_s)])
-    lp.col_lower_ = np.concatenate([np.full(n, -inf), np.zeros(num_s)])
+    lp.col_lower_ = np.concatenate([np.full(n, -inf), np.full(num_s, float(slack_lower))])
     lp.col_upper_ = np.full(n + num_s, inf)
     lp.row_lower_ = np.full(R, -inf)
     lp.row_upper_ = np.asarray(g, dtype=np.float64)

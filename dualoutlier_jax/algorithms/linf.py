@@ -1,0 +1,228 @@
+"""The baseline of Sim and Hartley: iterated L-infinity.
+
+Repeat: compute the min-max residual ``gamma* = min_x max_{i active} r_i(x)`` (the paper's eq. (3)); if
+``gamma* <= delta`` stop; otherwise remove the support set (the measurements whose constraints carry
+the dual at the min-max optimum: at most ``n + 1`` of them at a vertex, and they alone already have
+min-max residual ``gamma* > delta``, so each removed set is infeasible) and repeat.
+
+Two inner methods compute ``gamma*``; both count every program they solve.
+
+* ``"bisection"``: the level ``gamma`` is feasible iff the feasibility program with ``delta = gamma``
+  has ``s* = 0``. The bracket ``[lo, hi]`` starts at ``[delta, gamma*_previous]`` (warm start: removing
+  measurements can only lower ``gamma*``) and halves until ``hi - lo <= rel_tol hi``. The duals at the
+  last infeasible level ``lo > delta`` name the support and certify it infeasible at ``lo``, hence at delta.
+* ``"gugat"``: Gugat's Dinkelbach-type method for generalised fractional programs. With
+  ``f_i = ||A_i x + b_i||`` and ``g_i = c_i^T x + d_i``, from ``x_k`` and ``lambda_k = max_i f_i(x_k)/g_i(x_k)``
+  solve ``min_x max_i (f_i(x) - lambda_k g_i(x)) / g_i(x_k)`` (the feasibility program on rows scaled by
+  ``1 / g_i(x_k)``, at level ``lambda_k``, with ``s >= -lambda_k`` keeping it bounded), and set
+  ``lambda_{k+1} = max_i f_i(x_{k+1}) / g_i(x_{k+1})``. It stops when the optimal value is ``>= -rel_tol
+  lambda_k`` (then ``lambda_k = gamma*`` to that tolerance), and converges superlinearly. The support is
+  certified by one feasibility program at delta on the support set alone (counted apart, in
+  ``certificate_solves``).
+
+Measurements whose denominator is not positive at a point have infinite residual there; the bisection
+then starts from a doubling search, and Gugat's method starts from the bisection's first bracket.
+"""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ..problems.fractional import Problem, denominators, residual_ratios, unstack_problems
+from ..solvers.certificates import certify_feasible, certify_infeasible
+from ..solvers.results import Status
+from .backends import resolve_backend
+from .result import OutlierRemovalResult, RemovalStatus
+
+INNER_METHODS = ("bisection", "gugat")
+
+
+class _Failure(Exception):
+    """A program solve failed inside an inner method."""
+
+
+def _at_level(problem: Problem, level: float) -> Problem:
+    return eqx.tree_at(lambda p: p.delta, problem, jnp.asarray(float(level)))
+
+
+def _scaled_rows(problem: Problem, scale: np.ndarray) -> Problem:
+    """The same residuals with numerator and denominator of measurement i multiplied by ``scale[i] > 0``
+    (the residuals are unchanged; the program's rows are scaled)."""
+    s = jnp.asarray(scale)
+    return eqx.tree_at(
+        lambda p: (p.A, p.b, p.c, p.d),
+        problem,
+        (problem.A * s[:, None, None], problem.b * s[:, None], problem.c * s[:, None], problem.d * s),
+    )
+
+
+def _max_ratio(problem: Problem, active: np.ndarray, x: np.ndarray) -> float:
+    ratios = np.asarray(residual_ratios(problem, jnp.asarray(x)))
+    return float(ratios[active].max(initial=0.0))
+
+
+def _support(solution, active: np.ndarray, dual_tol: float) -> np.ndarray:
+    mass = solution.measurement_dual * active
+    return active & (mass > dual_tol * mass.sum())
+
+
+def _solve(solver, problem, active, counter, allow_inaccurate=False, **kwargs):
+    """One feasibility program. Near ``gamma*`` the program is degenerate (``s* = 0`` on a thin set) and an
+    interior-point solver may stop "inaccurate"; the bisection only needs the sign of ``s*`` there, so
+    ``allow_inaccurate`` accepts such a solution when its value is finite (its duals are still checked by
+    the certificate)."""
+    solution = solver.solve(problem, "feasibility", active=active, **kwargs)
+    counter.append(int(solution.iterations))
+    usable = allow_inaccurate and solution.status == Status.NUMERICAL_ERROR and np.isfinite(solution.value)
+    if solution.status != Status.OPTIMAL and not usable:
+        raise _Failure(f"{solution.status.name}: {solution.status.message} {solution.message}")
+    return solution
+
+
+def _bisection(solver, problem, active, lo, hi, rel_tol, feasible_tol, counter):
+    """Bracket ``gamma*`` in ``(lo, hi]`` with ``lo`` known infeasible; return ``(hi, solution at lo)``."""
+    solution_lo = None
+    while not np.isfinite(hi):
+        trial = 2.0 * lo if lo > 0 else 1.0
+        solution = _solve(solver, _at_level(problem, trial), active, counter, allow_inaccurate=True)
+        if solution.value <= feasible_tol * trial:
+            hi = trial
+        else:
+            lo, solution_lo = trial, solution
+    while hi - lo > rel_tol * hi:
+        mid = 0.5 * (lo + hi)
+        solution = _solve(solver, _at_level(problem, mid), active, counter, allow_inaccurate=True)
+        if solution.value <= feasible_tol * mid:
+            hi = mid
+        else:
+            lo, solution_lo = mid, solution
+    if solution_lo is None:
+        solution_lo = _solve(solver, _at_level(problem, lo), active, counter)
+    return hi, lo, solution_lo
+
+
+def _gugat(solver, problem, active, x, lam, rel_tol, counter, max_steps=100):
+    """Dinkelbach-Gugat iterations from ``x`` with ``lam = max ratio at x``; return ``(gamma*, x*, solution)``."""
+    solution = None
+    for _ in range(max_steps):
+        den = np.asarray(denominators(problem, jnp.asarray(x)))
+        scale = np.where(active, 1.0 / np.where(den > 0, den, 1.0), 1.0)
+        scaled = _at_level(_scaled_rows(problem, scale), lam)
+        solution = _solve(solver, scaled, active, counter, slack_lower=-lam)
+        x_new = np.asarray(solution.x)
+        lam_new = _max_ratio(problem, active, x_new)
+        if solution.value >= -rel_tol * lam or lam_new >= lam:
+            return lam, x, solution, scaled
+        x, lam = x_new, lam_new
+    return lam, x, solution, scaled
+
+
+def iterated_linf(
+    problem: Problem,
+    backend="exact",
+    *,
+    inner: str = "bisection",
+    rel_tol: float = 1e-6,
+    dual_tol: float = 1e-6,
+    feasible_tol: float = 1e-9,
+    rtol: float = 1e-6,
+    max_removals: int | None = None,
+) -> OutlierRemovalResult:
+    """Iterated L-infinity outlier removal (Sim and Hartley) on one problem.
+
+    Args:
+        problem: a single problem (``linf`` or ``l2``); a batch gives a list of results.
+        backend: ``"exact"`` or a backend object; ``inner="gugat"`` needs a backend whose ``solve``
+            accepts ``slack_lower``.
+        inner: ``"bisection"`` or ``"gugat"`` (see the module docstring).
+        rel_tol: relative accuracy of ``gamma*`` in both inner methods.
+        dual_tol: support threshold relative to the total dual mass.
+        feasible_tol: a level is feasible when ``s* <= feasible_tol * level``.
+        rtol: relative tolerance of the final residual check.
+        max_removals: cap on the number of removal steps (default: number of measurements).
+    """
+    if inner not in INNER_METHODS:
+        raise ValueError(f"inner must be one of {INNER_METHODS}, got {inner!r}")
+    if problem.batch_shape:
+        return [
+            iterated_linf(p, backend, inner=inner, rel_tol=rel_tol, dual_tol=dual_tol, feasible_tol=feasible_tol,
+                          rtol=rtol, max_removals=max_removals)
+            for p in unstack_problems(problem)
+        ]
+    solver = resolve_backend(backend)
+    start = time.perf_counter()
+    mask = np.asarray(problem.mask, bool)
+    active = mask.copy()
+    delta = float(problem.delta)
+    max_removals = int(mask.sum()) if max_removals is None else int(max_removals)
+    counter: list[int] = []
+    certificate_counter: list[int] = []
+    removed, certificates = [], []
+    status, message = RemovalStatus.ITERATION_LIMIT, ""
+    x = np.zeros(problem.n)
+    upper = np.inf
+    try:
+        for _ in range(max_removals + 1):
+            if not active.any():
+                status = RemovalStatus.CERTIFIED
+                break
+            at_delta = _solve(solver, problem, active, counter)
+            x = np.asarray(at_delta.x)
+            if at_delta.value <= feasible_tol * delta:
+                status = RemovalStatus.CERTIFIED
+                break
+            if len(removed) == max_removals:
+                break
+            if inner == "bisection":
+                hi = min(upper, _max_ratio(problem, active, x))
+                upper, lo, solution = _bisection(solver, problem, active, delta, hi, rel_tol, feasible_tol, counter)
+                support = _support(solution, active, dual_tol)
+                certificate = certify_infeasible(_at_level(problem, lo), support, solution)
+            else:
+                lam = _max_ratio(problem, active, x)
+                if not np.isfinite(lam):
+                    lam, _, first = _bisection(solver, problem, active, delta, np.inf, 0.5, feasible_tol, counter)
+                    x = np.asarray(first.x)
+                    lam = _max_ratio(problem, active, x)
+                upper, x, solution, _ = _gugat(solver, problem, active, x, lam, rel_tol, counter)
+                support = _support(solution, active, dual_tol)
+                check = _solve(solver, problem, support, certificate_counter)
+                certificate = certify_infeasible(problem, support, check)
+            if not support.any():
+                raise _Failure("the min-max program has no positive dual")
+            certificates.append(certificate)
+            removed.append(np.flatnonzero(support))
+            active &= ~support
+    except _Failure as failure:
+        status, message = RemovalStatus.SOLVER_FAILED, f"program {len(counter)}: {failure}"
+    feasibility = certify_feasible(problem, active, x, rtol=rtol)
+    if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
+        status = RemovalStatus.NOT_CERTIFIED
+        message = f"max inlier residual {feasibility.max_residual:.6g} exceeds delta {feasibility.delta:.6g}"
+    if status == RemovalStatus.CERTIFIED and not all(c.valid for c in certificates):
+        bad = [i for i, c in enumerate(certificates) if not c.valid]
+        status = RemovalStatus.NOT_CERTIFIED
+        message = f"removed sets {bad} not certified infeasible: {certificates[bad[0]].message}"
+    if certificate_counter:
+        message = (message + " " if message else "") + f"({len(certificate_counter)} certificate programs)"
+    return OutlierRemovalResult(
+        method=f"linf-{inner}",
+        norm=problem.norm,
+        backend=getattr(solver, "name", type(solver).__name__),
+        inliers=active,
+        x=x,
+        removed_per_iteration=removed,
+        n_solves=len(counter),
+        max_inlier_residual=feasibility.max_residual,
+        delta=feasibility.delta,
+        status=status,
+        certificates=certificates,
+        feasibility=feasibility,
+        seconds=time.perf_counter() - start,
+        message=message,
+        solver_iterations=counter,
+    )

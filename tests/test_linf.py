@@ -1,0 +1,82 @@
+"""Iterated L-infinity (Sim and Hartley) with bisection and with Gugat's method."""
+
+import numpy as np
+import pytest
+
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_linf
+from dualoutlier_jax.problems.fractional import make_problem, residual_ratios
+from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.synthetic import paper_homography_scene
+
+pytest.importorskip("cvxpy")
+from dualoutlier_jax.reference import ExactBackend  # noqa: E402
+
+
+def random_problem(seed, m=40, n=3, outliers=4, norm="linf"):
+    rng = np.random.default_rng(seed)
+    x_true = rng.normal(size=n)
+    A = rng.normal(size=(m, 2, n))
+    c = 0.05 * rng.normal(size=(m, n))
+    den = c @ x_true + 1.0
+    b = -(A @ x_true) + 0.01 * rng.normal(size=(m, 2)) * den[:, None]
+    b[:outliers] += rng.normal(size=(outliers, 2))
+    return make_problem(A, b, c, np.ones(m), delta=0.02, norm=norm, kind="test")
+
+
+def minmax_by_bisection(problem, active, tol=1e-10):
+    """gamma* of the active set by an independent bisection on the exact feasibility program."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    lo, hi = 0.0, 10.0
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        level = eqx.tree_at(lambda p: p.delta, problem, jnp.asarray(mid))
+        if ExactBackend().solve(level, "feasibility", active=active).value <= 1e-12:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+@pytest.mark.parametrize("norm", ["linf", "l2"])
+@pytest.mark.parametrize("seed", range(3))
+def test_bisection_and_gugat_agree(norm, seed):
+    problem = random_problem(seed, norm=norm)
+    bis = iterated_linf(problem, "exact", inner="bisection")
+    gug = iterated_linf(problem, "exact", inner="gugat")
+    for result in (bis, gug):
+        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert all(c.valid for c in result.certificates)
+        assert all(len(r) <= problem.n + 1 for r in result.removed_per_iteration)
+        assert result.max_inlier_residual <= result.delta * (1 + 1e-6)
+    assert [sorted(r) for r in bis.removed_per_iteration] == [sorted(r) for r in gug.removed_per_iteration]
+    assert gug.n_solves < bis.n_solves
+
+
+def test_support_set_attains_the_minmax():
+    problem = random_problem(7)
+    result = iterated_linf(problem, "exact", inner="gugat")
+    active = np.asarray(problem.mask).copy()
+    for removed in result.removed_per_iteration:
+        gamma_all = minmax_by_bisection(problem, active)
+        support = np.zeros_like(active)
+        support[removed] = True
+        # The support alone has the same min-max residual as the whole active set.
+        assert minmax_by_bisection(problem, support) == pytest.approx(gamma_all, rel=1e-6)
+        assert gamma_all > float(problem.delta)
+        active &= ~support
+    assert minmax_by_bisection(problem, active) <= float(problem.delta) * (1 + 1e-6)
+    ratios = np.asarray(residual_ratios(problem, result.x))[active]
+    assert ratios.max() <= float(problem.delta) * (1 + 1e-6)
+
+
+def test_homography_linf_baselines():
+    scene = paper_homography_scene(0, num_points=100)
+    problem = homography_problem(scene.src, scene.dst, 5.0)
+    for inner in ("bisection", "gugat"):
+        result = iterated_linf(problem, "exact", inner=inner)
+        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert np.mean(~result.inliers[scene.is_outlier]) >= 0.9
+    with pytest.raises(ValueError, match="inner"):
+        iterated_linf(problem, "exact", inner="newton")
