@@ -8,7 +8,8 @@ Subcommands (``demo`` is the default when none is given)::
     dualoutlier sfm --cameras P.npz --observations obs.csv
 
 Results go to stdout (a table), progress lines to stderr, errors to stderr as one line. Exit codes:
-0 success, 1 bad input or failed run, 2 bad command-line arguments, 3 a missing optional dependency.
+0 the run finished (its status says whether it was certified), 1 bad input or an unexpected error, 2 bad
+command-line arguments, 3 a missing optional dependency.
 """
 
 from __future__ import annotations
@@ -294,7 +295,8 @@ def _check_backend(name: str, norms) -> None:
         missing = [module for module in needed if importlib.util.find_spec(module) is None]
         if missing:
             raise CLIError(
-                f"the exact backend needs {', '.join(missing)}, which is not installed: "
+                f"the exact backend needs {', '.join(missing)}, "
+                f"which {'is' if len(missing) == 1 else 'are'} not installed: "
                 "pip install 'dualoutlier_jax[test]' (or '.[test]' in a checkout)",
                 EXIT_MISSING_DEPENDENCY,
             )
@@ -391,7 +393,7 @@ def _run_demo(args) -> int:
     )
     _log(
         args,
-        f"demo: {args.reps} synthetic homographies ({_scene_text(args)}), delta {args.delta:g} px, backend {backend}",
+        f"demo: {_scene_text(args)}, delta {args.delta:g} px, backend {backend}",
     )
     _preload_backend(backend)
     runs = {key: [] for key, *_ in columns}
@@ -466,14 +468,14 @@ def _run_demo(args) -> int:
 
 def _scene_text(args) -> str:
     outliers = int(round(args.outlier_fraction * args.points))
-    return f"{args.points} points + {outliers} outliers, noise {args.noise:g} px"
+    noun = "homography" if args.reps == 1 else "homographies"
+    return f"{args.reps} synthetic {noun} ({args.points} points + {outliers} outliers, noise {args.noise:g} px)"
 
 
 def _demo_table(args, backend, columns, summary, paper_setting) -> str:
     cell = 10
     lines = [
-        f"Table 1: {args.reps} synthetic homographies ({_scene_text(args)}), delta = {args.delta:g} px, "
-        f"backend {backend}",
+        f"Table 1: {_scene_text(args)}, delta = {args.delta:g} px, backend {backend}",
         "",
     ]
     head1 = f"{'':<16}" + "".join(f"{label:^{2 * cell}}" for _, label, *_ in columns)
@@ -703,6 +705,11 @@ def main(argv=None) -> int:
         message, code = str(error), EXIT_FAILED
     except ImportError as error:
         message, code = f"missing optional dependency: {error}", EXIT_MISSING_DEPENDENCY
+    except BrokenPipeError:  # the reader of stdout went away (``dualoutlier ... | head``): stop quietly
+        with contextlib.suppress(OSError, ValueError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         message, code = "interrupted", 130
     except Exception as error:  # noqa: BLE001 - the CLI reports, it does not dump a traceback

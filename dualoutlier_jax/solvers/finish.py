@@ -76,7 +76,34 @@ def _classify_tol(G: np.ndarray, g: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int = 500) -> Polish:
-    """Exact vertex of ``min_x sum_r u_r max(0, G_r x - g_r)`` from ``x0`` (see module docstring)."""
+    """Exact vertex of ``min_x sum_r u_r max(0, G_r x - g_r)`` from ``x0`` (see module docstring).
+
+    Identical rows are merged first (their weights add up), and the merged duals are handed back
+    to the copies greedily up to each copy's weight, which keeps them a vertex of the box.
+    """
+    G = np.asarray(G, float)
+    g = np.asarray(g, float)
+    u = np.asarray(u, float)
+    _, first, inverse = np.unique(np.column_stack([G, g]), axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if first.size == G.shape[0]:
+        return _polish_l1_rows(G, g, u, x0, max_pivots)
+    merged_u = np.bincount(inverse, weights=u, minlength=first.size)
+    pol = _polish_l1_rows(G[first], g[first], merged_u, x0, max_pivots)
+    if not pol.ok:
+        return pol
+    y = np.zeros(G.shape[0])
+    remaining = pol.y[inverse].copy()
+    order = np.argsort(inverse, kind="stable")
+    taken = np.zeros(first.size)
+    for r in order:
+        share = min(u[r], max(remaining[r] - taken[inverse[r]], 0.0))
+        y[r] = share
+        taken[inverse[r]] += share
+    return pol._replace(y=y)
+
+
+def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int) -> Polish:
     G = np.asarray(G, float)
     g = np.asarray(g, float)
     u = np.asarray(u, float)
@@ -152,8 +179,10 @@ def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_p
         a = Gk @ d
         a[A] = 0.0
         a[A[j]] = sigma
+        tie = np.abs(res) <= _classify_tol(Gk, gk, z)
+        res = np.where(tie, 0.0, res)
         tr = np.where(a != 0, -res / np.where(a != 0, a, 1.0), -np.inf)
-        future = (a != 0) & (tr > 0)
+        future = (a != 0) & ((tr > 0) | tie)
         future[A] = False
         on_now = np.where(a != 0, np.where(future, a < 0, a > 0), res > 0)
         on_now[A] = False
@@ -262,75 +291,54 @@ def polish_feasibility(
                     y_full[A_ex] = y_ex / y_ex.sum()
                     return Polish(to_x(z_ex), y_full, value, pivots, True)
     s = float(res.max())
-    active = [int(np.argmax(res))]
-    pivots = 0
-    ones = np.ones
-    while len(active) < n + 1:
-        GA = Gr[active]
-        dz, *_ = np.linalg.lstsq(GA, -ones(len(active)), rcond=None)
-        if np.abs(GA @ dz + 1.0).max() > 1e-9:
-            break
-        b = Gr @ dz + 1.0
-        slack = s - res
-        step = np.where(b > 1e-14, slack / np.where(b > 1e-14, b, 1.0), np.inf)
-        step[active] = np.inf
-        row = int(np.argmin(step))
-        t = float(step[row])
-        pivots += 1
-        if t >= s:
-            z = z + s * dz
-            return Polish(to_x(z), y_full, 0.0, pivots, True)
-        z = z + t * dz
-        s -= t
-        res = Gr @ z - g
-        active.append(row)
-    A = np.array(active)
-    for _ in range(max_pivots):
-        size = len(A)
-        M = np.hstack([Gr[A], -ones((size, 1))])
-        if size == n + 1:
-            try:
-                sol = np.linalg.solve(M, g[A])
-            except np.linalg.LinAlgError:
-                return Polish(x0, y_full, np.nan, pivots, False, "singular active set")
-            z, s = sol[:n], float(sol[n])
-        res = Gr @ z - g
-        rhs = np.zeros(n + 1)
-        rhs[n] = -1.0
-        y, *_ = np.linalg.lstsq(M.T, rhs, rcond=None)
-        if np.abs(M.T @ y - rhs).max() > 1e-9:
-            return Polish(x0, y_full, np.nan, pivots, False, "degenerate active set without a dual")
-        j = int(np.argmin(y))
-        if s <= 0:
-            return Polish(to_x(z), y_full, 0.0, pivots, True)
-        if y[j] >= -1e-12 or size < n + 1:
-            if y[j] < -1e-12:
-                return Polish(x0, y_full, np.nan, pivots, False, "degenerate active set with negative dual")
-            y = np.clip(y, 0.0, None)
-            y = y / y.sum()
-            value = max(0.0, float(res.max()))
-            dual = float(-g[A] @ y)
-            if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
-                return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
-            y_full[A] = y
-            return Polish(to_x(z), y_full, value, pivots, True)
-        e = np.zeros(n + 1)
-        e[j] = -1.0
-        d = np.linalg.solve(M, e)
+    A = [int(np.argmax(res))]
+    e_s = np.zeros(n + 1)
+    e_s[n] = 1.0
+    for pivots in range(1, max_pivots + 1):
+        M = np.hstack([Gr[A], -np.ones((len(A), 1))])
+        dz, *_ = np.linalg.lstsq(Gr[A], -np.ones(len(A)), rcond=None)
+        leave = None
+        if len(A) < n + 1 and np.abs(Gr[A] @ dz + 1.0).max() <= 1e-10:
+            d = np.append(dz, -1.0)
+        else:
+            y, *_ = np.linalg.lstsq(M.T, -e_s, rcond=None)
+            if np.abs(M.T @ y + e_s).max() > 1e-9:
+                return Polish(x0, y_full, np.nan, pivots, False, "active set without a dual")
+            leave = int(np.argmin(y))
+            if y[leave] >= -1e-12:
+                y = np.clip(y, 0.0, None)
+                y = y / y.sum()
+                value = max(0.0, float(res.max()))
+                dual = float(-g[A] @ y)
+                if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
+                    return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
+                y_full[A] = y
+                return Polish(to_x(z), y_full, value, pivots, True)
+            e = np.zeros(len(A))
+            e[leave] = -1.0
+            d, *_ = np.linalg.lstsq(M, e, rcond=None)
         dz, ds = d[:n], float(d[n])
         b = Gr @ dz - ds
-        slack = s - res
-        step = np.where(b > 1e-14, slack / np.where(b > 1e-14, b, 1.0), np.inf)
+        step = np.where(b > 1e-14, (s - res) / np.where(b > 1e-14, b, 1.0), np.inf)
         step[A] = np.inf
         row = int(np.argmin(step))
-        t = float(step[row])
+        t = max(float(step[row]), 0.0)
         t_zero = s / -ds if ds < 0 else np.inf
-        pivots += 1
         if t_zero <= t:
-            z = z + t_zero * dz
-            return Polish(to_x(z), y_full, 0.0, pivots, True)
+            return Polish(to_x(z + t_zero * dz), y_full, 0.0, pivots, True)
         if not np.isfinite(t):
             return Polish(x0, y_full, np.nan, pivots, False, "pivot: no entering row")
-        A = A.copy()
-        A[j] = row
-    return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {max_pivots} pivots")
+        z = z + t * dz
+        res = Gr @ z - g
+        if leave is not None:
+            A = A[:leave] + A[leave + 1 :]
+        A = A + [row]
+        if len(A) == n + 1:
+            try:
+                sol = np.linalg.solve(np.hstack([Gr[A], -np.ones((n + 1, 1))]), g[A])
+                z = sol[:n]
+                res = Gr @ z - g
+            except np.linalg.LinAlgError:
+                pass
+        s = float(res.max())
+    return Polish(x0, y_full, np.nan, max_pivots, False, f"no optimal vertex after {max_pivots} pivots")

@@ -281,7 +281,7 @@ class PDHGBackend:
     """
 
     tol: float = 1e-8
-    screen_tol: float = 1e-4
+    screen_tol: float = 1e-3
     max_iterations: int = 20000
     check_every: int = 64
     polish: bool = True

@@ -1,0 +1,255 @@
+"""The PDHG backend against the exact backend (cvxpy + HiGHS / Clarabel) on the same Problem."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual
+from dualoutlier_jax.problems.fractional import make_problem, stack_problems, with_norm
+from dualoutlier_jax.problems.rows import explicit_program
+from dualoutlier_jax.solvers.certificates import certify_infeasible
+from dualoutlier_jax.solvers.operators import adjoint, build_operator, forward, operator_norm
+from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.solvers.sets import project_capped_simplex, project_coupled_simplex_soc
+
+pytest.importorskip("cvxpy")
+from dualoutlier_jax.reference import ExactBackend  # noqa: E402
+
+EXACT = ExactBackend()
+PDHG = PDHGBackend()
+
+
+def random_problem(seed, m=60, n=4, outliers=6, norm="linf", delta=0.03, noise=0.01, duplicate=False, unused=0):
+    """Fractional residuals ``||A_i x + b_i|| / (c_i^T x + 1)`` around a true x with planted outliers.
+
+    ``duplicate`` repeats every measurement (degenerate LP); ``unused`` appends columns no row touches
+    (rank-deficient G).
+    """
+    rng = np.random.default_rng(seed)
+    x_true = rng.normal(size=n)
+    A = rng.normal(size=(m, 2, n))
+    c = 0.05 * rng.normal(size=(m, n))
+    den = c @ x_true + 1.0
+    b = -(A @ x_true) + noise * rng.uniform(-1, 1, size=(m, 2)) * den[:, None]
+    b[:outliers] += rng.normal(size=(outliers, 2)) * 2.0
+    d = np.ones(m)
+    if duplicate:
+        A, b, c, d = (np.concatenate([v, v]) for v in (A, b, c, d))
+    if unused:
+        A = np.concatenate([A, np.zeros(A.shape[:2] + (unused,))], axis=2)
+        c = np.concatenate([c, np.zeros((c.shape[0], unused))], axis=1)
+    return make_problem(A, b, c, d, delta=delta, norm=norm, kind="test")
+
+
+def sparse_problem(seed, m=40, n=9, q=3, outliers=4):
+    """Each measurement touches ``q`` of ``n`` columns (``cols`` given): exercises the gather/scatter."""
+    rng = np.random.default_rng(seed)
+    x_true = rng.normal(size=n)
+    cols = np.stack([rng.choice(n, q, replace=False) for _ in range(m)])
+    A = rng.normal(size=(m, 2, q))
+    c = 0.05 * rng.normal(size=(m, q))
+    den = np.sum(c * x_true[cols], axis=1) + 1.0
+    b = -np.einsum("mkq,mq->mk", A, x_true[cols]) + 0.01 * rng.uniform(-1, 1, (m, 2)) * den[:, None]
+    b[:outliers] += 2.0 * rng.normal(size=(outliers, 2))
+    return make_problem(A, b, c, np.ones(m), delta=0.03, norm="linf", kind="test", cols=cols, n=n)
+
+
+def homography(seed=0, num_points=150, norm="linf"):
+    from dualoutlier_jax.problems.homography import homography_problem
+    from dualoutlier_jax.synthetic import paper_homography_scene
+
+    scene = paper_homography_scene(seed, num_points=num_points)
+    return homography_problem(scene.src, scene.dst, 5.0, norm)
+
+
+def assert_value_close(pdhg, exact):
+    if abs(exact.value) < 1e-9:
+        assert abs(pdhg.value) <= 1e-9
+    else:
+        assert pdhg.value == pytest.approx(exact.value, rel=1e-6)
+
+
+def removed(problem, solution):
+    return np.asarray(problem.mask) & (solution.measurement_slack > 1e-7 * float(problem.delta))
+
+
+def support(solution, active=None):
+    mass = solution.measurement_dual if active is None else solution.measurement_dual * active
+    return mass > 1e-7 * mass.sum()
+
+
+def check_against_exact(problem, program, active=None):
+    exact = EXACT.solve(problem, program, active=active)
+    pdhg = PDHG.solve(problem, program, active=active)
+    assert pdhg.status == Status.OPTIMAL, pdhg.message
+    assert_value_close(pdhg, exact)
+    if program == "l1":
+        assert np.mean(removed(problem, pdhg) == removed(problem, exact)) >= 0.999
+    elif pdhg.value > 1e-9:
+        assert support(pdhg).sum() <= problem.n + 1
+        cert = certify_infeasible(problem, support(pdhg), pdhg)
+        assert cert.valid, cert.message
+        assert cert.lower_bound == pytest.approx(pdhg.value, rel=1e-6)
+    return pdhg, exact
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+@pytest.mark.parametrize("seed", range(3))
+def test_random_infeasible_matches_exact(program, seed):
+    pdhg, exact = check_against_exact(random_problem(seed), program)
+    assert exact.value > 1e-6
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_random_feasible_has_value_zero(program):
+    problem = random_problem(7, outliers=0)
+    pdhg, exact = check_against_exact(problem, program)
+    assert abs(exact.value) < 1e-9
+    assert np.all(pdhg.row_dual == 0.0)
+    assert np.all(pdhg.row_slack <= 1e-9 * float(problem.delta))
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+@pytest.mark.parametrize("kind", ["duplicate", "unused"])
+def test_degenerate_matches_exact(program, kind):
+    problem = random_problem(3, m=30 if kind == "duplicate" else 60, duplicate=kind == "duplicate",
+                             unused=2 if kind == "unused" else 0)
+    check_against_exact(problem, program)
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_sparse_problem_matches_exact(program):
+    check_against_exact(sparse_problem(0), program)
+
+
+def test_sparse_operator_matches_explicit_rows():
+    problem = sparse_problem(1)
+    op = build_operator(problem, jnp.ones(problem.num_measurements, bool), jnp.ones(problem.num_measurements),
+                        scaled=False)
+    ep = explicit_program(problem)
+    G = ep.G.toarray()
+    x = np.random.default_rng(0).normal(size=problem.n)
+    gx, _, _ = forward(problem, op, jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(gx).reshape(-1), G @ x - ep.g, atol=1e-12)
+    y = np.random.default_rng(1).uniform(size=G.shape[0])
+    m = problem.num_measurements
+    back = adjoint(problem, op, jnp.asarray(y.reshape(m, -1)), jnp.zeros(m), jnp.zeros((m, 0)))
+    np.testing.assert_allclose(np.asarray(back), G.T @ y, atol=1e-12)
+    assert float(operator_norm(problem, op)) == pytest.approx(np.linalg.norm(G, 2), rel=0.02)
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_active_subset_has_zero_duals_outside(program):
+    problem = random_problem(4)
+    active = np.arange(problem.num_measurements) % 3 != 0
+    pdhg, _ = check_against_exact(problem, program, active=active)
+    assert np.all(pdhg.row_dual[~active] == 0.0)
+    assert np.all(pdhg.row_slack[~active] == 0.0)
+
+
+def test_weights_in_l1():
+    problem = random_problem(5)
+    weights = np.random.default_rng(0).uniform(0.5, 2.0, problem.num_measurements)
+    exact = EXACT.solve(problem, "l1", weights=weights)
+    pdhg = PDHG.solve(problem, "l1", weights=weights)
+    assert_value_close(pdhg, exact)
+    assert np.all(pdhg.row_dual <= weights[:, None] + 1e-12)
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_homography_matches_exact(program):
+    problem = homography()
+    pdhg, exact = check_against_exact(problem, program)
+    assert exact.value > 0
+
+
+def test_iterated_dual_with_pdhg_is_certified_and_respects_lemma1():
+    problem = homography(1, num_points=100)
+    result = iterated_dual(problem, PDHG)
+    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert all(1 <= len(r) <= problem.n + 1 for r in result.removed_per_iteration)
+    assert all(c.valid for c in result.certificates)
+    reference = iterated_dual(problem, EXACT)
+    assert result.n_solves == reference.n_solves
+    assert np.mean(result.inliers == reference.inliers) >= 0.99
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_padding_invariance_of_solve_batch(program):
+    problems = [random_problem(s, m=m) for s, m in ((0, 40), (1, 60), (2, 60))]
+    batch = stack_problems(problems)
+    batched = PDHG.solve_batch(batch, program)
+    for problem, got in zip(problems, batched):
+        alone = PDHG.solve(problem, program)
+        m = problem.num_measurements
+        assert got.status == Status.OPTIMAL
+        assert got.value == pytest.approx(alone.value, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(got.x, alone.x, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(got.row_dual[:m], alone.row_dual, atol=1e-9)
+        assert np.all(got.row_dual[m:] == 0.0)
+
+
+def test_vmapped_core_statuses_and_iteration_counts():
+    problems = [random_problem(s, m=40) for s in range(3)]
+    batch = stack_problems(problems)
+    B, m = 3, 40
+    core = jax.vmap(lambda p, a, w, x, y: pdhg_core(p, a, w, x, y, 1e-6, 20000, program="l1"))
+    out = core(batch, jnp.ones((B, m), bool), jnp.ones((B, m)), jnp.zeros((B, 4)), jnp.zeros((B, m, 4)))
+    assert np.all(np.asarray(out.status) == 0)
+    assert np.all(np.asarray(out.iterations) % 64 == 0)
+    for i, problem in enumerate(problems):
+        exact = EXACT.solve(problem, "l1")
+        assert float(out.primal[i]) == pytest.approx(exact.value, rel=1e-4)
+
+
+def test_iteration_limit_status_without_polish():
+    backend = PDHGBackend(polish=False, tol=1e-14, max_iterations=128)
+    solution = backend.solve(random_problem(0), "feasibility")
+    assert solution.status == Status.ITERATION_LIMIT
+    assert solution.iterations == 128
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_l2_socp_matches_exact(program):
+    problem = with_norm(random_problem(2, m=40), "l2")
+    exact = EXACT.solve(problem, program)
+    pdhg = PDHG.solve(problem, program)
+    assert pdhg.status == Status.OPTIMAL, pdhg.message
+    assert pdhg.value == pytest.approx(exact.value, rel=1e-6)
+    if program == "feasibility":
+        np.testing.assert_allclose(pdhg.cone_z, exact.cone_z, atol=1e-5)
+        np.testing.assert_allclose(pdhg.cone_w, exact.cone_w, atol=1e-5)
+
+
+def test_capped_simplex_projection_matches_sorting():
+    rng = np.random.default_rng(0)
+    for scale in (0.01, 1.0, 10.0):
+        v = rng.normal(size=50) * scale
+        ok = rng.uniform(size=50) > 0.2
+        got = np.asarray(project_capped_simplex(jnp.asarray(v), jnp.asarray(ok)))
+        w = np.where(ok, v, -np.inf)
+        if np.maximum(w, 0).sum() <= 1:
+            expected = np.maximum(w, 0)
+        else:
+            u = np.sort(w[ok])[::-1]
+            css = np.cumsum(u)
+            rho = np.nonzero(u - (css - 1) / np.arange(1, u.size + 1) > 0)[0][-1]
+            expected = np.maximum(w - (css[rho] - 1) / (rho + 1), 0)
+        np.testing.assert_allclose(got, expected, atol=1e-12)
+
+
+def test_coupled_projection_is_the_euclidean_projection():
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(1)
+    y0, z0, w0 = rng.normal(size=6), rng.normal(size=4), rng.normal(size=(4, 2))
+    y, z, w = (np.asarray(a) for a in project_coupled_simplex_soc(
+        jnp.asarray(y0), jnp.ones(6, bool), jnp.asarray(z0), jnp.asarray(w0), jnp.ones(4, bool)))
+    Y, Z, W = cp.Variable(6), cp.Variable(4), cp.Variable((4, 2))
+    cons = [Y >= 0, cp.sum(Y) + cp.sum(Z) <= 1] + [cp.SOC(Z[i], W[i]) for i in range(4)]
+    cp.Problem(cp.Minimize(cp.sum_squares(Y - y0) + cp.sum_squares(Z - z0) + cp.sum_squares(W - w0)), cons).solve(
+        solver="CLARABEL")
+    np.testing.assert_allclose(y, Y.value, atol=1e-6)
+    np.testing.assert_allclose(z, Z.value, atol=1e-6)
+    np.testing.assert_allclose(w, W.value, atol=1e-6)
