@@ -6,7 +6,8 @@ is ``s* = 0`` the active set is outlier-free: stop. Otherwise remove every measu
 ``sum_r y_r + z_i`` is nonzero; at a vertex dual at most ``n + 1`` are (Lemma 1), and their set alone is
 infeasible, so it holds at least one outlier. Each removed set is certified infeasible by its own duals
 (:func:`~dualoutlier_jax.solvers.certificates.certify_infeasible`); the final set is certified by its
-residuals at the returned x.
+residuals at the returned x (when the last program stops on the boundary of the consistent set, one
+more program finds its deepest point, see :mod:`~dualoutlier_jax.algorithms.interior`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ..problems.fractional import Problem
 from ..solvers.certificates import certify_feasible, certify_infeasible
 from ..solvers.results import Status
 from .backends import resolve_backend
+from .interior import deepest_point
 from .result import OutlierRemovalResult, RemovalStatus
 
 
@@ -95,8 +97,16 @@ def iterated_dual(
             progress(n_solves, int(sum(len(r) for r in removed)))
     feasibility = certify_feasible(problem, active, x, rtol=rtol)
     if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
+        # s* = 0 on the boundary of the consistent set (e.g. a denominator at 0): take its deepest point.
+        found = deepest_point(solver, problem, active, warm, rtol)
+        if found is not None:
+            n_solves += 1
+            iterations.append(found[2])
+            if found[1].valid:
+                x, feasibility = found[0], found[1]
+    if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
         status = RemovalStatus.NOT_CERTIFIED
-        message = f"max inlier residual {feasibility.max_residual:.6g} exceeds delta {feasibility.delta:.6g}"
+        message = feasibility.explanation
     if status == RemovalStatus.CERTIFIED and not all(c.valid for c in certificates):
         bad = [i for i, c in enumerate(certificates) if not c.valid]
         status = RemovalStatus.NOT_CERTIFIED

@@ -4,7 +4,8 @@ Solve ``min_{x, s >= 0} sum_i w_i sum_{r in i} s_r`` s.t. every residual row of 
 ``<= s_r`` (one slack per linear row and per cone), and remove every measurement with a positive slack.
 The kept measurements have zero slack at the returned x, so they are consistent: the final set is
 certified by its residuals at x. When rounding leaves a kept residual above ``delta (1 + rtol)``, one
-feasibility program on the kept set re-solves x (counted in ``n_solves``).
+feasibility program on the kept set finds its deepest point (``s >= -delta``, see
+:mod:`~dualoutlier_jax.algorithms.interior`; counted in ``n_solves``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from ..problems.fractional import Problem
 from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
+from .interior import deepest_point
 from .result import OutlierRemovalResult, RemovalStatus
 
 
@@ -75,17 +77,21 @@ def l1(
     x = np.asarray(solution.x)
     feasibility = certify_feasible(problem, inliers, x, rtol=rtol)
     if not feasibility.valid and inliers.any():
-        polish = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
+        found = deepest_point(solver, problem, inliers, solution, rtol)
+        if found is None:
+            polish = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
+            found = (
+                (np.asarray(polish.x), certify_feasible(problem, inliers, polish.x, rtol=rtol), polish.iterations)
+                if polish.status == Status.OPTIMAL
+                else None
+            )
         n_solves += 1
-        iterations.append(int(polish.iterations))
-        if polish.status == Status.OPTIMAL:
-            candidate = certify_feasible(problem, inliers, polish.x, rtol=rtol)
-            if candidate.valid or candidate.max_residual < feasibility.max_residual:
-                x, feasibility = np.asarray(polish.x), candidate
+        if found is not None:
+            iterations.append(int(found[2]))
+            if found[1].valid or found[1].max_residual < feasibility.max_residual:
+                x, feasibility = found[0], found[1]
     status = RemovalStatus.CERTIFIED if feasibility.valid or not inliers.any() else RemovalStatus.NOT_CERTIFIED
-    message = "" if status == RemovalStatus.CERTIFIED else (
-        f"max inlier residual {feasibility.max_residual:.6g} exceeds delta {feasibility.delta:.6g}"
-    )
+    message = "" if status == RemovalStatus.CERTIFIED else feasibility.explanation
     return OutlierRemovalResult(
         method="l1",
         norm=problem.norm,

@@ -202,7 +202,7 @@ def iterated_linf(
     feasibility = certify_feasible(problem, active, x, rtol=rtol)
     if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
         status = RemovalStatus.NOT_CERTIFIED
-        message = f"max inlier residual {feasibility.max_residual:.6g} exceeds delta {feasibility.delta:.6g}"
+        message = feasibility.explanation
     if status == RemovalStatus.CERTIFIED and not all(c.valid for c in certificates):
         bad = [i for i, c in enumerate(certificates) if not c.valid]
         status = RemovalStatus.NOT_CERTIFIED

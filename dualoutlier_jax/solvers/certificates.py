@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..problems.fractional import Problem, depth_violations, residuals
+from ..problems.fractional import Problem, denominators, depth_violations, residuals
 from ..problems.rows import explicit_program
 from .results import ProgramSolution
 
@@ -56,12 +56,28 @@ class FeasibilityCertificate(NamedTuple):
         max_residual: largest inlier residual in the user's units (pixels).
         max_depth_violation: largest depth-bound violation among the inliers (internal units).
         delta: the threshold in the user's units.
+        min_denominator: smallest ``c_i^T x + d_i`` among the inliers (internal units); a value near 0
+            means the set is consistent only in the limit of points mapped to infinity.
     """
 
     valid: bool
     max_residual: float
     max_depth_violation: float
     delta: float
+    min_denominator: float = float("nan")
+
+    @property
+    def explanation(self) -> str:
+        """Why the check failed (empty when valid)."""
+        if self.valid:
+            return ""
+        text = f"max inlier residual {self.max_residual:.6g} exceeds delta {self.delta:.6g}"
+        if not np.isfinite(self.min_denominator) or self.min_denominator <= 1e-9:
+            text += (
+                f"; a kept measurement has denominator {self.min_denominator:.3g} at x (consistent only with "
+                "points mapped to infinity: a degenerate configuration for this model)"
+            )
+        return text
 
 
 def _flat_row_duals(problem: Problem, ep, row_dual: np.ndarray) -> np.ndarray:
@@ -159,11 +175,13 @@ def certify_feasible(problem: Problem, inliers, x, *, rtol: float = 1e-6) -> Fea
     x = np.asarray(x, dtype=np.float64)
     delta = float(np.asarray(problem.delta_user))
     if not np.all(np.isfinite(x)):
-        return FeasibilityCertificate(False, float("inf"), float("inf"), delta)
+        return FeasibilityCertificate(False, float("inf"), float("inf"), delta, float("nan"))
     res = np.asarray(residuals(problem, x))
     max_res = float(res[inliers].max(initial=0.0))
     depth = np.asarray(depth_violations(problem, x))
     max_depth = float(depth[inliers].max(initial=0.0))
     depth_scale = float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)) if problem.has_depth else 1.0
     valid = max_res <= delta * (1.0 + rtol) and max_depth <= rtol * max(depth_scale, 1e-12)
-    return FeasibilityCertificate(bool(valid), max_res, max_depth, delta)
+    den = np.asarray(denominators(problem, x))
+    min_den = float(den[inliers].min(initial=np.inf))
+    return FeasibilityCertificate(bool(valid), max_res, max_depth, delta, min_den)
