@@ -490,7 +490,7 @@ def _schur_lm(
         nu = jnp.where(accept, 2.0, 2.0 * s.nu)
         step_norm = jnp.sqrt(jnp.sum(dtheta**2) + jnp.sum(dX**2))
         x_norm = jnp.sqrt(jnp.sum(s.theta**2) + jnp.sum(s.X**2))
-        small_f = accept & (actual <= ftol * s.cost)
+        small_f = accept & (actual <= ftol * s.cost) & (pred <= ftol * s.cost)
         small_x = step_norm <= xtol * (x_norm + xtol)
         tiny = s.cost <= 1e-30
         conv = small_f | (ok & small_x) | tiny
@@ -512,7 +512,9 @@ def _schur_lm(
     cost0 = cost_of(theta0, X0)
     start = cost0 <= 1e-30
     state = _LMState(theta0, X0, cost0, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), start, start)
-    return jax.lax.while_loop(cond, body, state)
+    state = jax.lax.while_loop(cond, body, state)
+    cameras = jax.vmap(_camera_matrix)(state.theta, M0, t0)
+    return state, cost0, cameras
 
 
 def _observation_pairs(point_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -537,7 +539,7 @@ def refine_structure_and_motion(
     *,
     fix_intrinsics: bool = True,
     max_steps: int = 50,
-    ftol: float = 1e-10,
+    ftol: float = 1e-8,
     xtol: float = 1e-10,
 ) -> StructureRefineResult:
     """Bundle adjustment of full cameras and points on the inlier observations (pixels).
@@ -547,10 +549,13 @@ def refine_structure_and_motion(
     ``sign(det M_i) / ||m3_i||``, which changes no projection) and is parametrised as in
     :func:`_camera_matrix`: ``[M_i exp([w_i]_x) | t_i + dt_i]`` (6 dof; ``M_i = K_i R_i`` keeps ``K_i``)
     or, with ``fix_intrinsics=False``, ``[(I + A_i) M_i exp([w_i]_x) | t_i + dt_i]`` (11 dof). Points are
-    free. Gauge: camera 0 is fixed, and (6 dof cameras) so is the component of ``t_1`` along which the
-    scale acts most, ``argmax_l |t_1 + M_1 C_0|_l / ||m_1^l||`` (``C_0`` the centre of camera 0): a
-    scaling of the scene about ``C_0`` multiplies ``t_1 + M_1 C_0`` by ``1 / s``, so this removes the
-    similarity's last dof. With free intrinsics the remaining projective dofs (3) are left to the
+    free. Gauge (the similarity, 7 dof): camera 0 is fixed, and so is the component of ``t_1`` along
+    which the scale acts most, ``argmax_l |t_1 + M_1 C_0|_l / ||m_1^l||`` (``C_0`` the centre of camera
+    0, camera 1 meaning the first other camera with inliers): a scaling of the scene about ``C_0``
+    multiplies ``t_1 + M_1 C_0`` by ``1 / s``. With free intrinsics the ambiguity is projective (15 dof);
+    fixing ``K_1`` as well removes the plane at infinity (3 dof), so cameras 0 and 1 keep their
+    intrinsics and the others get 11 dof. Any remaining null directions (e.g. points seen once) are
+    handled by the
     damping. The linear algebra is the Schur complement of :func:`_schur_lm`; nothing of the size of
     the full Jacobian is ever formed.
 
@@ -598,20 +603,22 @@ def refine_structure_and_motion(
     free[0] = 0.0
     seen = np.bincount(cam, minlength=C) > 0
     free[~seen] = 0.0
-    if fix_intrinsics and C > 1:
-        # fix the scale: the t_1 component most sensitive to a scaling about C_0 (rows in metric units)
-        others = np.flatnonzero(seen[1:]) + 1
-        if others.size:
-            i = int(others[0])
-            centre0 = -np.linalg.solve(M0[0], t0[0])
-            lever = (t0[i] + M0[i] @ centre0) / np.linalg.norm(M0[i], axis=1)
-            free[i, 3 + int(np.argmax(np.abs(lever)))] = 0.0
+    others = np.flatnonzero(seen[1:]) + 1
+    if others.size:
+        # scale gauge: the component of t_i (i the first other camera) that a scaling about C_0 moves
+        # most, rows of M_i in metric units
+        i = int(others[0])
+        centre0 = -np.linalg.solve(M0[0], t0[0])
+        lever = (t0[i] + M0[i] @ centre0) / np.linalg.norm(M0[i], axis=1)
+        free[i, 3 + int(np.argmax(np.abs(lever)))] = 0.0
+        if not fix_intrinsics:
+            # plane-at-infinity gauge of the projective ambiguity: K of camera i stays fixed too
+            free[i, 6:] = 0.0
     pair_a, pair_b = _observation_pairs(pt)
     data = tuple(jnp.asarray(a) for a in (M0, t0, cam.astype(np.int32), pt.astype(np.int32), obs, pair_a, pair_b))
     theta0 = jnp.zeros((C, dc))
     X0 = jnp.asarray(points0)
-    before = float(rms(_residuals(theta0, X0, data)))
-    state = _schur_lm(
+    state, cost0, cams = _schur_lm(
         theta0,
         X0,
         data,
@@ -622,8 +629,8 @@ def refine_structure_and_motion(
         ftol=ftol,
         xtol=xtol,
     )
+    before = float(np.sqrt(2.0 * float(cost0) / cam.size))
     after = float(np.sqrt(2.0 * float(state.cost) / cam.size))
-    cams = jax.vmap(_camera_matrix)(state.theta, data[0], data[1])
     cameras = np.asarray(cams) / scale[:, None, None]
     converged = bool(state.converged)
     status = "converged" if converged else ("max_steps" if int(state.step) >= max_steps else "stalled")

@@ -71,8 +71,8 @@ def assert_value_close(pdhg, exact):
         assert pdhg.value == pytest.approx(exact.value, rel=1e-6)
 
 
-def removed(problem, solution):
-    return np.asarray(problem.mask) & (solution.measurement_slack > 1e-7 * float(problem.delta))
+def removed(problem, solution, threshold=1e-7):
+    return np.asarray(problem.mask) & (solution.measurement_slack > threshold * float(problem.delta))
 
 
 def support(solution, active=None):
@@ -86,7 +86,9 @@ def check_against_exact(problem, program, active=None):
     assert pdhg.status == Status.OPTIMAL, pdhg.message
     assert_value_close(pdhg, exact)
     if program == "l1":
-        assert np.mean(removed(problem, pdhg) == removed(problem, exact)) >= 0.999
+        # Clarabel (interior point) leaves boundary cones with slacks near 1e-7 delta; HiGHS is exact.
+        threshold = 1e-7 if problem.norm == "linf" else 1e-5
+        assert np.mean(removed(problem, pdhg, threshold) == removed(problem, exact, threshold)) >= 0.999
     elif pdhg.value > 1e-9:
         assert support(pdhg).sum() <= problem.n + 1
         cert = certify_infeasible(problem, support(pdhg), pdhg)
@@ -214,13 +216,27 @@ def test_iteration_limit_status_without_polish():
 @pytest.mark.parametrize("program", ["feasibility", "l1"])
 def test_l2_socp_matches_exact(program):
     problem = with_norm(random_problem(2, m=40), "l2")
-    exact = EXACT.solve(problem, program)
-    pdhg = PDHG.solve(problem, program)
+    pdhg, exact = check_against_exact(problem, program)
+    assert "exact KKT finish" in pdhg.message
+    if program == "feasibility":
+        np.testing.assert_allclose(pdhg.cone_z, exact.cone_z, atol=1e-6)
+        np.testing.assert_allclose(pdhg.cone_w, exact.cone_w, atol=1e-6)
+
+
+def test_l2_without_finish_reaches_tolerance():
+    problem = with_norm(random_problem(2, m=40), "l2")
+    exact = EXACT.solve(problem, "l1")
+    pdhg = PDHGBackend(polish=False).solve(problem, "l1")
     assert pdhg.status == Status.OPTIMAL, pdhg.message
     assert pdhg.value == pytest.approx(exact.value, rel=1e-6)
-    if program == "feasibility":
-        np.testing.assert_allclose(pdhg.cone_z, exact.cone_z, atol=1e-5)
-        np.testing.assert_allclose(pdhg.cone_w, exact.cone_w, atol=1e-5)
+
+
+def test_iterated_dual_l2_with_pdhg():
+    problem = homography(2, num_points=60, norm="l2")
+    result = iterated_dual(problem, PDHG)
+    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert all(1 <= len(r) <= problem.n + 1 for r in result.removed_per_iteration)
+    assert all(c.valid for c in result.certificates)
 
 
 def test_capped_simplex_projection_matches_sorting():
@@ -253,3 +269,9 @@ def test_coupled_projection_is_the_euclidean_projection():
     np.testing.assert_allclose(y, Y.value, atol=1e-6)
     np.testing.assert_allclose(z, Z.value, atol=1e-6)
     np.testing.assert_allclose(w, W.value, atol=1e-6)
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_sparse_l2_matches_exact(program):
+    pdhg, _ = check_against_exact(with_norm(sparse_problem(2), "l2"), program)
+    assert "exact KKT finish" in pdhg.message

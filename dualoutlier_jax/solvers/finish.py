@@ -1,4 +1,4 @@
-"""Exact finishing step for the LP programs (``norm == "linf"``), float64 numpy on the host.
+"""Exact finishing steps after PDHG, float64 numpy on the host: LP vertices and SOCP KKT points.
 
 Given a point ``x0`` from PDHG, an active-set method on the explicit rows ``G x - g`` walks to an
 exact vertex and proves it optimal with vertex duals (NOTES section 3), so the answer does not depend
@@ -14,6 +14,9 @@ on PDHG's accuracy, only its cost does (a good start needs few pivots).
   ``(x, s)`` with vertex systems ``[G_A, -1]`` of ``n + 1`` rows; the duals solve ``G_A^T y = 0``,
   ``1^T y = 1`` and the vertex is optimal iff ``y >= 0``. When ``s`` reaches 0 the program's value is 0
   and ``y = 0`` is an optimal dual.
+
+For SOCPs (``norm == "l2"``, cones only) :func:`polish_socp_feasibility` and :func:`polish_socp_l1`
+solve the optimality conditions on the identified active cones by Newton's method and verify them.
 
 Rank-deficient ``G`` (unknowns no row touches, gauge freedoms) is handled by working in an orthonormal
 basis of its row space. Every successful result is verified: sign and box conditions, ``G^T y``
@@ -342,3 +345,195 @@ def polish_feasibility(
                 pass
         s = float(res.max())
     return Polish(x0, y_full, np.nan, max_pivots, False, f"no optimal vertex after {max_pivots} pivots")
+
+
+def polish_socp_feasibility(
+    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, x0: np.ndarray, z0: np.ndarray,
+    rounds: int = 8, newton_steps: int = 30,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, bool, str]:
+    """Exact finish of ``min_{x, s >= 0} s`` s.t. ``||A_i x + b_i|| <= delta (c_i^T x + d_i) + s`` (cones only).
+
+    On a guessed support ``S`` (cones with large approximate dual ``z0``) the KKT system of the
+    restricted program with every cone of ``S`` tight,
+
+        sum_S z_i (A_i^T u_i / ||u_i|| - delta c_i) = 0,   1^T z_S = 1,   ||u_i|| - t_i = s  (i in S),
+
+    is solved by Newton's method from ``x0``. Cones with a negative multiplier leave ``S``, violated
+    cones join it, and the result is verified: ``z >= 0``, every cone within ``s``, zero stationarity
+    and the primal-dual gap. Returns ``(x, s, z, w, ok, message)`` with ``w`` in the certificate's sign
+    convention (``w_i = -z_i u_i / ||u_i||``). Arrays are dense: ``A (M, k, n)``, ``c (M, n)``.
+    """
+    M, k, n = A.shape
+    x = np.asarray(x0, float).copy()
+    z0 = np.clip(np.asarray(z0, float), 0.0, None)
+
+    def parts(x):
+        u = np.einsum("mkn,n->mk", A, x) + b
+        norm = np.linalg.norm(u, axis=1)
+        h = norm - delta * (c @ x + d)
+        return u, norm, h
+
+    u, norm, h = parts(x)
+    if h.max() <= 0:
+        return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+    total = z0.sum()
+    S = np.flatnonzero(z0 > 1e-3 * total) if total > 0 else np.array([int(np.argmax(h))])
+    scale = np.abs(A).max() + delta * np.abs(c).max() + 1e-300
+    for _ in range(rounds):
+        if S.size == 0:
+            S = np.array([int(np.argmax(h))])
+        zs = z0[S] / z0[S].sum() if z0[S].sum() > 0 else np.full(S.size, 1.0 / S.size)
+        s = float(h[S].max())
+        for _ in range(newton_steps):
+            u, norm, h = parts(x)
+            if np.any(norm[S] <= 0):
+                return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator on the support"
+            uhat = u[S] / norm[S][:, None]
+            grads = np.einsum("mkn,mk->mn", A[S], uhat) - delta * c[S]
+            F = np.concatenate([grads.T @ zs, [1.0 - zs.sum()], h[S] - s])
+            proj = np.eye(k)[None] - uhat[:, :, None] * uhat[:, None, :]
+            H = np.einsum("mkn,mkp->np", A[S] * (zs / norm[S])[:, None, None], proj @ A[S])
+            size = S.size
+            J = np.zeros((n + 1 + size, n + 1 + size))
+            J[:n, :n] = H
+            J[:n, n + 1 :] = grads.T
+            J[n, n + 1 :] = -1.0
+            J[n + 1 :, :n] = grads
+            J[n + 1 :, n] = -1.0
+            step = np.linalg.lstsq(J, -F, rcond=None)[0]
+            x = x + step[:n]
+            s = s + step[n]
+            zs = zs + step[n + 1 :]
+            if np.abs(step).max() <= 1e-15 * (1.0 + np.abs(x).max()):
+                break
+        u, norm, h = parts(x)
+        s = float(h[S].max())
+        negative = zs < -1e-12
+        violated = h > s + 1e-12 * (1.0 + abs(s))
+        if s <= 0 and h.max() <= 0:
+            return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+        if negative.any():
+            S = S[~negative]
+            continue
+        if violated.any():
+            S = np.union1d(S, np.flatnonzero(violated))
+            z0 = z0.copy()
+            z0[S] = np.maximum(z0[S], 1e-3 * total)
+            continue
+        z = np.zeros(M)
+        z[S] = np.clip(zs, 0.0, None)
+        uhat = u[S] / norm[S][:, None]
+        stationarity = np.abs(z[S] @ (np.einsum("mkn,mk->mn", A[S], uhat) - delta * c[S])).max()
+        dual = float(z[S] @ (np.sum(b[S] * uhat, axis=1) - delta * d[S]))
+        value = max(0.0, float(h.max()))
+        if stationarity > 1e-10 * scale or abs(value - dual) > 1e-9 * (1.0 + value):
+            return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "Newton did not converge"
+        w = np.zeros((M, k))
+        w[S] = -z[S][:, None] * uhat
+        return x, value, z, w, True, ""
+    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "support did not settle"
+
+
+def polish_socp_l1(
+    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, weights: np.ndarray,
+    x0: np.ndarray, z0: np.ndarray, rounds: int = 60, newton_steps: int = 30,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, bool, str]:
+    """Exact finish of ``min_x sum_i u_i max(0, h_i(x))``, ``h_i = ||A_i x + b_i|| - delta (c_i^T x + d_i)``.
+
+    With the cones split into violated ``V`` (``z_i = u_i``), boundary ``B`` and satisfied ones
+    (``z_i = 0``), the optimality conditions
+
+        sum_V u_i grad h_i + sum_B z_i grad h_i = 0,   h_i(x) = 0 (i in B)
+
+    are solved by Newton's method from ``x0``; ``B`` starts as the ``n`` cones closest to their
+    boundary, those with an approximate dual strictly inside ``(0, u_i)`` first. After each solve the
+    worst offender (a boundary multiplier outside ``[0, u_i]``, or a residual of the wrong sign) is
+    reclassified, one at a time, and the final result is verified (signs, boxes, stationarity,
+    primal-dual gap). Returns ``(x, value, z, w, ok, message)`` with ``w`` in the certificate's sign
+    convention.
+    """
+    M, k, n = A.shape
+    u_w = np.asarray(weights, float)
+    x = np.asarray(x0, float).copy()
+    z0 = np.asarray(z0, float)
+
+    def parts(x):
+        u = np.einsum("mkn,n->mk", A, x) + b
+        norm = np.linalg.norm(u, axis=1)
+        return u, norm, norm - delta * (c @ x + d)
+
+    u, norm, h = parts(x)
+    inside = (z0 > 1e-3 * u_w) & (z0 < (1.0 - 1e-3) * u_w)
+    closeness = np.abs(h) / (norm + delta * np.abs(c @ x + d) + 1e-300)
+    B = np.sort(np.argsort(np.where(inside, closeness, closeness + 1.0))[:n])
+    V = np.setdiff1d(np.flatnonzero(h > 0), B)
+    zb = np.clip(z0[B], 0.0, u_w[B])
+    scale = np.abs(A).max() + delta * np.abs(c).max() + 1e-300
+    for _ in range(rounds):
+        for _ in range(newton_steps):
+            u, norm, h = parts(x)
+            act = np.concatenate([V, B])
+            if np.any(norm[act] <= 0):
+                return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator"
+            uhat = u[act] / norm[act][:, None]
+            grads = np.einsum("mkn,mk->mn", A[act], uhat) - delta * c[act]
+            mult = np.concatenate([u_w[V], zb])
+            proj = np.eye(k)[None] - uhat[:, :, None] * uhat[:, None, :]
+            H = np.einsum("mkn,mkp->np", A[act] * (mult / norm[act])[:, None, None], proj @ A[act])
+            gB = grads[V.size :]
+            F = np.concatenate([grads.T @ mult, h[B]])
+            J = np.zeros((n + B.size, n + B.size))
+            J[:n, :n] = H
+            J[:n, n:] = gB.T
+            J[n:, :n] = gB
+            step = np.linalg.lstsq(J, -F, rcond=None)[0]
+            size0 = np.linalg.norm(F)
+            for _ in range(20):
+                h_try = parts(x + step[:n])[2]
+                if np.linalg.norm(h_try[B]) <= max(size0, 1e-300) or np.abs(step).max() <= 1e-15:
+                    break
+                step = 0.5 * step
+            x = x + step[:n]
+            zb = zb + step[n:]
+            if np.abs(step).max() <= 1e-15 * (1.0 + np.abs(x).max()):
+                break
+        u, norm, h = parts(x)
+        size = norm + delta * np.abs(c @ x + d) + 1e-300
+        rel = h / size
+        in_b = np.zeros(M, bool)
+        in_b[B] = True
+        in_v = np.zeros(M, bool)
+        in_v[V] = True
+        scores = np.zeros(M)
+        scores[B] = np.maximum(-zb / u_w[B], zb / u_w[B] - 1.0)
+        scores[in_v] = np.maximum(-rel[in_v], 0.0)
+        sat = ~in_b & ~in_v
+        scores[sat] = np.maximum(rel[sat], 0.0)
+        worst = int(np.argmax(scores))
+        if scores[worst] > 1e-12:
+            keep = B != worst
+            if in_b[worst]:
+                if zb[~keep][0] > u_w[worst]:
+                    V = np.union1d(V, [worst])
+                B, zb = B[keep], zb[keep]
+            else:
+                V = np.setdiff1d(V, [worst])
+                pos = np.searchsorted(B, worst)
+                B = np.insert(B, pos, worst)
+                zb = np.insert(zb, pos, u_w[worst] if in_v[worst] else 0.0)
+            continue
+        z = np.zeros(M)
+        z[V] = u_w[V]
+        z[B] = np.clip(zb, 0.0, u_w[B])
+        act = np.flatnonzero(z > 0)
+        uhat = u[act] / norm[act][:, None]
+        stationarity = np.abs(z[act] @ (np.einsum("mkn,mk->mn", A[act], uhat) - delta * c[act])).max(initial=0.0)
+        value = float(np.sum(u_w * np.maximum(h, 0.0)))
+        dual = float(z[act] @ (np.sum(b[act] * uhat, axis=1) - delta * d[act]))
+        if stationarity > 1e-10 * scale * (1.0 + z.sum()) or abs(value - dual) > 1e-9 * (1.0 + value):
+            message = f"Newton did not converge: stationarity {stationarity:.1e}, gap {value - dual:.1e}"
+            return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, message
+        w = np.zeros((M, k))
+        w[act] = -z[act][:, None] * uhat
+        return x, value, z, w, True, ""
+    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "active sets did not settle"

@@ -1,4 +1,4 @@
-"""First-order backend: restarted PDHG on the saddle form, with an exact vertex finish for LPs.
+"""First-order backend: restarted PDHG on the saddle form, with an exact finish on the host.
 
 Programs (NOTES section 1; the same as :class:`~dualoutlier_jax.reference.exact.ExactBackend`, see
 :mod:`dualoutlier_jax.solvers.results`), for the active measurements of one problem:
@@ -24,11 +24,13 @@ satisfy ``|P - D| <= tol (1 + |P| + |D|)`` and ``||K^T y|| <= tol (1 + 1^T y + 1
 (then ``y = 0`` is optimal). Status ``OPTIMAL``, ``ITERATION_LIMIT`` after ``max_iterations`` or
 ``NUMERICAL_ERROR`` on a non-finite iterate, per problem (also under ``vmap``).
 
-For ``linf`` problems with ``n <= polish_max_n`` the PDHG point is then finished exactly by
-:mod:`dualoutlier_jax.solvers.finish` (vertex duals, support at most ``n + 1`` rows for
-``"feasibility"``). PDHG runs first to ``screen_tol``; if the finish fails it continues to ``tol``
+When ``n <= polish_max_n`` the PDHG point is then finished exactly by
+:mod:`dualoutlier_jax.solvers.finish` (float64 numpy): for ``linf`` an active-set simplex to a
+vertex with vertex duals (support at most ``n + 1`` rows for ``"feasibility"``); for ``l2`` without
+depth rows Newton's method on the KKT system of the identified active cones, verified afterwards.
+PDHG runs first to ``screen_tol`` (``socp_screen_tol``); if the finish fails it continues to ``tol``
 and the finish is tried again; if that fails too the PDHG solution is returned with its own status
-and a message. ``l2`` (SOCP) problems get the PDHG solution only.
+and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, unstack_problems
-from .finish import polish_feasibility, polish_l1
+from .finish import polish_feasibility, polish_l1, polish_socp_feasibility, polish_socp_l1
 from .operators import (
     Operator,
     adjoint,
@@ -268,20 +270,22 @@ def _dense_rows(problem: Problem):
 
 @dataclasses.dataclass(frozen=True)
 class PDHGBackend:
-    """Restarted PDHG (JAX) with an exact active-set finish for LPs; see the module docstring.
+    """Restarted PDHG (JAX) with an exact finish (LP vertex / SOCP KKT); see the module docstring.
 
     Attributes:
         tol: relative gap and dual-residual tolerance of the PDHG termination test.
-        screen_tol: looser tolerance of the first PDHG phase before the exact finish (LPs only).
+        screen_tol: looser tolerance of the first PDHG phase before the exact finish of an LP.
+        socp_screen_tol: the same for SOCPs (their Newton finish wants a closer start).
         max_iterations: iteration cap of PDHG (over both phases).
         check_every: iterations between termination and restart checks.
-        polish: run the exact finish on ``linf`` problems.
+        polish: run the exact finish (``linf``; ``l2`` without depth rows).
         polish_max_n: largest ``n`` for the dense finish (larger problems return PDHG's solution).
         max_pivots: pivot cap of the finish.
     """
 
     tol: float = 1e-8
     screen_tol: float = 1e-3
+    socp_screen_tol: float = 1e-4
     max_iterations: int = 20000
     check_every: int = 64
     polish: bool = True
@@ -319,8 +323,8 @@ class PDHGBackend:
         ok = active & np.asarray(problem.mask, bool)
         if not ok.any():
             raise ValueError("no active measurements: the program is empty")
-        finishing = self.polish and problem.norm == "linf" and problem.n <= self.polish_max_n
-        first_tol = self.screen_tol if finishing else self.tol
+        finishing = self._finishes(problem, program)
+        first_tol = self._screen(problem) if finishing else self.tol
         out = pdhg_core(problem, jnp.asarray(active), jnp.asarray(weights), jnp.asarray(x0), jnp.asarray(y0),
                         first_tol, self.max_iterations, program=program, check_every=self.check_every)
         out = jax.device_get(out)
@@ -339,7 +343,18 @@ class PDHGBackend:
                                      f"exact finish failed ({message}); PDHG solution returned")
         return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, "")
 
+    def _screen(self, problem: Problem) -> float:
+        return self.screen_tol if problem.norm == "linf" else self.socp_screen_tol
+
+    def _finishes(self, problem: Problem, program: str) -> bool:
+        """Whether the exact finish applies: LPs, and SOCPs without linear (depth) rows."""
+        if not self.polish or problem.n > self.polish_max_n:
+            return False
+        return problem.norm == "linf" or not problem.has_depth
+
     def _finish(self, problem: Problem, program: str, ok, weights, out):
+        if problem.norm == "l2":
+            return self._finish_socp(problem, program, ok, weights, out)
         G, g = _dense_rows(problem)
         r = G.shape[0] // problem.num_measurements
         row_ok = np.repeat(ok, r)
@@ -362,6 +377,41 @@ class PDHGBackend:
             x=pol.x, value=float(pol.value), row_dual=y.reshape(m, r), row_slack=row_slack,
             cone_z=np.zeros(m), cone_w=np.zeros((m, k)), cone_slack=cone_slack, status=Status.OPTIMAL,
             iterations=0, seconds=0.0, message=f"exact vertex finish: {pol.pivots} pivots",
+        )
+        return sol, ""
+
+    def _finish_socp(self, problem: Problem, program: str, ok, weights, out):
+        idx = np.flatnonzero(ok)
+        A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
+        if not problem.dense:
+            cols = np.asarray(problem.cols)[idx]
+            A_dense = np.zeros((idx.size, A.shape[1], problem.n))
+            c_dense = np.zeros((idx.size, problem.n))
+            rows = np.arange(idx.size)[:, None]
+            for j in range(cols.shape[1]):
+                np.add.at(A_dense, (rows[:, 0], slice(None), cols[:, j]), A[:, :, j])
+                np.add.at(c_dense, (rows[:, 0], cols[:, j]), c[:, j])
+            A, c = A_dense, c_dense
+        x0 = np.asarray(out.x, float)
+        if not np.all(np.isfinite(x0)):
+            return None, "non-finite PDHG point"
+        if program == "l1":
+            x, value, z, w, good, message = polish_socp_l1(
+                A, b, c, d, float(problem.delta), np.asarray(weights, float)[idx], x0, np.asarray(out.z)[idx])
+        else:
+            x, value, z, w, good, message = polish_socp_feasibility(
+                A, b, c, d, float(problem.delta), x0, np.asarray(out.z)[idx])
+        if not good:
+            return None, message
+        m, k = problem.num_measurements, problem.measurement_dim
+        cone_z = np.zeros(m)
+        cone_w = np.zeros((m, k))
+        cone_z[idx], cone_w[idx] = z, w
+        row_slack, cone_slack = _slacks(problem, ok, x)
+        sol = ProgramSolution(
+            x=x, value=float(value), row_dual=np.zeros((m, 0)), row_slack=row_slack, cone_z=cone_z,
+            cone_w=cone_w, cone_slack=cone_slack, status=Status.OPTIMAL, iterations=0, seconds=0.0,
+            message=f"exact KKT finish on {int(np.sum(z > 0))} cones",
         )
         return sol, ""
 
@@ -391,8 +441,8 @@ class PDHGBackend:
         weights_list = [None] * B if weights is None else list(np.asarray(weights, float))
         inputs = [self._inputs(p, a, w, None) for p, a, w in zip(problems, actives, weights_list)]
         act, wts, x0, y0 = (jnp.asarray(np.stack(col)) for col in zip(*inputs))
-        finishing = self.polish and problem_batch.norm == "linf" and problem_batch.n <= self.polish_max_n
-        tol = self.screen_tol if finishing else self.tol
+        finishing = self._finishes(problem_batch, program)
+        tol = self._screen(problem_batch) if finishing else self.tol
         core = functools.partial(pdhg_core, program=program, check_every=self.check_every)
         outs = jax.device_get(jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, None))(
             problem_batch, act, wts, x0, y0, tol, self.max_iterations))
