@@ -2,7 +2,7 @@
 
 Subcommands (``demo`` is the default when none is given)::
 
-    dualoutlier demo [--reps 5] [--seed 0]            # the paper's Table 1 on synthetic homographies
+    dualoutlier demo [--reps 3] [--seed 0]            # the paper's Table 1 on synthetic homographies
     dualoutlier homography PAIRS.txt                  # x1 y1 x2 y2 per line, residual in image 2
     dualoutlier sfm --tracks viff.xy --cameras dino_Ps.mat
     dualoutlier sfm --cameras P.npz --observations obs.csv
@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the paper's synthetic homographies (600 points, 10%% extra outliers, "
         "2 px noise), printed beside the paper's Table 1.",
     )
-    demo.add_argument("--reps", type=_positive_int, default=5, help="number of synthetic scenes (default 5)")
+    demo.add_argument("--reps", type=_positive_int, default=3, help="number of synthetic scenes (default 3)")
     demo.add_argument("--method", choices=METHODS, default=None, help="run only this method (default both)")
     demo.add_argument("--norm", choices=NORMS, default=None, help="run only this norm (default both)")
     demo.add_argument(
