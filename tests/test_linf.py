@@ -80,3 +80,16 @@ def test_homography_linf_baselines():
         assert np.mean(~result.inliers[scene.is_outlier]) >= 0.9
     with pytest.raises(ValueError, match="inner"):
         iterated_linf(problem, "exact", inner="newton")
+
+
+def test_gugat_needs_slack_lower():
+    class NoSlackLower:
+        name = "plain"
+
+        def solve(self, problem, program, *, active=None, weights=None, warm_start=None):
+            return ExactBackend().solve(problem, program, active=active, weights=weights)
+
+    problem = random_problem(0)
+    with pytest.raises(ValueError, match="slack_lower"):
+        iterated_linf(problem, NoSlackLower(), inner="gugat")
+    assert iterated_linf(problem, NoSlackLower(), inner="bisection").certified

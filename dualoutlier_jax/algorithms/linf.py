@@ -112,7 +112,13 @@ def _gugat(solver, problem, active, x, lam, rel_tol, counter, max_steps=100):
         den = np.asarray(denominators(problem, jnp.asarray(x)))
         scale = np.where(active, 1.0 / np.where(den > 0, den, 1.0), 1.0)
         scaled = _at_level(_scaled_rows(problem, scale), lam)
-        solution = _solve(solver, scaled, active, counter, slack_lower=-lam)
+        try:
+            solution = _solve(solver, scaled, active, counter, slack_lower=-lam)
+        except TypeError as error:
+            raise ValueError(
+                f"inner='gugat' needs a backend whose solve accepts slack_lower; {type(solver).__name__} does not "
+                "(use inner='bisection' or backend='exact')"
+            ) from error
         x_new = np.asarray(solution.x)
         lam_new = _max_ratio(problem, active, x_new)
         if solution.value >= -rel_tol * lam or lam_new >= lam:
