@@ -21,12 +21,13 @@ expected minimum is ``rms^2 ~ 2 sigma^2 (1 - d / (2N))``.
   :func:`_schur_lm`). The reduced camera system ``(d_c C) x (d_c C)`` is dense (216 x 216 for the
   dinosaur's 36 cameras), the point blocks are 3x3.
 
-Why not optimistix for the large problem: ``optimistix.LevenbergMarquardt`` with a matrix-free
-``lineax.Normal(lineax.CG(...))`` works (the Jacobian there is a ``jax.linearize`` operator), but
-unpreconditioned CG on ``J^T J + lambda I`` of bundle adjustment needs hundreds to thousands of
-iterations per step (points and cameras live on very different scales, the gauge directions are only
-damped); on the dinosaur that was far slower and less accurate than the exact Schur step, which
-converges in a few dozen cheap Levenberg-Marquardt iterations. The small problems use optimistix.
+Why not optimistix for the large problem: ``optimistix.LevenbergMarquardt`` accepts a matrix-free
+``lineax.Normal(lineax.CG(...))`` (its Jacobian is a ``jax.linearize`` operator), but on the dinosaur
+(16222 inlier observations, K fixed) unpreconditioned CG on ``J^T J + lambda I`` did not reach
+``rtol = 1e-6`` within 50 or 200 iterations (points and cameras live on very different scales), the
+linear solve then reported ``max_steps_reached`` and optimistix stopped after one step with the RMS
+unchanged (0.4951 px). The exact Schur step below converges to 0.4336 px in about 50 iterations of a
+few tens of milliseconds. The small problems use optimistix.
 """
 
 from __future__ import annotations
@@ -164,7 +165,7 @@ def _status(result) -> tuple[bool, str]:
     ok = bool(result.result == optx.RESULTS.successful)
     if ok:
         return True, "converged"
-    if bool(result.result == optx.RESULTS.max_steps_reached):
+    if bool(result.result == optx.RESULTS.nonlinear_max_steps_reached):
         return False, "max_steps"
     return False, "failed"
 

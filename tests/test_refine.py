@@ -1,0 +1,266 @@
+"""Bundle adjustment on the inliers (dualoutlier_jax.refine): seeded synthetic scenes and the dinosaur.
+
+Expected minimum with Gaussian noise sigma per coordinate, d free parameters and N residual vectors:
+``rms^2 ~ 2 sigma^2 (1 - d / (2N))``.
+"""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from dualoutlier_jax.problems.known_rotation import decode_known_rotation, known_rotation_problem, known_rotation_x
+from dualoutlier_jax.refine import (
+    refine_homography,
+    refine_point,
+    refine_structure_and_motion,
+    rodrigues,
+    triangulate_linear,
+)
+from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, project, triangulation_scene
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+SIGMA = 0.5
+
+
+def expected_rms(sigma, dof, n):
+    return sigma * np.sqrt(2.0) * np.sqrt(1.0 - dof / (2.0 * n))
+
+
+def reprojection(cameras, cam_idx, point_idx, uv, points):
+    h = np.einsum("nij,nj->ni", cameras[cam_idx, :, :3], points[point_idx]) + cameras[cam_idx, :, 3]
+    return np.linalg.norm(h[:, :2] / h[:, 2:3] - uv, axis=1)
+
+
+# ---------------------------------------------------------------------------------------------- H
+
+
+@pytest.fixture(scope="module")
+def homography_data():
+    """Exact src, dst with noise SIGMA in dst only, 10 % gross outliers (from the Table 1 scene)."""
+    scene = paper_homography_scene(3, num_points=400, outlier_fraction=0.1, noise_px=0.0)
+    rng = np.random.default_rng(4)
+    dst = scene.dst.copy()
+    inl = ~scene.is_outlier
+    dst[inl] = project_h(scene.H_true, scene.src[inl]) + SIGMA * rng.normal(size=(inl.sum(), 2))
+    # an initial H off by about 25 px: a small projective change of the source coordinates
+    H0 = scene.H_true @ np.array([[1.02, 0.015, 2.0], [-0.01, 0.985, -1.5], [2e-4, -1.5e-4, 1.0]])
+    return scene.src, dst, scene.H_true, H0, inl
+
+
+def project_h(H, x):
+    h = np.concatenate([x, np.ones((x.shape[0], 1))], axis=1) @ H.T
+    return h[:, :2] / h[:, 2:3]
+
+
+def test_refine_homography_reaches_noise_level(homography_data):
+    src, dst, H_true, H0, inl = homography_data
+    res = refine_homography(src, dst, H0, inliers=inl)
+    n = int(inl.sum())
+    assert res.converged, res.status
+    assert res.num_residuals == n
+    assert res.rms_before > 3 * res.rms_after
+    rms_true = np.sqrt(np.mean(np.sum((project_h(H_true, src[inl]) - dst[inl]) ** 2, axis=1)))
+    assert res.rms_after <= rms_true + 1e-9
+    assert res.rms_after == pytest.approx(expected_rms(SIGMA, 8, n), rel=0.2)
+    assert res.rms_after == pytest.approx(
+        np.sqrt(np.mean(np.sum((project_h(res.H, src[inl]) - dst[inl]) ** 2, axis=1))), rel=1e-9
+    )
+    assert np.linalg.norm(res.H) == pytest.approx(1.0)
+    assert np.abs(res.H - H_true / np.linalg.norm(H_true)).max() < 1e-2
+
+
+def test_refine_homography_inlier_mask_excludes_outliers(homography_data):
+    src, dst, _, H0, inl = homography_data
+    masked = refine_homography(src, dst, H0, inliers=inl)
+    everything = refine_homography(src, dst, H0)
+    assert everything.num_residuals == src.shape[0]
+    assert everything.rms_after > 10 * masked.rms_after
+    # the outliers do not move the masked fit: refitting without them gives the same H
+    again = refine_homography(src[inl], dst[inl], masked.H)
+    assert np.abs(again.H - masked.H).max() < 1e-6
+
+
+def test_refine_homography_bad_input(homography_data):
+    src, dst, _, H0, _ = homography_data
+    with pytest.raises(ValueError, match="same length"):
+        refine_homography(src[:-1], dst, H0)
+    bad = dst.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match="dst"):
+        refine_homography(src, bad, H0)
+    with pytest.raises(ValueError, match="H0"):
+        refine_homography(src, dst, np.full((3, 3), np.inf))
+    with pytest.raises(ValueError, match="inliers"):
+        refine_homography(src, dst, H0, inliers=np.ones(3, bool))
+    with pytest.raises(ValueError, match="inliers"):
+        refine_homography(src, dst, H0, inliers=np.arange(src.shape[0]) < 3)
+
+
+# ---------------------------------------------------------------------------------------------- X
+
+
+def test_refine_point_reaches_noise_level():
+    scene = triangulation_scene(5, num_cameras=100, outlier_fraction=0.2, noise_px=SIGMA)
+    inl = ~scene.is_outlier
+    X0 = scene.X_true + np.array([0.05, -0.04, 0.03])
+    res = refine_point(scene.cameras, scene.points, X0, inliers=inl)
+    assert res.converged, res.status
+    assert res.rms_before > 5 * res.rms_after
+    assert res.rms_after == pytest.approx(expected_rms(SIGMA, 3, int(inl.sum())), rel=0.2)
+    r_true = np.stack([project(P, scene.X_true[None])[0] for P in scene.cameras[inl]]) - scene.points[inl]
+    assert res.rms_after <= np.sqrt(np.mean(np.sum(r_true**2, axis=1))) + 1e-9
+    assert np.linalg.norm(res.X - scene.X_true) < 0.01
+    everything = refine_point(scene.cameras, scene.points, X0)
+    assert everything.rms_after > 5 * res.rms_after
+
+
+def test_refine_point_bad_input():
+    scene = triangulation_scene(6, num_cameras=8)
+    with pytest.raises(ValueError, match="same length"):
+        refine_point(scene.cameras, scene.points[:-1], scene.X_true)
+    bad = scene.cameras.copy()
+    bad[2, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="cameras"):
+        refine_point(bad, scene.points, scene.X_true)
+    with pytest.raises(ValueError, match="X0"):
+        refine_point(scene.cameras, scene.points, np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="inliers"):
+        refine_point(scene.cameras, scene.points, scene.X_true, inliers=np.eye(8, dtype=bool)[0])
+
+
+# ---------------------------------------------------------------------------------------------- SfM
+
+
+@pytest.fixture(scope="module")
+def sfm_data():
+    """Known-rotation scene (10 cameras, 200 points, 5 % outliers) and a perturbed initialisation:
+    rotations by about 0.3 degrees, camera centres by 2 % of the distance, points by 0.01."""
+    scene = known_rotation_scene(7, num_cameras=10, num_points=200, outlier_fraction=0.05, noise_px=SIGMA)
+    rng = np.random.default_rng(8)
+    cams = scene.cameras.copy()
+    for i in range(1, cams.shape[0]):
+        M = cams[i, :, :3]
+        centre = -np.linalg.solve(M, cams[i, :, 3])
+        M = M @ np.asarray(rodrigues(np.radians(0.3) * rng.normal(size=3)))
+        centre = centre + 0.02 * np.linalg.norm(centre) * rng.normal(size=3)
+        cams[i] = np.concatenate([M, -(M @ centre)[:, None]], axis=1)
+    points0 = scene.points + 0.01 * rng.normal(size=scene.points.shape)
+    return scene, cams, points0
+
+
+def test_structure_and_motion_reaches_noise_level(sfm_data):
+    scene, cams0, points0 = sfm_data
+    inl = ~scene.is_outlier
+    res = refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, points0, inl)
+    n = int(inl.sum())
+    C, P = cams0.shape[0], points0.shape[0]
+    assert res.converged, res.status
+    assert res.num_residuals == n
+    assert res.rms_before > 10 * res.rms_after
+    assert res.rms_after == pytest.approx(expected_rms(SIGMA, 6 * (C - 1) - 1 + 3 * P, n), rel=0.2)
+    r = reprojection(res.cameras, scene.cam_idx, scene.point_idx, scene.uv, res.points)[inl]
+    assert res.rms_after == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-9)
+    r_true = reprojection(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, scene.points)[inl]
+    assert res.rms_after <= np.sqrt(np.mean(r_true**2)) + 1e-9
+    # gauge and intrinsics: camera 0 unchanged, every K unchanged (RQ), cameras in the input's scale
+    np.testing.assert_allclose(res.cameras[0], cams0[0], rtol=0, atol=1e-12 * np.abs(cams0[0]).max())
+    for i in range(C):
+        K0 = scipy.linalg.rq(cams0[i, :, :3])[0]
+        K1 = scipy.linalg.rq(res.cameras[i, :, :3])[0]
+        np.testing.assert_allclose(K1 * np.sign(np.diag(K1)), K0 * np.sign(np.diag(K0)), rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(res.cameras[:, 2, :3], axis=1), np.linalg.norm(cams0[:, 2, :3], axis=1))
+    # outliers are excluded through the mask: with them the fit is far worse
+    everything = refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, points0)
+    assert everything.rms_after > 5 * res.rms_after
+
+
+def test_structure_and_motion_free_intrinsics(sfm_data):
+    scene, cams0, points0 = sfm_data
+    inl = ~scene.is_outlier
+    fixed = refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, points0, inl)
+    free = refine_structure_and_motion(
+        cams0, scene.cam_idx, scene.point_idx, scene.uv, points0, inl, fix_intrinsics=False, max_steps=100
+    )
+    assert free.rms_after <= fixed.rms_after + 1e-9
+    n, C, P = int(inl.sum()), cams0.shape[0], points0.shape[0]
+    assert free.rms_after == pytest.approx(expected_rms(SIGMA, 11 * (C - 1) - 4 + 3 * P, n), rel=0.2)
+
+
+def test_structure_and_motion_from_known_rotation_decode(sfm_data):
+    """The pipeline's initialisation: points and translations decoded from a known-rotation ``x``."""
+    scene, cams0, points0 = sfm_data
+    inl = ~scene.is_outlier
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    rng = np.random.default_rng(9)
+    Q = scene.cameras[:, :, :3]
+    centres = -np.linalg.solve(Q, scene.translations[:, :, None])[:, :, 0]
+    centres = centres + 0.05 * rng.normal(size=centres.shape)
+    x = known_rotation_x(problem, points0, -np.einsum("cij,cj->ci", Q, centres))
+    points, translations = decode_known_rotation(problem, x)
+    cameras = np.concatenate([Q, np.asarray(translations)[:, :, None]], axis=2)
+    res = refine_structure_and_motion(cameras, scene.cam_idx, scene.point_idx, scene.uv, np.asarray(points), inl)
+    assert res.converged, res.status
+    assert res.rms_before > 10 * res.rms_after
+    n, C, P = int(inl.sum()), cameras.shape[0], points0.shape[0]
+    assert res.rms_after == pytest.approx(expected_rms(SIGMA, 6 * (C - 1) - 1 + 3 * P, n), rel=0.2)
+
+
+def test_structure_and_motion_bad_input(sfm_data):
+    scene, cams0, points0 = sfm_data
+    args = (cams0, scene.cam_idx, scene.point_idx, scene.uv, points0)
+    bad_uv = scene.uv.copy()
+    bad_uv[3, 0] = np.nan
+    with pytest.raises(ValueError, match="uv"):
+        refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, bad_uv, points0)
+    with pytest.raises(ValueError, match="cam_idx"):
+        refine_structure_and_motion(cams0, scene.cam_idx[:-1], scene.point_idx, scene.uv, points0)
+    with pytest.raises(ValueError, match="point_idx"):
+        refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, points0[:-1])
+    bad_points = points0.copy()
+    bad_points[0, 2] = np.inf
+    with pytest.raises(ValueError, match="points0"):
+        refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, bad_points)
+    with pytest.raises(ValueError, match="cameras0"):
+        refine_structure_and_motion(np.zeros_like(cams0), *args[1:])
+    with pytest.raises(ValueError, match="inliers"):
+        refine_structure_and_motion(*args, inliers=np.zeros(scene.uv.shape[0], bool))
+    with pytest.raises(ValueError, match="inliers"):
+        refine_structure_and_motion(*args, inliers=np.ones(5, bool))
+
+
+def test_triangulate_linear_exact():
+    scene = known_rotation_scene(10, num_cameras=6, num_points=50, outlier_fraction=0.0, noise_px=0.0)
+    X = triangulate_linear(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv)
+    np.testing.assert_allclose(X, scene.points, atol=1e-8)
+
+
+# ---------------------------------------------------------------------------------------------- dinosaur
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DATA / "oxford_dinosaur" / "viff.xy").exists(), reason="dinosaur data not present")
+def test_dinosaur_bundle_adjustment():
+    """Linear triangulation from the given cameras, inliers = DLT reprojection error below 5 px, then
+    bundle adjustment of all 36 cameras (K fixed) and 4983 points on those inliers."""
+    from dualoutlier_jax.io import load_dinosaur
+
+    d = load_dinosaur(DATA / "oxford_dinosaur" / "viff.xy", DATA / "oxford_dinosaur" / "dino_Ps.mat")
+    X = triangulate_linear(d.cameras, d.cam_idx, d.point_idx, d.uv)
+    inl = reprojection(d.cameras, d.cam_idx, d.point_idx, d.uv, X) < 5.0
+    assert 16000 < inl.sum() < 16432
+    start = time.perf_counter()
+    res = refine_structure_and_motion(d.cameras, d.cam_idx, d.point_idx, d.uv, X, inl, max_steps=100)
+    elapsed = time.perf_counter() - start
+    print(
+        f"dinosaur BA: {res.num_residuals} inliers, RMS {res.rms_before:.4f} -> {res.rms_after:.4f} px, "
+        f"{res.steps} steps, {elapsed:.1f} s ({res.status})"
+    )
+    assert res.converged
+    assert res.rms_after < 0.45
+    assert res.rms_after < 0.95 * res.rms_before
+    r = reprojection(res.cameras, d.cam_idx, d.point_idx, d.uv, res.points)[inl]
+    assert res.rms_after == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-9)
+    assert elapsed < 120
