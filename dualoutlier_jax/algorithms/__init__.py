@@ -6,4 +6,12 @@ from .l1 import l1
 from .linf import iterated_linf
 from .result import OutlierRemovalResult, RemovalStatus
 
-__all__ = ["BACKENDS", "OutlierRemovalResult", "RemovalStatus", "iterated_dual", "iterated_linf", "l1", "resolve_backend"]
+__all__ = [
+    "BACKENDS",
+    "OutlierRemovalResult",
+    "RemovalStatus",
+    "iterated_dual",
+    "iterated_linf",
+    "l1",
+    "resolve_backend",
+]

@@ -17,11 +17,12 @@ import time
 import numpy as np
 
 from ..problems.fractional import Problem
-from ..solvers.certificates import certify_feasible, certify_infeasible
+from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
 from .interior import deepest_point
 from .result import OutlierRemovalResult, RemovalStatus
+from .support import certified_support
 
 
 def iterated_dual(
@@ -54,8 +55,15 @@ def iterated_dual(
         from ..problems.fractional import unstack_problems
 
         return [
-            iterated_dual(p, backend, max_iterations=max_iterations, dual_tol=dual_tol,
-                          feasible_tol=feasible_tol, rtol=rtol, progress=progress)
+            iterated_dual(
+                p,
+                backend,
+                max_iterations=max_iterations,
+                dual_tol=dual_tol,
+                feasible_tol=feasible_tol,
+                rtol=rtol,
+                progress=progress,
+            )
             for p in unstack_problems(problem)
         ]
     solver = resolve_backend(backend)
@@ -85,7 +93,7 @@ def iterated_dual(
         if solution.value <= feasible_tol * delta_internal:
             status = RemovalStatus.CERTIFIED
             break
-        support, certificate = _certified_support(problem, solution, active, dual_tol)
+        support, certificate = certified_support(problem, solution, active, dual_tol)
         if not support.any():
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: s* = {solution.value:.3e} > 0 but no dual is positive"
@@ -128,30 +136,3 @@ def iterated_dual(
         message=message,
         solver_iterations=iterations,
     )
-
-
-def _certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: float):
-    """The measurements with nonzero dual mass, and the certificate that they are infeasible.
-
-    A measurement is in the support when its mass exceeds ``tol`` times the total mass. The first
-    ``tol`` of ``(dual_tol, 1e-9, 1e-12)`` whose set is certified wins: small but real vertex duals
-    (simplex duals are exact to ~1e-10) join the set only when the certificate needs them, while the
-    noise of an interior-point or first-order dual stays out.
-    """
-    mass = solution.measurement_dual * active
-    total = mass.sum()
-    first = None
-    for tol in sorted({dual_tol, 1e-9, 1e-12}, reverse=True):
-        if tol > dual_tol:
-            continue
-        support = active & (mass > tol * total)
-        if not support.any():
-            continue
-        certificate = certify_infeasible(problem, support, solution)
-        if certificate.valid:
-            return support, certificate
-        if first is None:
-            first = (support, certificate)
-    if first is None:
-        return np.zeros_like(active), None
-    return first

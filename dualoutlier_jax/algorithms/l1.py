@@ -64,10 +64,19 @@ def l1(
     if solution.status != Status.OPTIMAL:
         feasibility = certify_feasible(problem, np.zeros_like(mask), np.full(problem.n, np.nan))
         return OutlierRemovalResult(
-            method="l1", norm=problem.norm, backend=name, inliers=np.zeros_like(mask),
-            x=np.asarray(solution.x), removed_per_iteration=[], n_solves=n_solves,
-            max_inlier_residual=float("nan"), delta=feasibility.delta, status=RemovalStatus.SOLVER_FAILED,
-            certificates=[], feasibility=feasibility, seconds=time.perf_counter() - start,
+            method="l1",
+            norm=problem.norm,
+            backend=name,
+            inliers=np.zeros_like(mask),
+            x=np.asarray(solution.x),
+            removed_per_iteration=[],
+            n_solves=n_solves,
+            max_inlier_residual=float("nan"),
+            delta=feasibility.delta,
+            status=RemovalStatus.SOLVER_FAILED,
+            certificates=[],
+            feasibility=feasibility,
+            seconds=time.perf_counter() - start,
             message=f"{solution.status.name}: {solution.status.message} {solution.message}",
             solver_iterations=iterations,
         )

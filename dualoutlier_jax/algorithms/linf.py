@@ -33,10 +33,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, denominators, residual_ratios, unstack_problems
-from ..solvers.certificates import certify_feasible, certify_infeasible
+from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
 from .result import OutlierRemovalResult, RemovalStatus
+from .support import certified_support
 
 INNER_METHODS = ("bisection", "gugat")
 
@@ -63,11 +64,6 @@ def _scaled_rows(problem: Problem, scale: np.ndarray) -> Problem:
 def _max_ratio(problem: Problem, active: np.ndarray, x: np.ndarray) -> float:
     ratios = np.asarray(residual_ratios(problem, jnp.asarray(x)))
     return float(ratios[active].max(initial=0.0))
-
-
-def _support(solution, active: np.ndarray, dual_tol: float) -> np.ndarray:
-    mass = solution.measurement_dual * active
-    return active & (mass > dual_tol * mass.sum())
 
 
 def _solve(solver, problem, active, counter, allow_inaccurate=False, **kwargs):
@@ -155,8 +151,16 @@ def iterated_linf(
         raise ValueError(f"inner must be one of {INNER_METHODS}, got {inner!r}")
     if problem.batch_shape:
         return [
-            iterated_linf(p, backend, inner=inner, rel_tol=rel_tol, dual_tol=dual_tol, feasible_tol=feasible_tol,
-                          rtol=rtol, max_removals=max_removals)
+            iterated_linf(
+                p,
+                backend,
+                inner=inner,
+                rel_tol=rel_tol,
+                dual_tol=dual_tol,
+                feasible_tol=feasible_tol,
+                rtol=rtol,
+                max_removals=max_removals,
+            )
             for p in unstack_problems(problem)
         ]
     solver = resolve_backend(backend)
@@ -166,7 +170,6 @@ def iterated_linf(
     delta = float(problem.delta)
     max_removals = int(mask.sum()) if max_removals is None else int(max_removals)
     counter: list[int] = []
-    certificate_counter: list[int] = []
     removed, certificates = [], []
     status, message = RemovalStatus.ITERATION_LIMIT, ""
     x = np.zeros(problem.n)
@@ -186,18 +189,17 @@ def iterated_linf(
             if inner == "bisection":
                 hi = min(upper, _max_ratio(problem, active, x))
                 upper, lo, solution = _bisection(solver, problem, active, delta, hi, rel_tol, feasible_tol, counter)
-                support = _support(solution, active, dual_tol)
-                certificate = certify_infeasible(_at_level(problem, lo), support, solution)
             else:
                 lam = _max_ratio(problem, active, x)
                 if not np.isfinite(lam):
                     lam, _, first = _bisection(solver, problem, active, delta, np.inf, 0.5, feasible_tol, counter)
                     x = np.asarray(first.x)
                     lam = _max_ratio(problem, active, x)
-                upper, x, solution, _ = _gugat(solver, problem, active, x, lam, rel_tol, counter)
-                support = _support(solution, active, dual_tol)
-                check = _solve(solver, problem, support, certificate_counter)
-                certificate = certify_infeasible(problem, support, check)
+                upper, x, _, _ = _gugat(solver, problem, active, x, lam, rel_tol, counter)
+                # One program just below gamma*: infeasible, so its duals name the support and certify it.
+                lo = max(delta, upper * (1.0 - 10.0 * rel_tol))
+                solution = _solve(solver, _at_level(problem, lo), active, counter, allow_inaccurate=True)
+            support, certificate = certified_support(_at_level(problem, lo), solution, active, dual_tol)
             if not support.any():
                 raise _Failure("the min-max program has no positive dual")
             certificates.append(certificate)
@@ -213,8 +215,6 @@ def iterated_linf(
         bad = [i for i, c in enumerate(certificates) if not c.valid]
         status = RemovalStatus.NOT_CERTIFIED
         message = f"removed sets {bad} not certified infeasible: {certificates[bad[0]].message}"
-    if certificate_counter:
-        message = (message + " " if message else "") + f"({len(certificate_counter)} certificate programs)"
     return OutlierRemovalResult(
         method=f"linf-{inner}",
         norm=problem.norm,
