@@ -2,14 +2,17 @@
 
 Subcommands (``demo`` is the default when none is given)::
 
-    dualoutlier demo [--reps 3] [--seed 0]            # the paper's Table 1 on synthetic homographies
+    dualoutlier demo [--reps 3] [--seed 0]            # a short Table 1 on synthetic homographies
+    dualoutlier table1 [--reps 100] [--out DIR]       # the paper's Table 1 and Figure 2 (right)
     dualoutlier homography PAIRS.txt                  # x1 y1 x2 y2 per line, residual in image 2
+    dualoutlier homogr --data DIR [--out DIR]         # the CMP homogr pairs against their ground-truth H
     dualoutlier sfm --tracks viff.xy --cameras dino_Ps.mat
     dualoutlier sfm --cameras P.npz --observations obs.csv
+    dualoutlier accuracy ...                          # dualoutlier_jax.accuracy (exit 3 when it does not import)
 
-Results go to stdout (a table), progress lines to stderr, errors to stderr as one line. Exit codes:
-0 the run finished (its status says whether it was certified), 1 bad input or an unexpected error, 2 bad
-command-line arguments, 3 a missing optional dependency.
+Results go to stdout (a table), progress lines to stderr (none with ``--quiet``), errors to stderr as one
+line. Exit codes: 0 the run finished (its status says whether it was certified), 1 bad input or an unexpected
+error, 2 bad command-line arguments, 3 a missing optional dependency.
 """
 
 from __future__ import annotations
@@ -28,10 +31,11 @@ from pathlib import Path
 import numpy as np
 
 PROG = "dualoutlier"
-SUBCOMMANDS = ("demo", "homography", "sfm")
+SUBCOMMANDS = ("demo", "table1", "homography", "homogr", "sfm", "accuracy")
 METHODS = ("iterated-dual", "l1")
 NORMS = ("linf", "l2")
 BACKEND_NAMES = ("exact", "pdhg")
+NOISE_IN = ("both", "dst")
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -106,6 +110,50 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _add_table1_arguments(parser, default_reps: int) -> None:
+    parser.add_argument(
+        "--reps", type=_positive_int, default=default_reps, help=f"number of synthetic scenes (default {default_reps})"
+    )
+    parser.add_argument("--method", choices=METHODS, default=None, help="run only this method (default both)")
+    parser.add_argument("--norm", choices=NORMS, default=None, help="run only this norm (default both)")
+    parser.add_argument(
+        "--points",
+        type=_positive_int,
+        default=PAPER_SETTINGS["points"],
+        help="inlier correspondences per scene (default 600, as in the paper)",
+    )
+    parser.add_argument(
+        "--outlier-fraction",
+        type=_fraction,
+        default=PAPER_SETTINGS["outlier_fraction"],
+        help="extra outliers as a fraction of the points (default 0.1)",
+    )
+    parser.add_argument(
+        "--noise",
+        type=_nonnegative_float,
+        default=PAPER_SETTINGS["noise"],
+        help="Gaussian noise sigma in pixels (default 2)",
+    )
+    parser.add_argument(
+        "--noise-in",
+        choices=NOISE_IN,
+        default="both",
+        help="add the noise to both images (default) or to the destination image only ('dst'), where the "
+        "residual is measured",
+    )
+    _add_out_arguments(parser, "table1.json, table1.csv, table1_runs.csv, table1.md, fig2_histogram.png")
+
+
+def _add_out_arguments(parser, files: str) -> None:
+    parser.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help=f"write {files} and manifest.json (versions, machine, parameters) to DIR (created if needed)",
+    )
+    parser.add_argument("--no-plots", action="store_true", help="with --out: do not draw the PNGs (no matplotlib)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = _Parser(add_help=False)
     group = common.add_argument_group("common options")
@@ -124,7 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the results as JSON to PATH ('-' for stdout, instead of the table)",
     )
     group.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    group.add_argument("--seed", type=int, default=0, help="random seed (demo scenes; default 0)")
+    group.add_argument(
+        "--seed", type=int, default=0, help="random seed (synthetic scenes; recorded in every manifest; default 0)"
+    )
 
     single = _Parser(add_help=False)
     group = single.add_argument_group("method")
@@ -146,37 +196,28 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="{demo,homography,sfm}", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="{" + ",".join(SUBCOMMANDS) + "}", parser_class=_Parser)
 
     demo = sub.add_parser(
         "demo",
         parents=[common],
-        help="the paper's Table 1 on synthetic homographies",
-        description="Algorithms 1 and 2 with LP (linf) and SOCP (l2) residuals on a batch of "
-        "the paper's synthetic homographies (600 points, 10%% extra outliers, "
-        "2 px noise), printed beside the paper's Table 1.",
+        help="a short Table 1 (3 synthetic homographies)",
+        description="A short version of 'table1': Algorithms 1 and 2 with LP (linf) and SOCP (l2) residuals on "
+        "a few of the paper's synthetic homographies (600 points, 10%% extra outliers, 2 px noise), printed "
+        "beside the paper's Table 1.",
     )
-    demo.add_argument("--reps", type=_positive_int, default=3, help="number of synthetic scenes (default 3)")
-    demo.add_argument("--method", choices=METHODS, default=None, help="run only this method (default both)")
-    demo.add_argument("--norm", choices=NORMS, default=None, help="run only this norm (default both)")
-    demo.add_argument(
-        "--points",
-        type=_positive_int,
-        default=PAPER_SETTINGS["points"],
-        help="inlier correspondences per scene (default 600, as in the paper)",
+    _add_table1_arguments(demo, default_reps=3)
+
+    table1 = sub.add_parser(
+        "table1",
+        parents=[common],
+        help="the paper's Table 1 (100 synthetic homographies) and Figure 2 (right)",
+        description="The paper's synthetic homography experiment: Algorithms 1 and 2 with LP (linf) and SOCP "
+        "(l2) residuals, averaged over --reps scenes (scene seed + i), printed beside the paper's Table 1; "
+        "with --out DIR also the CSV / JSON / Markdown tables, the histogram of Figure 2 (right) and a "
+        "manifest.",
     )
-    demo.add_argument(
-        "--outlier-fraction",
-        type=_fraction,
-        default=PAPER_SETTINGS["outlier_fraction"],
-        help="extra outliers as a fraction of the points (default 0.1)",
-    )
-    demo.add_argument(
-        "--noise",
-        type=_nonnegative_float,
-        default=PAPER_SETTINGS["noise"],
-        help="Gaussian noise sigma in pixels (default 2)",
-    )
+    _add_table1_arguments(table1, default_reps=100)
 
     homography = sub.add_parser(
         "homography",
@@ -188,6 +229,31 @@ def build_parser() -> argparse.ArgumentParser:
         "the residual being measured in image 2.",
     )
     homography.add_argument("file", metavar="FILE", help="text file with columns x1 y1 x2 y2")
+
+    homogr = sub.add_parser(
+        "homogr",
+        parents=[common],
+        help="Algorithms 1 and 2 on the CMP homogr pairs, checked against the ground-truth H",
+        description="For every <scene>_pts.txt (with <scene>_model.txt) in --data: the tentative matches (flag "
+        "0 rows) go through Algorithms 1 and 2 (dst = xA, src = xB, as the model maps x_A ~ H x_B), and every "
+        "match is called correct when its transfer distance ||xA - H xB|| to the ground-truth H is at most "
+        "--gt-threshold pixels.",
+    )
+    homogr.add_argument("--data", required=True, metavar="DIR", help="the homogr folder (<scene>_pts.txt files)")
+    homogr.add_argument("--scenes", nargs="+", metavar="NAME", default=None, help="only these scenes (default all)")
+    homogr.add_argument(
+        "--norm", choices=NORMS, default="linf", help="residual norm: 'linf' (LP, default) or 'l2' (SOCP)"
+    )
+    homogr.add_argument(
+        "--gt-threshold",
+        type=_positive_float,
+        default=5.0,
+        help="a match is correct when ||xA - H_gt xB|| <= this many pixels (default 5)",
+    )
+    homogr.add_argument(
+        "--plot-scene", metavar="NAME", default=None, help="scene drawn as <NAME>_matches.png (default: the first)"
+    )
+    _add_out_arguments(homogr, "homogr.json, homogr.csv, homogr.md, <scene>_matches.png")
 
     sfm = sub.add_parser(
         "sfm",
@@ -221,7 +287,29 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         help="weight of the depth rows relative to the residual rows (default 1)",
     )
+
+    module, _ = accuracy_module()
+    accuracy = sub.add_parser(
+        "accuracy",
+        help="the accuracy study (dualoutlier_jax.accuracy)",
+        description="The accuracy study of dualoutlier_jax.accuracy (its own options below).",
+    )
+    if module is not None:
+        module.add_arguments(accuracy)
     return parser
+
+
+def accuracy_module():
+    """``(dualoutlier_jax.accuracy, "")`` when it imports and its ``add_arguments`` accepts a parser, else
+    ``(None, why)``; the ``accuracy`` subcommand then exits with code 3."""
+    try:
+        module = importlib.import_module("dualoutlier_jax.accuracy")
+        if not (callable(getattr(module, "add_arguments", None)) and callable(getattr(module, "run", None))):
+            return None, "it has no add_arguments(parser) and run(args)"
+        module.add_arguments(_Parser(prog=f"{PROG} accuracy"))  # a scratch parser: fail here, not in build_parser
+    except Exception as error:  # a missing or half-written module must not break the other subcommands
+        return None, f"{type(error).__name__}: {error}"
+    return module, ""
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -376,36 +464,248 @@ def _kv_table(rows) -> str:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# demo
+# progress, output folders, manifests
 
 
-def _run_demo(args) -> int:
+def _isatty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0.0, float(seconds))
+    if seconds < 60:
+        return f"{seconds:.0f}s"
+    minutes, seconds = divmod(int(round(seconds)), 60)
+    if minutes < 60:
+        return f"{minutes}m{seconds:02d}s"
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m"
+
+
+class _Progress:
+    """A minimal progress line on stderr (no dependency): ``label done/total ... [elapsed, ETA]``.
+
+    On a terminal one line is rewritten in place, with transient notes (Algorithm 1's programs) between
+    steps; otherwise every step prints a full line and notes are dropped. Nothing with ``--quiet``.
+    """
+
+    def __init__(self, args, total: int, label: str):
+        self.enabled = not args.quiet
+        self.tty = _isatty(sys.stderr)
+        self.total = int(total)
+        self.label = label
+        self.done = 0
+        self.started = time.perf_counter()
+        self._dirty = False
+
+    def _status(self) -> str:
+        elapsed = time.perf_counter() - self.started
+        text = f"[{_duration(elapsed)} elapsed"
+        if 0 < self.done < self.total:
+            text += f", ETA {_duration(elapsed / self.done * (self.total - self.done))}"
+        return text + "]"
+
+    def note(self, text: str) -> None:
+        """A transient update within the current step (terminal only)."""
+        if self.enabled and self.tty:
+            sys.stderr.write(f"\r\x1b[K{self.label} {self.done + 1}/{self.total} {text}")
+            sys.stderr.flush()
+            self._dirty = True
+
+    def advance(self, text: str) -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        line = f"{self.label} {self.done}/{self.total} {text} {self._status()}"
+        if self.tty:
+            sys.stderr.write(f"\r\x1b[K{line}" + ("\n" if self.done >= self.total else ""))
+            self._dirty = self.done < self.total
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty and self._dirty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self._dirty = False
+
+
+def _out_dir(args) -> Path | None:
+    if getattr(args, "out", None) is None:
+        return None
+    path = Path(args.out)
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"cannot write to {path}: it is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise CLIError(f"cannot create {path}: {error.strerror or error}") from None
+    return path
+
+
+def _wants_plots(args) -> bool:
+    return getattr(args, "out", None) is not None and not getattr(args, "no_plots", False)
+
+
+def _check_matplotlib() -> None:
+    if importlib.util.find_spec("matplotlib") is None:
+        raise CLIError(
+            "the plots need matplotlib, which is not installed: pip install 'dualoutlier_jax[bench]' "
+            "(or run with --no-plots)",
+            EXIT_MISSING_DEPENDENCY,
+        )
+
+
+def _write_text(path: Path, text: str) -> Path:
+    try:
+        path.write_text(text)
+    except OSError as error:
+        raise CLIError(f"cannot write {path}: {error.strerror or error}") from None
+    return path
+
+
+def _write_json_file(path: Path, payload: dict) -> Path:
+    return _write_text(path, json.dumps(_json_ready(payload), indent=1, allow_nan=False) + "\n")
+
+
+def _write_csv(path: Path, header, rows) -> Path:
+    import csv
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow(["" if v is None else (_fmt(v, 6) if isinstance(v, float) else v) for v in row])
+    return _write_text(path, buffer.getvalue())
+
+
+def _versions() -> dict:
+    from importlib import metadata
+
+    names = (
+        "dualoutlier_jax",
+        "jax",
+        "jaxlib",
+        "numpy",
+        "scipy",
+        "equinox",
+        "cvxpy",
+        "highspy",
+        "clarabel",
+        "matplotlib",
+    )
+    versions = {"python": sys.version.split()[0]}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def _machine() -> dict:
+    import platform
+
+    info = {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or None,
+        "cpu_count": os.cpu_count(),
+    }
+    with contextlib.suppress(Exception):
+        import jax
+
+        info["jax_backend"] = jax.default_backend()
+        info["jax_devices"] = [str(d) for d in jax.devices()]
+    return info
+
+
+def _git() -> dict:
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    info = {"commit": None, "dirty": None}
+    with contextlib.suppress(Exception):
+        run = lambda *cmd: subprocess.run(  # noqa: E731
+            ["git", "-C", str(root), *cmd], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        info["commit"] = run("rev-parse", "HEAD") or None
+        info["dirty"] = bool(run("status", "--porcelain", "--untracked-files=no"))
+    return info
+
+
+def _write_manifest(args, out: Path, files, started_at: float, seconds: float) -> Path:
+    """``manifest.json``: the command, every parameter, versions, machine, git state and the files written."""
+    import datetime
+    import hashlib
+    import shlex
+
+    argv = getattr(args, "argv", None) or []
+    parameters = {k: v for k, v in vars(args).items() if k != "argv"}
+    manifest = {
+        "command": shlex.join([PROG, *argv]),
+        "argv": argv,
+        "subcommand": args.command,
+        "parameters": parameters,
+        "started": datetime.datetime.fromtimestamp(started_at, datetime.timezone.utc).isoformat(timespec="seconds"),
+        "seconds": seconds,
+        "versions": _versions(),
+        "machine": _machine(),
+        "git": _git(),
+        "files": {
+            Path(f).name: {"bytes": Path(f).stat().st_size, "sha256": hashlib.sha256(Path(f).read_bytes()).hexdigest()}
+            for f in files
+        },
+    }
+    path = _write_json_file(out / "manifest.json", manifest)
+    _log(args, f"wrote {len(files) + 1} files to {out}")
+    return path
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# demo and table1 (the paper's Table 1 and Figure 2, right)
+
+
+def _run_table1(args) -> int:
     from .problems.homography import homography_problem
     from .synthetic import paper_homography_scene
 
+    started_at, started = time.time(), time.perf_counter()
     columns = [c for c in DEMO_COLUMNS if (args.method in (None, c[2])) and (args.norm in (None, c[3]))]
     backend = _resolve_backend_name(args)
     _check_backend(backend, {c[3] for c in columns})
-    paper_setting = (
-        args.points == PAPER_SETTINGS["points"]
-        and args.outlier_fraction == PAPER_SETTINGS["outlier_fraction"]
-        and args.noise == PAPER_SETTINGS["noise"]
-    )
-    _log(
-        args,
-        f"demo: {_scene_text(args)}, delta {args.delta:g} px, backend {backend}",
-    )
+    plots = _wants_plots(args) and any(method == "iterated-dual" for _, _, method, _ in columns)
+    if plots:
+        _check_matplotlib()
+    out = _out_dir(args)
+    paper_setting = _paper_setting(args)
+    _log(args, f"{args.command}: {_scene_text(args)}, delta {args.delta:g} px, backend {backend}")
     _preload_backend(backend)
     runs = {key: [] for key, *_ in columns}
+    bar = _Progress(args, args.reps, "scene")
     for rep in range(args.reps):
         seed = args.seed + rep
         scene = paper_homography_scene(
-            seed, num_points=args.points, outlier_fraction=args.outlier_fraction, noise_px=args.noise
+            seed,
+            num_points=args.points,
+            outlier_fraction=args.outlier_fraction,
+            noise_px=args.noise,
+            noise_in=args.noise_in,
         )
         planted = np.asarray(scene.is_outlier, bool)
+        done = []
         for key, label, method, norm in columns:
             problem = homography_problem(scene.src, scene.dst, args.delta, norm=norm)
-            result = _run_method(args, method, problem, backend)
+
+            def note(iteration, removed, label=label, seed=seed):
+                bar.note(f"(seed {seed}) {label}: program {iteration}, {removed} removed")
+
+            result = _run_method(args, method, problem, backend, progress=note)
             record = result.to_dict()
             inliers = np.asarray(result.inliers, bool)
             record.update(
@@ -416,38 +716,16 @@ def _run_demo(args) -> int:
                 n_planted_outliers=int(planted.sum()),
                 n_planted_outliers_removed=int((planted & ~inliers).sum()),
                 n_planted_inliers_removed=int((~planted & ~inliers).sum()),
+                removed_per_iteration_sizes=[len(r) for r in record["removed_per_iteration"]],
             )
             runs[key].append(record)
-            _log(
-                args,
-                f"  scene {rep + 1}/{args.reps} (seed {seed}) {label}: removed {record['n_removed']}, "
-                f"{record['n_solves']} programs, {record['seconds']:.2f} s, {record['status']}",
-            )
-    summary = {}
-    for key, label, method, norm in columns:
-        records = runs[key]
-        planted_total = sum(r["n_planted_outliers"] for r in records)
-        summary[key] = {
-            "label": label,
-            "method": method,
-            "norm": norm,
-            "removed": float(np.mean([r["n_removed"] for r in records])),
-            "remaining": float(np.mean([r["n_remaining"] for r in records])),
-            "programs": float(np.mean([r["n_solves"] for r in records])),
-            "seconds": float(np.mean([r["seconds"] for r in records])),
-            "outlier_recall": (
-                sum(r["n_planted_outliers_removed"] for r in records) / planted_total if planted_total else None
-            ),
-            "certified": int(sum(r["status"] == "certified" for r in records)),
-            "reps": len(records),
-            "not_certified": [
-                {"seed": r["seed"], "status": r["status"], "message": r["message"]}
-                for r in records
-                if r["status"] != "certified"
-            ],
-        }
+            flag = "" if record["status"] == "certified" else f" {record['status']}"
+            done.append(f"{label} {record['n_removed']}/{record['n_solves']}/{record['seconds']:.2f}s{flag}")
+        bar.advance(f"(seed {seed}) removed/programs/time: " + ", ".join(done))
+    bar.close()
+    summary = {key: _column_summary(runs[key], label, method, norm) for key, label, method, norm in columns}
     payload = {
-        "command": "demo",
+        "command": args.command,
         "backend": backend,
         "delta": args.delta,
         "reps": args.reps,
@@ -455,24 +733,74 @@ def _run_demo(args) -> int:
         "points": args.points,
         "outlier_fraction": args.outlier_fraction,
         "noise": args.noise,
+        "noise_in": args.noise_in,
         "summary": summary,
         "paper": {key: PAPER_TABLE1[key] for key, *_ in columns} if paper_setting else None,
         "runs": [record for key, *_ in columns for record in runs[key]],
     }
     if _table_to_stdout(args):
-        print(_demo_table(args, backend, columns, summary, paper_setting))
+        print(_table1_text(args, backend, columns, summary, paper_setting))
     if args.json is not None:
         _write_json(args, payload)
+    if out is not None:
+        files = _write_table1_files(args, out, backend, columns, payload, paper_setting, plots)
+        _write_manifest(args, out, files, started_at, time.perf_counter() - started)
     return EXIT_OK
+
+
+def _paper_setting(args) -> bool:
+    return (
+        args.points == PAPER_SETTINGS["points"]
+        and args.outlier_fraction == PAPER_SETTINGS["outlier_fraction"]
+        and args.noise == PAPER_SETTINGS["noise"]
+    )
+
+
+def _column_summary(records, label, method, norm) -> dict:
+    planted_total = sum(r["n_planted_outliers"] for r in records)
+    sizes = [s for r in records for s in r["removed_per_iteration_sizes"]]
+    histogram = {str(k): int(v) for k, v in zip(*np.unique(sizes, return_counts=True))} if sizes else {}
+    return {
+        "label": label,
+        "method": method,
+        "norm": norm,
+        "removed": float(np.mean([r["n_removed"] for r in records])),
+        "remaining": float(np.mean([r["n_remaining"] for r in records])),
+        "programs": float(np.mean([r["n_solves"] for r in records])),
+        "seconds": float(np.mean([r["seconds"] for r in records])),
+        "removed_std": float(np.std([r["n_removed"] for r in records])),
+        "planted_inliers_removed": float(np.mean([r["n_planted_inliers_removed"] for r in records])),
+        "outlier_recall": (
+            sum(r["n_planted_outliers_removed"] for r in records) / planted_total if planted_total else None
+        ),
+        "certified": int(sum(r["status"] == "certified" for r in records)),
+        "reps": len(records),
+        "removed_per_iteration_histogram": histogram,
+        "max_removed_per_iteration": int(max(sizes)) if sizes else None,
+        "not_certified": [
+            {"seed": r["seed"], "status": r["status"], "message": r["message"]}
+            for r in records
+            if r["status"] != "certified"
+        ],
+    }
 
 
 def _scene_text(args) -> str:
     outliers = int(round(args.outlier_fraction * args.points))
     noun = "homography" if args.reps == 1 else "homographies"
-    return f"{args.reps} synthetic {noun} ({args.points} points + {outliers} outliers, noise {args.noise:g} px)"
+    where = "" if args.noise_in == "both" else " in the destination image only"
+    return f"{args.reps} synthetic {noun} ({args.points} points + {outliers} outliers, noise {args.noise:g} px{where})"
 
 
-def _demo_table(args, backend, columns, summary, paper_setting) -> str:
+TABLE1_ROWS = (
+    ("removed", "removed", 2),
+    ("remaining", "remaining", 2),
+    ("programs solved", "programs", 2),
+    ("time (s)", "seconds", 3),
+)
+
+
+def _table1_text(args, backend, columns, summary, paper_setting) -> str:
     cell = 10
     lines = [
         f"Table 1: {_scene_text(args)}, delta = {args.delta:g} px, backend {backend}",
@@ -481,13 +809,7 @@ def _demo_table(args, backend, columns, summary, paper_setting) -> str:
     head1 = f"{'':<16}" + "".join(f"{label:^{2 * cell}}" for _, label, *_ in columns)
     head2 = f"{'':<16}" + "".join(f"{'ours':>{cell}}{'paper':>{cell}}" for _ in columns)
     lines += [head1.rstrip(), head2.rstrip()]
-    rows = (
-        ("removed", "removed", 2),
-        ("remaining", "remaining", 2),
-        ("programs solved", "programs", 2),
-        ("time (s)", "seconds", 3),
-    )
-    for label, field, digits in rows:
+    for label, field, digits in TABLE1_ROWS:
         text = f"{label:<16}"
         for key, *_ in columns:
             paper = PAPER_TABLE1[key][field] if paper_setting else None
@@ -510,6 +832,14 @@ def _demo_table(args, backend, columns, summary, paper_setting) -> str:
     ]
     if not paper_setting:
         lines.append("The paper's numbers are shown only for its setting (600 points, 0.1 outliers, 2 px noise).")
+    for key, label, method, _ in columns:
+        if method == "iterated-dual" and summary[key]["removed_per_iteration_histogram"]:
+            hist = summary[key]["removed_per_iteration_histogram"]
+            lines.append(
+                f"{label}: removed per iteration "
+                + ", ".join(f"{k}: {v}" for k, v in hist.items())
+                + f" (max {summary[key]['max_removed_per_iteration']}; Lemma 1 bound n + 1 = 9)"
+            )
     for key, label, *_ in columns:
         failed = summary[key]["not_certified"]
         if failed:
@@ -520,6 +850,127 @@ def _demo_table(args, backend, columns, summary, paper_setting) -> str:
                 f"seed {first['seed']}: {_one_line(first['message'])[:160]}"
             )
     return "\n".join(lines)
+
+
+def _table1_markdown(args, backend, columns, summary, paper_setting) -> str:
+    head = ["", *[f"{label} {who}" for _, label, *_ in columns for who in ("(ours)", "(paper)")]]
+    lines = [
+        f"Table 1: {_scene_text(args)}, delta = {args.delta:g} px, backend `{backend}`, seeds "
+        f"{args.seed}-{args.seed + args.reps - 1}; means per scene.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
+    for label, field, digits in TABLE1_ROWS:
+        cells = [label]
+        for key, *_ in columns:
+            cells += [_fmt(summary[key][field], digits), _fmt(PAPER_TABLE1[key][field] if paper_setting else None, 2)]
+        lines.append("| " + " | ".join(cells) + " |")
+    for label, field, digits in (
+        ("planted inliers removed", "planted_inliers_removed", 2),
+        ("outlier recall", "outlier_recall", 3),
+    ):
+        cells = [label]
+        for key, *_ in columns:
+            cells += [_fmt(summary[key][field], digits), "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    cells = ["certified"]
+    for key, *_ in columns:
+        cells += [f"{summary[key]['certified']}/{summary[key]['reps']}", "-"]
+    lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Paper: Olsson, Eriksson, Hartley (CVPR 2010), Table 1 (100 scenes, threshold not stated, SeDuMi on 2010 "
+        "hardware). Our times are wall time per run on this machine.",
+    ]
+    alg1 = [(key, label) for key, label, method, _ in columns if method == "iterated-dual"]
+    if alg1:
+        sizes = sorted({int(k) for key, _ in alg1 for k in summary[key]["removed_per_iteration_histogram"]})
+        lines += [
+            "",
+            "Figure 2 (right): number of Algorithm 1 iterations that removed k measurements, pooled over the scenes.",
+            "",
+            "| k | " + " | ".join(label for _, label in alg1) + " |",
+            "|---:|" + "---:|" * len(alg1),
+        ]
+        for k in sizes:
+            lines.append(
+                f"| {k} | "
+                + " | ".join(str(summary[key]["removed_per_iteration_histogram"].get(str(k), 0)) for key, _ in alg1)
+                + " |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _write_table1_files(args, out, backend, columns, payload, paper_setting, plots) -> list[Path]:
+    summary = payload["summary"]
+    bulky = ("inliers", "x", "removed_per_iteration", "certificates")
+    compact = dict(payload, runs=[{k: v for k, v in r.items() if k not in bulky} for r in payload["runs"]])
+    files = [_write_json_file(out / "table1.json", compact)]
+    fields = ("removed", "remaining", "programs", "seconds")
+    files.append(
+        _write_csv(
+            out / "table1.csv",
+            [
+                "column",
+                "method",
+                "norm",
+                *fields,
+                "removed_std",
+                "planted_inliers_removed",
+                "outlier_recall",
+                "certified",
+                "reps",
+                *[f"paper_{f}" for f in fields],
+            ],
+            [
+                [
+                    key,
+                    summary[key]["method"],
+                    summary[key]["norm"],
+                    *[summary[key][f] for f in fields],
+                    summary[key]["removed_std"],
+                    summary[key]["planted_inliers_removed"],
+                    summary[key]["outlier_recall"],
+                    summary[key]["certified"],
+                    summary[key]["reps"],
+                    *[PAPER_TABLE1[key][f] if paper_setting else None for f in fields],
+                ]
+                for key, *_ in columns
+            ],
+        )
+    )
+    run_fields = (
+        "n_removed",
+        "n_remaining",
+        "n_solves",
+        "seconds",
+        "n_planted_outliers_removed",
+        "n_planted_inliers_removed",
+        "status",
+    )
+    files.append(
+        _write_csv(
+            out / "table1_runs.csv",
+            ["column", "rep", "seed", *run_fields],
+            [[r["column"], r["rep"], r["seed"], *[r[f] for f in run_fields]] for r in payload["runs"]],
+        )
+    )
+    files.append(_write_text(out / "table1.md", _table1_markdown(args, backend, columns, summary, paper_setting)))
+    if plots:
+        from .plots import removed_per_iteration_histogram
+
+        histograms = {
+            summary[key]["label"]: summary[key]["removed_per_iteration_histogram"]
+            for key, *_ in columns
+            if summary[key]["method"] == "iterated-dual"
+        }
+        files.append(
+            removed_per_iteration_histogram(
+                out / "fig2_histogram.png", histograms, title=f"{_scene_text(args)}, delta {args.delta:g} px"
+            )
+        )
+    return files
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -597,6 +1048,273 @@ def _result_table(payload: dict, unit: str, extra=()) -> str:
         ("status", payload["status"] + (f": {payload['message']}" if payload["message"] else "")),
     ]
     return _kv_table(rows)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# homogr (real pairs with a ground-truth H)
+
+HOMOGR_METHODS = (("iterated-dual", "Alg.1"), ("l1", "Alg.2"))
+
+
+def _homogr_scenes(args) -> tuple[Path, list[str]]:
+    data = Path(args.data)
+    if not data.is_dir():
+        raise CLIError(f"{data}: no such directory")
+    found = sorted(p.name[: -len("_pts.txt")] for p in data.glob("*_pts.txt"))
+    if not found:
+        raise CLIError(f"{data}: no <scene>_pts.txt files")
+    if args.scenes:
+        unknown = [s for s in args.scenes if s not in found]
+        if unknown:
+            raise CLIError(f"{data}: no scene {', '.join(unknown)} (scenes: {', '.join(found)})")
+        found = [s for s in found if s in args.scenes]
+    if args.plot_scene is not None and args.plot_scene not in found:
+        raise CLIError(f"--plot-scene {args.plot_scene}: not among the scenes run ({', '.join(found)})")
+    return data, found
+
+
+def _transfer(H, x) -> np.ndarray:
+    h = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ np.asarray(H, float).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return h[:, :2] / h[:, 2:3]
+
+
+def _run_homogr(args) -> int:
+    from .io.datasets import load_homogr_model, load_homogr_pair
+    from .problems.homography import homography_problem
+
+    started_at, started = time.time(), time.perf_counter()
+    data, scenes = _homogr_scenes(args)
+    backend = _resolve_backend_name(args)
+    _check_backend(backend, {args.norm})
+    plots = _wants_plots(args)
+    if plots:
+        _check_matplotlib()
+    out = _out_dir(args)
+    plot_scene = args.plot_scene or scenes[0]
+    _log(
+        args,
+        f"homogr: {len(scenes)} pairs from {data}, Algorithms 1 and 2, norm {args.norm}, delta {args.delta:g} px, "
+        f"ground truth within {args.gt_threshold:g} px, backend {backend}",
+    )
+    _preload_backend(backend)
+    records, drawn = [], {}
+    bar = _Progress(args, len(scenes), "pair")
+    for scene in scenes:
+        xA, xB, is_gt = _load(load_homogr_pair, data / f"{scene}_pts.txt")
+        H_gt = _load(load_homogr_model, data / f"{scene}_model.txt")
+        xA, xB = xA[~is_gt], xB[~is_gt]
+        xB_in_A = _transfer(H_gt, xB)
+        gt_error = np.linalg.norm(xA - xB_in_A, axis=1)
+        gt_error = np.where(np.isfinite(gt_error), gt_error, np.inf)
+        correct = gt_error <= args.gt_threshold
+        base = {"scene": scene, "tentative": int(len(xA)), "correct": int(correct.sum())}
+        try:
+            problem = homography_problem(xB, xA, args.delta, norm=args.norm)  # dst = xA ~ H src = xB
+        except ValueError as error:
+            for method, label in HOMOGR_METHODS:
+                records.append(dict(base, method=method, label=label, status="input_rejected", message=str(error)))
+            bar.advance(f"{scene}: rejected ({_one_line(error)[:80]})")
+            continue
+        done, kept_masks = [], {}
+        for method, label in HOMOGR_METHODS:
+
+            def note(iteration, removed, label=label, scene=scene):
+                bar.note(f"{scene} {label}: program {iteration}, {removed} removed")
+
+            result = _run_method(args, method, problem, backend, progress=note)
+            kept = np.asarray(result.inliers, bool)
+            kept_masks[f"{label} ({method}), kept {int(kept.sum())}"] = kept
+            kept_errors = gt_error[kept]
+            record = dict(
+                base,
+                method=method,
+                label=label,
+                kept=int(kept.sum()),
+                kept_correct=int((kept & correct).sum()),
+                kept_wrong=int((kept & ~correct).sum()),
+                removed_correct=int((~kept & correct).sum()),
+                removed_wrong=int((~kept & ~correct).sum()),
+                kept_gt_error_median=float(np.median(kept_errors)) if kept.any() else None,
+                kept_gt_error_max=float(np.max(kept_errors)) if kept.any() else None,
+                n_solves=int(result.n_solves),
+                seconds=float(result.seconds),
+                max_inlier_residual=float(result.max_inlier_residual),
+                status=result.status.value,
+                message=result.message,
+                inliers=kept,
+                gt_error=gt_error,
+            )
+            records.append(record)
+            done.append(f"{label} kept {record['kept']} ({record['kept_wrong']} wrong)")
+        if plots and scene == plot_scene:
+            drawn = {"scene": scene, "xA": xA, "xB_in_A": xB_in_A, "correct": correct, "kept": kept_masks}
+        bar.advance(f"{scene}: {base['tentative']} tentative, {base['correct']} correct; " + ", ".join(done))
+    bar.close()
+    summary = {}
+    for method, label in HOMOGR_METHODS:
+        rows = [r for r in records if r["method"] == method and "kept" in r]
+        summary[method] = {"label": label, "pairs": len(rows)}
+        for field in ("tentative", "correct", "kept", "kept_correct", "kept_wrong", "removed_correct"):
+            summary[method][field] = int(sum(r[field] for r in rows))
+        summary[method]["certified"] = int(sum(r["status"] == "certified" for r in rows))
+        summary[method]["seconds"] = float(sum(r["seconds"] for r in rows))
+    payload = {
+        "command": "homogr",
+        "data": str(data),
+        "backend": backend,
+        "norm": args.norm,
+        "delta": args.delta,
+        "gt_threshold": args.gt_threshold,
+        "summary": summary,
+        "pairs": records,
+    }
+    if _table_to_stdout(args):
+        print(_homogr_text(payload))
+    if args.json is not None:
+        _write_json(args, payload)
+    if out is not None:
+        files = [_write_json_file(out / "homogr.json", payload)]
+        fields = (
+            "tentative",
+            "correct",
+            "kept",
+            "kept_correct",
+            "kept_wrong",
+            "removed_correct",
+            "removed_wrong",
+            "kept_gt_error_median",
+            "kept_gt_error_max",
+            "n_solves",
+            "seconds",
+            "status",
+        )
+        files.append(
+            _write_csv(
+                out / "homogr.csv",
+                ["scene", "method", *fields],
+                [[r["scene"], r["method"], *[r.get(f) for f in fields]] for r in records],
+            )
+        )
+        files.append(_write_text(out / "homogr.md", _homogr_markdown(payload)))
+        if drawn:
+            from .plots import homogr_matches
+
+            files.append(
+                homogr_matches(
+                    out / f"{drawn['scene']}_matches.png",
+                    drawn["scene"],
+                    drawn["xA"],
+                    drawn["xB_in_A"],
+                    drawn["correct"],
+                    drawn["kept"],
+                    args.gt_threshold,
+                )
+            )
+        _write_manifest(args, out, files, started_at, time.perf_counter() - started)
+    return EXIT_OK
+
+
+HOMOGR_CELLS = (
+    ("kept", "kept"),
+    ("correct kept", "kept_correct"),
+    ("wrong kept", "kept_wrong"),
+    ("correct removed", "removed_correct"),
+)
+HOMOGR_SHORT = {"kept": "kept", "kept_correct": "ok", "kept_wrong": "wrong", "removed_correct": "ok-removed"}
+
+
+def _homogr_rows(payload):
+    """``(scene, tentative, correct, {method: record})`` per pair, in run order."""
+    order, by_scene = [], {}
+    for r in payload["pairs"]:
+        if r["scene"] not in by_scene:
+            order.append(r["scene"])
+            by_scene[r["scene"]] = {}
+        by_scene[r["scene"]][r["method"]] = r
+    for scene in order:
+        first = next(iter(by_scene[scene].values()))
+        yield scene, first["tentative"], first["correct"], by_scene[scene]
+
+
+def _homogr_cell(record, field):
+    if "kept" not in record:
+        return "-"
+    text = str(record[field])
+    if field == "kept" and record["status"] != "certified":
+        text += "*"
+    return text
+
+
+def _homogr_text(payload) -> str:
+    methods = [m for m, _ in HOMOGR_METHODS]
+    head = ["scene", "tentative", "correct"] + [
+        f"{lab} {HOMOGR_SHORT[field]}" for _, lab in HOMOGR_METHODS for _, field in HOMOGR_CELLS
+    ]
+    rows = []
+    for scene, tentative, correct, recs in _homogr_rows(payload):
+        rows.append(
+            [scene, str(tentative), str(correct)] + [_homogr_cell(recs[m], f) for m in methods for _, f in HOMOGR_CELLS]
+        )
+    total = ["total", str(payload["summary"][methods[0]]["tentative"]), str(payload["summary"][methods[0]]["correct"])]
+    total += [str(payload["summary"][m][f]) for m in methods for _, f in HOMOGR_CELLS]
+    rows.append(total)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+    lines = [
+        f"homogr: {len(rows) - 1} pairs, norm {payload['norm']}, delta {payload['delta']:g} px, backend "
+        f"{payload['backend']}; correct = within {payload['gt_threshold']:g} px of the ground-truth H",
+        "",
+        fmt(head).rstrip(),
+        *[fmt(r).rstrip() for r in rows],
+        "",
+        "kept: matches an algorithm keeps (* = run not certified); ok / wrong: kept matches within / beyond the",
+        "threshold of x_A ~ H_gt x_B; ok-removed: correct matches the algorithm removed.",
+    ]
+    for r in payload["pairs"]:
+        if r["status"] != "certified":
+            lines.append(f"{r['scene']} {r['label']}: {r['status']}: {_one_line(r['message'])[:160]}")
+    return "\n".join(lines)
+
+
+def _homogr_markdown(payload) -> str:
+    methods = [m for m, _ in HOMOGR_METHODS]
+    head = ["scene", "tentative", "correct"] + [
+        f"{lab} {name}" for _, lab in HOMOGR_METHODS for name, _ in HOMOGR_CELLS
+    ]
+    lines = [
+        f"Real homographies (CMP homogr), norm {payload['norm']}, delta {payload['delta']:g} px, backend "
+        f"`{payload['backend']}`; correct = transfer distance ||x_A - H_gt x_B|| <= {payload['gt_threshold']:g} px.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|---|" + "---:|" * (len(head) - 1),
+    ]
+    for scene, tentative, correct, recs in _homogr_rows(payload):
+        cells = [scene, str(tentative), str(correct)] + [
+            _homogr_cell(recs[m], f) for m in methods for _, f in HOMOGR_CELLS
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    s = payload["summary"]
+    cells = ["**total**", str(s[methods[0]]["tentative"]), str(s[methods[0]]["correct"])]
+    cells += [str(s[m][f]) for m in methods for _, f in HOMOGR_CELLS]
+    lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "`*`: the run was not certified (see homogr.json for its status and message)."]
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# accuracy (dualoutlier_jax.accuracy, written separately)
+
+
+def _run_accuracy(args) -> int:
+    module, why = accuracy_module()
+    if module is None:
+        raise CLIError(_accuracy_missing(why), EXIT_MISSING_DEPENDENCY)
+    return int(module.run(args) or 0)
+
+
+def _accuracy_missing(why: str) -> str:
+    return f"the accuracy study is not available: dualoutlier_jax.accuracy does not import ({why})"
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -684,18 +1402,32 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or (argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help", "--version")):
         argv = ["demo", *argv]
-    parser = build_parser()
     started = time.perf_counter()
     try:
+        if argv[0] == "accuracy":
+            module, why = accuracy_module()
+            if module is None:  # its options are unknown: say so before argparse rejects them
+                raise CLIError(_accuracy_missing(why), EXIT_MISSING_DEPENDENCY)
+        parser = build_parser()
         try:
             args = parser.parse_args(argv)
         except SystemExit as stop:  # --help and --version
             return int(stop.code or 0) if not isinstance(stop.code, str) else EXIT_USAGE
-        if args.json not in (None, "-") and not Path(args.json).parent.is_dir():
-            raise CLIError(f"cannot write {args.json}: no such directory {Path(args.json).parent}")
-        runner = {"demo": _run_demo, "homography": _run_homography, "sfm": _run_sfm}[args.command]
+        args.argv = argv
+        json_path = getattr(args, "json", None)
+        if json_path not in (None, "-") and not Path(json_path).parent.is_dir():
+            raise CLIError(f"cannot write {json_path}: no such directory {Path(json_path).parent}")
+        runner = {
+            "demo": _run_table1,
+            "table1": _run_table1,
+            "homography": _run_homography,
+            "homogr": _run_homogr,
+            "sfm": _run_sfm,
+            "accuracy": _run_accuracy,
+        }[args.command]
         code = runner(args)
-        _log(args, f"done in {time.perf_counter() - started:.1f} s")
+        if not getattr(args, "quiet", False):
+            print(f"done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
         return code
     except CLIError as error:
         message, code = str(error), error.code

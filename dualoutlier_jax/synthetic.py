@@ -116,6 +116,7 @@ def paper_homography_scene(
     noise_px: float = 2.0,
     image_size: float = 100.0,
     min_elevation_deg: float = 20.0,
+    noise_in: str = "both",
 ) -> HomographyScene:
     """The synthetic homography of Table 1 (NOTES section 5).
 
@@ -124,19 +125,22 @@ def paper_homography_scene(
     ``min_elevation_deg``, so the plane is not seen edge-on) looking at the origin. Every such point
     is in front of both cameras (``X^T C <= 1/sqrt(2) < 1``). The focal length and principal point of
     each camera make its projections span ``image_size`` pixels. Gaussian noise ``noise_px`` is added
-    to both images, then ``round(outlier_fraction * num_points)`` extra matches uniform over
+    to both images (``noise_in="both"``, the default) or to the destination image only (``noise_in="dst"``;
+    the source noise is still drawn, so the rest of the scene is the same), then
+    ``round(outlier_fraction * num_points)`` extra matches uniform over
     ``[0, image_size]^2`` in both views; the rows are shuffled.
 
     ``H_true`` (``dst ~ H_true src``, Frobenius norm 1, ``H_33 >= 0``) is ``H_2 H_1^{-1}`` with
     ``H_i = K_i [r1 r2 t]_i`` the plane-to-image homographies.
     """
+    if noise_in not in ("both", "dst"):
+        raise ValueError(f"noise_in must be 'both' or 'dst', got {noise_in!r}")
     rng = np.random.default_rng(seed)
     plane = rng.uniform(-0.5, 0.5, size=(num_points, 2))
     X = np.concatenate([plane, np.zeros((num_points, 1))], axis=1)
-    cameras = np.stack(
-        [_fit_to_image(rng, _sphere_direction(rng, min_elevation_deg), X, image_size) for _ in range(2)]
-    )
-    src = project(cameras[0], X) + noise_px * rng.normal(size=(num_points, 2))
+    cameras = np.stack([_fit_to_image(rng, _sphere_direction(rng, min_elevation_deg), X, image_size) for _ in range(2)])
+    src_noise = noise_px * rng.normal(size=(num_points, 2))
+    src = project(cameras[0], X) + (src_noise if noise_in == "both" else 0.0)
     dst = project(cameras[1], X) + noise_px * rng.normal(size=(num_points, 2))
     num_out = int(round(outlier_fraction * num_points))
     src = np.concatenate([src, rng.uniform(0.0, image_size, size=(num_out, 2))])
@@ -280,6 +284,4 @@ def figure1_scene(seed=0, noise_deg: float = 1.0, outlier_deg: float = -30.0) ->
     bearings[5] += outlier_deg
     is_outlier = np.zeros(6, bool)
     is_outlier[5] = True
-    return Figure1Scene(
-        centers=centers, bearings_deg=bearings, is_outlier=is_outlier, point=point, delta_deg=2.0
-    )
+    return Figure1Scene(centers=centers, bearings_deg=bearings, is_outlier=is_outlier, point=point, delta_deg=2.0)

@@ -1,10 +1,13 @@
 """The ``dualoutlier`` command line: each subcommand on tiny input (exact backend), JSON against the printed
 table, and one-line errors for bad arguments and bad files."""
 
+import importlib.util
+import io
 import json
 import re
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -312,3 +315,298 @@ def test_console_entry_point_has_no_traceback(tmp_path):
     assert proc.returncode == 1
     assert proc.stderr.strip().count("\n") == 0 and "no such file" in proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# table1 / demo with --out, homogr, accuracy, progress
+
+HAVE_MPL = importlib.util.find_spec("matplotlib") is not None
+PLOT_ARGS = [] if HAVE_MPL else ["--no-plots"]
+TABLE1_KEYS = ("alg1_lp", "alg2_lp", "alg1_socp", "alg2_socp")
+
+
+def _png(path):
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _manifest(folder, subcommand, files):
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["subcommand"] == subcommand
+    assert manifest["command"].startswith(f"dualoutlier {subcommand} ")
+    assert manifest["parameters"]["seed"] == manifest["parameters"]["seed"] and "backend" in manifest["parameters"]
+    assert {"python", "dualoutlier_jax", "jax", "numpy"} <= set(manifest["versions"])
+    assert manifest["machine"]["cpu_count"] >= 1 and "platform" in manifest["machine"]
+    assert set(manifest["files"]) == set(files)
+    for name, entry in manifest["files"].items():
+        assert entry["bytes"] == (folder / name).stat().st_size
+    return manifest
+
+
+def _md_rows(text):
+    """``{first cell: [other cells]}`` of the Markdown tables in ``text``."""
+    rows = {}
+    for line in text.splitlines():
+        if line.startswith("| ") and not line.startswith("|---"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows.setdefault(cells[0], cells[1:])
+    return rows
+
+
+def test_table1_writes_the_results_folder(tmp_path, capsys):
+    out, js = tmp_path / "t1", tmp_path / "t1.json"
+    argv = ["table1", "--reps", "2", "--points", "30", "--seed", "5", "--backend", "exact", "--out", str(out)]
+    rc = cli.main([*argv, "--json", str(js), *PLOT_ARGS])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "scene 1/2 (seed 5)" in captured.err and "scene 2/2 (seed 6)" in captured.err  # progress
+    data = json.loads(js.read_text())
+    assert data["command"] == "table1" and data["seed"] == 5 and data["reps"] == 2 and data["noise_in"] == "both"
+    assert [r["seed"] for r in data["runs"] if r["column"] == "alg1_lp"] == [5, 6]
+    files = ["table1.json", "table1.csv", "table1_runs.csv", "table1.md"] + (["fig2_histogram.png"] if HAVE_MPL else [])
+    manifest = _manifest(out, "table1", files)
+    assert manifest["argv"][:3] == ["table1", "--reps", "2"] and manifest["parameters"]["reps"] == 2
+    compact = json.loads((out / "table1.json").read_text())
+    assert compact["summary"] == data["summary"]
+    assert len(compact["runs"]) == 8 and "inliers" not in compact["runs"][0]
+    if HAVE_MPL:
+        _png(out / "fig2_histogram.png")
+    # The histogram of Figure 2 counts every removal step of Algorithm 1, each at most n + 1 = 9.
+    for key in ("alg1_lp", "alg1_socp"):
+        hist = data["summary"][key]["removed_per_iteration_histogram"]
+        steps = [r for r in data["runs"] if r["column"] == key]
+        assert sum(hist.values()) == sum(len(r["removed_per_iteration"]) for r in steps)
+        assert sum(int(k) * v for k, v in hist.items()) == sum(r["n_removed"] for r in steps)
+        assert max(int(k) for k in hist) == data["summary"][key]["max_removed_per_iteration"] <= 9
+    # Printed table, Markdown table and CSV all match the JSON.
+    md = _md_rows((out / "table1.md").read_text())
+    csv_rows = {row.split(",")[0]: row.split(",") for row in (out / "table1.csv").read_text().splitlines()[1:]}
+    header = (out / "table1.csv").read_text().splitlines()[0].split(",")
+    for row, field, digits in cli.TABLE1_ROWS:
+        line = next(line for line in captured.out.splitlines() if line.startswith(row + " "))
+        cells = line[len(row) :].split()
+        expected = [round(data["summary"][key][field], digits) for key in TABLE1_KEYS]
+        assert [float(cells[i]) for i in range(0, 8, 2)] == pytest.approx(expected, abs=10.0**-digits), row
+        assert [float(md[row][i]) for i in range(0, 8, 2)] == pytest.approx(expected, abs=10.0**-digits), row
+        assert md[row][1] == "-"  # not the paper's setting
+        column = header.index(field)
+        assert [float(csv_rows[key][column]) for key in TABLE1_KEYS] == pytest.approx(
+            [data["summary"][key][field] for key in TABLE1_KEYS], abs=1e-5
+        )
+    runs_csv = (out / "table1_runs.csv").read_text().splitlines()
+    assert len(runs_csv) == 1 + 8 and runs_csv[0].startswith("column,rep,seed,n_removed")
+
+
+def test_table1_paper_columns_and_defaults(tmp_path, capsys):
+    parser = cli.build_parser()
+    assert parser.parse_args(["table1"]).reps == 100
+    assert parser.parse_args(["demo"]).reps == 3  # demo is the short version of table1
+    out = tmp_path / "t1"
+    rc = cli.main(
+        [
+            "table1",
+            "--reps",
+            "1",
+            "--method",
+            "l1",
+            "--norm",
+            "linf",
+            "--backend",
+            "exact",
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-plots",
+        ]
+    )
+    captured = capsys.readouterr()
+    assert rc == 0 and captured.err == ""
+    md = _md_rows((out / "table1.md").read_text())
+    assert md["removed"][1] == "303.67" and md["programs solved"][1] == "1.00"  # the paper beside ours
+    assert not (out / "fig2_histogram.png").exists()
+    assert "Alg.2 LP" in captured.out and "303.67" in captured.out
+
+
+def test_noise_in_dst_only(capsys):
+    both = synthetic.paper_homography_scene(2, num_points=20)
+    dst_only = synthetic.paper_homography_scene(2, num_points=20, noise_in="dst")
+    np.testing.assert_array_equal(both.dst, dst_only.dst)  # same draws; only the source noise is left out
+    inl = ~dst_only.is_outlier
+    exact = synthetic.project(dst_only.cameras[0], np.c_[dst_only.plane_points[inl], np.zeros(inl.sum())])
+    np.testing.assert_allclose(dst_only.src[inl], exact, atol=1e-9)
+    assert not np.allclose(both.src[inl], exact)
+    rc = cli.main(["demo", "--reps", "1", "--points", "30", "--noise-in", "dst", "--backend", "exact", "--json", "-"])
+    captured = capsys.readouterr()
+    assert rc == 0 and json.loads(captured.out)["noise_in"] == "dst"
+    assert "in the destination image only" in captured.err
+
+
+def _fake_homogr(folder, seeds=(0, 1), points=30):
+    """homogr-format pairs from synthetic scenes: xA = dst, xB = src, model H_true (x_A ~ H x_B)."""
+    folder.mkdir()
+    truth = {}
+    for seed in seeds:
+        scene = synthetic.paper_homography_scene(seed, num_points=points, noise_px=1.0)
+        name = f"pair{seed}"
+        gt = synthetic.project(
+            scene.cameras[1], np.c_[np.random.default_rng(seed).uniform(-0.5, 0.5, (8, 2)), np.zeros(8)]
+        )
+        gtB = synthetic.project(
+            scene.cameras[0], np.c_[np.random.default_rng(seed).uniform(-0.5, 0.5, (8, 2)), np.zeros(8)]
+        )
+        rows = [[*a, 1, *b, 1, 0] for a, b in zip(scene.dst, scene.src)]
+        rows += [[*a, 1, *b, 1, 1] for a, b in zip(gt, gtB)]
+        np.savetxt(folder / f"{name}_pts.txt", np.asarray(rows))
+        np.savetxt(folder / f"{name}_model.txt", scene.H_true)
+        truth[name] = scene
+    return truth
+
+
+def test_homogr(tmp_path, capsys):
+    truth = _fake_homogr(tmp_path / "homogr")
+    out, js = tmp_path / "hg", tmp_path / "hg.json"
+    argv = ["homogr", "--data", str(tmp_path / "homogr"), "--backend", "exact", "--plot-scene", "pair1"]
+    rc = cli.main([*argv, "--out", str(out), "--json", str(js), *PLOT_ARGS])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "pair 1/2 pair0" in captured.err and "pair 2/2 pair1" in captured.err
+    data = json.loads(js.read_text())
+    assert data["command"] == "homogr" and data["gt_threshold"] == 5.0
+    assert [(r["scene"], r["method"]) for r in data["pairs"]] == [
+        ("pair0", "iterated-dual"),
+        ("pair0", "l1"),
+        ("pair1", "iterated-dual"),
+        ("pair1", "l1"),
+    ]
+    text_rows = {
+        line.split()[0]: line.split() for line in captured.out.splitlines() if line.startswith(("pair", "total"))
+    }
+    for r in data["pairs"]:
+        scene = truth[r["scene"]]
+        err = np.linalg.norm(
+            scene.dst - synthetic.project(np.c_[scene.H_true, np.zeros(3)], np.c_[scene.src, np.ones(len(scene.src))]),
+            axis=1,
+        )
+        assert r["tentative"] == len(scene.src) == len(r["inliers"]) == len(r["gt_error"])  # flag-1 rows left out
+        np.testing.assert_allclose(r["gt_error"], err, atol=1e-6)
+        assert r["correct"] == int((err <= 5.0).sum())
+        kept = np.asarray(r["inliers"])
+        assert r["kept"] == kept.sum() and r["kept_correct"] + r["kept_wrong"] == r["kept"]
+        assert r["kept_correct"] + r["removed_correct"] == r["correct"]
+        assert r["kept_correct"] == int((kept & (err <= 5.0)).sum())
+        assert r["status"] == "certified" and r["max_inlier_residual"] <= 5.0 * (1 + 1e-6)
+        assert not kept[scene.is_outlier & (err > 20)].any()  # gross outliers removed
+        offset = 3 if r["method"] == "iterated-dual" else 7
+        assert [int(v) for v in text_rows[r["scene"]][offset : offset + 4]] == [
+            r["kept"],
+            r["kept_correct"],
+            r["kept_wrong"],
+            r["removed_correct"],
+        ]
+    assert int(text_rows["total"][3]) == data["summary"]["iterated-dual"]["kept"]
+    files = ["homogr.json", "homogr.csv", "homogr.md"] + (["pair1_matches.png"] if HAVE_MPL else [])
+    _manifest(out, "homogr", files)
+    assert json.loads((out / "homogr.json").read_text())["summary"] == data["summary"]
+    md = _md_rows((out / "homogr.md").read_text())
+    assert md["pair0"][:2] == [str(data["pairs"][0]["tentative"]), str(data["pairs"][0]["correct"])]
+    if HAVE_MPL:
+        _png(out / "pair1_matches.png")
+
+
+@pytest.mark.parametrize(
+    "make_argv,code,needle",
+    [
+        (lambda d: ["homogr", "--data", str(d / "nowhere")], 1, "no such directory"),
+        (lambda d: ["homogr", "--data", str(d)], 1, "no <scene>_pts.txt"),
+        (lambda d: ["homogr", "--data", str(d / "h"), "--scenes", "bogus"], 1, "no scene bogus"),
+        (lambda d: ["homogr", "--data", str(d / "h"), "--plot-scene", "bogus"], 1, "--plot-scene"),
+        (lambda d: ["homogr", "--data", str(d / "h"), "--out", _write(d / "f", "")], 1, "not a directory"),
+        (lambda d: ["homogr", "--data", str(d / "h"), "--gt-threshold", "0"], 2, "--gt-threshold"),
+        (lambda d: ["homogr"], 2, "--data"),
+        (lambda d: ["table1", "--reps", "0"], 2, "--reps"),
+        (lambda d: ["table1", "--noise-in", "src"], 2, "--noise-in"),
+        (lambda d: ["demo", "--out", _write(d / "f", "")], 1, "not a directory"),
+    ],
+)
+def test_bad_table1_and_homogr_arguments(tmp_path, capsys, make_argv, code, needle):
+    _fake_homogr(tmp_path / "h", seeds=(0,), points=12)
+    rc = cli.main([*make_argv(tmp_path), "--backend", "exact", "--quiet"])
+    assert needle in _assert_one_line_error(capsys, code, rc)
+
+
+def test_homogr_missing_model(tmp_path, capsys):
+    _fake_homogr(tmp_path / "h", seeds=(0,), points=12)
+    (tmp_path / "h" / "pair0_model.txt").unlink()
+    rc = cli.main(["homogr", "--data", str(tmp_path / "h"), "--backend", "exact", "--quiet"])
+    assert "pair0_model.txt" in _assert_one_line_error(capsys, 1, rc)
+
+
+def test_plots_need_matplotlib(tmp_path, capsys, monkeypatch):
+    real = cli.importlib.util.find_spec
+    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda n, *a: None if n == "matplotlib" else real(n, *a))
+    rc = cli.main(["table1", "--reps", "1", "--points", "30", "--backend", "exact", "--out", str(tmp_path / "o")])
+    line = _assert_one_line_error(capsys, 3, rc)
+    assert "matplotlib" in line and "--no-plots" in line
+    assert not (tmp_path / "o").exists()  # checked before anything runs
+
+
+def test_accuracy_subcommand(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cli, "accuracy_module", lambda: (None, "ModuleNotFoundError: No module named 'x'"))
+    rc = cli.main(["accuracy", "--reps", "3"])
+    line = _assert_one_line_error(capsys, 3, rc)
+    assert "accuracy" in line and "does not import" in line
+    monkeypatch.undo()
+
+    stub = types.ModuleType("dualoutlier_jax.accuracy")
+    seen = {}
+
+    def add_arguments(parser):
+        parser.add_argument("--reps", type=int, default=1)
+        parser.add_argument("--json", default=None)
+
+    def run(args):
+        seen.update(vars(args))
+        return 0
+
+    stub.add_arguments, stub.run = add_arguments, run
+    monkeypatch.setitem(sys.modules, "dualoutlier_jax.accuracy", stub)
+    assert cli.main(["accuracy", "--reps", "4"]) == 0
+    assert seen["reps"] == 4 and seen["command"] == "accuracy"
+    capsys.readouterr()
+    assert "accuracy" in cli.build_parser().format_help()
+    rc = cli.main(["accuracy", "--bogus"])
+    assert "--bogus" in _assert_one_line_error(capsys, 2, rc)
+    stub.run = lambda args: (_ for _ in ()).throw(ValueError("bad accuracy input"))
+    assert "bad accuracy input" in _assert_one_line_error(capsys, 1, cli.main(["accuracy"]))
+
+
+class _Stream(io.StringIO):
+    def __init__(self, tty):
+        super().__init__()
+        self.tty = tty
+
+    def isatty(self):
+        return self.tty
+
+
+@pytest.mark.parametrize("tty", [False, True])
+def test_progress_lines(monkeypatch, tty):
+    stream = _Stream(tty)
+    monkeypatch.setattr(sys, "stderr", stream)
+    bar = cli._Progress(types.SimpleNamespace(quiet=False), 3, "scene")
+    bar.note("program 1")
+    bar.advance("first")
+    bar.advance("second")
+    bar.note("program 7")
+    bar.advance("third")
+    bar.close()
+    text = stream.getvalue()
+    assert "scene 1/3 first [" in text and "ETA" in text and "scene 3/3 third [" in text
+    assert ("program 7" in text) == tty and ("\r" in text) == tty  # notes and in-place updates on a terminal
+    assert text.endswith("\n")
+    quiet = _Stream(tty)
+    monkeypatch.setattr(sys, "stderr", quiet)
+    bar = cli._Progress(types.SimpleNamespace(quiet=True), 2, "scene")
+    bar.note("x")
+    bar.advance("y")
+    bar.close()
+    assert quiet.getvalue() == ""
