@@ -287,6 +287,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         help="weight of the depth rows relative to the residual rows (default 1)",
     )
+    sfm.add_argument(
+        "--no-ba",
+        action="store_true",
+        help="skip the bundle adjustment of cameras and points on the inliers (rms_after_ba is then null)",
+    )
 
     module, _ = accuracy_module()
     accuracy = sub.add_parser(
@@ -1363,6 +1368,18 @@ def _run_sfm(args) -> int:
         if inliers.any():
             rms = float(np.sqrt(np.mean(euclidean[inliers] ** 2)))
         points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
+    rms_after_ba = ba_seconds = None
+    if not args.no_ba and points is not None and inliers.any():
+        from .refine import refine_structure_and_motion
+
+        _log(args, "  bundle adjustment of cameras and points on the inliers")
+        start_cameras = np.concatenate([data.cameras[:, :, :3], translations[:, :, None]], axis=2)
+        started = time.perf_counter()
+        refined = refine_structure_and_motion(start_cameras, data.cam_idx, data.point_idx, data.uv, points, inliers)
+        ba_seconds = time.perf_counter() - started
+        rms_after_ba = float(refined.rms_after)
+        points = np.asarray(refined.points)
+        payload["cameras_after_ba"] = np.asarray(refined.cameras)
     payload.update(
         command="sfm",
         input=source,
@@ -1372,7 +1389,8 @@ def _run_sfm(args) -> int:
         depth_bounds=[lower, upper],
         depth_weight=args.depth_weight,
         rms_inliers_at_x=rms,
-        rms_after_ba=None,
+        rms_after_ba=rms_after_ba,
+        ba_seconds=ba_seconds,
         cam_idx=data.cam_idx,
         point_idx=data.point_idx,
         points=points,
@@ -1381,7 +1399,7 @@ def _run_sfm(args) -> int:
     if _table_to_stdout(args):
         extra = (
             ("rms inliers at x (px)", _fmt(rms, 4)),
-            ("rms after BA (px)", "- (bundle adjustment not implemented)"),
+            ("rms after BA (px)", _fmt(rms_after_ba, 4) if rms_after_ba is not None else "- (--no-ba)"),
         )
         print(_result_table(payload, "observations", extra))
     if args.json is not None:

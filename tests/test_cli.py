@@ -173,7 +173,7 @@ def test_sfm_generic(known_rotation_files, tmp_path, capsys):
     assert rc == 0, captured.err
     data = json.loads(out.read_text())
     assert RESULT_KEYS | {"rms_after_ba", "rms_inliers_at_x"} <= set(data)
-    assert data["rms_after_ba"] is None
+    assert 0 < data["rms_after_ba"] < data["rms_inliers_at_x"]
     assert len(data["inliers"]) == len(scene.uv) == data["n_measurements"]
     assert data["status"] == "certified"
     assert 0 < data["rms_inliers_at_x"] <= 3.0 * np.sqrt(2)
@@ -183,7 +183,7 @@ def test_sfm_generic(known_rotation_files, tmp_path, capsys):
     assert int(table["removed"]) == data["n_removed"]
     assert int(table["observations"]) == len(scene.uv)
     assert float(table["rms inliers at x (px)"]) == pytest.approx(data["rms_inliers_at_x"], abs=1e-4)
-    assert table["rms after BA (px)"].startswith("-")
+    assert float(table["rms after BA (px)"]) == pytest.approx(data["rms_after_ba"], abs=1e-4)
 
 
 def test_sfm_dinosaur_format(known_rotation_files, tmp_path, capsys):
@@ -211,6 +211,7 @@ def test_sfm_dinosaur_format(known_rotation_files, tmp_path, capsys):
             "3",
             "--method",
             "iterated-dual",
+            "--no-ba",
             "--json",
             str(out),
             "--quiet",
