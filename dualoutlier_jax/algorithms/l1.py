@@ -27,7 +27,7 @@ def l1(
     backend="exact",
     *,
     weights=None,
-    slack_tol: float = 1e-7,
+    slack_tol: float = 1e-6,
     rtol: float = 1e-6,
 ) -> OutlierRemovalResult:
     """Run Algorithm 2 on one problem.
