@@ -52,9 +52,20 @@ def project_capped_simplex(v: jax.Array, ok: jax.Array, max_rounds: int = 200) -
     return out.reshape(v.shape)
 
 
+def safe_norm(w: jax.Array) -> jax.Array:
+    """``||w_i||_2`` over the last axis, with a finite (zero) derivative at ``w_i = 0``."""
+    squared = jnp.sum(w * w, axis=-1)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
 def project_soc(z: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Projection of ``(z_i, w_i)`` onto ``{||w_i||_2 <= z_i}``; ``z (m,)``, ``w (m, k)``."""
-    norm = jnp.linalg.norm(w, axis=-1)
+    """Projection of ``(z_i, w_i)`` onto ``{||w_i||_2 <= z_i}``; ``z (m,)``, ``w (m, k)``.
+
+    ``(z, w)`` inside: unchanged; in the polar cone ``||w|| <= -z``: the apex; else
+    ``((z + ||w||) / 2) (1, w / ||w||)``. Differentiable almost everywhere, with finite derivatives at the apex.
+    """
+    norm = safe_norm(w)
     inside = norm <= z
     polar = norm <= -z
     t = 0.5 * (z + norm)
@@ -68,7 +79,7 @@ def project_capped_soc(z: jax.Array, w: jax.Array, upper: jax.Array) -> tuple[ja
     """Projection onto ``{||w_i|| <= z_i <= upper_i}``: the cone projection when it respects the cap,
     else the projection onto the cap face ``{z_i = upper_i, ||w_i|| <= upper_i}``."""
     zc, wc = project_soc(z, w)
-    norm = jnp.linalg.norm(w, axis=-1)
+    norm = safe_norm(w)
     shrink = jnp.minimum(1.0, upper / jnp.where(norm > 0, norm, 1.0))
     over = zc > upper
     return jnp.where(over, upper, zc), jnp.where(over[:, None], shrink[:, None] * w, wc)
@@ -84,7 +95,7 @@ def project_coupled_simplex_soc(
     nonincreasing in ``theta`` (slopes -1, -1/2, 0 per cone), so Newton's method from ``theta = 0``
     increases monotonically, never passes the root, and stops exactly after finitely many steps.
     """
-    norm = jnp.linalg.norm(w, axis=-1)
+    norm = safe_norm(w)
 
     def parts(theta):
         yt = jnp.where(y_ok, jnp.maximum(y - theta, 0.0), 0.0)
