@@ -28,7 +28,7 @@ When ``n <= polish_max_n`` the PDHG point is then finished exactly by
 :mod:`dualoutlier_jax.solvers.finish` (float64 numpy): for ``linf`` an active-set simplex to a
 vertex with vertex duals (support at most ``n + 1`` rows for ``"feasibility"``); for ``l2`` without
 depth rows Newton's method on the KKT system of the identified active cones, verified afterwards.
-PDHG runs first to ``screen_tol`` (``socp_screen_tol``); if the finish fails it continues to ``tol``
+PDHG runs first to ``screen_tol`` (``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails it continues to ``tol``
 and the finish is tried again; if that fails too the PDHG solution is returned with its own status
 and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
 """
@@ -274,7 +274,9 @@ class PDHGBackend:
 
     Attributes:
         tol: relative gap and dual-residual tolerance of the PDHG termination test.
-        screen_tol: looser tolerance of the first PDHG phase before the exact finish of an LP.
+        screen_tol: looser tolerance of the first PDHG phase before the exact finish of an L1 LP.
+        feasibility_screen_tol: the same for the feasibility LP, whose dual exchange finish needs only a rough
+            support (0.1 measured 6.5x faster on Algorithm 1 than 1e-3, with identical results).
         socp_screen_tol: the same for SOCPs (their Newton finish wants a closer start).
         max_iterations: iteration cap of PDHG (over both phases).
         check_every: iterations between termination and restart checks.
@@ -285,6 +287,7 @@ class PDHGBackend:
 
     tol: float = 1e-8
     screen_tol: float = 1e-3
+    feasibility_screen_tol: float = 0.1
     socp_screen_tol: float = 1e-4
     max_iterations: int = 20000
     check_every: int = 64
@@ -324,7 +327,7 @@ class PDHGBackend:
         if not ok.any():
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
-        first_tol = self._screen(problem) if finishing else self.tol
+        first_tol = self._screen(problem, program) if finishing else self.tol
         out = pdhg_core(problem, jnp.asarray(active), jnp.asarray(weights), jnp.asarray(x0), jnp.asarray(y0),
                         first_tol, self.max_iterations, program=program, check_every=self.check_every)
         out = jax.device_get(out)
@@ -343,8 +346,10 @@ class PDHGBackend:
                                      f"exact finish failed ({message}); PDHG solution returned")
         return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, "")
 
-    def _screen(self, problem: Problem) -> float:
-        return self.screen_tol if problem.norm == "linf" else self.socp_screen_tol
+    def _screen(self, problem: Problem, program: str) -> float:
+        if problem.norm != "linf":
+            return self.socp_screen_tol
+        return self.feasibility_screen_tol if program == "feasibility" else self.screen_tol
 
     def _finishes(self, problem: Problem, program: str) -> bool:
         """Whether the exact finish applies: LPs, and SOCPs without linear (depth) rows."""
@@ -442,7 +447,7 @@ class PDHGBackend:
         inputs = [self._inputs(p, a, w, None) for p, a, w in zip(problems, actives, weights_list)]
         act, wts, x0, y0 = (jnp.asarray(np.stack(col)) for col in zip(*inputs))
         finishing = self._finishes(problem_batch, program)
-        tol = self._screen(problem_batch) if finishing else self.tol
+        tol = self._screen(problem_batch, program) if finishing else self.tol
         core = functools.partial(pdhg_core, program=program, check_every=self.check_every)
         outs = jax.device_get(jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, None))(
             problem_batch, act, wts, x0, y0, tol, self.max_iterations))
