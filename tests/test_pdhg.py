@@ -1,5 +1,7 @@
 """The PDHG backend against the exact backend (cvxpy + HiGHS / Clarabel) on the same Problem."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -178,11 +180,12 @@ def test_iterated_dual_with_pdhg_is_certified_and_respects_lemma1():
     assert np.mean(result.inliers == reference.inliers) >= 0.99
 
 
+@pytest.mark.parametrize("mode", ["vmap", "map"])
 @pytest.mark.parametrize("program", ["feasibility", "l1"])
-def test_padding_invariance_of_solve_batch(program):
+def test_padding_invariance_of_solve_batch(program, mode):
     problems = [random_problem(s, m=m) for s, m in ((0, 40), (1, 60), (2, 60))]
     batch = stack_problems(problems)
-    batched = PDHG.solve_batch(batch, program)
+    batched = dataclasses.replace(PDHG, batch_mode=mode).solve_batch(batch, program)
     for problem, got in zip(problems, batched):
         alone = PDHG.solve(problem, program)
         m = problem.num_measurements

@@ -241,6 +241,17 @@ def pdhg_core(
     )
 
 
+@functools.partial(jax.jit, static_argnames=("program", "check_every", "mode"))
+def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *, program, check_every, mode):
+    """:func:`pdhg_core` over a leading batch axis, vectorised (``mode="vmap"``) or in sequence
+    (``mode="map"``); the results are the same."""
+    core = functools.partial(pdhg_core, program=program, check_every=check_every)
+    if mode == "vmap":
+        return jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, None))(
+            problem_batch, active, weights, x0, y0, tol, max_iterations)
+    return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
+
+
 def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
     """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements."""
     coef, rhs = (np.asarray(a) for a in jax.device_get(_linear_rows(problem)))
@@ -283,6 +294,10 @@ class PDHGBackend:
         polish: run the exact finish (``linf``; ``l2`` without depth rows).
         polish_max_n: largest ``n`` for the dense finish (larger problems return PDHG's solution).
         max_pivots: pivot cap of the finish.
+        batch_mode: how :meth:`solve_batch` runs the core over the batch: ``"vmap"`` (one vectorised loop;
+            every member iterates until the slowest converges, which suits accelerators), ``"map"``
+            (``lax.map``, members in sequence inside one compiled call; measured 4-8x faster on a 2-core
+            CPU for B = 100-1000), or ``"auto"`` (``map`` on CPU, ``vmap`` elsewhere).
     """
 
     tol: float = 1e-8
@@ -294,7 +309,12 @@ class PDHGBackend:
     polish: bool = True
     polish_max_n: int = 400
     max_pivots: int = 1000
+    batch_mode: str = "auto"
     name: str = "pdhg"
+
+    def __post_init__(self):
+        if self.batch_mode not in ("auto", "vmap", "map"):
+            raise ValueError(f"batch_mode must be 'auto', 'vmap' or 'map', got {self.batch_mode!r}")
 
     def _inputs(self, problem: Problem, active, weights, warm_start):
         m, r = problem.num_measurements, rows_per_measurement(problem)
@@ -448,9 +468,11 @@ class PDHGBackend:
         act, wts, x0, y0 = (jnp.asarray(np.stack(col)) for col in zip(*inputs))
         finishing = self._finishes(problem_batch, program)
         tol = self._screen(problem_batch, program) if finishing else self.tol
-        core = functools.partial(pdhg_core, program=program, check_every=self.check_every)
-        outs = jax.device_get(jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, None))(
-            problem_batch, act, wts, x0, y0, tol, self.max_iterations))
+        mode = self.batch_mode
+        if mode == "auto":
+            mode = "map" if jax.default_backend() == "cpu" else "vmap"
+        outs = jax.device_get(_batched_core(problem_batch, act, wts, x0, y0, tol, self.max_iterations,
+                                            program=program, check_every=self.check_every, mode=mode))
         batch_seconds = time.perf_counter() - start
         results = []
         for i, problem in enumerate(problems):
