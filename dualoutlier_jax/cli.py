@@ -1326,12 +1326,27 @@ def _accuracy_missing(why: str) -> str:
 # sfm
 
 
+def _sfm_backend(args):
+    """The sfm default is ``exact`` when its solvers are installed: the PDHG finish stops at n = 400 unknowns
+    and PDHG alone does not converge on sequences of the dinosaur's size. For Algorithm 2 the exact LP uses
+    HiGHS's interior point method (no vertex duals are needed, and it is 2-4x faster there)."""
+    name = args.backend
+    if name is None:
+        exact_ok = all(importlib.util.find_spec(module) is not None for module in ("cvxpy", "highspy", "clarabel"))
+        name = "exact" if exact_ok else _resolve_backend_name(args)
+    _check_backend(name, {args.norm})
+    if name == "exact" and args.method == "l1" and args.norm == "linf":
+        from .reference.exact import ExactBackend
+
+        return name, ExactBackend(lp_options=(("solver", "ipm"),))
+    return name, name
+
+
 def _run_sfm(args) -> int:
     from .problems.fractional import residuals, with_norm
     from .problems.known_rotation import decode_known_rotation, known_rotation_problem
 
-    backend = _resolve_backend_name(args)
-    _check_backend(backend, {args.norm})
+    backend, solver = _sfm_backend(args)
     from .io.datasets import load_dinosaur, load_known_rotation
 
     if args.tracks is not None:
@@ -1358,8 +1373,9 @@ def _run_sfm(args) -> int:
         depth_weight=args.depth_weight,
     )
     _log(args, f"  {problem.n} unknowns")
-    result = _run_method(args, args.method, problem, backend, progress=_progress(args))
+    result = _run_method(args, args.method, problem, solver, progress=_progress(args))
     payload = result.to_dict()
+    payload["backend"] = backend
     inliers = np.asarray(result.inliers, bool)
     rms = None
     points = translations = None
