@@ -152,31 +152,76 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``dualoutlier accuracy`` (options the parser already has are left as they are)."""
     _add(parser, "--reps", type=_positive_int, default=5, help="problems per family (default 5)")
     _add(parser, "--seed", type=int, default=0, help="seed of the first scene; scene i uses seed + i (default 0)")
-    _add(parser, "--out", metavar="DIR", default="experiments/results/accuracy",
-         help="output directory (default experiments/results/accuracy)")
+    _add(
+        parser,
+        "--out",
+        metavar="DIR",
+        default="experiments/results/accuracy",
+        help="output directory (default experiments/results/accuracy)",
+    )
     _add(parser, "--quiet", action="store_true", help="no progress lines on stderr")
-    _add(parser, "--families", type=_list_of(_family, "families"), default=None,
-         help=f"comma-separated subset of {', '.join(DEFAULT_FAMILIES)} (default all four; dinosaur-lp is "
-         "added when --dinosaur is given)")
-    _add(parser, "--programs", type=_list_of(_program, "programs"), default=PROGRAMS,
-         help="comma-separated subset of l1 (Algorithm 2) and feasibility (Algorithm 1's first program); default both")
-    _add(parser, "--dinosaur", metavar="DIR", default=None,
-         help="directory with viff.xy and dino_Ps.mat: adds the dinosaur known-rotation LP (one problem; the "
-         "exact LPs alone take a minute or more each)")
+    _add(
+        parser,
+        "--families",
+        type=_list_of(_family, "families"),
+        default=None,
+        help=f"comma-separated subset of {', '.join(DEFAULT_FAMILIES)} (default all four; dinosaur-lp is "
+        "added when --dinosaur is given)",
+    )
+    _add(
+        parser,
+        "--programs",
+        type=_list_of(_program, "programs"),
+        default=PROGRAMS,
+        help="comma-separated subset of l1 (Algorithm 2) and feasibility (Algorithm 1's first program); default both",
+    )
+    _add(
+        parser,
+        "--dinosaur",
+        metavar="DIR",
+        default=None,
+        help="directory with viff.xy and dino_Ps.mat: adds the dinosaur known-rotation LP (one problem; the "
+        "exact LPs alone take a minute or more each)",
+    )
     _add(parser, "--delta", type=_positive_float, default=5.0, help="inlier threshold in pixels (default 5)")
-    _add(parser, "--points", type=_positive_int, default=600,
-         help="inlier correspondences per synthetic homography (default 600, + 10%% outliers)")
-    _add(parser, "--cameras", type=_positive_int, default=20,
-         help="cameras per synthetic triangulation (default 20, 20%% outliers)")
-    _add(parser, "--tols", type=_list_of(_tolerance, "tolerances"), default=DEFAULT_TOLS,
-         help="PDHG tolerances of the raw tolerance sweep, run with the largest budget "
-         f"(default {','.join(f'{t:g}' for t in DEFAULT_TOLS)})")
-    _add(parser, "--budgets", type=_list_of(_positive_int, "iteration budgets"), default=DEFAULT_BUDGETS,
-         help="PDHG iteration budgets of the raw budget sweep, run with tol 0 "
-         f"(default {','.join(str(b) for b in DEFAULT_BUDGETS)})")
-    _add(parser, "--repeats", type=_positive_int, default=3,
-         help="time each solve as the minimum of up to this many runs, repeating only solves under "
-         f"{REPEAT_BELOW_S:g} s (default 3)")
+    _add(
+        parser,
+        "--points",
+        type=_positive_int,
+        default=600,
+        help="inlier correspondences per synthetic homography (default 600, + 10%% outliers)",
+    )
+    _add(
+        parser,
+        "--cameras",
+        type=_positive_int,
+        default=20,
+        help="cameras per synthetic triangulation (default 20, 20%% outliers)",
+    )
+    _add(
+        parser,
+        "--tols",
+        type=_list_of(_tolerance, "tolerances"),
+        default=DEFAULT_TOLS,
+        help="PDHG tolerances of the raw tolerance sweep, run with the largest budget "
+        f"(default {','.join(f'{t:g}' for t in DEFAULT_TOLS)})",
+    )
+    _add(
+        parser,
+        "--budgets",
+        type=_list_of(_positive_int, "iteration budgets"),
+        default=DEFAULT_BUDGETS,
+        help="PDHG iteration budgets of the raw budget sweep, run with tol 0 "
+        f"(default {','.join(str(b) for b in DEFAULT_BUDGETS)})",
+    )
+    _add(
+        parser,
+        "--repeats",
+        type=_positive_int,
+        default=3,
+        help="time each solve as the minimum of up to this many runs, repeating only solves under "
+        f"{REPEAT_BELOW_S:g} s (default 3)",
+    )
     _add(parser, "--no-plots", action="store_true", help="do not write the PNG plots")
 
 
@@ -296,14 +341,41 @@ def _settings(args, family: str) -> list[dict]:
     cap = max(args.budgets)
     out = []
     for tol in args.tols:
-        out.append(dict(curve=CURVE_TOL, label=f"raw tol={tol:g}", kind="pdhg", tol=tol, max_iterations=cap,
-                        polish=False, backend=PDHGBackend(tol=tol, max_iterations=cap, polish=False)))
+        out.append(
+            dict(
+                curve=CURVE_TOL,
+                label=f"raw tol={tol:g}",
+                kind="pdhg",
+                tol=tol,
+                max_iterations=cap,
+                polish=False,
+                backend=PDHGBackend(tol=tol, max_iterations=cap, polish=False),
+            )
+        )
     for budget in args.budgets:
-        out.append(dict(curve=CURVE_BUDGET, label=f"raw it={budget}", kind="pdhg", tol=0.0, max_iterations=budget,
-                        polish=False, backend=PDHGBackend(tol=0.0, max_iterations=budget, polish=False)))
+        out.append(
+            dict(
+                curve=CURVE_BUDGET,
+                label=f"raw it={budget}",
+                kind="pdhg",
+                tol=0.0,
+                max_iterations=budget,
+                polish=False,
+                backend=PDHGBackend(tol=0.0, max_iterations=budget, polish=False),
+            )
+        )
     default = PDHGBackend()
-    out.append(dict(curve=CURVE_POLISHED, label="polished (default)", kind="pdhg", tol=default.tol,
-                    max_iterations=default.max_iterations, polish=True, backend=default))
+    out.append(
+        dict(
+            curve=CURVE_POLISHED,
+            label="polished (default)",
+            kind="pdhg",
+            tol=default.tol,
+            max_iterations=default.max_iterations,
+            polish=True,
+            backend=default,
+        )
+    )
     simplex = ExactBackend()
     ipm = ExactBackend(lp_options=(("solver", "ipm"), ("output_flag", False)) + _HIGHS_TOLS)
     clarabel_lp = ExactBackend(lp_interface="cvxpy", lp_solver="CLARABEL", lp_options=_TIGHT_CLARABEL)
@@ -314,8 +386,18 @@ def _settings(args, family: str) -> list[dict]:
     else:
         exact = [("clarabel", simplex, True)]  # SOCPs go to Clarabel (tolerances 1e-9) in ExactBackend
     for name, backend, reference in exact:
-        out.append(dict(curve=name, label=name, kind="exact", tol=None, max_iterations=None, polish=None,
-                        backend=backend, reference=reference))
+        out.append(
+            dict(
+                curve=name,
+                label=name,
+                kind="exact",
+                tol=None,
+                max_iterations=None,
+                polish=None,
+                backend=backend,
+                reference=reference,
+            )
+        )
     for setting in out:
         setting.setdefault("reference", False)
     return out
@@ -478,35 +560,64 @@ def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, re
     dual_residual, D = rows.dual_metrics(program, sol)
     value = float(sol.value)
     rec = dict(
-        family=family, seed=seed, rep=rep, program=program, curve=setting["curve"], label=setting["label"],
-        kind=setting["kind"], reference=bool(setting["reference"]), tol=setting["tol"],
-        max_iterations=setting["max_iterations"], polish=setting["polish"], m=int(problem.num_measurements),
-        n=int(problem.n), seconds=float(seconds), solver_seconds=float(sol.seconds), iterations=int(sol.iterations),
-        status=sol.status.name, message=str(sol.message)[:200], value=value, primal_value=P,
+        family=family,
+        seed=seed,
+        rep=rep,
+        program=program,
+        curve=setting["curve"],
+        label=setting["label"],
+        kind=setting["kind"],
+        reference=bool(setting["reference"]),
+        tol=setting["tol"],
+        max_iterations=setting["max_iterations"],
+        polish=setting["polish"],
+        m=int(problem.num_measurements),
+        n=int(problem.n),
+        seconds=float(seconds),
+        solver_seconds=float(sol.seconds),
+        iterations=int(sol.iterations),
+        status=sol.status.name,
+        message=str(sol.message)[:200],
+        value=value,
+        primal_value=P,
         primal_residual=max(0.0, P - value) / (1.0 + abs(value)) if math.isfinite(value) else float("nan"),
-        dual_residual=dual_residual, dual_value=D, self_gap=(P - D) / (1.0 + abs(P) + abs(D)),
+        dual_residual=dual_residual,
+        dual_value=D,
+        self_gap=(P - D) / (1.0 + abs(P) + abs(D)),
     )
     if program == "l1":
         none = np.zeros(problem.num_measurements, bool)
         removed = _removed(problem, sol) if finite else none
-        rec.update(n_removed=int(removed.sum()), _set=removed,
-                   _loose=_removed(problem, sol, LOOSE_SLACK_TOL) if finite else none)
+        rec.update(
+            n_removed=int(removed.sum()),
+            _set=removed,
+            _loose=_removed(problem, sol, LOOSE_SLACK_TOL) if finite else none,
+        )
         if finite:
             from .solvers.certificates import certify_feasible
 
             rec["kept_certified"] = bool(certify_feasible(problem, ~removed, x).valid)
     else:
         r = rows.res_rows + (2 if problem.has_depth else 0)
-        support, certified, note = _support(problem, sol, r) if finite else (
-            np.zeros(problem.num_measurements, bool), False, "non-finite x")
-        rec.update(support_size=int(support.sum()), support_le_n1=bool(support.sum() <= problem.n + 1),
-                   certified=bool(certified), certificate_note=note, _set=support)
+        support, certified, note = (
+            _support(problem, sol, r) if finite else (np.zeros(problem.num_measurements, bool), False, "non-finite x")
+        )
+        rec.update(
+            support_size=int(support.sum()),
+            support_le_n1=bool(support.sum() <= problem.n + 1),
+            certified=bool(certified),
+            certificate_note=note,
+            _set=support,
+        )
     if ref is None:
         rec.update(ref_value=P, rel_gap=0.0, objective_diff=0.0, jaccard=1.0)
     else:
-        rec.update(ref_value=ref["primal_value"], objective_diff=P - ref["primal_value"],
-                   rel_gap=abs(P - ref["primal_value"]) / (1.0 + abs(ref["primal_value"])),
-                   jaccard=_jaccard(rec["_set"], ref["_set"]))
+        rec.update(
+            ref_value=ref["primal_value"],
+            objective_diff=P - ref["primal_value"],
+            rel_gap=abs(P - ref["primal_value"]) / (1.0 + abs(ref["primal_value"])),
+            jaccard=_jaccard(rec["_set"], ref["_set"]),
+        )
     if program == "l1":
         rec["ref_n_removed"] = int(ref["_set"].sum()) if ref is not None else rec["n_removed"]
         rec["jaccard_loose"] = _jaccard(rec["_loose"], ref["_loose"]) if ref is not None else 1.0
@@ -519,11 +630,26 @@ def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, re
 
 
 def _failure_record(family, seed, rep, program, setting, problem, error) -> dict:
-    return dict(family=family, seed=seed, rep=rep, program=program, curve=setting["curve"], label=setting["label"],
-                kind=setting["kind"], reference=bool(setting["reference"]), tol=setting["tol"],
-                max_iterations=setting["max_iterations"], polish=setting["polish"],
-                m=int(problem.num_measurements), n=int(problem.n), seconds=float("nan"), status="EXCEPTION",
-                message=f"{type(error).__name__}: {error}"[:200], jaccard=float("nan"), rel_gap=float("nan"))
+    return dict(
+        family=family,
+        seed=seed,
+        rep=rep,
+        program=program,
+        curve=setting["curve"],
+        label=setting["label"],
+        kind=setting["kind"],
+        reference=bool(setting["reference"]),
+        tol=setting["tol"],
+        max_iterations=setting["max_iterations"],
+        polish=setting["polish"],
+        m=int(problem.num_measurements),
+        n=int(problem.n),
+        seconds=float("nan"),
+        status="EXCEPTION",
+        message=f"{type(error).__name__}: {error}"[:200],
+        jaccard=float("nan"),
+        rel_gap=float("nan"),
+    )
 
 
 def _warm_up(problem, programs, settings, quiet) -> None:
@@ -543,8 +669,11 @@ def _run_family(args, family, programs, records) -> None:
     problems = _build_problems(args, family)
     settings = _settings(args, family)
     problem0 = problems[0][1]
-    _log(args, f"{family}: {len(problems)} problem(s), m = {problem0.num_measurements} measurements, "
-               f"n = {problem0.n} unknowns, {len(settings)} settings x {len(programs)} programs")
+    _log(
+        args,
+        f"{family}: {len(problems)} problem(s), m = {problem0.num_measurements} measurements, "
+        f"n = {problem0.n} unknowns, {len(settings)} settings x {len(programs)} programs",
+    )
     t0 = time.perf_counter()
     _warm_up(problem0, programs, settings, args.quiet)
     _log(args, f"  warm-up (JAX compilation, solver imports) {time.perf_counter() - t0:.1f} s")
@@ -570,10 +699,13 @@ def _run_family(args, family, programs, records) -> None:
                     records.append(_failure_record(family, seed, rep, program, setting, problem, error))
             mine = [r for r in records if r["family"] == family and r["rep"] == rep and r["program"] == program]
             polished = next((r for r in mine if r["curve"] == CURVE_POLISHED), None)
-            _log(args, f"  {family} rep {rep + 1}/{len(problems)} {program}: reference {reference['label']} "
-                       f"{ref['seconds'] * 1e3:.0f} ms; polished PDHG jaccard {_fmt(polished and polished['jaccard'])}"
-                       f", gap {_fmt(polished and polished['rel_gap'], '.1e')}; "
-                       f"{time.perf_counter() - t_start:.1f} s for {len(settings)} solves")
+            _log(
+                args,
+                f"  {family} rep {rep + 1}/{len(problems)} {program}: reference {reference['label']} "
+                f"{ref['seconds'] * 1e3:.0f} ms; polished PDHG jaccard {_fmt(polished and polished['jaccard'])}"
+                f", gap {_fmt(polished and polished['rel_gap'], '.1e')}; "
+                f"{time.perf_counter() - t_start:.1f} s for {len(settings)} solves",
+            )
 
 
 def _summarise(records) -> list[dict]:
@@ -586,9 +718,17 @@ def _summarise(records) -> list[dict]:
         jac = [r["jaccard"] for r in ok]
         gaps = [r["rel_gap"] for r in ok]
         row = dict(
-            family=family, program=program, curve=curve, label=label, kind=recs[0]["kind"],
-            reference=recs[0]["reference"], tol=recs[0]["tol"], max_iterations=recs[0]["max_iterations"],
-            polish=recs[0]["polish"], problems=len(recs), failures=len(recs) - len(ok),
+            family=family,
+            program=program,
+            curve=curve,
+            label=label,
+            kind=recs[0]["kind"],
+            reference=recs[0]["reference"],
+            tol=recs[0]["tol"],
+            max_iterations=recs[0]["max_iterations"],
+            polish=recs[0]["polish"],
+            problems=len(recs),
+            failures=len(recs) - len(ok),
             seconds_median=_median([r["seconds"] for r in ok]),
             agrees_fraction=_mean([r["agrees"] for r in ok]) if ok else float("nan"),
             below_reference_fraction=_mean([r["objective_diff"] < 0.0 for r in ok]) if ok else float("nan"),
@@ -596,9 +736,11 @@ def _summarise(records) -> list[dict]:
             seconds_mean=_mean([r["seconds"] for r in ok]),
             iterations_median=_median([r["iterations"] for r in ok]),
             optimal_fraction=_mean([r["status"] == "OPTIMAL" for r in ok]) if ok else float("nan"),
-            jaccard_mean=_mean(jac), jaccard_min=float(min(jac)) if jac else float("nan"),
+            jaccard_mean=_mean(jac),
+            jaccard_min=float(min(jac)) if jac else float("nan"),
             jaccard_one_fraction=_mean([j == 1.0 for j in jac]) if jac else float("nan"),
-            rel_gap_median=_median(gaps), rel_gap_max=float(max(gaps)) if gaps else float("nan"),
+            rel_gap_median=_median(gaps),
+            rel_gap_max=float(max(gaps)) if gaps else float("nan"),
             primal_residual_max=float(max((r["primal_residual"] for r in ok), default=float("nan"))),
             dual_residual_median=_median([r["dual_residual"] for r in ok]),
             self_gap_median=_median([r["self_gap"] for r in ok]),
@@ -609,15 +751,17 @@ def _summarise(records) -> list[dict]:
             row["kept_certified_fraction"] = _mean([r.get("kept_certified", False) for r in ok]) if ok else math.nan
             row["jaccard_loose_mean"] = _mean([r["jaccard_loose"] for r in ok])
             row["agreement"] = row["jaccard_mean"]
-            row["exact_agreement"] = bool(ok) and len(ok) == len(recs) and all(r["agrees"] for r in ok) \
-                and row["rel_gap_max"] <= GAP_TOL
+            row["exact_agreement"] = (
+                bool(ok) and len(ok) == len(recs) and all(r["agrees"] for r in ok) and row["rel_gap_max"] <= GAP_TOL
+            )
         else:
             row["certified_fraction"] = _mean([r["certified"] for r in ok]) if ok else float("nan")
             row["support_size_mean"] = _mean([r["support_size"] for r in ok])
             row["support_le_n1_fraction"] = _mean([r["support_le_n1"] for r in ok]) if ok else float("nan")
             row["agreement"] = row["certified_fraction"]
-            row["exact_agreement"] = bool(ok) and len(ok) == len(recs) and row["certified_fraction"] == 1.0 \
-                and row["rel_gap_max"] <= GAP_TOL
+            row["exact_agreement"] = (
+                bool(ok) and len(ok) == len(recs) and row["certified_fraction"] == 1.0 and row["rel_gap_max"] <= GAP_TOL
+            )
         out.append(row)
     order = {name: i for i, name in enumerate(CURVE_ORDER)}
     fam = {name: i for i, name in enumerate(FAMILIES)}
@@ -652,36 +796,52 @@ def _statements(summary) -> list[dict]:
                 wins = fast["seconds_median"] < t_exact
                 verdicts[scope] = wins
                 ratio = _ratio_text(fast["seconds_median"], t_exact)
-                parts.append(f"{scope}: exact {what} and gap <= {GAP_TOL:g} on every problem with {fast['label']} "
-                             f"in {fast['seconds_median'] * 1e3:.1f} ms ({ratio})")
+                parts.append(
+                    f"{scope}: exact {what} and gap <= {GAP_TOL:g} on every problem with {fast['label']} "
+                    f"in {fast['seconds_median'] * 1e3:.1f} ms ({ratio})"
+                )
             else:
                 verdicts[scope] = False
                 best = max(cands, key=lambda r: (r["agrees_fraction"], r["agreement"], -r["rel_gap_median"]))
-                parts.append(f"{scope}: never exact on every problem in the sweep (best {best['label']}: exact on "
-                             f"{best['agrees_fraction']:.0%}, agreement {best['agreement']:.3f}, median gap "
-                             f"{best['rel_gap_median']:.1e}, "
-                             f"{best['seconds_median'] * 1e3:.1f} ms)")
+                parts.append(
+                    f"{scope}: never exact on every problem in the sweep (best {best['label']}: exact on "
+                    f"{best['agrees_fraction']:.0%}, agreement {best['agreement']:.3f}, median gap "
+                    f"{best['rel_gap_median']:.1e}, "
+                    f"{best['seconds_median'] * 1e3:.1f} ms)"
+                )
         within = [r for r in pdhg if not r["polish"] and r["seconds_median"] <= t_exact]
         if within:
             best = max(within, key=lambda r: (r["agreement"], -r["rel_gap_median"]))
-            parts.append(f"within the exact solver's time raw pdhg reaches agreement {best['agreement']:.3f} "
-                         f"(median gap {best['rel_gap_median']:.1e}, {best['label']})")
+            parts.append(
+                f"within the exact solver's time raw pdhg reaches agreement {best['agreement']:.3f} "
+                f"(median gap {best['rel_gap_median']:.1e}, {best['label']})"
+            )
         else:
             parts.append("no raw pdhg setting is as fast as the exact solver")
         polished = next((r for r in pdhg if r["polish"]), None)
         if program == "l1" and polished and polished["jaccard_min"] < 1 and polished["below_reference_fraction"] > 0:
-            parts.append(f"note: polished pdhg's objective is below the reference's on "
-                         f"{polished['below_reference_fraction']:.0%} of problems and its strict Jaccard is "
-                         f"{polished['jaccard_mean']:.3f} ({polished['jaccard_loose_mean']:.3f} ignoring slacks below "
-                         f"{LOOSE_SLACK_TOL:g} delta): the reference's removed set carries its own rounding")
+            parts.append(
+                f"note: polished pdhg's objective is below the reference's on "
+                f"{polished['below_reference_fraction']:.0%} of problems and its strict Jaccard is "
+                f"{polished['jaccard_mean']:.3f} ({polished['jaccard_loose_mean']:.3f} ignoring slacks below "
+                f"{LOOSE_SLACK_TOL:g} delta): the reference's removed set carries its own rounding"
+            )
         if verdicts.get("raw pdhg"):
             head = "first-order WINS (raw PDHG alone)"
         elif verdicts.get("pdhg"):
             head = "first-order WINS only with the exact finish (polished PDHG)"
         else:
             head = "first-order does NOT win"
-        out.append(dict(family=family, program=program, verdict=head, wins=bool(verdicts.get("pdhg")),
-                        raw_wins=bool(verdicts.get("raw pdhg")), text=f"{name}: {head}; " + "; ".join(parts) + "."))
+        out.append(
+            dict(
+                family=family,
+                program=program,
+                verdict=head,
+                wins=bool(verdicts.get("pdhg")),
+                raw_wins=bool(verdicts.get("raw pdhg")),
+                text=f"{name}: {head}; " + "; ".join(parts) + ".",
+            )
+        )
     return out
 
 
@@ -691,8 +851,10 @@ def _overall(statements) -> str:
     wins = [s for s in statements if s["wins"]]
     raw = [s for s in statements if s["raw_wins"]]
     cell = lambda s: f"{s['family']}/{s['program']}"
-    text = (f"PDHG reaches the exact answer faster than the fastest exact solver in {len(wins)} of "
-            f"{len(statements)} (family, program) cells")
+    text = (
+        f"PDHG reaches the exact answer faster than the fastest exact solver in {len(wins)} of "
+        f"{len(statements)} (family, program) cells"
+    )
     text += f" ({', '.join(cell(s) for s in wins)})" if wins else ""
     text += f"; without its exact finish in {len(raw)}"
     text += f" ({', '.join(cell(s) for s in raw)})" if raw else ""
@@ -719,9 +881,14 @@ _TABLE_COLUMNS = (
     ("p.res", lambda r: _fmt(r["primal_residual_max"], ".0e")),
     ("d.res med", lambda r: _fmt(r["dual_residual_median"], ".0e")),
     ("own gap", lambda r: _fmt(r["self_gap_median"], ".0e")),
-    ("extra", lambda r: (f"removed {_fmt(r['n_removed_mean'], '.1f')}/{_fmt(r['ref_n_removed_mean'], '.1f')}"
-                         if r["program"] == "l1" else f"support {_fmt(r['support_size_mean'], '.1f')}, "
-                         f"<=n+1 {_fmt(r['support_le_n1_fraction'], '.2f')}")),
+    (
+        "extra",
+        lambda r: (
+            f"removed {_fmt(r['n_removed_mean'], '.1f')}/{_fmt(r['ref_n_removed_mean'], '.1f')}"
+            if r["program"] == "l1"
+            else f"support {_fmt(r['support_size_mean'], '.1f')}, <=n+1 {_fmt(r['support_le_n1_fraction'], '.2f')}"
+        ),
+    ),
 )
 
 
@@ -733,17 +900,29 @@ def _table_lines(summary, markdown: bool) -> list[str]:
         agree = "mean Jaccard of the removed set" if program == "l1" else "fraction of Alg. 1 supports certified"
         title = f"{family}, {program} ({rows[0]['problems']} problem(s); agree = {agree})"
         table = [[name for name, _ in _TABLE_COLUMNS]]
-        table += [[fn(r) + (" *" if c == 0 and r["reference"] else "") for c, (_, fn) in enumerate(_TABLE_COLUMNS)]
-                  for r in rows]
+        table += [
+            [fn(r) + (" *" if c == 0 and r["reference"] else "") for c, (_, fn) in enumerate(_TABLE_COLUMNS)]
+            for r in rows
+        ]
         if markdown:
-            lines += [f"### {title}", "", "| " + " | ".join(table[0]) + " |",
-                      "|" + "|".join("---" for _ in table[0]) + "|"]
+            lines += [
+                f"### {title}",
+                "",
+                "| " + " | ".join(table[0]) + " |",
+                "|" + "|".join("---" for _ in table[0]) + "|",
+            ]
             lines += ["| " + " | ".join(row) + " |" for row in table[1:]]
         else:
             widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
             lines += [title]
-            lines += ["  " + "  ".join(cell.ljust(w) if i == 0 or i == len(row) - 1 else cell.rjust(w)
-                                       for i, (cell, w) in enumerate(zip(row, widths))).rstrip() for row in table]
+            lines += [
+                "  "
+                + "  ".join(
+                    cell.ljust(w) if i == 0 or i == len(row) - 1 else cell.rjust(w)
+                    for i, (cell, w) in enumerate(zip(row, widths))
+                ).rstrip()
+                for row in table
+            ]
         lines.append("")
     return lines
 
@@ -758,16 +937,36 @@ def _write_outputs(args, out: Path, payload: dict, records, summary, statements)
         writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         for rec in records:
-            writer.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v)
-                             for k, v in rec.items() if not k.startswith("_")})
+            writer.writerow(
+                {
+                    k: ("" if isinstance(v, float) and not math.isfinite(v) else v)
+                    for k, v in rec.items()
+                    if not k.startswith("_")
+                }
+            )
     written = ["accuracy.json", "accuracy.csv"]
     plots = []
     if not getattr(args, "no_plots", False):
         plots = _plot(out, summary)
-    md = ["# Accuracy: first-order (PDHG) vs exact solvers", "", f"Command: `{payload['command']}`", "",
-          _config_text(payload), "", "## Where first-order wins and where it does not", ""]
-    md += [f"- {s['text']}" for s in statements] + ["", payload["overall"], "", "## Summary", "",
-                                                     "`*` marks the reference solver.", ""]
+    md = [
+        "# Accuracy: first-order (PDHG) vs exact solvers",
+        "",
+        f"Command: `{payload['command']}`",
+        "",
+        _config_text(payload),
+        "",
+        "## Where first-order wins and where it does not",
+        "",
+    ]
+    md += [f"- {s['text']}" for s in statements] + [
+        "",
+        payload["overall"],
+        "",
+        "## Summary",
+        "",
+        "`*` marks the reference solver.",
+        "",
+    ]
     md += _table_lines(summary, markdown=True)
     md += [f"![{name}]({name})" for name in plots]
     (out / "accuracy.md").write_text("\n".join(md) + "\n")
@@ -776,14 +975,16 @@ def _write_outputs(args, out: Path, payload: dict, records, summary, statements)
 
 def _config_text(payload) -> str:
     c = payload["config"]
-    return (f"Families {', '.join(c['families'])}; programs {', '.join(c['programs'])}; {c['reps']} problem(s) per "
-            f"synthetic family from seed {c['seed']}; delta {c['delta']:g} px; homographies {c['points']} points + 10% "
-            f"outliers; triangulations {c['cameras']} cameras. Raw PDHG (polish=False): tolerances "
-            f"{', '.join(f'{t:g}' for t in c['tols'])} at {max(c['budgets'])} iterations, and budgets "
-            f"{', '.join(str(b) for b in c['budgets'])} at tol 0. Times: median over problems of the wall time of one "
-            f"solve call (minimum of up to {c['repeats']} runs, repeated only under {c['repeat_below_s']:g} s), after "
-            f"warm-up (JAX compilation excluded), on {payload['environment']['machine']}. Gap: "
-            "|P(x) - P(x_ref)| / (1 + |P(x_ref)|).")
+    return (
+        f"Families {', '.join(c['families'])}; programs {', '.join(c['programs'])}; {c['reps']} problem(s) per "
+        f"synthetic family from seed {c['seed']}; delta {c['delta']:g} px; homographies {c['points']} points + 10% "
+        f"outliers; triangulations {c['cameras']} cameras. Raw PDHG (polish=False): tolerances "
+        f"{', '.join(f'{t:g}' for t in c['tols'])} at {max(c['budgets'])} iterations, and budgets "
+        f"{', '.join(str(b) for b in c['budgets'])} at tol 0. Times: median over problems of the wall time of one "
+        f"solve call (minimum of up to {c['repeats']} runs, repeated only under {c['repeat_below_s']:g} s), after "
+        f"warm-up (JAX compilation excluded), on {payload['environment']['machine']}. Gap: "
+        "|P(x) - P(x_ref)| / (1 + |P(x_ref)|)."
+    )
 
 
 def _plot(out: Path, summary) -> list[str]:
@@ -799,13 +1000,22 @@ def _plot(out: Path, summary) -> list[str]:
         return []
     families = list(dict.fromkeys(r["family"] for r in summary))
     programs = [p for p in PROGRAMS if any(r["program"] == p for r in summary)]
-    styles = {CURVE_TOL: ("o-", "C0"), CURVE_BUDGET: ("s--", "C1"), CURVE_POLISHED: ("*", "C2"),
-              "highs-simplex": ("D", "C3"), "highs-ipm": ("^", "C4"), "clarabel": ("v", "C5")}
+    styles = {
+        CURVE_TOL: ("o-", "C0"),
+        CURVE_BUDGET: ("s--", "C1"),
+        CURVE_POLISHED: ("*", "C2"),
+        "highs-simplex": ("D", "C3"),
+        "highs-ipm": ("^", "C4"),
+        "clarabel": ("v", "C5"),
+    }
     written = []
-    for filename, key, ylabel in (("agreement_vs_time.png", "agreement", None),
-                                  ("gap_vs_time.png", "rel_gap_median", "median relative objective gap")):
-        fig, axes = plt.subplots(len(programs), len(families), figsize=(4.2 * len(families), 3.4 * len(programs)),
-                                 squeeze=False)
+    for filename, key, ylabel in (
+        ("agreement_vs_time.png", "agreement", None),
+        ("gap_vs_time.png", "rel_gap_median", "median relative objective gap"),
+    ):
+        fig, axes = plt.subplots(
+            len(programs), len(families), figsize=(4.2 * len(families), 3.4 * len(programs)), squeeze=False
+        )
         for i, program in enumerate(programs):
             for j, family in enumerate(families):
                 ax = axes[i][j]
@@ -832,8 +1042,10 @@ def _plot(out: Path, summary) -> list[str]:
                     ax.set_ylim(-0.03, 1.03)
                 ax.set_title(f"{family}, {program}", fontsize=9)
                 ax.set_xlabel("median wall time per solve (s)", fontsize=8)
-                ax.set_ylabel(ylabel or ("mean Jaccard vs reference" if program == "l1"
-                                         else "fraction of supports certified"), fontsize=8)
+                ax.set_ylabel(
+                    ylabel or ("mean Jaccard vs reference" if program == "l1" else "fraction of supports certified"),
+                    fontsize=8,
+                )
                 ax.tick_params(labelsize=7)
                 ax.grid(True, which="both", alpha=0.3)
         handles, labels = {}, {}
@@ -841,8 +1053,14 @@ def _plot(out: Path, summary) -> list[str]:
             for h, lab in zip(*ax.get_legend_handles_labels()):
                 handles.setdefault(lab, h)
                 labels.setdefault(lab, lab)
-        fig.legend(list(handles.values()), list(labels.values()), loc="lower center", ncol=min(6, len(handles)),
-                   fontsize=8, frameon=False)
+        fig.legend(
+            list(handles.values()),
+            list(labels.values()),
+            loc="lower center",
+            ncol=min(6, len(handles)),
+            fontsize=8,
+            frameon=False,
+        )
         fig.tight_layout(rect=(0, 0.06, 1, 1))
         fig.savefig(out / filename, dpi=110)
         plt.close(fig)
@@ -859,9 +1077,14 @@ def _environment() -> dict:
             module = __import__(name)
             versions[name] = getattr(module, "__version__", "?")
     devices = [str(d) for d in jax.devices()]
-    return dict(python=platform.python_version(), platform=platform.platform(), cpus=os.cpu_count(),
-                jax_devices=devices, versions=versions,
-                machine=f"{os.cpu_count()}-core CPU, JAX on {jax.devices()[0].platform}")
+    return dict(
+        python=platform.python_version(),
+        platform=platform.platform(),
+        cpus=os.cpu_count(),
+        jax_devices=devices,
+        versions=versions,
+        machine=f"{os.cpu_count()}-core CPU, JAX on {jax.devices()[0].platform}",
+    )
 
 
 def _command_text(args) -> str:
@@ -896,8 +1119,12 @@ def run(args) -> int:
         return EXIT_USAGE
     missing = _missing_dependencies(families)
     if missing:
-        print(f"{PROG}: error: accuracy needs {', '.join(missing)} (the exact solvers): "
-              "pip install 'dualoutlier_jax[bench]'", file=sys.stderr, flush=True)
+        print(
+            f"{PROG}: error: accuracy needs {', '.join(missing)} (the exact solvers): "
+            "pip install 'dualoutlier_jax[bench]'",
+            file=sys.stderr,
+            flush=True,
+        )
         return EXIT_MISSING_DEPENDENCY
     started = time.perf_counter()
     records: list[dict] = []
@@ -912,10 +1139,23 @@ def run(args) -> int:
     overall = _overall(statements)
     payload = dict(
         command=_command_text(args),
-        config=dict(families=families, programs=programs, reps=args.reps, seed=args.seed, delta=args.delta,
-                    points=args.points, cameras=args.cameras, tols=list(args.tols), budgets=list(args.budgets),
-                    repeats=args.repeats, repeat_below_s=REPEAT_BELOW_S,
-                    dinosaur=args.dinosaur, gap_tol=GAP_TOL, slack_tol=SLACK_TOL, dual_tol=DUAL_TOL),
+        config=dict(
+            families=families,
+            programs=programs,
+            reps=args.reps,
+            seed=args.seed,
+            delta=args.delta,
+            points=args.points,
+            cameras=args.cameras,
+            tols=list(args.tols),
+            budgets=list(args.budgets),
+            repeats=args.repeats,
+            repeat_below_s=REPEAT_BELOW_S,
+            dinosaur=args.dinosaur,
+            gap_tol=GAP_TOL,
+            slack_tol=SLACK_TOL,
+            dual_tol=DUAL_TOL,
+        ),
         environment=_environment(),
         seconds_total=time.perf_counter() - started,
         statements=statements,

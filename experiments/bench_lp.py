@@ -167,8 +167,14 @@ def bench_alg2(instances, args):
         times.append(now() - t)
         ref_removed.append(removed_from_solution(inst, sol))
         ref_values.append(sol.value)
-    rows.append(summarise("HiGHS direct (ExactBackend default: explicit_program + highspy dual simplex)",
-                          times, [1.0] * N, note="reference removed set"))
+    rows.append(
+        summarise(
+            "HiGHS direct (ExactBackend default: explicit_program + highspy dual simplex)",
+            times,
+            [1.0] * N,
+            note="reference removed set",
+        )
+    )
 
     log("Algorithm 2: solve_lp_highs on prebuilt G, g")
     times, agree, vals = [], [], []
@@ -192,8 +198,7 @@ def bench_alg2(instances, args):
         times.append(now() - t)
         agree.append(agreement(removed_from_solution(inst, sol), ref))
         vals.append(sol.value)
-    rows.append(summarise("cvxpy + HiGHS (ExactBackend(lp_interface='cvxpy'))", times, agree, vals,
-                          ref_values[:n_cvx]))
+    rows.append(summarise("cvxpy + HiGHS (ExactBackend(lp_interface='cvxpy'))", times, agree, vals, ref_values[:n_cvx]))
 
     log("Algorithm 2: PDHG per problem (PDHGBackend.solve)")
     backend = PDHGBackend()
@@ -209,9 +214,20 @@ def bench_alg2(instances, args):
         vals.append(sol.value)
         iters.append(sol.iterations)
         finished += sol.message.startswith("exact vertex finish")
-    rows.append(summarise("PDHG per problem (PDHGBackend.solve)", times, agree, vals, ref_values,
-                          extra={"compile_s": compile_single, "mean_iterations": float(np.mean(iters)),
-                                 "exact_finish_ok": int(finished)}))
+    rows.append(
+        summarise(
+            "PDHG per problem (PDHGBackend.solve)",
+            times,
+            agree,
+            vals,
+            ref_values,
+            extra={
+                "compile_s": compile_single,
+                "mean_iterations": float(np.mean(iters)),
+                "exact_finish_ok": int(finished),
+            },
+        )
+    )
 
     log(f"Algorithm 2: PDHG batched (solve_batch, B = {N})")
     t = now()
@@ -225,10 +241,22 @@ def bench_alg2(instances, args):
     batch_s = now() - t
     agree = [agreement(removed_from_solution(inst, s), ref) for inst, s, ref in zip(instances, sols, ref_removed)]
     vals = [s.value for s in sols]
-    rows.append(summarise("PDHG batched (PDHGBackend.solve_batch)", [batch_s], agree, vals, ref_values, n_total=N,
-                          extra={"compile_plus_first_run_s": warm, "compile_s_est": warm - batch_s,
-                                 "stack_problems_s": stack_s,
-                                 "mean_iterations": float(np.mean([s.iterations for s in sols]))}))
+    rows.append(
+        summarise(
+            "PDHG batched (PDHGBackend.solve_batch)",
+            [batch_s],
+            agree,
+            vals,
+            ref_values,
+            n_total=N,
+            extra={
+                "compile_plus_first_run_s": warm,
+                "compile_s_est": warm - batch_s,
+                "stack_problems_s": stack_s,
+                "mean_iterations": float(np.mean([s.iterations for s in sols])),
+            },
+        )
+    )
 
     n_slow = min(N, args.slow_cap)
     for eps in (1e-4, 1e-6, 1e-8):
@@ -244,10 +272,21 @@ def bench_alg2(instances, args):
                 vals.append(value)
                 iters.append(it)
                 okc += ok
-            rows.append(summarise(f"OR-Tools PDLP direct, eps {eps:g}", times, agree, vals, ref_values[:n_slow],
-                                  extra={"agreement_by_s_columns": float(np.mean(agree_s)),
-                                         "mean_iterations": float(np.mean(iters)), "optimal": okc},
-                                  note=f"first {n_slow} instances"))
+            rows.append(
+                summarise(
+                    f"OR-Tools PDLP direct, eps {eps:g}",
+                    times,
+                    agree,
+                    vals,
+                    ref_values[:n_slow],
+                    extra={
+                        "agreement_by_s_columns": float(np.mean(agree_s)),
+                        "mean_iterations": float(np.mean(iters)),
+                        "optimal": okc,
+                    },
+                    note=f"first {n_slow} instances",
+                )
+            )
         except Exception as error:  # a missing peer must not stop the benchmark
             rows.append({"solver": f"OR-Tools PDLP eps {eps:g}", "error": repr(error)})
 
@@ -274,12 +313,21 @@ def bench_alg2(instances, args):
                 agree_s.append(agreement(inst.removed_from_slack(col[n:]), ref))
                 vals.append(float(np.sum(col[n:])))
                 iters.append(int(out.iteration_count))
-            rows.append(summarise("MPAX r2HPDHG (slack columns, BCOO), eps 1e-4", times, agree, vals,
-                                  ref_values[:n_mpax],
-                                  extra={"agreement_by_s_columns": float(np.mean(agree_s)),
-                                         "mean_iterations": float(np.mean(iters)),
-                                         "compile_plus_first_run_s": first},
-                                  note=f"first {n_mpax} instances"))
+            rows.append(
+                summarise(
+                    "MPAX r2HPDHG (slack columns, BCOO), eps 1e-4",
+                    times,
+                    agree,
+                    vals,
+                    ref_values[:n_mpax],
+                    extra={
+                        "agreement_by_s_columns": float(np.mean(agree_s)),
+                        "mean_iterations": float(np.mean(iters)),
+                        "compile_plus_first_run_s": first,
+                    },
+                    note=f"first {n_mpax} instances",
+                )
+            )
         except Exception as error:
             rows.append({"solver": "MPAX r2HPDHG eps 1e-4", "error": repr(error)})
     return rows
@@ -296,8 +344,12 @@ def bench_alg1(instances, args):
     results = {}
     pd_loose = PDHGBackend(screen_tol=args.alg1_screen_tol)
     iterated_dual(subset[0].problem, pd_loose)
-    for name, backend in (("exact", ExactBackend()), ("pdhg", pd), ("pdhg_loose", pd_loose),
-                          ("cvxpy", ExactBackend(lp_interface="cvxpy"))):
+    for name, backend in (
+        ("exact", ExactBackend()),
+        ("pdhg", pd),
+        ("pdhg_loose", pd_loose),
+        ("cvxpy", ExactBackend(lp_interface="cvxpy")),
+    ):
         log(f"  Algorithm 1 backend {name}")
         out = []
         for inst in subset:
@@ -305,9 +357,12 @@ def bench_alg1(instances, args):
             res = iterated_dual(inst.problem, backend)
             out.append((now() - t, res))
         results[name] = out
-    labels = {"exact": "Algorithm 1, HiGHS direct (ExactBackend)", "pdhg": "Algorithm 1, PDHG (PDHGBackend)",
-              "pdhg_loose": f"Algorithm 1, PDHG screen_tol={args.alg1_screen_tol:g} (PDHGBackend(screen_tol=...))",
-              "cvxpy": "Algorithm 1, cvxpy + HiGHS"}
+    labels = {
+        "exact": "Algorithm 1, HiGHS direct (ExactBackend)",
+        "pdhg": "Algorithm 1, PDHG (PDHGBackend)",
+        "pdhg_loose": f"Algorithm 1, PDHG screen_tol={args.alg1_screen_tol:g} (PDHGBackend(screen_tol=...))",
+        "cvxpy": "Algorithm 1, cvxpy + HiGHS",
+    }
     rows = []
     for name, out in results.items():
         times = [t for t, _ in out]
@@ -318,8 +373,9 @@ def bench_alg1(instances, args):
             "ms_per_LP": 1e3 * float(np.sum(times)) / max(1, sum(r.n_solves for _, r in out)),
             "mean_removed": float(np.mean([r.n_removed for _, r in out])),
             "certified": int(sum(r.certified for _, r in out)),
-            "same_LP_count_as_exact": int(sum(r.n_solves == e.n_solves for (_, r), (_, e) in
-                                              zip(out, results["exact"]))),
+            "same_LP_count_as_exact": int(
+                sum(r.n_solves == e.n_solves for (_, r), (_, e) in zip(out, results["exact"]))
+            ),
         }
         if name == "pdhg":
             extra["compile_plus_first_run_s"] = warm
@@ -354,17 +410,25 @@ def bench_batch_scaling(instances, args):
         if now() - t0 + predicted > args.batch_budget:
             log(f"  batch scaling: B = {B} skipped (predicted {predicted:.0f} s exceeds the remaining budget)")
             skipped = f"predicted {predicted:.0f} s; --batch-budget {args.batch_budget} s"
-            rows.append({"batch_size": B, "skipped": skipped,
-                         "predicted_vmap_core_ms_per_instance": 1e3 * per_instance_s})
+            rows.append(
+                {"batch_size": B, "skipped": skipped, "predicted_vmap_core_ms_per_instance": 1e3 * per_instance_s}
+            )
             continue
         probs = [uniq[i % len(uniq)] for i in range(B)]
         reps, rest = divmod(B, len(uniq))
-        batch = stack_problems(probs) if B <= len(uniq) else jax.tree_util.tree_map(
-            lambda leaf, reps=reps, rest=rest: jnp.concatenate([leaf] * reps + [leaf[:rest]]), stack_problems(uniq))
+        batch = (
+            stack_problems(probs)
+            if B <= len(uniq)
+            else jax.tree_util.tree_map(
+                lambda leaf, reps=reps, rest=rest: jnp.concatenate([leaf] * reps + [leaf[:rest]]), stack_problems(uniq)
+            )
+        )
         inputs = _core_inputs(batch, B, m, r, n)
         row = {"batch_size": B, "unique_instances": min(B, len(uniq))}
-        for label, fn in (("vmap_core", functools.partial(vmapped, *inputs, tol, be.max_iterations)),
-                          ("laxmap_core", functools.partial(mapped, *inputs))):
+        for label, fn in (
+            ("vmap_core", functools.partial(vmapped, *inputs, tol, be.max_iterations)),
+            ("laxmap_core", functools.partial(mapped, *inputs)),
+        ):
             t = now()
             out = jax.block_until_ready(fn())
             first = now() - t
@@ -411,10 +475,20 @@ def bench_size_scaling(args):
         t = now()
         xi, value_ipm, _, status_ipm, _, _, msg_ipm = solve_lp_highs(inst.ep.G, inst.ep.g, np.ones(R), False, ipm)
         hs_ipm = now() - t
-        row = {"num_points": num_points, "measurements": inst.m, "rows": R, "pdhg_s": pd_s,
-               "highs_ipm_s": hs_ipm, "highs_ipm_message": msg_ipm,
-               "pdhg_compile_s_est": first - pd_s, "pdhg_iterations": int(sol.iterations),
-               "pdhg_message": sol.message, "highs_s": hs, "highs_status": str(status), "highs_message": msg}
+        row = {
+            "num_points": num_points,
+            "measurements": inst.m,
+            "rows": R,
+            "pdhg_s": pd_s,
+            "highs_ipm_s": hs_ipm,
+            "highs_ipm_message": msg_ipm,
+            "pdhg_compile_s_est": first - pd_s,
+            "pdhg_iterations": int(sol.iterations),
+            "pdhg_message": sol.message,
+            "highs_s": hs,
+            "highs_status": str(status),
+            "highs_message": msg,
+        }
         if x is None and xi is not None:
             x, value = xi, value_ipm  # simplex hit its time limit: compare with the IPM solution
         if x is not None:
@@ -526,11 +600,20 @@ def bench_dinosaur(args):
     pd_s = now() - t
     pd_removed, per = removed(sol.x)
     out = {
-        "measurements": m, "rows": int(ep.G.shape[0]), "unknowns": int(problem.n),
-        "highs_ipm_s": highs_s, "highs_value": float(ex.value), "highs_removed": int(ref.sum()),
-        "pdhg_compile_plus_calibration_s": first, "pdhg_ms_per_iteration": per_iter * 1e3,
-        "pdhg_max_iterations": iters, "pdhg_s": pd_s, "pdhg_status": sol.status.name,
-        "pdhg_iterations": int(sol.iterations), "pdhg_message": sol.message, "pdhg_value": float(sol.value),
+        "measurements": m,
+        "rows": int(ep.G.shape[0]),
+        "unknowns": int(problem.n),
+        "highs_ipm_s": highs_s,
+        "highs_value": float(ex.value),
+        "highs_removed": int(ref.sum()),
+        "pdhg_compile_plus_calibration_s": first,
+        "pdhg_ms_per_iteration": per_iter * 1e3,
+        "pdhg_max_iterations": iters,
+        "pdhg_s": pd_s,
+        "pdhg_status": sol.status.name,
+        "pdhg_iterations": int(sol.iterations),
+        "pdhg_message": sol.message,
+        "pdhg_value": float(sol.value),
         "rel_objective_diff": abs(sol.value - ex.value) / (1 + abs(ex.value)),
         "pdhg_removed (slack > 1e-7 delta)": int(pd_removed.sum()),
         "agreement (slack > 1e-7 delta)": agreement(pd_removed, ref),
@@ -546,8 +629,13 @@ def bench_dinosaur(args):
 
 # ----------------------------------------------------------------------------------------------- report
 def machine_notes():
-    notes = {"platform": platform.platform(), "python": platform.python_version(), "jax": jax.__version__,
-             "devices": [str(d) for d in jax.devices()], "cpu_count": os.cpu_count()}
+    notes = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "devices": [str(d) for d in jax.devices()],
+        "cpu_count": os.cpu_count(),
+    }
     try:
         notes["uptime_start"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
         with open("/proc/cpuinfo") as handle:
@@ -569,15 +657,19 @@ def ratio_rows(alg2, alg1):
     for name, r in by.items():
         if name.startswith("Algorithm 1"):
             continue
-        out[name] = {"ours_best_over_peer": best / r["instances_per_s"],
-                     "ours_single_over_peer": pd_single / r["instances_per_s"],
-                     "ours_batched_over_peer": pd_batch / r["instances_per_s"]}
+        out[name] = {
+            "ours_best_over_peer": best / r["instances_per_s"],
+            "ours_single_over_peer": pd_single / r["instances_per_s"],
+            "ours_batched_over_peer": pd_batch / r["instances_per_s"],
+        }
     a1 = ips("Algorithm 1, PDHG (")
     a1_loose = ips("Algorithm 1, PDHG screen_tol")
     for name, r in by.items():
         if name.startswith("Algorithm 1"):
-            out[name] = {"ours_over_peer": a1 / r["instances_per_s"],
-                         "ours_loose_over_peer": a1_loose / r["instances_per_s"]}
+            out[name] = {
+                "ours_over_peer": a1 / r["instances_per_s"],
+                "ours_loose_over_peer": a1_loose / r["instances_per_s"],
+            }
     return out
 
 
@@ -588,28 +680,39 @@ def targets(alg2, alg1, ratios):
         return next((name for name in by if name.startswith(prefix)), None)
 
     checks = []
-    for prefix, key, need in (("cvxpy + HiGHS", "ours_best_over_peer", 20), ("HiGHS direct (ExactBackend",
-                              "ours_best_over_peer", 10), ("HiGHS direct (solve_lp_highs", "ours_best_over_peer", 10),
-                              ("Algorithm 1, cvxpy", "ours_over_peer", 10),
-                              ("Algorithm 1, cvxpy", "ours_loose_over_peer", 10),
-                              ("OR-Tools PDLP direct, eps 1e-08", "ours_best_over_peer", 10),
-                              ("MPAX", "ours_best_over_peer", 10)):
+    for prefix, key, need in (
+        ("cvxpy + HiGHS", "ours_best_over_peer", 20),
+        ("HiGHS direct (ExactBackend", "ours_best_over_peer", 10),
+        ("HiGHS direct (solve_lp_highs", "ours_best_over_peer", 10),
+        ("Algorithm 1, cvxpy", "ours_over_peer", 10),
+        ("Algorithm 1, cvxpy", "ours_loose_over_peer", 10),
+        ("OR-Tools PDLP direct, eps 1e-08", "ours_best_over_peer", 10),
+        ("MPAX", "ours_best_over_peer", 10),
+    ):
         name = find(prefix)
         if name is None:
             continue
         got = ratios[name][key]
         label = f">= {need}x {name}" + (" [PDHG screen_tol variant]" if "loose" in key else "")
-        checks.append({"target": label, "measured": got, "met": bool(got >= need),
-                       "missing_factor": max(1.0, need / got)})
+        checks.append(
+            {"target": label, "measured": got, "met": bool(got >= need), "missing_factor": max(1.0, need / got)}
+        )
     return checks
 
 
 def markdown(result) -> str:
-    lines = ["# bench_lp results", "", f"Command: `{result['command']}`", "",
-             f"Machine: {result['machine'].get('cpu', '')}, {result['machine']['cpu_count']} cores; "
-             f"load at start: `{result['machine'].get('uptime_start', '')}`; "
-             f"at end: `{result['machine'].get('uptime_end', '')}`", "",
-             f"Wall time of the run: {result['wall_s']:.0f} s", ""]
+    lines = [
+        "# bench_lp results",
+        "",
+        f"Command: `{result['command']}`",
+        "",
+        f"Machine: {result['machine'].get('cpu', '')}, {result['machine']['cpu_count']} cores; "
+        f"load at start: `{result['machine'].get('uptime_start', '')}`; "
+        f"at end: `{result['machine'].get('uptime_end', '')}`",
+        "",
+        f"Wall time of the run: {result['wall_s']:.0f} s",
+        "",
+    ]
 
     def table(rows, cols):
         out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -621,38 +724,110 @@ def markdown(result) -> str:
             out.append("| " + " | ".join(cells) + " |")
         return out
 
-    cols = ["solver", "instances", "instances_per_s", "ms_per_instance", "median_ms", "agreement_mean",
-            "agreement_min", "identical_sets", "max_rel_objective_diff", "mean_iterations", "note"]
+    cols = [
+        "solver",
+        "instances",
+        "instances_per_s",
+        "ms_per_instance",
+        "median_ms",
+        "agreement_mean",
+        "agreement_min",
+        "identical_sets",
+        "max_rel_objective_diff",
+        "mean_iterations",
+        "note",
+    ]
     if result.get("alg2"):
         lines += ["## Algorithm 2 (L1 LP)", ""] + table(result["alg2"], cols) + [""]
-        extra = [r for r in result["alg2"] if "compile_s" in r or "compile_plus_first_run_s" in r
-                 or "agreement_by_s_columns" in r]
-        lines += table(extra, ["solver", "compile_s", "compile_plus_first_run_s", "compile_s_est",
-                               "stack_problems_s", "agreement_by_s_columns", "exact_finish_ok", "optimal"]) + [""]
+        extra = [
+            r
+            for r in result["alg2"]
+            if "compile_s" in r or "compile_plus_first_run_s" in r or "agreement_by_s_columns" in r
+        ]
+        lines += table(
+            extra,
+            [
+                "solver",
+                "compile_s",
+                "compile_plus_first_run_s",
+                "compile_s_est",
+                "stack_problems_s",
+                "agreement_by_s_columns",
+                "exact_finish_ok",
+                "optimal",
+            ],
+        ) + [""]
     if result.get("alg1"):
         lines += ["## Algorithm 1 (all iterations)", ""]
-        lines += table(result["alg1"], ["solver", "instances", "instances_per_s", "ms_per_instance", "mean_LPs",
-                                        "ms_per_LP", "mean_removed", "certified", "agreement_mean",
-                                        "agreement_min", "same_LP_count_as_exact", "compile_plus_first_run_s"])
+        lines += table(
+            result["alg1"],
+            [
+                "solver",
+                "instances",
+                "instances_per_s",
+                "ms_per_instance",
+                "mean_LPs",
+                "ms_per_LP",
+                "mean_removed",
+                "certified",
+                "agreement_mean",
+                "agreement_min",
+                "same_LP_count_as_exact",
+                "compile_plus_first_run_s",
+            ],
+        )
         lines += [""]
     if result.get("ratios"):
         lines += ["## Throughput ratios (ours / peer)", ""]
         rr = [{"peer": k, **v} for k, v in result["ratios"].items()]
-        lines += table(rr, ["peer", "ours_best_over_peer", "ours_single_over_peer", "ours_batched_over_peer",
-                            "ours_over_peer", "ours_loose_over_peer"]) + [""]
+        lines += table(
+            rr,
+            [
+                "peer",
+                "ours_best_over_peer",
+                "ours_single_over_peer",
+                "ours_batched_over_peer",
+                "ours_over_peer",
+                "ours_loose_over_peer",
+            ],
+        ) + [""]
         lines += table(result["targets"], ["target", "measured", "met", "missing_factor"]) + [""]
     if result.get("batch_scaling"):
         lines += ["## Scaling with batch size (ms per instance)", ""]
-        lines += table(result["batch_scaling"], ["batch_size", "unique_instances", "solve_batch_ms_per_instance",
-                                                 "vmap_core_ms_per_instance", "vmap_core_max_iterations",
-                                                 "vmap_core_compile_s_est", "laxmap_core_ms_per_instance",
-                                                 "laxmap_core_compile_s_est", "skipped"]) + [""]
+        lines += table(
+            result["batch_scaling"],
+            [
+                "batch_size",
+                "unique_instances",
+                "solve_batch_ms_per_instance",
+                "vmap_core_ms_per_instance",
+                "vmap_core_max_iterations",
+                "vmap_core_compile_s_est",
+                "laxmap_core_ms_per_instance",
+                "laxmap_core_compile_s_est",
+                "skipped",
+            ],
+        ) + [""]
     if result.get("size_scaling"):
         lines += ["## Scaling with measurements per problem (single problem)", ""]
-        lines += table(result["size_scaling"], ["num_points", "measurements", "rows", "pdhg_s", "pdhg_iterations",
-                                                "pdhg_compile_s_est", "highs_s", "highs_ipm_s", "speedup_vs_highs",
-                                                "speedup_vs_best_highs", "agreement",
-                                                "rel_objective_diff", "highs_message"]) + [""]
+        lines += table(
+            result["size_scaling"],
+            [
+                "num_points",
+                "measurements",
+                "rows",
+                "pdhg_s",
+                "pdhg_iterations",
+                "pdhg_compile_s_est",
+                "highs_s",
+                "highs_ipm_s",
+                "speedup_vs_highs",
+                "speedup_vs_best_highs",
+                "agreement",
+                "rel_objective_diff",
+                "highs_message",
+            ],
+        ) + [""]
     if result.get("profile"):
         lines += ["## Profile of one PDHG Algorithm-2 solve (warm, mean over instances)", ""]
         lines += [f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}" for k, v in result["profile"].items()]
@@ -684,9 +859,12 @@ def main(argv=None):
     parser.add_argument("--skip", nargs="*", default=[], choices=["alg2", "alg1", "batch", "size", "profile"])
     args = parser.parse_args(argv)
     start = now()
-    result = {"command": "python experiments/bench_lp.py " + " ".join(argv if argv is not None else
-                                                                      __import__("sys").argv[1:]),
-              "machine": machine_notes(), "args": vars(args)}
+    result = {
+        "command": "python experiments/bench_lp.py "
+        + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
+        "machine": machine_notes(),
+        "args": vars(args),
+    }
     log(f"machine: {result['machine']}")
     t = now()
     n_inst = max(args.reps, min(1000, max(args.batch_sizes)) if "batch" not in args.skip else 0)

@@ -13,8 +13,23 @@ pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
 pytest.importorskip("clarabel")
 
-TINY = ["--reps", "1", "--points", "60", "--cameras", "8", "--tols", "1e-3", "--budgets", "256",
-        "--families", "homography-lp,triangulation-socp", "--repeats", "1", "--quiet"]
+TINY = [
+    "--reps",
+    "1",
+    "--points",
+    "60",
+    "--cameras",
+    "8",
+    "--tols",
+    "1e-3",
+    "--budgets",
+    "256",
+    "--families",
+    "homography-lp,triangulation-socp",
+    "--repeats",
+    "1",
+    "--quiet",
+]
 
 
 def _parse(argv):
@@ -38,8 +53,19 @@ def test_outputs_and_keys(study, capsys):
         assert (out / name).is_file()
     assert {"command", "config", "environment", "summary", "statements", "overall", "records"} <= set(payload)
     assert payload["config"]["families"] == ["homography-lp", "triangulation-socp"]
-    keys = {"family", "program", "curve", "label", "seconds", "rel_gap", "primal_residual", "dual_residual",
-            "jaccard", "agrees", "status"}
+    keys = {
+        "family",
+        "program",
+        "curve",
+        "label",
+        "seconds",
+        "rel_gap",
+        "primal_residual",
+        "dual_residual",
+        "jaccard",
+        "agrees",
+        "status",
+    }
     for record in payload["records"]:
         assert keys <= set(record), set(keys) - set(record)
     curves = {(r["family"], r["curve"]) for r in payload["summary"]}
@@ -88,9 +114,28 @@ def test_plots(study):
 
 
 def test_stdout_ends_with_statement(tmp_path, capsys):
-    code = accuracy.run(_parse(["--reps", "1", "--cameras", "5", "--tols", "1e-4", "--budgets", "128",
-                                "--families", "triangulation-lp", "--programs", "l1", "--no-plots", "--quiet",
-                                "--out", str(tmp_path)]))
+    code = accuracy.run(
+        _parse(
+            [
+                "--reps",
+                "1",
+                "--cameras",
+                "5",
+                "--tols",
+                "1e-4",
+                "--budgets",
+                "128",
+                "--families",
+                "triangulation-lp",
+                "--programs",
+                "l1",
+                "--no-plots",
+                "--quiet",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert captured.err == ""  # --quiet, and solver banners do not leak
@@ -117,8 +162,14 @@ def test_bad_arguments_exit_code(tmp_path, capsys, argv, needle):
 
 @pytest.mark.parametrize(
     "argv",
-    [["--families", "bogus"], ["--tols", "0"], ["--tols", "2"], ["--budgets", "0"], ["--reps", "0"],
-     ["--programs", "nope"]],
+    [
+        ["--families", "bogus"],
+        ["--tols", "0"],
+        ["--tols", "2"],
+        ["--budgets", "0"],
+        ["--reps", "0"],
+        ["--programs", "nope"],
+    ],
 )
 def test_bad_arguments_rejected_by_parser(capsys, argv):
     with pytest.raises(SystemExit) as stop:

@@ -118,8 +118,9 @@ def test_random_feasible_has_value_zero(program):
 @pytest.mark.parametrize("program", ["feasibility", "l1"])
 @pytest.mark.parametrize("kind", ["duplicate", "unused"])
 def test_degenerate_matches_exact(program, kind):
-    problem = random_problem(3, m=30 if kind == "duplicate" else 60, duplicate=kind == "duplicate",
-                             unused=2 if kind == "unused" else 0)
+    problem = random_problem(
+        3, m=30 if kind == "duplicate" else 60, duplicate=kind == "duplicate", unused=2 if kind == "unused" else 0
+    )
     check_against_exact(problem, program)
 
 
@@ -130,8 +131,9 @@ def test_sparse_problem_matches_exact(program):
 
 def test_sparse_operator_matches_explicit_rows():
     problem = sparse_problem(1)
-    op = build_operator(problem, jnp.ones(problem.num_measurements, bool), jnp.ones(problem.num_measurements),
-                        scaled=False)
+    op = build_operator(
+        problem, jnp.ones(problem.num_measurements, bool), jnp.ones(problem.num_measurements), scaled=False
+    )
     ep = explicit_program(problem)
     G = ep.G.toarray()
     x = np.random.default_rng(0).normal(size=problem.n)
@@ -263,12 +265,17 @@ def test_coupled_projection_is_the_euclidean_projection():
     cp = pytest.importorskip("cvxpy")
     rng = np.random.default_rng(1)
     y0, z0, w0 = rng.normal(size=6), rng.normal(size=4), rng.normal(size=(4, 2))
-    y, z, w = (np.asarray(a) for a in project_coupled_simplex_soc(
-        jnp.asarray(y0), jnp.ones(6, bool), jnp.asarray(z0), jnp.asarray(w0), jnp.ones(4, bool)))
+    y, z, w = (
+        np.asarray(a)
+        for a in project_coupled_simplex_soc(
+            jnp.asarray(y0), jnp.ones(6, bool), jnp.asarray(z0), jnp.asarray(w0), jnp.ones(4, bool)
+        )
+    )
     Y, Z, W = cp.Variable(6), cp.Variable(4), cp.Variable((4, 2))
     cons = [Y >= 0, cp.sum(Y) + cp.sum(Z) <= 1] + [cp.SOC(Z[i], W[i]) for i in range(4)]
     cp.Problem(cp.Minimize(cp.sum_squares(Y - y0) + cp.sum_squares(Z - z0) + cp.sum_squares(W - w0)), cons).solve(
-        solver="CLARABEL")
+        solver="CLARABEL"
+    )
     np.testing.assert_allclose(y, Y.value, atol=1e-6)
     np.testing.assert_allclose(z, Z.value, atol=1e-6)
     np.testing.assert_allclose(w, W.value, atol=1e-6)

@@ -52,9 +52,7 @@ def test_homography_residuals_are_pixel_transfer_errors(homography_scene, norm):
     r = np.asarray(residuals(problem, x))
     ahead = np.asarray(denominators(problem, x)) > 0
     assert ahead[~sc.is_outlier].all()
-    np.testing.assert_allclose(
-        r[ahead], _transfer(sc.H_true, sc.src, sc.dst, norm)[ahead], rtol=1e-9, atol=1e-9
-    )
+    np.testing.assert_allclose(r[ahead], _transfer(sc.H_true, sc.src, sc.dst, norm)[ahead], rtol=1e-9, atol=1e-9)
     assert np.all(np.isinf(r[~ahead]))
     np.testing.assert_allclose(float(problem.delta_user), 5.0, rtol=1e-12)
 
@@ -65,9 +63,7 @@ def test_homography_chart_round_trip(homography_scene):
     x = x_from_homography(problem, -3.0 * sc.H_true)
     H = np.asarray(homography_from_x(problem, x))
     np.testing.assert_allclose(H / H[2, 2], sc.H_true / sc.H_true[2, 2], rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(
-        np.asarray(x_from_homography(problem, H)), np.asarray(x), rtol=1e-10, atol=1e-12
-    )
+    np.testing.assert_allclose(np.asarray(x_from_homography(problem, H)), np.asarray(x), rtol=1e-10, atol=1e-12)
     T_src, T_dst = np.asarray(problem.aux["T_src"]), np.asarray(problem.aux["T_dst"])
     for T, pts in ((T_src, sc.src), (T_dst, sc.dst)):
         q = pts @ T[:2, :2].T + T[:2, 2]
@@ -263,9 +259,7 @@ def test_known_rotation_bad_input():
         known_rotation_problem(sc.cameras, sc.cam_idx[:-1], sc.point_idx, sc.uv, 2.0)
     keep = sc.cam_idx != 2
     with pytest.raises(ValueError, match="camera 2 observes no point"):
-        known_rotation_problem(
-            sc.cameras, sc.cam_idx[keep], sc.point_idx[keep], sc.uv[keep], 2.0, num_points=20
-        )
+        known_rotation_problem(sc.cameras, sc.cam_idx[keep], sc.point_idx[keep], sc.uv[keep], 2.0, num_points=20)
     cams = sc.cameras.copy()
     cams[1, 2, :3] = cams[1, 0, :3]
     with pytest.raises(ValueError, match=r"cameras\[1\] has a singular"):

@@ -77,10 +77,7 @@ def test_known_rotation_scene_structure():
     assert np.unique(pairs).size == N
     assert sc.is_outlier.sum() == round(0.05 * N)
     np.testing.assert_array_equal(sc.translations, sc.cameras[:, :, 3])
-    h = (
-        np.einsum("nab,nb->na", sc.cameras[sc.cam_idx, :, :3], sc.points[sc.point_idx])
-        + sc.translations[sc.cam_idx]
-    )
+    h = np.einsum("nab,nb->na", sc.cameras[sc.cam_idx, :, :3], sc.points[sc.point_idx]) + sc.translations[sc.cam_idx]
     depth = h[:, 2] / np.linalg.norm(sc.cameras[sc.cam_idx, 2, :3], axis=1)
     assert depth.min() >= 4.0 and depth.max() <= 6.0
     error = np.linalg.norm(h[:, :2] / h[:, 2:3] - sc.uv, axis=1)

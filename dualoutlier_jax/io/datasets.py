@@ -161,12 +161,8 @@ def load_known_rotation(cameras_npz, observations_csv) -> KnownRotationData:
     cam_idx = ids[:, 0].astype(np.int64)
     if np.any(cam_idx >= cameras.shape[0]):
         row = int(np.flatnonzero(cam_idx >= cameras.shape[0])[0])
-        raise ValueError(
-            f"{path}: data row {row + 1}: camera {cam_idx[row]} out of range [0, {cameras.shape[0]})"
-        )
-    return KnownRotationData(
-        cameras=cameras, cam_idx=cam_idx, point_idx=ids[:, 1].astype(np.int64), uv=table[:, 2:4]
-    )
+        raise ValueError(f"{path}: data row {row + 1}: camera {cam_idx[row]} out of range [0, {cameras.shape[0]})")
+    return KnownRotationData(cameras=cameras, cam_idx=cam_idx, point_idx=ids[:, 1].astype(np.int64), uv=table[:, 2:4])
 
 
 def _header_line(path: Path) -> bool:

@@ -138,8 +138,8 @@ def make_problem(
         if m and (cols.min() < 0 or cols.max() >= n):
             raise ValueError(f"cols must lie in [0, {n}); got range [{cols.min()}, {cols.max()}]")
     mask = np.ones(m, bool) if mask is None else np.asarray(mask, bool).reshape(m)
-    residual_scale = np.ones(m) if residual_scale is None else np.broadcast_to(
-        np.asarray(residual_scale, np.float64), (m,)
+    residual_scale = (
+        np.ones(m) if residual_scale is None else np.broadcast_to(np.asarray(residual_scale, np.float64), (m,))
     )
     has_depth = depth_lower is not None or depth_upper is not None
     lower = np.broadcast_to(np.asarray(-np.inf if depth_lower is None else depth_lower, np.float64), (m,))
@@ -286,9 +286,9 @@ def stack_problems(problems: list[Problem]) -> Problem:
                 grow(problem.b, 0.0),
                 grow(problem.c, 0.0),
                 grow(problem.d, 1.0),
-                grow(problem.cols, 0) if not problem.dense else jnp.broadcast_to(
-                    jnp.arange(problem.n, dtype=problem.cols.dtype), (m_max, problem.n)
-                ),
+                grow(problem.cols, 0)
+                if not problem.dense
+                else jnp.broadcast_to(jnp.arange(problem.n, dtype=problem.cols.dtype), (m_max, problem.n)),
                 grow(problem.mask, False),
                 grow(problem.residual_scale, 1.0),
                 grow(problem.depth_lower, 0.0),

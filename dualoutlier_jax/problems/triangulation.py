@@ -95,9 +95,7 @@ def triangulation_1d_problem(centers, bearings_deg, delta_deg, norm: str = "linf
     bearings = as_finite_array(bearings_deg, "bearings_deg", (None,))
     m = centers.shape[0]
     if bearings.shape[0] != m:
-        raise ValueError(
-            f"centers and bearings_deg must have the same length, got {m} and {bearings.shape[0]}"
-        )
+        raise ValueError(f"centers and bearings_deg must have the same length, got {m} and {bearings.shape[0]}")
     if m < 3:
         raise ValueError(f"centers: need at least n + 1 = 3 cameras for a 2D point, got {m}")
     delta_deg = check_delta(delta_deg, "delta_deg")

@@ -175,7 +175,6 @@ class ExactBackend:
             message=message,
         )
 
-
     def _solve_lp_highspy(
         self, problem: Problem, program: str, ep, weights: np.ndarray, slack_lower: float
     ) -> ProgramSolution:

@@ -132,7 +132,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
         res = Gk @ z - gk
         if active:
             _, sv, vt = np.linalg.svd(Gk[active], full_matrices=True)
-            null = vt[len(active):].T
+            null = vt[len(active) :].T
         else:
             null = np.eye(n)
         on = res > _classify_tol(Gk, gk, z)
@@ -348,8 +348,15 @@ def polish_feasibility(
 
 
 def polish_socp_feasibility(
-    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, x0: np.ndarray, z0: np.ndarray,
-    rounds: int = 8, newton_steps: int = 30,
+    A: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    delta: float,
+    x0: np.ndarray,
+    z0: np.ndarray,
+    rounds: int = 8,
+    newton_steps: int = 30,
 ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, bool, str]:
     """Exact finish of ``min_{x, s >= 0} s`` s.t. ``||A_i x + b_i|| <= delta (c_i^T x + d_i) + s`` (cones only).
 
@@ -435,8 +442,16 @@ def polish_socp_feasibility(
 
 
 def polish_socp_l1(
-    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, weights: np.ndarray,
-    x0: np.ndarray, z0: np.ndarray, rounds: int = 60, newton_steps: int = 30,
+    A: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    delta: float,
+    weights: np.ndarray,
+    x0: np.ndarray,
+    z0: np.ndarray,
+    rounds: int = 60,
+    newton_steps: int = 30,
 ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, bool, str]:
     """Exact finish of ``min_x sum_i u_i max(0, h_i(x))``, ``h_i = ||A_i x + b_i|| - delta (c_i^T x + d_i)``.
 

@@ -28,9 +28,9 @@ When ``n <= polish_max_n`` the PDHG point is then finished exactly by
 :mod:`dualoutlier_jax.solvers.finish` (float64 numpy): for ``linf`` an active-set simplex to a
 vertex with vertex duals (support at most ``n + 1`` rows for ``"feasibility"``); for ``l2`` without
 depth rows Newton's method on the KKT system of the identified active cones, verified afterwards.
-PDHG runs first to ``screen_tol`` (``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails it continues to ``tol``
-and the finish is tried again; if that fails too the PDHG solution is returned with its own status
-and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
+PDHG runs first to ``screen_tol`` (``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails
+it continues to ``tol`` and the finish is tried again; if that fails too the PDHG solution is returned
+with its own status and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
 """
 
 from __future__ import annotations
@@ -168,16 +168,33 @@ def pdhg_core(
     m, k = problem.b.shape
     k_cone = k if problem.norm == "l2" else 0
     x = jnp.where(jnp.isfinite(x0), x0, 0.0) / op.scale
-    y, z, w = _project(problem, op, program, jnp.where(op.row_ok, y0, 0.0), jnp.zeros(m, dtype),
-                       jnp.zeros((m, k_cone), dtype))
+    y, z, w = _project(
+        problem, op, program, jnp.where(op.row_ok, y0, 0.0), jnp.zeros(m, dtype), jnp.zeros((m, k_cone), dtype)
+    )
     omega = jnp.ones((), dtype)
     kkt0 = _score(problem, op, program, omega, x, y, z, w)[0]
     zero = jnp.zeros((), dtype)
     state = PDHGState(
-        x=x, y=y, z=z, w=w, sx=jnp.zeros_like(x), sy=jnp.zeros_like(y), sz=jnp.zeros_like(z),
-        sw=jnp.zeros_like(w), count=zero, rx=x, ry=y, rz=z, rw=w, kkt_restart=kkt0, kkt_prev=kkt0,
-        omega=omega, iteration=jnp.zeros((), jnp.int32), done=jnp.zeros((), bool),
-        status=jnp.asarray(_LIMIT, jnp.int32), restarts=jnp.zeros((), jnp.int32),
+        x=x,
+        y=y,
+        z=z,
+        w=w,
+        sx=jnp.zeros_like(x),
+        sy=jnp.zeros_like(y),
+        sz=jnp.zeros_like(z),
+        sw=jnp.zeros_like(w),
+        count=zero,
+        rx=x,
+        ry=y,
+        rz=z,
+        rw=w,
+        kkt_restart=kkt0,
+        kkt_prev=kkt0,
+        omega=omega,
+        iteration=jnp.zeros((), jnp.int32),
+        done=jnp.zeros((), bool),
+        status=jnp.asarray(_LIMIT, jnp.int32),
+        restarts=jnp.zeros((), jnp.int32),
     )
 
     def step(_, carry):
@@ -211,16 +228,31 @@ def pdhg_core(
         dx = jnp.linalg.norm(cx - s.rx)
         dy = jnp.sqrt(jnp.sum((cy - s.ry) ** 2) + jnp.sum((cz - s.rz) ** 2) + jnp.sum((cw - s.rw) ** 2))
         ok_w = (dx > 1e-10) & (dy > 1e-10)
-        new_omega = jnp.where(ok_w, jnp.exp(0.5 * jnp.log(jnp.where(ok_w, dy / jnp.where(ok_w, dx, 1.0), 1.0))
-                                            + 0.5 * jnp.log(s.omega)), s.omega)
+        new_omega = jnp.where(
+            ok_w,
+            jnp.exp(0.5 * jnp.log(jnp.where(ok_w, dy / jnp.where(ok_w, dx, 1.0), 1.0)) + 0.5 * jnp.log(s.omega)),
+            s.omega,
+        )
         omega = jnp.where(restart & ~converged, new_omega, s.omega)
         rs = lambda a, b: jnp.where(restart, a, b)
         new = PDHGState(
-            x=rs(cx, x), y=rs(cy, y), z=rs(cz, z), w=rs(cw, w),
-            sx=rs(jnp.zeros_like(sx), sx), sy=rs(jnp.zeros_like(sy), sy), sz=rs(jnp.zeros_like(sz), sz),
-            sw=rs(jnp.zeros_like(sw), sw), count=rs(zero, count),
-            rx=rs(cx, s.rx), ry=rs(cy, s.ry), rz=rs(cz, s.rz), rw=rs(cw, s.rw),
-            kkt_restart=rs(kkt, s.kkt_restart), kkt_prev=kkt, omega=omega, iteration=iteration,
+            x=rs(cx, x),
+            y=rs(cy, y),
+            z=rs(cz, z),
+            w=rs(cw, w),
+            sx=rs(jnp.zeros_like(sx), sx),
+            sy=rs(jnp.zeros_like(sy), sy),
+            sz=rs(jnp.zeros_like(sz), sz),
+            sw=rs(jnp.zeros_like(sw), sw),
+            count=rs(zero, count),
+            rx=rs(cx, s.rx),
+            ry=rs(cy, s.ry),
+            rz=rs(cz, s.rz),
+            rw=rs(cw, s.rw),
+            kkt_restart=rs(kkt, s.kkt_restart),
+            kkt_prev=kkt,
+            omega=omega,
+            iteration=iteration,
             done=converged | ~finite | (iteration >= max_iterations),
             status=jnp.where(~finite, _NAN, jnp.where(converged, _OPTIMAL, _LIMIT)).astype(jnp.int32),
             restarts=s.restarts + restart.astype(jnp.int32),
@@ -228,16 +260,23 @@ def pdhg_core(
         return jax.tree_util.tree_map(lambda old, upd: jnp.where(s.done, old, upd), s, new)
 
     final = jax.lax.while_loop(lambda s: ~s.done, outer, state)
-    kkt, primal, dual, rel_gap, rel_dual = _score(problem, op, program, final.omega, final.x, final.y, final.z,
-                                                  final.w)
+    kkt, primal, dual, rel_gap, rel_dual = _score(problem, op, program, final.omega, final.x, final.y, final.z, final.w)
     feasible = primal <= 0.0
     y_out = jnp.where(feasible, 0.0, final.y)
     z_out = jnp.where(feasible, 0.0, final.z)
     w_out = jnp.where(feasible, 0.0, -final.w)
     return PDHGOutput(
-        x=final.x * op.scale, y=y_out, z=z_out, w=w_out, primal=primal, dual=jnp.where(feasible, 0.0, dual),
-        rel_gap=jnp.where(feasible, 0.0, rel_gap), rel_dual=jnp.where(feasible, 0.0, rel_dual),
-        iterations=final.iteration, status=final.status, restarts=final.restarts,
+        x=final.x * op.scale,
+        y=y_out,
+        z=z_out,
+        w=w_out,
+        primal=primal,
+        dual=jnp.where(feasible, 0.0, dual),
+        rel_gap=jnp.where(feasible, 0.0, rel_gap),
+        rel_dual=jnp.where(feasible, 0.0, rel_dual),
+        iterations=final.iteration,
+        status=final.status,
+        restarts=final.restarts,
     )
 
 
@@ -248,7 +287,8 @@ def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *
     core = functools.partial(pdhg_core, program=program, check_every=check_every)
     if mode == "vmap":
         return jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, None))(
-            problem_batch, active, weights, x0, y0, tol, max_iterations)
+            problem_batch, active, weights, x0, y0, tol, max_iterations
+        )
     return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
 
 
@@ -348,22 +388,47 @@ class PDHGBackend:
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
         first_tol = self._screen(problem, program) if finishing else self.tol
-        out = pdhg_core(problem, jnp.asarray(active), jnp.asarray(weights), jnp.asarray(x0), jnp.asarray(y0),
-                        first_tol, self.max_iterations, program=program, check_every=self.check_every)
+        out = pdhg_core(
+            problem,
+            jnp.asarray(active),
+            jnp.asarray(weights),
+            jnp.asarray(x0),
+            jnp.asarray(y0),
+            first_tol,
+            self.max_iterations,
+            program=program,
+            check_every=self.check_every,
+        )
         out = jax.device_get(out)
         iterations = int(out.iterations)
         if finishing:
             sol, message = self._finish(problem, program, ok, weights, out)
             if sol is None and int(out.status) != _NAN and iterations < self.max_iterations:
-                out = jax.device_get(pdhg_core(
-                    problem, jnp.asarray(active), jnp.asarray(weights), jnp.asarray(out.x), jnp.asarray(out.y),
-                    self.tol, self.max_iterations - iterations, program=program, check_every=self.check_every))
+                out = jax.device_get(
+                    pdhg_core(
+                        problem,
+                        jnp.asarray(active),
+                        jnp.asarray(weights),
+                        jnp.asarray(out.x),
+                        jnp.asarray(out.y),
+                        self.tol,
+                        self.max_iterations - iterations,
+                        program=program,
+                        check_every=self.check_every,
+                    )
+                )
                 iterations += int(out.iterations)
                 sol, message = self._finish(problem, program, ok, weights, out)
             if sol is not None:
                 return sol._replace(iterations=iterations, seconds=time.perf_counter() - start)
-            return self._from_output(problem, ok, out, iterations, time.perf_counter() - start,
-                                     f"exact finish failed ({message}); PDHG solution returned")
+            return self._from_output(
+                problem,
+                ok,
+                out,
+                iterations,
+                time.perf_counter() - start,
+                f"exact finish failed ({message}); PDHG solution returned",
+            )
         return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, "")
 
     def _screen(self, problem: Problem, program: str) -> float:
@@ -399,9 +464,17 @@ class PDHGBackend:
         row_slack, cone_slack = _slacks(problem, ok, pol.x)
         k = problem.measurement_dim
         sol = ProgramSolution(
-            x=pol.x, value=float(pol.value), row_dual=y.reshape(m, r), row_slack=row_slack,
-            cone_z=np.zeros(m), cone_w=np.zeros((m, k)), cone_slack=cone_slack, status=Status.OPTIMAL,
-            iterations=0, seconds=0.0, message=f"exact vertex finish: {pol.pivots} pivots",
+            x=pol.x,
+            value=float(pol.value),
+            row_dual=y.reshape(m, r),
+            row_slack=row_slack,
+            cone_z=np.zeros(m),
+            cone_w=np.zeros((m, k)),
+            cone_slack=cone_slack,
+            status=Status.OPTIMAL,
+            iterations=0,
+            seconds=0.0,
+            message=f"exact vertex finish: {pol.pivots} pivots",
         )
         return sol, ""
 
@@ -422,10 +495,12 @@ class PDHGBackend:
             return None, "non-finite PDHG point"
         if program == "l1":
             x, value, z, w, good, message = polish_socp_l1(
-                A, b, c, d, float(problem.delta), np.asarray(weights, float)[idx], x0, np.asarray(out.z)[idx])
+                A, b, c, d, float(problem.delta), np.asarray(weights, float)[idx], x0, np.asarray(out.z)[idx]
+            )
         else:
             x, value, z, w, good, message = polish_socp_feasibility(
-                A, b, c, d, float(problem.delta), x0, np.asarray(out.z)[idx])
+                A, b, c, d, float(problem.delta), x0, np.asarray(out.z)[idx]
+            )
         if not good:
             return None, message
         m, k = problem.num_measurements, problem.measurement_dim
@@ -434,8 +509,16 @@ class PDHGBackend:
         cone_z[idx], cone_w[idx] = z, w
         row_slack, cone_slack = _slacks(problem, ok, x)
         sol = ProgramSolution(
-            x=x, value=float(value), row_dual=np.zeros((m, 0)), row_slack=row_slack, cone_z=cone_z,
-            cone_w=cone_w, cone_slack=cone_slack, status=Status.OPTIMAL, iterations=0, seconds=0.0,
+            x=x,
+            value=float(value),
+            row_dual=np.zeros((m, 0)),
+            row_slack=row_slack,
+            cone_z=cone_z,
+            cone_w=cone_w,
+            cone_slack=cone_slack,
+            status=Status.OPTIMAL,
+            iterations=0,
+            seconds=0.0,
             message=f"exact KKT finish on {int(np.sum(z > 0))} cones",
         )
         return sol, ""
@@ -446,9 +529,16 @@ class PDHGBackend:
         status = Status(int(out.status))
         detail = f"PDHG: rel gap {float(out.rel_gap):.1e}, rel dual residual {float(out.rel_dual):.1e}"
         return ProgramSolution(
-            x=x, value=float(out.primal), row_dual=np.asarray(out.y) * ok[:, None], row_slack=row_slack,
-            cone_z=np.asarray(out.z) * ok, cone_w=np.asarray(out.w) * ok[:, None], cone_slack=cone_slack,
-            status=status, iterations=iterations, seconds=seconds,
+            x=x,
+            value=float(out.primal),
+            row_dual=np.asarray(out.y) * ok[:, None],
+            row_slack=row_slack,
+            cone_z=np.asarray(out.z) * ok,
+            cone_w=np.asarray(out.w) * ok[:, None],
+            cone_slack=cone_slack,
+            status=status,
+            iterations=iterations,
+            seconds=seconds,
             message=f"{message}; {detail}" if message else detail,
         )
 
@@ -471,8 +561,20 @@ class PDHGBackend:
         mode = self.batch_mode
         if mode == "auto":
             mode = "map" if jax.default_backend() == "cpu" else "vmap"
-        outs = jax.device_get(_batched_core(problem_batch, act, wts, x0, y0, tol, self.max_iterations,
-                                            program=program, check_every=self.check_every, mode=mode))
+        outs = jax.device_get(
+            _batched_core(
+                problem_batch,
+                act,
+                wts,
+                x0,
+                y0,
+                tol,
+                self.max_iterations,
+                program=program,
+                check_every=self.check_every,
+                mode=mode,
+            )
+        )
         batch_seconds = time.perf_counter() - start
         results = []
         for i, problem in enumerate(problems):
@@ -484,8 +586,9 @@ class PDHGBackend:
                 if sol is None:
                     sol = self.solve(problem, program, active=inputs[i][0], weights=inputs[i][1])
                 else:
-                    sol = sol._replace(iterations=int(out_i.iterations),
-                                       seconds=batch_seconds / B + time.perf_counter() - t0)
+                    sol = sol._replace(
+                        iterations=int(out_i.iterations), seconds=batch_seconds / B + time.perf_counter() - t0
+                    )
                 results.append(sol)
             else:
                 results.append(self._from_output(problem, ok, out_i, int(out_i.iterations), batch_seconds / B, ""))

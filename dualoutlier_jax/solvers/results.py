@@ -51,8 +51,7 @@ _MESSAGES = {
         "coordinates and use float64."
     ),
     Status.SOLVER_ERROR: (
-        "The underlying solver failed or returned no solution; the message field says why. Try another "
-        "backend."
+        "The underlying solver failed or returned no solution; the message field says why. Try another backend."
     ),
 }
 
