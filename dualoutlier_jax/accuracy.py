@@ -58,6 +58,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli_support import json_ready as _json_ready
+from .cli_support import positive_float as _positive_float
+from .cli_support import positive_int as _positive_int
+from .cli_support import solver_output_to_stderr as _fd1_to_stderr
+
 PROG = "dualoutlier"
 FAMILIES = ("homography-lp", "homography-socp", "triangulation-lp", "triangulation-socp", "dinosaur-lp")
 DEFAULT_FAMILIES = FAMILIES[:4]
@@ -87,26 +92,6 @@ class UsageError(ValueError):
 
 # ------------------------------------------------------------------------------------------------------------
 # arguments
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def _list_of(convert, what: str):
@@ -232,51 +217,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _log(args, message: str) -> None:
     if not getattr(args, "quiet", False):
         print(message, file=sys.stderr, flush=True)
-
-
-@contextlib.contextmanager
-def _fd1_to_stderr(quiet: bool):
-    """Redirect file descriptor 1 (solver banners written from C) to stderr, or to os.devnull when quiet,
-    so that stdout carries only the results table."""
-    try:
-        fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
-        saved = os.dup(fd)
-    except (OSError, ValueError, AttributeError):
-        yield
-        return
-    try:
-        with contextlib.suppress(Exception):
-            sys.stdout.flush()
-            sys.__stdout__.flush()
-        target = os.open(os.devnull, os.O_WRONLY) if quiet else None
-        try:
-            os.dup2(target if target is not None else 2, fd)
-        finally:
-            if target is not None:
-                os.close(target)
-        yield
-    finally:
-        with contextlib.suppress(Exception):
-            sys.__stdout__.flush()
-        os.dup2(saved, fd)
-        os.close(saved)
-
-
-def _json_ready(value):
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_ready(value.tolist())
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    return value
 
 
 def _jaccard(a: np.ndarray, b: np.ndarray) -> float:

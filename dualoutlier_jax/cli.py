@@ -30,6 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli_support import json_ready as _json_ready
+from .cli_support import nonnegative_float as _nonnegative_float
+from .cli_support import positive_float as _positive_float
+from .cli_support import positive_int as _positive_int
+from .cli_support import solver_output_to_stderr as _solver_output_to_stderr
+
 PROG = "dualoutlier"
 SUBCOMMANDS = ("demo", "table1", "homography", "homogr", "sfm", "accuracy")
 METHODS = ("iterated-dual", "l1")
@@ -71,36 +77,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         raise CLIError(f"{message} (see '{self.prog} --help')", EXIT_USAGE)
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
 
 
 def _fraction(text: str) -> float:
@@ -326,41 +302,6 @@ def _log(args, message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
 
-@contextlib.contextmanager
-def _solver_output_to_stderr(quiet: bool = False):
-    """Send anything written to file descriptor 1 (solver banners from C code) to stderr instead (to
-    ``os.devnull`` when ``quiet``), so that stdout carries only the results."""
-    try:
-        fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
-        saved = os.dup(fd)
-    except (OSError, ValueError, AttributeError):
-        yield
-        return
-    try:
-        sys.stdout.flush()
-        with contextlib.suppress(Exception):
-            sys.__stdout__.flush()
-        if quiet:
-            with open(os.devnull, "w") as sink:
-                os.dup2(sink.fileno(), fd)
-        else:
-            os.dup2(sys.stderr.fileno() if _has_fileno(sys.stderr) else 2, fd)
-        yield
-    finally:
-        with contextlib.suppress(Exception):
-            sys.__stdout__.flush()
-        os.dup2(saved, fd)
-        os.close(saved)
-
-
-def _has_fileno(stream) -> bool:
-    try:
-        stream.fileno()
-    except (OSError, ValueError, AttributeError):
-        return False
-    return True
-
-
 def pdhg_available() -> tuple[bool, str]:
     """Whether ``dualoutlier_jax.solvers.pdhg`` imports (and why not)."""
     try:
@@ -406,24 +347,6 @@ def _preload_backend(name: str) -> None:
     for module in modules:
         with contextlib.suppress(ImportError):
             importlib.import_module(module)
-
-
-def _json_ready(value):
-    """Plain JSON types; non-finite floats become null (strict JSON has no NaN or Infinity)."""
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_ready(value.tolist())
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    return value
 
 
 def _write_json(args, payload: dict) -> None:

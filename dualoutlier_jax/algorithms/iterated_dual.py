@@ -21,7 +21,7 @@ from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
 from .interior import deepest_point
-from .result import OutlierRemovalResult, RemovalStatus
+from .result import OutlierRemovalResult, RemovalStatus, checked_status
 from .support import certified_support
 
 
@@ -112,13 +112,7 @@ def iterated_dual(
             iterations.append(found[2])
             if found[1].valid:
                 x, feasibility = found[0], found[1]
-    if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
-        status = RemovalStatus.NOT_CERTIFIED
-        message = feasibility.explanation
-    if status == RemovalStatus.CERTIFIED and not all(c.valid for c in certificates):
-        bad = [i for i, c in enumerate(certificates) if not c.valid]
-        status = RemovalStatus.NOT_CERTIFIED
-        message = f"removed sets {bad} not certified infeasible: {certificates[bad[0]].message}"
+    status, message = checked_status(status, message, active, feasibility, certificates)
     return OutlierRemovalResult(
         method="iterated-dual",
         norm=problem.norm,

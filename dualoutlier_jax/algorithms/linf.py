@@ -36,7 +36,7 @@ from ..problems.fractional import Problem, denominators, residual_ratios, unstac
 from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
-from .result import OutlierRemovalResult, RemovalStatus
+from .result import OutlierRemovalResult, RemovalStatus, checked_status
 from .support import certified_support
 
 INNER_METHODS = ("bisection", "gugat")
@@ -208,13 +208,7 @@ def iterated_linf(
     except _Failure as failure:
         status, message = RemovalStatus.SOLVER_FAILED, f"program {len(counter)}: {failure}"
     feasibility = certify_feasible(problem, active, x, rtol=rtol)
-    if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
-        status = RemovalStatus.NOT_CERTIFIED
-        message = feasibility.explanation
-    if status == RemovalStatus.CERTIFIED and not all(c.valid for c in certificates):
-        bad = [i for i, c in enumerate(certificates) if not c.valid]
-        status = RemovalStatus.NOT_CERTIFIED
-        message = f"removed sets {bad} not certified infeasible: {certificates[bad[0]].message}"
+    status, message = checked_status(status, message, active, feasibility, certificates)
     return OutlierRemovalResult(
         method=f"linf-{inner}",
         norm=problem.norm,

@@ -37,6 +37,22 @@ _MESSAGES = {
 }
 
 
+def checked_status(status: RemovalStatus, message: str, inliers, feasibility, certificates):
+    """Downgrade a ``CERTIFIED`` run to ``NOT_CERTIFIED`` when the inlier check or a removal certificate
+    failed, with the reason as the message."""
+    if status != RemovalStatus.CERTIFIED:
+        return status, message
+    if np.any(inliers) and not feasibility.valid:
+        return RemovalStatus.NOT_CERTIFIED, feasibility.explanation
+    bad = [i for i, c in enumerate(certificates) if not c.valid]
+    if bad:
+        return (
+            RemovalStatus.NOT_CERTIFIED,
+            f"removed sets {bad} not certified infeasible: {certificates[bad[0]].message}",
+        )
+    return status, message
+
+
 @dataclass
 class OutlierRemovalResult:
     """What an outlier-removal run returns (numpy arrays, single problem).
