@@ -1309,12 +1309,13 @@ def _run_sfm(args) -> int:
         points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
     rms_after_ba = ba_seconds = None
     if not args.no_ba and points is not None and inliers.any():
-        from .refine import refine_structure_and_motion
+        from .pipeline import bundle_adjust_known_rotation
 
         _log(args, "  bundle adjustment of cameras and points on the inliers")
-        start_cameras = np.concatenate([data.cameras[:, :, :3], translations[:, :, None]], axis=2)
         started = time.perf_counter()
-        refined = refine_structure_and_motion(start_cameras, data.cam_idx, data.point_idx, data.uv, points, inliers)
+        refined = bundle_adjust_known_rotation(
+            data.cameras, data.cam_idx, data.point_idx, data.uv, points, translations, inliers
+        )
         ba_seconds = time.perf_counter() - started
         rms_after_ba = float(refined.rms_after)
         points = np.asarray(refined.points)

@@ -82,9 +82,10 @@ def structure_and_motion(
     depth_bounds=(0.1, 100.0),
     depth_weight: float = 1.0,
     bundle_adjust: bool = True,
-    ba_max_steps: int = 100,
+    ba_max_steps: int = 200,
 ) -> SfmResult:
-    """Outlier removal on the known-rotation problem, then bundle adjustment on the inliers."""
+    """Outlier removal on the known-rotation problem, then bundle adjustment on the inliers, started from
+    the known-rotation cameras ``[Q_i | t_i]`` and the points re-triangulated linearly in them."""
     cameras = np.asarray(cameras, dtype=np.float64)
     cam_idx = np.asarray(cam_idx)
     point_idx = np.asarray(point_idx)
@@ -100,8 +101,8 @@ def structure_and_motion(
     if not bundle_adjust or not inliers.any():
         return SfmResult(removal, None, points, None, rms_at_x, 0.0, False)
     start = time.perf_counter()
-    refined = refine_structure_and_motion(
-        start_cameras, cam_idx, point_idx, uv, points, inliers, max_steps=ba_max_steps
+    refined = bundle_adjust_known_rotation(
+        cameras, cam_idx, point_idx, uv, points, translations, inliers, max_steps=ba_max_steps
     )
     return SfmResult(
         removal=removal,
@@ -112,6 +113,20 @@ def structure_and_motion(
         ba_seconds=time.perf_counter() - start,
         ba_converged=bool(refined.converged),
     )
+
+
+def bundle_adjust_known_rotation(cameras, cam_idx, point_idx, uv, points, translations, inliers, *, max_steps=200):
+    """Bundle adjustment on the inliers started from a known-rotation solution: cameras ``[Q_i | t_i]``
+    (``Q_i = cameras[i][:, :3]``) and the points re-triangulated linearly in them from the inliers (the
+    program's x can be a degenerate vertex, e.g. every depth at its lower bound), keeping ``points`` where
+    the triangulation fails. Returns the :class:`~dualoutlier_jax.refine.StructureRefineResult`."""
+    cameras = np.asarray(cameras, dtype=np.float64)
+    start_cameras = np.concatenate([cameras[:, :, :3], np.asarray(translations)[:, :, None]], axis=2)
+    points = np.asarray(points, dtype=np.float64)
+    triangulated = triangulate_linear(start_cameras, cam_idx, point_idx, uv, inliers, num_points=points.shape[0])
+    usable = np.all(np.isfinite(triangulated), axis=1)
+    points = np.where(usable[:, None], triangulated, points)
+    return refine_structure_and_motion(start_cameras, cam_idx, point_idx, uv, points, inliers, max_steps=max_steps)
 
 
 def rms_all_residuals(cameras, cam_idx, point_idx, uv, *, ba_max_steps: int = 100) -> float:
