@@ -54,6 +54,7 @@ def main(argv=None) -> int:
     data_dir = Path(args.data)
     data = load_dinosaur(data_dir / "viff.xy", data_dir / "dino_Ps.mat")
     rows = []
+    inlier_sets = {}
     start = time.perf_counter()
     rms_all = rms_all_residuals(data.cameras, data.cam_idx, data.point_idx, data.uv)
     rows.append(
@@ -111,6 +112,7 @@ def main(argv=None) -> int:
         "python": platform.python_version(),
         "machine": platform.platform(),
     }
+    np.savez_compressed(out / "table2_inliers.npz", **{m.replace("-", "_"): v for m, v in inlier_sets.items()})
     (out / "table2.json").write_text(json.dumps({"rows": rows, "paper": PAPER, "manifest": manifest}, indent=2))
     lines = [
         "RMS is sqrt(mean ||r||^2) over the residual vectors; the per-coordinate RMS is that / sqrt(2).",
