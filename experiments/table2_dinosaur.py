@@ -82,6 +82,7 @@ def main(argv=None) -> int:
         )
         seconds = time.perf_counter() - t0
         removal = result.removal
+        inlier_sets[method] = np.asarray(removal.inliers, bool)
         rows.append(
             {
                 "method": method,
