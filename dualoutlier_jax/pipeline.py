@@ -119,13 +119,28 @@ def bundle_adjust_known_rotation(cameras, cam_idx, point_idx, uv, points, transl
     """Bundle adjustment on the inliers started from a known-rotation solution: cameras ``[Q_i | t_i]``
     (``Q_i = cameras[i][:, :3]``) and the points re-triangulated linearly in them from the inliers (the
     program's x can be a degenerate vertex, e.g. every depth at its lower bound), keeping ``points`` where
-    the triangulation fails. Returns the :class:`~dualoutlier_jax.refine.StructureRefineResult`."""
+    the triangulation fails, and the scene scaled to a median depth of 1 (a gauge choice). Returns the
+    :class:`~dualoutlier_jax.refine.StructureRefineResult` (cameras and points at that scale)."""
     cameras = np.asarray(cameras, dtype=np.float64)
     start_cameras = np.concatenate([cameras[:, :, :3], np.asarray(translations)[:, :, None]], axis=2)
     points = np.asarray(points, dtype=np.float64)
     triangulated = triangulate_linear(start_cameras, cam_idx, point_idx, uv, inliers, num_points=points.shape[0])
     usable = np.all(np.isfinite(triangulated), axis=1)
     points = np.where(usable[:, None], triangulated, points)
+    # The scale is a gauge freedom (projections are unchanged when X and t scale together); the programs fix it
+    # through the depth bounds, which can leave the scene tiny or huge. Bring the median metric depth to 1 so
+    # that the Levenberg-Marquardt damping sees rotations, translations and points on comparable scales.
+    cam_idx, point_idx = np.asarray(cam_idx), np.asarray(point_idx)
+    mask = np.asarray(inliers, bool)
+    q3 = start_cameras[cam_idx[mask], 2, :3]
+    depth = (np.sum(q3 * points[point_idx[mask]], axis=1) + start_cameras[cam_idx[mask], 2, 3]) / np.linalg.norm(
+        q3, axis=1
+    )
+    median = float(np.median(np.abs(depth))) if depth.size else 0.0
+    if np.isfinite(median) and median > 0:
+        start_cameras = start_cameras.copy()
+        start_cameras[:, :, 3] /= median
+        points = points / median
     return refine_structure_and_motion(start_cameras, cam_idx, point_idx, uv, points, inliers, max_steps=max_steps)
 
 
