@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from ..problems.fractional import Problem
+from ..problems.fractional import Problem, map_over_batch
 from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
@@ -52,20 +52,16 @@ def iterated_dual(
         An :class:`OutlierRemovalResult`; for a batched problem, a list of them.
     """
     if problem.batch_shape:
-        from ..problems.fractional import unstack_problems
-
-        return [
-            iterated_dual(
-                p,
-                backend,
-                max_iterations=max_iterations,
-                dual_tol=dual_tol,
-                feasible_tol=feasible_tol,
-                rtol=rtol,
-                progress=progress,
-            )
-            for p in unstack_problems(problem)
-        ]
+        return map_over_batch(
+            iterated_dual,
+            problem,
+            backend=backend,
+            max_iterations=max_iterations,
+            dual_tol=dual_tol,
+            feasible_tol=feasible_tol,
+            rtol=rtol,
+            progress=progress,
+        )
     solver = resolve_backend(backend)
     start = time.perf_counter()
     mask = np.asarray(problem.mask, bool)

@@ -32,7 +32,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..problems.fractional import Problem, denominators, residual_ratios, unstack_problems
+from ..problems.fractional import Problem, denominators, map_over_batch, residual_ratios
 from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
@@ -150,19 +150,17 @@ def iterated_linf(
     if inner not in INNER_METHODS:
         raise ValueError(f"inner must be one of {INNER_METHODS}, got {inner!r}")
     if problem.batch_shape:
-        return [
-            iterated_linf(
-                p,
-                backend,
-                inner=inner,
-                rel_tol=rel_tol,
-                dual_tol=dual_tol,
-                feasible_tol=feasible_tol,
-                rtol=rtol,
-                max_removals=max_removals,
-            )
-            for p in unstack_problems(problem)
-        ]
+        return map_over_batch(
+            iterated_linf,
+            problem,
+            backend=backend,
+            inner=inner,
+            rel_tol=rel_tol,
+            dual_tol=dual_tol,
+            feasible_tol=feasible_tol,
+            rtol=rtol,
+            max_removals=max_removals,
+        )
     solver = resolve_backend(backend)
     start = time.perf_counter()
     mask = np.asarray(problem.mask, bool)

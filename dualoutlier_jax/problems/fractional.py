@@ -192,12 +192,6 @@ def with_mask(problem: Problem, mask) -> Problem:
     return eqx.tree_at(lambda p: p.mask, problem, jnp.logical_and(problem.mask, jnp.asarray(mask, bool)))
 
 
-def _local_x(problem: Problem, x: jax.Array) -> jax.Array:
-    if problem.dense:
-        return x
-    return x[problem.cols]
-
-
 def numerators(problem: Problem, x: jax.Array) -> jax.Array:
     """``A_i x + b_i`` for every measurement, shape ``(m, k)`` (single problem)."""
     if problem.dense:
@@ -298,6 +292,11 @@ def stack_problems(problems: list[Problem]) -> Problem:
 
     padded = [pad(p) for p in problems]
     return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)
+
+
+def map_over_batch(run, problem: Problem, **kwargs) -> list:
+    """``[run(p, **kwargs) for p in unstack_problems(problem)]``: a per-problem function over a batch."""
+    return [run(p, **kwargs) for p in unstack_problems(problem)]
 
 
 def unstack_problems(batch: Problem) -> list[Problem]:

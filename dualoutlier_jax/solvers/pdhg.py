@@ -292,9 +292,16 @@ def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *
     return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
 
 
-def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
-    """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements."""
-    coef, rhs = (np.asarray(a) for a in jax.device_get(_linear_rows(problem)))
+def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host."""
+    coef, rhs = jax.device_get(_linear_rows(problem))
+    return np.asarray(coef), np.asarray(rhs)
+
+
+def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
+    """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements;
+    ``rows`` (from :func:`_host_rows`) avoids recomputing the rows."""
+    coef, rhs = _host_rows(problem) if rows is None else rows
     cols = np.asarray(problem.cols)
     xl = x[cols]
     row = np.maximum(0.0, np.einsum("mrq,mq->mr", coef, xl) - rhs) * active[:, None]
@@ -306,9 +313,9 @@ def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
     return row, cone
 
 
-def _dense_rows(problem: Problem):
+def _dense_rows(problem: Problem, rows=None):
     """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, for the host finish."""
-    coef, rhs = (np.asarray(a) for a in jax.device_get(_linear_rows(problem)))
+    coef, rhs = _host_rows(problem) if rows is None else rows
     m, r, q = coef.shape
     if problem.dense:
         return coef.reshape(m * r, q), rhs.reshape(-1)
@@ -445,7 +452,8 @@ class PDHGBackend:
     def _finish(self, problem: Problem, program: str, ok, weights, out):
         if problem.norm == "l2":
             return self._finish_socp(problem, program, ok, weights, out)
-        G, g = _dense_rows(problem)
+        rows = _host_rows(problem)
+        G, g = _dense_rows(problem, rows)
         r = G.shape[0] // problem.num_measurements
         row_ok = np.repeat(ok, r)
         Ga, ga = G[row_ok], g[row_ok]
@@ -461,7 +469,7 @@ class PDHGBackend:
         y = np.zeros(G.shape[0])
         y[row_ok] = pol.y
         m = problem.num_measurements
-        row_slack, cone_slack = _slacks(problem, ok, pol.x)
+        row_slack, cone_slack = _slacks(problem, ok, pol.x, rows)
         k = problem.measurement_dim
         sol = ProgramSolution(
             x=pol.x,
