@@ -13,10 +13,26 @@ from __future__ import annotations
 import numpy as np
 
 
+def as_real_array(value, name: str) -> np.ndarray:
+    """``value`` as a fresh float64 array; ValueError naming ``name`` for anything that is not an array of
+    real numbers: ragged nesting, strings, complex numbers (their imaginary part would be dropped),
+    booleans (a mask passed as coordinates) or ``dtype=object``."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be an array of real numbers: {error}") from error
+    if raw.dtype.kind not in "iuf":
+        what = {"c": "complex", "b": "boolean", "O": "object", "U": "string", "S": "bytes"}.get(
+            raw.dtype.kind, str(raw.dtype)
+        )
+        raise ValueError(f"{name} must hold real numbers, got a {what} array (dtype {raw.dtype})")
+    return np.array(raw, dtype=np.float64)
+
+
 def as_finite_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a float64 array of ``shape`` (``None`` = any length), or ValueError naming ``name``
-    and the first offending index."""
-    arr = np.asarray(value, dtype=np.float64)
+    and the first offending index (also for a non-real dtype, see :func:`as_real_array`)."""
+    arr = as_real_array(value, name)
     wrong = arr.ndim != len(shape) or any(
         want is not None and got != want for got, want in zip(arr.shape, shape, strict=True)
     )
@@ -52,8 +68,23 @@ def as_index_array(value, name: str, length: int, upper: int | None = None) -> n
     return arr
 
 
+def as_mask(value, name: str, length: int) -> np.ndarray:
+    """``value`` as a fresh ``(length,)`` bool array; booleans, or integers that are all 0 or 1."""
+    raw = np.asarray(value)
+    if raw.shape != (length,):
+        raise ValueError(f"{name} must have shape ({length},), got {raw.shape}")
+    if raw.dtype.kind == "b":
+        return raw.copy()
+    if raw.dtype.kind in "iu" and np.all((raw == 0) | (raw == 1)):
+        return raw.astype(bool)
+    bad = np.flatnonzero(~((raw == 0) | (raw == 1))) if raw.dtype.kind in "iuf" else np.zeros(1, int)
+    raise ValueError(f"{name} must be boolean (or 0/1 integers); entry {int(bad[0])} is {raw[bad[0]].item()!r}")
+
+
 def check_delta(delta, name: str = "delta") -> float:
     """``delta`` as a positive finite float."""
+    if isinstance(delta, (bool, np.bool_, complex, np.complexfloating)):
+        raise ValueError(f"{name} must be a positive finite number, got {delta!r}")
     try:
         value = float(delta)
     except (TypeError, ValueError) as err:

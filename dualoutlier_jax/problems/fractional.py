@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._normalise import as_mask, as_real_array, check_delta
+
 Norm = Literal["linf", "l2"]
 NORMS = ("linf", "l2")
 
@@ -120,13 +122,15 @@ def make_problem(
     """Assemble and validate a single (unbatched) :class:`Problem` from numpy arrays."""
     if norm not in NORMS:
         raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
-    A = np.asarray(A, dtype=np.float64)
+    A = as_real_array(A, "A")
     if A.ndim != 3:
         raise ValueError(f"A must have shape (m, k, q), got {A.shape}")
     m, k, q = A.shape
-    b = np.asarray(b, dtype=np.float64).reshape(m, k)
-    c = np.asarray(c, dtype=np.float64).reshape(m, q)
-    d = np.asarray(d, dtype=np.float64).reshape(m)
+    b, c, d = as_real_array(b, "b"), as_real_array(c, "c"), as_real_array(d, "d")
+    for name, arr, size in (("b", b, m * k), ("c", c, m * q), ("d", d, m)):
+        if arr.size != size:
+            raise ValueError(f"{name} must hold {size} entries for A of shape {A.shape}, got shape {arr.shape}")
+    b, c, d = b.reshape(m, k), c.reshape(m, q), d.reshape(m)
     dense = cols is None
     if dense:
         n = q
@@ -137,7 +141,7 @@ def make_problem(
             raise ValueError("n is required with cols")
         if m and (cols.min() < 0 or cols.max() >= n):
             raise ValueError(f"cols must lie in [0, {n}); got range [{cols.min()}, {cols.max()}]")
-    mask = np.ones(m, bool) if mask is None else np.asarray(mask, bool).reshape(m)
+    mask = np.ones(m, bool) if mask is None else as_mask(np.asarray(mask).reshape(-1), "mask", m)
     residual_scale = (
         np.ones(m) if residual_scale is None else np.broadcast_to(np.asarray(residual_scale, np.float64), (m,))
     )
@@ -153,9 +157,7 @@ def make_problem(
         if bad.any():
             index = int(np.argwhere(bad.reshape(m, -1).any(axis=1))[0, 0])
             raise ValueError(f"{name} has a non-finite entry at measurement {index}")
-    delta = float(delta)
-    if not np.isfinite(delta) or delta <= 0:
-        raise ValueError(f"delta must be a positive finite number, got {delta}")
+    delta = check_delta(delta)
     if depth_weight <= 0 or not np.isfinite(depth_weight):
         raise ValueError(f"depth_weight must be positive, got {depth_weight}")
     return Problem(
@@ -185,6 +187,36 @@ def with_norm(problem: Problem, norm: str) -> Problem:
     if norm not in NORMS:
         raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
     return dataclasses.replace(problem, norm=norm)
+
+
+FLOAT_FIELDS = ("A", "b", "c", "d", "delta", "residual_scale", "depth_lower", "depth_upper", "depth_weight")
+
+
+def with_dtype(problem: Problem, dtype) -> Problem:
+    """The same problem with every floating-point leaf (coefficients, ``delta``, scales, depth bounds and
+    the floating ``aux`` arrays) cast to ``dtype`` (``jnp.float32`` or ``jnp.float64``).
+
+    Integer and boolean leaves (``cols``, ``mask``) are kept. Raises ValueError naming the field when the
+    cast overflows (a finite value beyond the range of ``dtype``, e.g. ``|A| > 3.4e38`` for float32).
+    """
+    dtype = jnp.dtype(dtype)
+    if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+
+    def cast(name, leaf):
+        leaf = jnp.asarray(leaf)
+        if not jnp.issubdtype(leaf.dtype, jnp.floating) or leaf.dtype == dtype:
+            return leaf
+        out = leaf.astype(dtype)
+        overflow = jnp.isfinite(leaf) & ~jnp.isfinite(out)
+        if bool(jnp.any(overflow)):
+            raise ValueError(f"with_dtype: {name} has an entry outside the range of {dtype}")
+        return out
+
+    leaves = tuple(cast(name, getattr(problem, name)) for name in FLOAT_FIELDS)
+    aux = {key: cast(f"aux[{key!r}]", value) for key, value in problem.aux.items()}
+    problem = eqx.tree_at(lambda p: tuple(getattr(p, name) for name in FLOAT_FIELDS), problem, leaves)
+    return eqx.tree_at(lambda p: p.aux, problem, aux)
 
 
 def with_mask(problem: Problem, mask) -> Problem:

@@ -18,7 +18,14 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ._normalise import apply_similarity, as_finite_array, check_collinear, check_delta, hartley_transform
+from ._normalise import (
+    apply_similarity,
+    as_finite_array,
+    as_mask,
+    check_collinear,
+    check_delta,
+    hartley_transform,
+)
 from .fractional import Problem, make_problem
 
 NUM_UNKNOWNS = 8
@@ -45,13 +52,7 @@ def homography_problem(src, dst, delta, norm: str = "linf", mask=None) -> Proble
     if src.shape[0] != dst.shape[0]:
         raise ValueError(f"src and dst must have the same length, got {src.shape[0]} and {dst.shape[0]}")
     m = src.shape[0]
-    if mask is None:
-        mask = np.ones(m, bool)
-    else:
-        mask = np.asarray(mask)
-        if mask.shape != (m,):
-            raise ValueError(f"mask must have shape ({m},), got {mask.shape}")
-        mask = mask.astype(bool)
+    mask = np.ones(m, bool) if mask is None else as_mask(mask, "mask", m)
     active = int(mask.sum())
     if active < NUM_UNKNOWNS + 1:
         raise ValueError(

@@ -31,6 +31,19 @@ depth rows Newton's method on the KKT system of the identified active cones, ver
 PDHG runs first to ``screen_tol`` (``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails
 it continues to ``tol`` and the finish is tried again; if that fails too the PDHG solution is returned
 with its own status and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
+
+Precision: ``dtype=None`` (default) iterates in the problem's dtype (float64). ``dtype=jnp.float32`` casts
+the problem for the PDHG iterations only (about twice the throughput on accelerators) and clamps every
+tolerance to ``FLOAT32_TOL_FLOOR`` (1e-5 relative gap and dual residual, about 170 float32 epsilons; on
+paper homographies float32 PDHG measured gaps of 1e-6 to 1e-7, but a gap measured in float32 over sums of
+thousands of rows is itself only good to about 1e-6, so the floor keeps a factor 10 of margin). The
+exact finish, the slacks and every certificate are computed in float64 on the original problem, so a
+float32 solve that is finished is exact; an unfinished one is as accurate as the floor. A float32 core
+that stops on a non-finite iterate (overflow) is rerun once in float64, and the message says so.
+
+Failure is never silent: an iterate that becomes non-finite stops the loop at the next check with
+``NUMERICAL_ERROR``; the iteration cap gives ``ITERATION_LIMIT``; both are returned with the PDHG point.
+The caller's arrays (``active``, ``weights``, warm starts, the problem) are never modified.
 """
 
 from __future__ import annotations
@@ -44,7 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..problems.fractional import Problem, unstack_problems
+from ..problems.fractional import Problem, unstack_problems, with_dtype
 from .finish import polish_feasibility, polish_l1, polish_socp_feasibility, polish_socp_l1
 from .operators import (
     Operator,
@@ -60,6 +73,8 @@ from .results import PROGRAMS, ProgramSolution, Status
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
 
 _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
+FLOAT32_TOL_FLOOR = 1e-5
+_DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 _linear_rows = jax.jit(linear_rows)
 
 
@@ -292,6 +307,56 @@ def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *
     return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
 
 
+def _iteration_dtype(dtype):
+    """``dtype`` (``None``, float32 or float64 in any spelling) as a numpy dtype or ``None``; ValueError otherwise."""
+    try:
+        resolved = None if dtype is None else jnp.dtype(dtype)
+    except TypeError as error:
+        raise ValueError(f"dtype must be None, float32 or float64, got {dtype!r}") from error
+    if resolved not in _DTYPES:
+        raise ValueError(f"dtype must be None, float32 or float64, got {dtype!r}")
+    return resolved
+
+
+def _to_host(out: PDHGOutput) -> PDHGOutput:
+    """A core output on the host as numpy, floating leaves in float64 (whatever the iteration dtype)."""
+    host = jax.device_get(out)
+    return jax.tree_util.tree_map(
+        lambda leaf: np.asarray(leaf, np.float64) if np.issubdtype(np.asarray(leaf).dtype, np.floating) else leaf,
+        host,
+    )
+
+
+def _checked_vector(value, name: str, m: int, kind) -> np.ndarray:
+    """``value`` (``None`` = all ones) as a fresh ``(m,)`` bool (``kind=bool``) or finite nonnegative float
+    vector; ValueError naming ``name`` and the first offending index otherwise."""
+    if value is None:
+        return np.ones(m, kind)
+    raw = np.asarray(value)
+    if raw.shape != (m,):
+        raise ValueError(f"{name} must have shape ({m},), got {raw.shape}")
+    if kind is bool:
+        if raw.dtype.kind not in "biu":
+            raise ValueError(f"{name} must be boolean, got dtype {raw.dtype}")
+        return raw.astype(bool)
+    if raw.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be real numbers, got dtype {raw.dtype}")
+    arr = raw.astype(np.float64)
+    bad = ~np.isfinite(arr) | (arr < 0)
+    if bad.any():
+        index = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name}[{index}] = {float(arr[index])!r} must be finite and nonnegative")
+    return arr
+
+
+def _batched(value, name: str, B: int) -> list:
+    """Split a per-problem ``(B, m)`` argument of a batch solve into ``B`` rows."""
+    arr = np.asarray(value)
+    if arr.ndim != 2 or arr.shape[0] != B:
+        raise ValueError(f"{name} must have shape (B, m) = ({B}, m), got {arr.shape}")
+    return list(arr)
+
+
 def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host."""
     coef, rhs = jax.device_get(_linear_rows(problem))
@@ -344,7 +409,11 @@ class PDHGBackend:
         batch_mode: how :meth:`solve_batch` runs the core over the batch: ``"vmap"`` (one vectorised loop;
             every member iterates until the slowest converges, which suits accelerators), ``"map"``
             (``lax.map``, members in sequence inside one compiled call; measured 4-8x faster on a 2-core
-            CPU for B = 100-1000), or ``"auto"`` (``map`` on CPU, ``vmap`` elsewhere).
+            CPU for B = 100-1000), or ``"auto"`` (``map`` on CPU, ``vmap`` elsewhere). For a batch
+            sharded over several devices see :func:`dualoutlier_jax.sharding.solve_batch_sharded`.
+        dtype: floating type of the PDHG iterations: ``None`` (the problem's, float64), ``jnp.float32``
+            or ``jnp.float64``. With float32 the tolerances are clamped to ``FLOAT32_TOL_FLOOR``; the
+            finish and the certificates stay float64 (module docstring).
     """
 
     tol: float = 1e-8
@@ -358,15 +427,66 @@ class PDHGBackend:
     max_pivots: int = 1000
     batch_mode: str = "auto"
     name: str = "pdhg"
+    dtype: object = None
 
     def __post_init__(self):
         if self.batch_mode not in ("auto", "vmap", "map"):
             raise ValueError(f"batch_mode must be 'auto', 'vmap' or 'map', got {self.batch_mode!r}")
+        _iteration_dtype(self.dtype)
+        for name in ("tol", "screen_tol", "feasibility_screen_tol", "socp_screen_tol"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if int(self.max_iterations) < 1 or int(self.check_every) < 1:
+            raise ValueError("max_iterations and check_every must be positive integers")
+
+    @property
+    def iteration_dtype(self):
+        """The numpy dtype of the PDHG iterations, or ``None`` for the problem's own."""
+        return _iteration_dtype(self.dtype)
+
+    @property
+    def low_precision(self) -> bool:
+        """True when the iterations run in float32."""
+        return self.iteration_dtype == jnp.dtype(jnp.float32)
+
+    def _tol(self, tol: float) -> float:
+        """``tol`` clamped to what the iteration dtype can reach."""
+        return max(float(tol), FLOAT32_TOL_FLOOR) if self.low_precision else float(tol)
+
+    def _core_problem(self, problem: Problem) -> Problem:
+        """The problem the PDHG iterations see: cast to ``dtype`` when one is set."""
+        return problem if self.iteration_dtype is None else with_dtype(problem, self.iteration_dtype)
+
+    def _core(self, problem: Problem, core_problem: Problem, active, weights, x0, y0, tol, max_iterations, program):
+        """:func:`pdhg_core` in the iteration dtype, fetched to the host in float64; a float32 run that
+        stops on a non-finite iterate is rerun in float64. Returns ``(output, note)``."""
+        dtype = core_problem.A.dtype
+
+        def run(p, dt):
+            out = pdhg_core(
+                p,
+                jnp.asarray(active),
+                jnp.asarray(weights, dt),
+                jnp.asarray(x0, dt),
+                jnp.asarray(y0, dt),
+                tol,
+                max_iterations,
+                program=program,
+                check_every=self.check_every,
+            )
+            return _to_host(out)
+
+        out = run(core_problem, dtype)
+        if int(out.status) == _NAN and dtype != jnp.float64:
+            out = run(with_dtype(problem, jnp.float64), jnp.float64)
+            return out, "float32 iterate became non-finite; rerun in float64"
+        return out, ""
 
     def _inputs(self, problem: Problem, active, weights, warm_start):
         m, r = problem.num_measurements, rows_per_measurement(problem)
-        active = np.ones(m, bool) if active is None else np.asarray(active, bool).reshape(m)
-        weights = np.ones(m) if weights is None else np.asarray(weights, float).reshape(m)
+        active = _checked_vector(active, "active", m, bool)
+        weights = _checked_vector(weights, "weights", m, float)
         x0 = np.zeros(problem.n)
         y0 = np.zeros((m, r))
         if warm_start is not None:
@@ -394,49 +514,35 @@ class PDHGBackend:
         if not ok.any():
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
-        first_tol = self._screen(problem, program) if finishing else self.tol
-        out = pdhg_core(
-            problem,
-            jnp.asarray(active),
-            jnp.asarray(weights),
-            jnp.asarray(x0),
-            jnp.asarray(y0),
-            first_tol,
-            self.max_iterations,
-            program=program,
-            check_every=self.check_every,
-        )
-        out = jax.device_get(out)
+        first_tol = self._tol(self._screen(problem, program) if finishing else self.tol)
+        core_problem = self._core_problem(problem)
+        out, note = self._core(problem, core_problem, active, weights, x0, y0, first_tol, self.max_iterations, program)
         iterations = int(out.iterations)
         if finishing:
             sol, message = self._finish(problem, program, ok, weights, out)
             if sol is None and int(out.status) != _NAN and iterations < self.max_iterations:
-                out = jax.device_get(
-                    pdhg_core(
-                        problem,
-                        jnp.asarray(active),
-                        jnp.asarray(weights),
-                        jnp.asarray(out.x),
-                        jnp.asarray(out.y),
-                        self.tol,
-                        self.max_iterations - iterations,
-                        program=program,
-                        check_every=self.check_every,
-                    )
+                out, note2 = self._core(
+                    problem,
+                    core_problem,
+                    active,
+                    weights,
+                    out.x,
+                    out.y,
+                    self._tol(self.tol),
+                    self.max_iterations - iterations,
+                    program,
                 )
+                note = note or note2
                 iterations += int(out.iterations)
                 sol, message = self._finish(problem, program, ok, weights, out)
             if sol is not None:
-                return sol._replace(iterations=iterations, seconds=time.perf_counter() - start)
+                text = f"{sol.message}; {note}" if note else sol.message
+                return sol._replace(iterations=iterations, seconds=time.perf_counter() - start, message=text)
+            failed = f"exact finish failed ({message}); PDHG solution returned"
             return self._from_output(
-                problem,
-                ok,
-                out,
-                iterations,
-                time.perf_counter() - start,
-                f"exact finish failed ({message}); PDHG solution returned",
+                problem, ok, out, iterations, time.perf_counter() - start, f"{failed}; {note}" if note else failed
             )
-        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, "")
+        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, note)
 
     def _screen(self, problem: Problem, program: str) -> float:
         if problem.norm != "linf":
@@ -539,10 +645,10 @@ class PDHGBackend:
         return ProgramSolution(
             x=x,
             value=float(out.primal),
-            row_dual=np.asarray(out.y) * ok[:, None],
+            row_dual=np.asarray(out.y, np.float64) * ok[:, None],
             row_slack=row_slack,
-            cone_z=np.asarray(out.z) * ok,
-            cone_w=np.asarray(out.w) * ok[:, None],
+            cone_z=np.asarray(out.z, np.float64) * ok,
+            cone_w=np.asarray(out.w, np.float64) * ok[:, None],
             cone_slack=cone_slack,
             status=status,
             iterations=iterations,
@@ -553,41 +659,62 @@ class PDHGBackend:
     def solve_batch(self, problem_batch: Problem, program: str, active=None, weights=None) -> list[ProgramSolution]:
         """Solve ``program`` for every problem of a batch (one leading axis): PDHG ``vmap``-ed over
         the batch in one call, then the exact finish per problem on the host (``linf``)."""
-        if program not in PROGRAMS:
-            raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
-        if len(problem_batch.batch_shape) != 1:
-            raise ValueError(f"expected one batch axis, got {problem_batch.batch_shape}")
         start = time.perf_counter()
-        problems = unstack_problems(problem_batch)
-        B = len(problems)
-        actives = [None] * B if active is None else list(np.asarray(active, bool))
-        weights_list = [None] * B if weights is None else list(np.asarray(weights, float))
-        inputs = [self._inputs(p, a, w, None) for p, a, w in zip(problems, actives, weights_list)]
-        act, wts, x0, y0 = (jnp.asarray(np.stack(col)) for col in zip(*inputs))
-        finishing = self._finishes(problem_batch, program)
-        tol = self._screen(problem_batch, program) if finishing else self.tol
-        mode = self.batch_mode
-        if mode == "auto":
-            mode = "map" if jax.default_backend() == "cpu" else "vmap"
-        outs = jax.device_get(
+        problems, inputs, (act, wts, x0, y0), tol = self.batch_inputs(problem_batch, program, active, weights)
+        outs = _to_host(
             _batched_core(
-                problem_batch,
-                act,
-                wts,
-                x0,
-                y0,
+                self._core_problem(problem_batch),
+                jnp.asarray(act),
+                jnp.asarray(wts),
+                jnp.asarray(x0),
+                jnp.asarray(y0),
                 tol,
                 self.max_iterations,
                 program=program,
                 check_every=self.check_every,
-                mode=mode,
+                mode=self.resolved_batch_mode(),
             )
         )
-        batch_seconds = time.perf_counter() - start
+        return self.finish_batch(problems, inputs, outs, program, time.perf_counter() - start)
+
+    def resolved_batch_mode(self) -> str:
+        """``batch_mode`` with ``"auto"`` resolved for the default JAX backend."""
+        if self.batch_mode != "auto":
+            return self.batch_mode
+        return "map" if jax.default_backend() == "cpu" else "vmap"
+
+    def batch_inputs(self, problem_batch: Problem, program: str, active=None, weights=None):
+        """The host-side inputs of a batch solve: ``(problems, per-problem inputs, stacked (active, weights,
+        x0, y0) in the iteration dtype, first tolerance)``; shared by :meth:`solve_batch` and the sharded
+        path of :mod:`dualoutlier_jax.sharding`."""
+        if program not in PROGRAMS:
+            raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
+        if len(problem_batch.batch_shape) != 1:
+            raise ValueError(f"expected one batch axis, got {problem_batch.batch_shape}")
+        problems = unstack_problems(problem_batch)
+        B = len(problems)
+        actives = [None] * B if active is None else _batched(active, "active", B)
+        weights_list = [None] * B if weights is None else _batched(weights, "weights", B)
+        inputs = [self._inputs(p, a, w, None) for p, a, w in zip(problems, actives, weights_list)]
+        dtype = self.iteration_dtype or np.dtype(problem_batch.A.dtype)
+        act, wts, x0, y0 = (np.stack(col) for col in zip(*inputs))
+        stacked = (act, wts.astype(dtype), x0.astype(dtype), y0.astype(dtype))
+        finishing = self._finishes(problem_batch, program)
+        tol = self._tol(self._screen(problem_batch, program) if finishing else self.tol)
+        return problems, inputs, stacked, tol
+
+    def finish_batch(self, problems, inputs, outs, program: str, batch_seconds: float) -> list[ProgramSolution]:
+        """The exact finish per problem on the host after a batched core (float64 ``outs`` with a leading
+        batch axis); a problem whose finish fails is re-solved alone by :meth:`solve`."""
+        B = len(problems)
+        finishing = bool(problems) and self._finishes(problems[0], program)
         results = []
         for i, problem in enumerate(problems):
             out_i = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], outs)
             ok = inputs[i][0] & np.asarray(problem.mask, bool)
+            if int(out_i.status) == _NAN and self.low_precision:
+                results.append(self.solve(problem, program, active=inputs[i][0], weights=inputs[i][1]))
+                continue
             if finishing:
                 t0 = time.perf_counter()
                 sol, _ = self._finish(problem, program, ok, inputs[i][1], out_i)
