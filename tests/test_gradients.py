@@ -17,10 +17,12 @@ from dualoutlier_jax.diff import (
     l1_solution,
     program_data,
     solve_data,
+    triangulation_problem_jax,
 )
 from dualoutlier_jax.diff.programs import lp_rows
 from dualoutlier_jax.problems.homography import homography_problem
-from dualoutlier_jax.synthetic import paper_homography_scene
+from dualoutlier_jax.problems.triangulation import triangulation_problem
+from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 
 DELTA = 5.0
 SLOW = pytest.mark.slow  # SOCP host solves take ~0.5 s each on 2 cores: the many-solve checks are slow
@@ -271,3 +273,29 @@ def test_bad_inputs_raise_value_error():
         solve_data(program_data(problem), problem.mask, "linf", "lp")
     with pytest.raises(ValueError, match="src and dst"):
         homography_problem_jax(src, dst[:5], DELTA)
+
+
+def test_gradients_reach_the_cameras_of_a_triangulation():
+    """Traceable triangulation builder equals the library's; d(L1 value)/d(camera entries) and
+    d(v . X*)/d(camera entries) match central differences (gradients w.r.t. camera parameters)."""
+    scene = triangulation_scene(2, num_cameras=12, outlier_fraction=0.25)
+    cameras, points = jnp.asarray(scene.cameras), jnp.asarray(scene.points)
+    ours = triangulation_problem_jax(cameras, points, DELTA, "linf")
+    lib = triangulation_problem(scene.cameras, scene.points, DELTA, "linf")
+    for name in ("A", "b", "c", "d", "delta", "residual_scale"):
+        np.testing.assert_allclose(getattr(ours, name), getattr(lib, name), rtol=1e-12, atol=1e-12)
+    probe = jnp.asarray([0.3, -0.5, 0.8])
+
+    @jax.jit
+    def scalars(cams):
+        sol = l1_solution(triangulation_problem_jax(cams, points, DELTA, "linf"))
+        return jnp.stack([sol.value, sol.x @ probe])
+
+    sol = l1_solution(ours)
+    assert bool(sol.regular) and int(sol.status) == 0
+    np.testing.assert_array_equal(np.asarray(sol.removed), ~l1(lib, "exact").inliers)
+    jac = np.asarray(jax.jit(jax.jacrev(scalars))(cameras)).reshape(2, -1)
+    coords = np.random.default_rng(5).choice(cameras.size, 4, replace=False)
+    fd = _central_differences(scalars, cameras, coords, 1e-6)
+    assert np.max(np.abs(jac[:, coords])) > 1e-6, "degenerate test: the derivatives vanish"
+    np.testing.assert_allclose(jac[:, coords], fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))

@@ -165,3 +165,48 @@ def homography_problem_jax(src, dst, delta_px, norm: str = "linf") -> Problem:
         has_depth=False,
         kind="homography",
     )
+
+
+def triangulation_problem_jax(cameras, points, delta_px, norm: str = "linf") -> Problem:
+    """A traceable twin of :func:`dualoutlier_jax.problems.triangulation.triangulation_problem`.
+
+    Same camera scaling (each ``P_i`` times ``sign(det M_i) / ||P_i^3_{1:3}||``, so the denominator is the
+    depth), Hartley normalisation of the observations, row layout and units, in ``jnp`` without input
+    checks, so the coefficients are differentiable functions of the cameras ``(m, 3, 4)`` (e.g. their
+    calibration or pose), the observations ``points (m, 2)`` (pixels) and ``delta_px``. The sign of
+    ``det M_i`` is piecewise constant (derivative zero). Validate real inputs with the library builder
+    first: singular cameras give non-finite data here.
+    """
+    if norm not in ("linf", "l2"):
+        raise ValueError(f"norm must be 'linf' or 'l2', got {norm!r}")
+    cameras = jnp.asarray(cameras)
+    points = jnp.asarray(points)
+    if cameras.ndim != 3 or cameras.shape[1:] != (3, 4) or points.shape != (cameras.shape[0], 2):
+        raise ValueError(f"cameras must be (m, 3, 4) and points (m, 2), got {cameras.shape} and {points.shape}")
+    m = cameras.shape[0]
+    M = cameras[:, :, :3]
+    scale = jnp.sign(jax.lax.stop_gradient(jnp.linalg.det(M))) / safe_norm(M[:, 2, :])
+    T = hartley_transform_jax(points)
+    P = jnp.einsum("ab,mbc->mac", T, cameras * scale[:, None, None])
+    uv = points @ T[:2, :2].T + T[:2, 2]
+    s = T[0, 0]
+    zero = jnp.zeros(m, points.dtype)
+    return Problem(
+        A=P[:, :2, :3] - uv[:, :, None] * P[:, 2:3, :3],
+        b=P[:, :2, 3] - uv * P[:, 2:3, 3],
+        c=P[:, 2, :3],
+        d=P[:, 2, 3],
+        cols=jnp.broadcast_to(jnp.arange(3, dtype=jnp.int32), (m, 3)),
+        mask=jnp.ones(m, bool),
+        delta=jnp.asarray(delta_px, points.dtype) * s,
+        residual_scale=jnp.full(m, 1.0, points.dtype) / s,
+        depth_lower=zero,
+        depth_upper=zero,
+        depth_weight=jnp.ones((), points.dtype),
+        aux={"T": T},
+        n=3,
+        norm=norm,
+        dense=True,
+        has_depth=False,
+        kind="triangulation",
+    )
