@@ -53,6 +53,9 @@ def checked_status(status: RemovalStatus, message: str, inliers, feasibility, ce
     return status, message
 
 
+_METHOD_NAMES = {"iterated-dual": "Algorithm 1", "l1": "Algorithm 2"}
+
+
 @dataclass
 class OutlierRemovalResult:
     """What an outlier-removal run returns (numpy arrays, single problem).
@@ -106,6 +109,30 @@ class OutlierRemovalResult:
     def certified(self) -> bool:
         return self.status == RemovalStatus.CERTIFIED
 
+    @property
+    def advice(self) -> list[str]:
+        """Messages where the data looks out of the method's range (empty when none): more than half of the
+        measurements removed (the dual methods break down at large outlier shares, where RANSAC belongs
+        first), or a kept set too small to constrain ``x``. Diagnostics, not Python warnings."""
+        seen = int(np.sum(self.inliers)) + self.n_removed
+        if not seen:
+            return []
+        name = _METHOD_NAMES.get(self.method, self.method)
+        messages = []
+        if 2 * self.n_removed > seen:
+            messages.append(
+                f"{name} removed {self.n_removed} of {seen} measurements (more than half): the outlier share is "
+                "probably beyond the method's breakdown point, where the kept set need not be the true inliers; "
+                "run RANSAC first (--ransac; dualoutlier_jax.ransac_pipeline)"
+            )
+        kept = int(np.sum(self.inliers))
+        if 0 < kept <= np.asarray(self.x).size + 1 and kept < seen:
+            messages.append(
+                f"{name} kept only {kept} measurements (at most n + 1 = {np.asarray(self.x).size + 1}): the "
+                "certificate holds for a nearly trivial set"
+            )
+        return messages
+
     def to_dict(self) -> dict:
         """JSON-ready summary (plain Python types)."""
         return {
@@ -121,6 +148,7 @@ class OutlierRemovalResult:
             "delta": float(self.delta),
             "status": self.status.value,
             "message": self.message,
+            "advice": self.advice,
             "removed_per_iteration": [[int(i) for i in r] for r in self.removed_per_iteration],
             "certificates": [
                 {"valid": bool(c.valid), "lower_bound": float(c.lower_bound), "size": int(len(c.measurements))}
