@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..problems.fractional import Problem
+from ..problems.rows import explicit_program
 from ..solvers.certificates import certify_infeasible
 
 
@@ -14,7 +15,10 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
     A measurement is in the support when its mass exceeds ``tol`` times the total mass. The first
     ``tol`` of ``(dual_tol, 1e-9, 1e-12)`` whose set is certified wins: small but real vertex duals
     (simplex duals are exact to ~1e-10) join the set only when the certificate needs them, while the
-    noise of an interior-point or first-order dual stays out.
+    noise of an interior-point or first-order dual stays out. A certified set of more than ``n + 1``
+    measurements (duals that are not a vertex: an interior-point or unfinished first-order solution, or a
+    degenerate optimum) is reduced by Caratheodory purification (:func:`purified_support`, LPs) to at most
+    ``n + 1``, Lemma 1's bound, when the purified set is certified too.
     """
     mass = solution.measurement_dual * active
     total = mass.sum()
@@ -27,9 +31,83 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
             continue
         certificate = certify_infeasible(problem, support, solution)
         if certificate.valid:
+            if support.sum() > problem.n + 1:
+                purified = purified_support(problem, solution, support)
+                if purified is not None:
+                    return purified
             return support, certificate
         if first is None:
             first = (support, certificate)
     if first is None:
         return np.zeros_like(active), None
     return first
+
+
+def _flat_row_positions(problem: Problem, measurements: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(measurement, column)`` of every row of ``explicit_program`` in the ``(m, r)`` dual layout."""
+    res_rows = 2 * k if problem.norm == "linf" else 0
+    owners, columns = [], []
+    if res_rows:
+        owners.append(np.repeat(measurements, res_rows))
+        columns.append(np.tile(np.arange(res_rows), measurements.size))
+    if problem.has_depth:
+        owners.append(np.repeat(measurements, 2))
+        columns.append(np.tile(res_rows + np.arange(2), measurements.size))
+    if not owners:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(owners), np.concatenate(columns)
+
+
+def purify_vertex(G: np.ndarray, g: np.ndarray, y: np.ndarray, max_support: int) -> np.ndarray:
+    """Caratheodory purification of LP duals: a ``y' >= 0`` with at most ``max_support`` nonzeros.
+
+    ``y >= 0`` are multipliers of rows ``G x - g <= s`` (``G (R, n)``). While more than ``n + 1`` rows carry
+    mass, a direction ``v`` with ``G^T v = 0`` and ``1^T v = 0`` (a null vector of ``[G^T; 1^T]`` on the
+    supported rows) exists; ``y - t v`` with ``t = min_{v_r > 0} y_r / v_r`` zeroes a row, keeps ``G^T y``
+    (the certificate's equality residual) and ``1^T y`` unchanged, and, with the sign of ``v`` chosen so
+    that ``g^T v >= 0``, never raises ``kappa = g^T y`` (so the lower bound ``-kappa / 1^T y`` does not
+    drop). Stops when the supported rows are at most ``max_support`` or their ``[G^T; 1^T]`` has full
+    column rank (a vertex). Dense: meant for the ``<= 400`` unknowns of the small problems.
+    """
+    y = np.array(y, dtype=np.float64)
+    scale = max(float(np.abs(G).max(initial=0.0)), 1e-300)
+    for _ in range(y.size):
+        rows = np.flatnonzero(y > 0)
+        if rows.size <= max_support:
+            break
+        M = np.vstack([G[rows].T / scale, np.ones((1, rows.size))])
+        _, sigma, vt = np.linalg.svd(M, full_matrices=True)
+        rank = int(np.sum(sigma > 1e-12 * sigma[0])) if sigma.size else 0
+        if rank >= rows.size:
+            break
+        v = vt[-1]
+        if g[rows] @ v < 0:
+            v = -v
+        positive = v > 1e-14 * np.abs(v).max()
+        if not positive.any():
+            break
+        ratios = y[rows[positive]] / v[positive]
+        t = ratios.min()
+        y[rows] = np.clip(y[rows] - t * v, 0.0, None)
+        y[rows[positive][np.argmin(ratios)]] = 0.0
+    return y
+
+
+def purified_support(problem: Problem, solution, support: np.ndarray, max_unknowns: int = 400):
+    """The support of Caratheodory-purified duals (at most ``n + 1`` measurements) and its certificate, or
+    ``None`` when purification does not apply (SOCP cones, more than ``max_unknowns`` unknowns) or its set
+    is not certified. Only the rows of ``support`` are used; see :func:`purify_vertex`."""
+    if problem.norm != "linf" or problem.n > max_unknowns:
+        return None
+    ep = explicit_program(problem, support)
+    owners, columns = _flat_row_positions(problem, ep.measurements, ep.k)
+    row_dual = np.asarray(solution.row_dual, dtype=np.float64)
+    y = np.clip(row_dual[owners, columns], 0.0, None)
+    y = purify_vertex(ep.G.toarray(), ep.g, y, problem.n + 1)
+    purified = np.zeros_like(row_dual)
+    purified[owners, columns] = y
+    pure = solution._replace(row_dual=purified)
+    pure_support = np.zeros_like(support)
+    pure_support[owners[y > 0]] = True
+    certificate = certify_infeasible(problem, pure_support, pure)
+    return (pure_support, certificate) if certificate.valid else None
