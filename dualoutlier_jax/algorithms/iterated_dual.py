@@ -40,7 +40,9 @@ def iterated_dual(
     Args:
         problem: a single :class:`~dualoutlier_jax.problems.fractional.Problem` (``linf`` or ``l2``).
         backend: ``"exact"``, ``"pdhg"`` or a backend object.
-        max_iterations: cap on the number of programs (default: number of measurements).
+        max_iterations: cap on the number of programs (default: number of measurements). Each step is
+            warm-started from the previous one; a program that fails from the warm start is solved once
+            more from a cold start (both count as programs).
         dual_tol: a measurement counts as dual-supported when its mass exceeds ``dual_tol`` times the
             total dual mass; when that set is not certified infeasible, the smaller thresholds 1e-9 and
             1e-12 are tried (wrong-sign noise is always discarded).
@@ -80,6 +82,11 @@ def iterated_dual(
         solution = solver.solve(problem, "feasibility", active=active, warm_start=warm)
         n_solves += 1
         iterations.append(int(solution.iterations))
+        if solution.status != Status.OPTIMAL and warm is not None:
+            # A warm start from the previous step's point can stall a first-order method; start cold once.
+            solution = solver.solve(problem, "feasibility", active=active)
+            n_solves += 1
+            iterations.append(int(solution.iterations))
         if solution.status != Status.OPTIMAL:
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: {solution.status.name}: {solution.status.message} {solution.message}"
