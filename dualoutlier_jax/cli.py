@@ -130,6 +130,47 @@ def _add_out_arguments(parser, files: str) -> None:
     parser.add_argument("--no-plots", action="store_true", help="with --out: do not draw the PNGs (no matplotlib)")
 
 
+RANSAC_SCOPES = ("consensus", "all")
+RANSAC_FRONT_ENDS = ("jax", "opencv")
+
+
+def _add_ransac_arguments(parser) -> None:
+    group = parser.add_argument_group("RANSAC front end (dualoutlier_jax.ransac_pipeline)")
+    group.add_argument(
+        "--ransac",
+        action="store_true",
+        help="run RANSAC first, then the dual method, then bundle adjustment; the JSON labels each measurement "
+        "with the stage that removed it ('ransac', 'dual') or 'kept'",
+    )
+    group.add_argument(
+        "--ransac-scope",
+        choices=RANSAC_SCOPES,
+        default="consensus",
+        help="with --ransac: the dual method runs over RANSAC's consensus set (default) or all measurements",
+    )
+    group.add_argument(
+        "--ransac-delta",
+        type=_positive_float,
+        default=None,
+        metavar="PX",
+        help="with --ransac: RANSAC's threshold, >= --delta (default 2 x --delta; at --delta itself the dual "
+        "stage has nothing to remove)",
+    )
+    group.add_argument(
+        "--ransac-iterations",
+        type=_positive_int,
+        default=10_000,
+        metavar="N",
+        help="with --ransac: at most N minimal samples (default 10000; fewer when the confidence 0.999 is reached)",
+    )
+    group.add_argument(
+        "--ransac-front-end",
+        choices=RANSAC_FRONT_ENDS,
+        default="jax",
+        help="with --ransac: batched JAX RANSAC (default) or OpenCV's USAC_MAGSAC (the 'opencv' extra)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = _Parser(add_help=False)
     group = common.add_argument_group("common options")
@@ -205,6 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the residual being measured in image 2.",
     )
     homography.add_argument("file", metavar="FILE", help="text file with columns x1 y1 x2 y2")
+    _add_ransac_arguments(homography)
 
     homogr = sub.add_parser(
         "homogr",
@@ -230,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--plot-scene", metavar="NAME", default=None, help="scene drawn as <NAME>_matches.png (default: the first)"
     )
     _add_out_arguments(homogr, "homogr.json, homogr.csv, homogr.md, <scene>_matches.png")
+    _add_ransac_arguments(homogr)
 
     sfm = sub.add_parser(
         "sfm",
@@ -267,6 +310,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-ba",
         action="store_true",
         help="skip the bundle adjustment of cameras and points on the inliers (rms_after_ba is then null)",
+    )
+    sfm.add_argument(
+        "--all-methods",
+        action="store_true",
+        help="run Algorithm 1, Algorithm 2 and the iterated L-infinity baselines (bisection, Gugat) side by side "
+        "(--method is then ignored) and print one table in the form of the paper's Table 2",
+    )
+    sfm.add_argument(
+        "--time-limit",
+        type=_positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="with --all-methods: wall-time cap per method; a capped method reports the progress it made",
     )
 
     module, _ = accuracy_module()
@@ -912,6 +968,8 @@ def _run_homography(args) -> int:
     backend = _resolve_backend_name(args)
     _check_backend(backend, {args.norm})
     x1, x2 = _load(load_pairs_txt, args.file)
+    if args.ransac:
+        return _run_homography_ransac(args, x1, x2, backend)
     _log(
         args,
         f"homography: {len(x1)} correspondences from {args.file}, method {args.method}, norm {args.norm}, "
@@ -933,6 +991,93 @@ def _run_homography(args) -> int:
             print("H (x2 ~ H x1, unit Frobenius norm):")
             for row in H:
                 print("  " + "  ".join(f"{v: .6e}" for v in row))
+    _print_advice("", result.advice)
+    if args.json is not None:
+        _write_json(args, payload)
+    return EXIT_OK
+
+
+def _ransac_pipeline(args, src, dst, method: str, backend: str, bundle_adjust: bool = True):
+    """:func:`~dualoutlier_jax.ransac_pipeline.ransac_homography_pipeline` with the command's options."""
+    from .ransac_pipeline import ransac_homography_pipeline
+
+    if args.ransac_delta is not None and args.ransac_delta < args.delta:
+        raise CLIError(f"--ransac-delta {args.ransac_delta:g} must be >= --delta {args.delta:g}", EXIT_USAGE)
+    with _solver_output_to_stderr(args.quiet):
+        return ransac_homography_pipeline(
+            src,
+            dst,
+            args.delta,
+            ransac_delta=args.ransac_delta,
+            method=method,
+            norm=args.norm,
+            backend=backend,
+            scope=args.ransac_scope,
+            front_end=args.ransac_front_end,
+            seed=args.seed,
+            max_hypotheses=args.ransac_iterations,
+            bundle_adjust=bundle_adjust,
+        )
+
+
+def _print_advice(label: str, advice) -> None:
+    """Advice where the data is out of a method's range: always on stderr (``--quiet`` too)."""
+    for line in advice:
+        print(f"{PROG}: warning: {label}{line}", file=sys.stderr, flush=True)
+
+
+def _run_homography_ransac(args, x1, x2, backend: str) -> int:
+    _log(
+        args,
+        f"homography: {len(x1)} correspondences from {args.file}, RANSAC ({args.ransac_front_end}, scope "
+        f"{args.ransac_scope}) then method {args.method}, norm {args.norm}, delta {args.delta:g} px, "
+        f"backend {backend}",
+    )
+    run = _ransac_pipeline(args, x1, x2, args.method, backend)
+    if run.removal is not None:
+        payload = run.removal.to_dict()
+    else:
+        payload = {"method": args.method, "norm": args.norm, "backend": backend, "n_solves": 0, "seconds": 0.0}
+        payload.update(max_inlier_residual=float("nan"), delta=args.delta, message="RANSAC found no consensus")
+    counts = run.stage_counts()
+    pipeline = run.to_dict()
+    payload.update(
+        command="homography",
+        input=str(args.file),
+        n_measurements=len(x1),
+        inliers=[bool(v) for v in run.inliers],
+        n_removed=counts["ransac"] + counts["dual"],
+        n_remaining=counts["kept"],
+        status=run.status,
+        stage=pipeline["stage"],
+        stage_counts=counts,
+        advice=run.advice,
+        ransac=pipeline["ransac"],
+        scope=run.scope,
+        bundle_adjustment=pipeline["bundle_adjustment"],
+        seconds=float(sum(run.seconds.values())),
+        H=None if run.H is None else np.asarray(run.H).tolist(),
+        H_dual=pipeline["H_dual"],
+    )
+    if _table_to_stdout(args):
+        extra = [
+            (
+                "RANSAC",
+                f"{pipeline['ransac']['front_end']}, consensus {pipeline['ransac']['consensus']} at "
+                f"{pipeline['ransac']['delta']:g} px, {pipeline['ransac']['status']}",
+            ),
+            ("removed by RANSAC / dual", f"{counts['ransac']} / {counts['dual']} (scope {run.scope})"),
+        ]
+        if run.refined is not None:
+            extra.append(
+                ("BA RMS before / after (px)", f"{_fmt(run.refined.rms_before)} / {_fmt(run.refined.rms_after)}")
+            )
+        print(_result_table(payload, "correspondences", extra))
+        if run.H is not None:
+            print("H (x2 ~ H x1, unit Frobenius norm, after bundle adjustment):")
+            for row in run.H:
+                print("  " + "  ".join(f"{v: .6e}" for v in row))
+    _print_advice("", run.advice)
     if args.json is not None:
         _write_json(args, payload)
     return EXIT_OK
@@ -982,6 +1127,73 @@ def _result_table(payload: dict, unit: str, extra=()) -> str:
 # homogr (real pairs with a ground-truth H)
 
 HOMOGR_METHODS = (("iterated-dual", "Alg.1"), ("l1", "Alg.2"))
+HOMOGR_RANSAC_METHODS = (("ransac", "RANSAC"), ("ransac+iterated-dual", "R+Alg.1"), ("ransac+l1", "R+Alg.2"))
+
+
+class _StatusValue:
+    def __init__(self, value: str):
+        self.value = value
+
+
+class _HomogrRansacRun:
+    """The fields of an :class:`OutlierRemovalResult` that the homogr table reads, for RANSAC alone (at
+    ``--delta``, its set checked by its residuals) or a RANSAC pipeline run."""
+
+    def __init__(self, inliers, n_solves, seconds, max_residual, status, message, advice, stage, removed_by_ransac):
+        self.inliers, self.n_solves, self.seconds = inliers, n_solves, seconds
+        self.max_inlier_residual, self.message, self.advice = max_residual, message, advice
+        self.status = _StatusValue(status)
+        self.stage, self.removed_by_ransac = stage, removed_by_ransac
+
+
+def _homogr_ransac_method(args, method: str, src, dst, problem, backend: str) -> _HomogrRansacRun:
+    """One --ransac column of homogr: ``"ransac"`` alone at --delta, or the pipeline with Algorithm 1 or 2."""
+    from .problems.fractional import residuals
+    from .ransac import ransac_homography
+    from .solvers.certificates import certify_feasible
+
+    if method == "ransac":
+        start = time.perf_counter()
+        if args.ransac_front_end == "opencv":
+            from .problems.homography import x_from_homography
+            from .ransac import opencv_homography
+
+            H, _ = opencv_homography(src, dst, args.delta, max_hypotheses=args.ransac_iterations)
+            x = np.full(problem.n, np.nan) if H is None else np.asarray(x_from_homography(problem, H))
+            about = "OpenCV USAC_MAGSAC" + (" found no model" if H is None else "")
+        else:
+            result, _ = ransac_homography(
+                src, dst, args.delta, norm=args.norm, seed=args.seed, max_hypotheses=args.ransac_iterations
+            )
+            x = np.asarray(result.x)
+            about = f"RANSAC {result.status_name}, {int(result.num_hypotheses)} hypotheses"
+        res = np.asarray(residuals(problem, x))
+        kept = np.asarray(problem.mask, bool) & (res <= float(problem.delta_user))
+        check = certify_feasible(problem, kept, x)
+        return _HomogrRansacRun(
+            kept,
+            0,
+            time.perf_counter() - start,
+            float(res[kept].max(initial=0.0)),
+            "certified" if check.valid else "not_certified",
+            about,
+            [],
+            None,
+            int((~kept).sum()),
+        )
+    run = _ransac_pipeline(args, src, dst, method.split("+", 1)[1], backend)
+    message = "" if run.removal is None else run.removal.message
+    return _HomogrRansacRun(
+        np.asarray(run.inliers, bool),
+        0 if run.removal is None else run.removal.n_solves,
+        float(sum(run.seconds.values())),
+        float("nan") if run.removal is None else run.removal.max_inlier_residual,
+        run.status,
+        message,
+        run.advice,
+        [str(v) for v in run.stage],
+        run.stage_counts()["ransac"],
+    )
 
 
 def _homogr_scenes(args) -> tuple[Path, list[str]]:
@@ -1020,9 +1232,12 @@ def _run_homogr(args) -> int:
         _check_matplotlib()
     out = _out_dir(args)
     plot_scene = args.plot_scene or scenes[0]
+    methods = HOMOGR_RANSAC_METHODS if args.ransac else HOMOGR_METHODS
     _log(
         args,
-        f"homogr: {len(scenes)} pairs from {data}, Algorithms 1 and 2, norm {args.norm}, delta {args.delta:g} px, "
+        f"homogr: {len(scenes)} pairs from {data}, "
+        f"{'RANSAC, RANSAC + Algorithms 1 and 2' if args.ransac else 'Algorithms 1 and 2'}, "
+        f"norm {args.norm}, delta {args.delta:g} px, "
         f"ground truth within {args.gt_threshold:g} px, backend {backend}",
     )
     _preload_backend(backend)
@@ -1040,17 +1255,21 @@ def _run_homogr(args) -> int:
         try:
             problem = homography_problem(xB, xA, args.delta, norm=args.norm)  # dst = xA ~ H src = xB
         except ValueError as error:
-            for method, label in HOMOGR_METHODS:
+            for method, label in methods:
                 records.append(dict(base, method=method, label=label, status="input_rejected", message=str(error)))
             bar.advance(f"{scene}: rejected ({_one_line(error)[:80]})")
             continue
         done, kept_masks = [], {}
-        for method, label in HOMOGR_METHODS:
+        for method, label in methods:
 
             def note(iteration, removed, label=label, scene=scene):
                 bar.note(f"{scene} {label}: program {iteration}, {removed} removed")
 
-            result = _run_method(args, method, problem, backend, progress=note)
+            if args.ransac:
+                result = _homogr_ransac_method(args, method, xB, xA, problem, backend)
+            else:
+                result = _run_method(args, method, problem, backend, progress=note)
+            _print_advice(f"{scene} {label}: ", result.advice)
             kept = np.asarray(result.inliers, bool)
             kept_masks[f"{label} ({method}), kept {int(kept.sum())}"] = kept
             kept_errors = gt_error[kept]
@@ -1073,6 +1292,8 @@ def _run_homogr(args) -> int:
                 inliers=kept,
                 gt_error=gt_error,
             )
+            if args.ransac:
+                record.update(stage=result.stage, removed_by_ransac=result.removed_by_ransac)
             records.append(record)
             done.append(f"{label} kept {record['kept']} ({record['kept_wrong']} wrong)")
         if plots and scene == plot_scene:
@@ -1080,7 +1301,7 @@ def _run_homogr(args) -> int:
         bar.advance(f"{scene}: {base['tentative']} tentative, {base['correct']} correct; " + ", ".join(done))
     bar.close()
     summary = {}
-    for method, label in HOMOGR_METHODS:
+    for method, label in methods:
         rows = [r for r in records if r["method"] == method and "kept" in r]
         summary[method] = {"label": label, "pairs": len(rows)}
         for field in ("tentative", "correct", "kept", "kept_correct", "kept_wrong", "removed_correct"):
@@ -1094,6 +1315,7 @@ def _run_homogr(args) -> int:
         "norm": args.norm,
         "delta": args.delta,
         "gt_threshold": args.gt_threshold,
+        "methods": [list(m) for m in methods],
         "summary": summary,
         "pairs": records,
     }
@@ -1175,9 +1397,10 @@ def _homogr_cell(record, field):
 
 
 def _homogr_text(payload) -> str:
-    methods = [m for m, _ in HOMOGR_METHODS]
+    labelled = payload.get("methods", HOMOGR_METHODS)
+    methods = [m for m, _ in labelled]
     head = ["scene", "tentative", "correct"] + [
-        f"{lab} {HOMOGR_SHORT[field]}" for _, lab in HOMOGR_METHODS for _, field in HOMOGR_CELLS
+        f"{lab} {HOMOGR_SHORT[field]}" for _, lab in labelled for _, field in HOMOGR_CELLS
     ]
     rows = []
     for scene, tentative, correct, recs in _homogr_rows(payload):
@@ -1206,10 +1429,9 @@ def _homogr_text(payload) -> str:
 
 
 def _homogr_markdown(payload) -> str:
-    methods = [m for m, _ in HOMOGR_METHODS]
-    head = ["scene", "tentative", "correct"] + [
-        f"{lab} {name}" for _, lab in HOMOGR_METHODS for name, _ in HOMOGR_CELLS
-    ]
+    labelled = payload.get("methods", HOMOGR_METHODS)
+    methods = [m for m, _ in labelled]
+    head = ["scene", "tentative", "correct"] + [f"{lab} {name}" for _, lab in labelled for name, _ in HOMOGR_CELLS]
     lines = [
         f"Real homographies (CMP homogr), norm {payload['norm']}, delta {payload['delta']:g} px, backend "
         f"`{payload['backend']}`; correct = transfer distance ||x_A - H_gt x_B|| <= {payload['gt_threshold']:g} px.",
@@ -1278,6 +1500,10 @@ def _run_sfm(args) -> int:
     else:
         data = _load(load_known_rotation, args.cameras, args.observations)
         source = f"{args.cameras} + {args.observations}"
+    if args.all_methods:
+        return _run_sfm_all_methods(args, data, source, backend)
+    if args.time_limit is not None:
+        raise CLIError("--time-limit needs --all-methods", EXIT_USAGE)
     lower, upper = args.depth_bounds
     n_obs = int(len(data.uv))
     _log(
@@ -1345,6 +1571,105 @@ def _run_sfm(args) -> int:
     if args.json is not None:
         _write_json(args, payload)
     return EXIT_OK
+
+
+SFM_METHOD_LABELS = {
+    "l1": "Algorithm 2 (L1)",
+    "iterated-dual": "Algorithm 1 (iterated dual)",
+    "linf-bisection": "iterated L-inf (bisection)",
+    "linf-gugat": "iterated L-inf (Gugat)",
+}
+
+
+def _sfm_method_backends(name: str) -> dict:
+    """Per-method backends of ``sfm --all-methods``: with ``exact``, HiGHS IPM for Algorithm 2 (no vertex duals
+    needed) and dual simplex (vertex duals, Lemma 1's support) for the others; ``pdhg`` for all."""
+    from .pipeline import METHODS
+
+    if name != "exact":
+        return {method: name for method in METHODS}
+    from .reference.exact import ExactBackend
+
+    return {
+        method: ExactBackend(lp_options=(("solver", "ipm"),)) if method == "l1" else ExactBackend()
+        for method in METHODS
+    }
+
+
+def _run_sfm_all_methods(args, data, source: str, backend: str) -> int:
+    from .pipeline import METHODS, compare_methods
+
+    n_obs = int(len(data.uv))
+    _log(
+        args,
+        f"sfm: {data.cameras.shape[0]} cameras, {n_obs} observations from {source}, all methods "
+        f"({', '.join(METHODS)}), norm {args.norm}, delta {args.delta:g} px, backend {backend}"
+        + (f", {args.time_limit:g} s cap per method" if args.time_limit is not None else ""),
+    )
+    with _solver_output_to_stderr(args.quiet):
+        table = compare_methods(
+            data.cameras,
+            data.cam_idx,
+            data.point_idx,
+            data.uv,
+            methods=METHODS,
+            backends=_sfm_method_backends(backend),
+            delta=args.delta,
+            norm=args.norm,
+            depth_bounds=tuple(args.depth_bounds),
+            depth_weight=args.depth_weight,
+            bundle_adjust=not args.no_ba,
+            time_limit=args.time_limit,
+            progress=lambda text: _log(args, "  " + text),
+        )
+    payload = {
+        "command": "sfm",
+        "all_methods": True,
+        "input": source,
+        "backend": backend,
+        "norm": args.norm,
+        "delta": args.delta,
+        "n_measurements": n_obs,
+        "n_cameras": int(data.cameras.shape[0]),
+        "n_points": int(np.max(data.point_idx)) + 1,
+        "depth_bounds": list(args.depth_bounds),
+        "depth_weight": args.depth_weight,
+        "time_limit": args.time_limit,
+        "all_residuals": table["all_residuals"],
+        "rows": table["rows"],
+    }
+    if _table_to_stdout(args):
+        print(_sfm_methods_table(table))
+    if args.json is not None:
+        _write_json(args, payload)
+    return EXIT_OK
+
+
+def _sfm_methods_table(table: dict) -> str:
+    header = ("method", "removed", "remaining", "RMS after BA (px)", "programs", "time (s)", "status")
+    lines = [header]
+    first = table["all_residuals"]
+    lines.append(("all residuals", "0", str(first["remaining"]), _fmt(first["rms_after_ba"], 4), "-", "-", "-"))
+    for row in table["rows"]:
+        status = row["status"] + (" (capped)" if row["capped"] else "")
+        lines.append(
+            (
+                SFM_METHOD_LABELS.get(row["method"], row["method"]),
+                str(row["removed"]),
+                str(row["remaining"]),
+                _fmt(row["rms_after_ba"], 4),
+                str(row["programs"]),
+                _fmt(row["seconds"], 1),
+                status,
+            )
+        )
+    widths = [max(len(line[j]) for line in lines) for j in range(len(header))]
+    text = [
+        "  ".join(cell.ljust(w) if j == 0 else cell.rjust(w) for j, (cell, w) in enumerate(zip(line, widths)))
+        for line in lines
+    ]
+    text.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(text)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -15,9 +15,12 @@ from typing import NamedTuple
 import numpy as np
 
 from .algorithms import iterated_dual, iterated_linf, l1
+from .algorithms.backends import resolve_backend
 from .algorithms.result import OutlierRemovalResult
+from .problems.fractional import num_rows_per_measurement
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
 from .refine import refine_structure_and_motion, triangulate_linear
+from .solvers.results import ProgramSolution, Status
 
 METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat")
 
@@ -43,6 +46,62 @@ class SfmResult(NamedTuple):
     rms_at_x: float
     ba_seconds: float
     ba_converged: bool
+
+
+class TimeCappedBackend:
+    """A backend that stops solving after a wall-time budget: every ``solve`` called once ``seconds`` have
+    passed since the first one returns at once with status ``ITERATION_LIMIT`` and a message naming the cap,
+    so the algorithm stops with ``solver_failed`` and keeps what it removed so far (the partial progress).
+
+    Attributes:
+        backend: the backend (name or object) doing the solves; ``slack_lower`` is passed on only when given.
+        seconds: the budget, from the first ``solve``.
+        progress: optional ``progress(programs_solved, seconds_elapsed)`` after each solve.
+        solves: programs solved so far; ``capped``: whether the budget stopped a solve.
+    """
+
+    def __init__(self, backend, seconds: float, progress=None):
+        if not seconds > 0:
+            raise ValueError(f"seconds must be positive, got {seconds}")
+        self.backend = resolve_backend(backend)
+        self.seconds = float(seconds)
+        self.progress = progress
+        self.name = getattr(self.backend, "name", type(self.backend).__name__)
+        self.started = None
+        self.solves = 0
+        self.capped = False
+
+    def elapsed(self) -> float:
+        return 0.0 if self.started is None else time.perf_counter() - self.started
+
+    def solve(self, problem, program: str, **kwargs) -> ProgramSolution:
+        if self.started is None:
+            self.started = time.perf_counter()
+        if self.elapsed() > self.seconds:
+            self.capped = True
+            return _stopped_solution(problem, f"wall-time cap of {self.seconds:g} s reached before this program")
+        solution = self.backend.solve(problem, program, **kwargs)
+        self.solves += 1
+        if self.progress is not None:
+            self.progress(self.solves, self.elapsed())
+        return solution
+
+
+def _stopped_solution(problem, message: str) -> ProgramSolution:
+    m, k, r = problem.num_measurements, problem.measurement_dim, num_rows_per_measurement(problem)
+    return ProgramSolution(
+        x=np.full(problem.n, np.nan),
+        value=float("nan"),
+        row_dual=np.zeros((m, r)),
+        row_slack=np.zeros((m, r)),
+        cone_z=np.zeros(m),
+        cone_w=np.zeros((m, k)),
+        cone_slack=np.zeros(m),
+        status=Status.ITERATION_LIMIT,
+        iterations=0,
+        seconds=0.0,
+        message=message,
+    )
 
 
 def remove_outliers(problem, method: str, backend):
@@ -155,3 +214,102 @@ def rms_all_residuals(cameras, cam_idx, point_idx, uv, *, ba_max_steps: int = 10
     mask = usable[np.asarray(point_idx)]
     refined = refine_structure_and_motion(cameras, cam_idx, point_idx, uv, points, mask, max_steps=ba_max_steps)
     return float(refined.rms_after)
+
+
+def compare_methods(
+    cameras,
+    cam_idx,
+    point_idx,
+    uv,
+    *,
+    methods=METHODS,
+    backends=None,
+    delta: float = 5.0,
+    norm: str = "linf",
+    depth_bounds=(0.1, 100.0),
+    depth_weight: float = 1.0,
+    bundle_adjust: bool = True,
+    ba_max_steps: int = 200,
+    time_limit: float | None = None,
+    progress=None,
+) -> dict:
+    """Every method of ``methods`` on the same sequence, side by side, in the form of the paper's Table 2.
+
+    Args:
+        backends: a backend (name or object) for every method, or a dict ``method -> backend`` (default
+            ``"exact"``).
+        time_limit: optional wall-time cap per method in seconds (:class:`TimeCappedBackend`); a capped
+            method's row has status ``solver_failed``, ``capped = True`` and the counts it reached.
+        progress: optional ``progress(text)`` for one line per finished method.
+
+    Returns:
+        ``{"all_residuals": {...}, "rows": [...]}``: the bundle adjustment of every observation (the paper's
+        first row; ``rms_after_ba`` is ``None`` without ``bundle_adjust``), and one row per method with
+        ``method, removed, remaining, rms_after_ba, programs, seconds`` (outlier removal), ``ba_seconds``,
+        ``status``, ``certified``, ``capped``, ``message``, ``max_removed_per_step`` and ``inliers``.
+    """
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"methods: {method!r} is not one of {METHODS}")
+    if not methods:
+        raise ValueError("methods must name at least one method")
+    backends = backends if isinstance(backends, dict) else {method: backends or "exact" for method in methods}
+    uv = np.asarray(uv, dtype=np.float64)
+    start = time.perf_counter()
+    all_rms = rms_all_residuals(cameras, cam_idx, point_idx, uv) if bundle_adjust else None
+    out = {
+        "all_residuals": {
+            "method": "all",
+            "removed": 0,
+            "remaining": int(len(uv)),
+            "rms_after_ba": all_rms,
+            "programs": 0,
+            "seconds": time.perf_counter() - start,
+        },
+        "rows": [],
+    }
+    for method in methods:
+        backend = backends.get(method, "exact")
+        if time_limit is not None:
+            backend = TimeCappedBackend(backend, time_limit)
+        started = time.perf_counter()
+        result = structure_and_motion(
+            cameras,
+            cam_idx,
+            point_idx,
+            uv,
+            delta=delta,
+            method=method,
+            norm=norm,
+            backend=backend,
+            depth_bounds=depth_bounds,
+            depth_weight=depth_weight,
+            bundle_adjust=bundle_adjust,
+            ba_max_steps=ba_max_steps,
+        )
+        removal = result.removal
+        row = {
+            "method": method,
+            "backend": removal.backend,
+            "removed": removal.n_removed,
+            "remaining": int(np.sum(removal.inliers)),
+            "rms_after_ba": result.rms_after_ba,
+            "programs": int(removal.n_solves),
+            "seconds": float(removal.seconds),
+            "ba_seconds": float(result.ba_seconds),
+            "total_seconds": time.perf_counter() - started,
+            "status": removal.status.value,
+            "certified": bool(removal.certified),
+            "capped": bool(getattr(backend, "capped", False)),
+            "message": removal.message,
+            "max_removed_per_step": max((len(r) for r in removal.removed_per_iteration), default=0),
+            "max_inlier_residual": float(removal.max_inlier_residual),
+            "inliers": np.asarray(removal.inliers, bool),
+        }
+        out["rows"].append(row)
+        if progress is not None:
+            progress(
+                f"{method}: removed {row['removed']}, {row['programs']} programs, {row['seconds']:.1f} s, "
+                f"{row['status']}"
+            )
+    return out

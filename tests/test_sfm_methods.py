@@ -1,0 +1,122 @@
+"""``dualoutlier sfm --all-methods`` and :func:`dualoutlier_jax.pipeline.compare_methods`: every method on one
+synthetic known-rotation sequence, one row each, inliers certified independently of the run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dualoutlier_jax.cli import main
+from dualoutlier_jax.pipeline import METHODS, TimeCappedBackend, compare_methods
+from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.synthetic import known_rotation_scene
+
+pytest.importorskip("cvxpy")
+pytest.importorskip("highspy")
+
+DELTA = 3.0
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+
+
+@pytest.fixture(scope="module")
+def cli_run(scene, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sfm")
+    np.savez(folder / "P.npz", P=scene.cameras)
+    rows = np.column_stack([scene.cam_idx, scene.point_idx, scene.uv])
+    np.savetxt(folder / "obs.csv", rows, delimiter=",", header="camera,point,u,v", comments="", fmt="%.17g")
+    out = folder / "table.json"
+    code = main(
+        [
+            "sfm",
+            "--cameras",
+            str(folder / "P.npz"),
+            "--observations",
+            str(folder / "obs.csv"),
+            "--all-methods",
+            "--backend",
+            "exact",
+            "--delta",
+            str(DELTA),
+            "--quiet",
+            "--json",
+            str(out),
+        ]
+    )
+    return code, json.loads(out.read_text())
+
+
+def _exact_feasibility_value(scene, inliers) -> float:
+    """``s*`` of the feasibility LP on the inliers alone, by HiGHS (0 when they are consistent)."""
+    from dualoutlier_jax.reference.exact import ExactBackend
+
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, DELTA)
+    solution = ExactBackend().solve(problem, "feasibility", active=np.asarray(inliers, bool))
+    assert solution.status == Status.OPTIMAL
+    return float(solution.value) / float(problem.delta)
+
+
+def test_all_methods_json_has_one_row_per_method(cli_run, scene, capsys):
+    code, payload = cli_run
+    assert code == 0
+    assert [row["method"] for row in payload["rows"]] == list(METHODS)
+    assert payload["all_residuals"]["remaining"] == len(scene.uv)
+    for row in payload["rows"]:
+        assert row["removed"] + row["remaining"] == len(scene.uv)
+        assert len(row["inliers"]) == len(scene.uv)
+        assert sum(not v for v in row["inliers"]) == row["removed"]
+        assert row["programs"] >= 1 and row["seconds"] > 0
+        assert row["rms_after_ba"] is not None and row["rms_after_ba"] < payload["all_residuals"]["rms_after_ba"]
+    programs = {row["method"]: row["programs"] for row in payload["rows"]}
+    assert programs["l1"] <= 2
+    assert programs["linf-bisection"] > programs["iterated-dual"]
+
+
+def test_all_methods_inliers_are_certified(cli_run, scene):
+    _, payload = cli_run
+    for row in payload["rows"]:
+        assert row["certified"] and row["status"] == "certified", (row["method"], row["message"])
+        inliers = np.asarray(row["inliers"], bool)
+        # Independent check: the kept observations are consistent at delta (exact feasibility LP s* = 0) ...
+        assert _exact_feasibility_value(scene, inliers) <= 1e-7, row["method"]
+        # ... and most planted gross outliers (10-100 px at delta 3 px) are removed (an offset on a two-view
+        # track can be absorbed by moving its point, so not every one is detectable).
+        assert np.mean(~inliers[scene.is_outlier]) >= 0.7, row["method"]
+
+
+def test_all_methods_table_text(scene, tmp_path, capsys):
+    np.savez(tmp_path / "P.npz", P=scene.cameras)
+    rows = np.column_stack([scene.cam_idx, scene.point_idx, scene.uv])
+    np.savetxt(tmp_path / "obs.csv", rows, delimiter=",", fmt="%.17g")
+    args = ["sfm", "--cameras", str(tmp_path / "P.npz"), "--observations", str(tmp_path / "obs.csv")]
+    code = main([*args, "--all-methods", "--backend", "exact", "--delta", str(DELTA), "--quiet", "--no-ba"])
+    text = capsys.readouterr().out
+    assert code == 0
+    for label in ("all residuals", "Algorithm 1", "Algorithm 2", "bisection", "Gugat", "RMS after BA", "programs"):
+        assert label in text
+    assert main([*args, "--time-limit", "5", "--quiet"]) == 2  # --time-limit needs --all-methods
+
+
+def test_time_cap_keeps_partial_progress(scene):
+    table = compare_methods(
+        scene.cameras,
+        scene.cam_idx,
+        scene.point_idx,
+        scene.uv,
+        methods=("linf-bisection",),
+        delta=DELTA,
+        bundle_adjust=False,
+        time_limit=1e-9,
+    )
+    (row,) = table["rows"]
+    assert row["capped"] and row["status"] == "solver_failed"
+    assert "wall-time cap" in row["message"]
+    assert row["programs"] == 1  # the first program runs, every later one is stopped
+    with pytest.raises(ValueError, match="seconds"):
+        TimeCappedBackend("exact", 0.0)
+    with pytest.raises(ValueError, match="methods"):
+        compare_methods(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, methods=("ransac",))
