@@ -3,6 +3,15 @@ adjustment on the inliers; residuals removed, remaining, RMS after BA, programs 
 
     python experiments/table2_dinosaur.py --data ../shared/data/oxford_dinosaur \
         --methods l1,iterated-dual --backend exact --out experiments/results/table2
+    python experiments/table2_dinosaur.py --linf-only --time-limit 1200 --out experiments/results/table2
+
+``--linf-only`` runs the iterated L-infinity baselines only (Gugat first, then bisection), skips the
+all-residuals row unless ``--all-residuals`` is given, and writes ``table2_linf.{json,md}`` and
+``table2_linf_inliers.npz`` beside the Algorithm 1/2 files (``--tag`` names the suffix). ``--time-limit``
+caps each method's wall time (``pipeline.TimeCappedBackend``): a capped method reports the programs it
+solved and the measurements it removed until then, with status ``solver_failed`` and ``capped`` true; its
+RMS after BA is then that of a set that is not yet outlier-free. Progress (programs, seconds) is printed
+every ``--progress-every`` programs.
 
 The paper's numbers (NOTES.md section 4; SeDuMi, 2010) are printed beside ours.
 """
@@ -12,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -19,7 +29,9 @@ import numpy as np
 
 import dualoutlier_jax
 from dualoutlier_jax.io import load_dinosaur
-from dualoutlier_jax.pipeline import METHODS, rms_all_residuals, structure_and_motion
+from dualoutlier_jax.pipeline import METHODS, TimeCappedBackend, rms_all_residuals, structure_and_motion
+
+LINF_METHODS = "linf-gugat,linf-bisection"
 
 PAPER = {
     "all": {"removed": 0, "rms": 1.281},
@@ -46,7 +58,15 @@ def main(argv=None) -> int:
     parser.add_argument("--backend", default="exact", choices=("exact", "pdhg"))
     parser.add_argument("--delta", type=float, default=5.0)
     parser.add_argument("--out", default="experiments/results/table2")
+    parser.add_argument("--linf-only", action="store_true", help=f"--methods {LINF_METHODS}, output tag _linf")
+    parser.add_argument("--time-limit", type=float, default=None, help="wall-time cap per method, seconds")
+    parser.add_argument("--all-residuals", action="store_true", help="with --linf-only: also the all-residuals row")
+    parser.add_argument("--tag", default=None, help="output file suffix (default '' or '_linf' with --linf-only)")
+    parser.add_argument("--progress-every", type=int, default=5, help="programs between progress lines")
     args = parser.parse_args(argv)
+    if args.linf_only:
+        args.methods = LINF_METHODS
+    tag = args.tag if args.tag is not None else ("_linf" if args.linf_only else "")
     methods = [m for m in args.methods.split(",") if m]
     for method in methods:
         if method not in METHODS:
@@ -56,21 +76,27 @@ def main(argv=None) -> int:
     rows = []
     inlier_sets = {}
     start = time.perf_counter()
-    rms_all = rms_all_residuals(data.cameras, data.cam_idx, data.point_idx, data.uv)
-    rows.append(
-        {
-            "method": "all",
-            "removed": 0,
-            "remaining": len(data.uv),
-            "rms_after_ba": rms_all,
-            "programs": 0,
-            "seconds": time.perf_counter() - start,
-            "status": "-",
-        }
-    )
-    print(f"all residuals: RMS after BA {rms_all:.4f} px", flush=True)
+    if not args.linf_only or args.all_residuals:
+        rms_all = rms_all_residuals(data.cameras, data.cam_idx, data.point_idx, data.uv)
+        rows.append(
+            {
+                "method": "all",
+                "removed": 0,
+                "remaining": len(data.uv),
+                "rms_after_ba": rms_all,
+                "programs": 0,
+                "seconds": time.perf_counter() - start,
+                "status": "-",
+            }
+        )
+        print(f"all residuals: RMS after BA {rms_all:.4f} px", flush=True)
     for method in methods:
         t0 = time.perf_counter()
+        backend = backend_for(args.backend, method)
+        if args.time_limit is not None:
+            backend = TimeCappedBackend(
+                backend, args.time_limit, progress=progress_printer(method, args.progress_every)
+            )
         result = structure_and_motion(
             data.cameras,
             data.cam_idx,
@@ -78,7 +104,7 @@ def main(argv=None) -> int:
             data.uv,
             delta=args.delta,
             method=method,
-            backend=backend_for(args.backend, method),
+            backend=backend,
         )
         seconds = time.perf_counter() - t0
         removal = result.removal
@@ -96,25 +122,44 @@ def main(argv=None) -> int:
                 "status": removal.status.value,
                 "ba_converged": result.ba_converged,
                 "max_removed_per_step": max((len(r) for r in removal.removed_per_iteration), default=0),
+                "removal_steps": len(removal.removed_per_iteration),
+                "capped": bool(getattr(backend, "capped", False)),
+                "time_limit_s": args.time_limit,
+                "message": removal.message,
             }
         )
+        rms_text = "-" if result.rms_after_ba is None else f"{result.rms_after_ba:.4f}"
         print(
-            f"{method}: removed {removal.n_removed}, RMS {result.rms_after_ba:.4f} px, {removal.n_solves} programs, "
-            f"{seconds:.1f} s, {removal.status.value}",
+            f"{method}: removed {removal.n_removed}, RMS {rms_text} px, {removal.n_solves} programs, "
+            f"{seconds:.1f} s, {removal.status.value}" + (" (capped)" if rows[-1]["capped"] else ""),
             flush=True,
         )
+        write_outputs(args, argv, rows, inlier_sets, tag)
+    write_outputs(args, argv, rows, inlier_sets, tag)
+    return 0
+
+
+def progress_printer(method: str, every: int):
+    def progress(programs: int, seconds: float) -> None:
+        if programs % max(1, every) == 0:
+            print(f"  {method}: {programs} programs, {seconds:.0f} s", flush=True)
+
+    return progress
+
+
+def write_outputs(args, argv, rows, inlier_sets, tag: str) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = {
-        "command": "python experiments/table2_dinosaur.py " + " ".join(argv or []),
+        "command": "python experiments/table2_dinosaur.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "delta_px": args.delta,
         "backend": args.backend,
         "version": dualoutlier_jax.__version__,
         "python": platform.python_version(),
         "machine": platform.platform(),
     }
-    np.savez_compressed(out / "table2_inliers.npz", **{m.replace("-", "_"): v for m, v in inlier_sets.items()})
-    (out / "table2.json").write_text(json.dumps({"rows": rows, "paper": PAPER, "manifest": manifest}, indent=2))
+    np.savez_compressed(out / f"table2{tag}_inliers.npz", **{m.replace("-", "_"): v for m, v in inlier_sets.items()})
+    (out / f"table2{tag}.json").write_text(json.dumps({"rows": rows, "paper": PAPER, "manifest": manifest}, indent=2))
     lines = [
         "RMS is sqrt(mean ||r||^2) over the residual vectors; the per-coordinate RMS is that / sqrt(2).",
         "",
@@ -129,11 +174,12 @@ def main(argv=None) -> int:
         lines.append(
             f"| {row['method']} | {row['removed']} ({paper.get('removed', '-')}) | {row['remaining']} | "
             f"{rms} | {rms_coord} ({paper.get('rms', '-')}) | {row['programs']} ({paper.get('programs', '-')}) | "
-            f"{row['seconds']:.1f} ({paper.get('seconds', '-')}) | {row['status']} |"
+            f"{row['seconds']:.1f} ({paper.get('seconds', '-')}) | {row['status']}"
+            + (f" (capped at {row['time_limit_s']:g} s)" if row.get("capped") else "")
+            + " |"
         )
-    (out / "table2.md").write_text("\n".join(lines) + "\n")
+    (out / f"table2{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return 0
 
 
 if __name__ == "__main__":
