@@ -93,3 +93,21 @@ def test_gugat_needs_slack_lower():
     with pytest.raises(ValueError, match="slack_lower"):
         iterated_linf(problem, NoSlackLower(), inner="gugat")
     assert iterated_linf(problem, NoSlackLower(), inner="bisection").certified
+
+
+def test_gugat_stopped_above_gamma_star_falls_back_to_bisection():
+    """A known-rotation sequence with observations rounded to 10 digits: Gugat's last step cannot lower
+    lambda within the solver's accuracy and stops above gamma*, so the level just below its answer is
+    feasible and has no dual. Before the bisection fallback this failed with "no positive dual"; now both
+    inner methods remove the same certified sets."""
+    from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+    from dualoutlier_jax.synthetic import known_rotation_scene
+
+    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+    uv = np.array([[float(f"{v:.10g}") for v in row] for row in scene.uv])
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, uv, 3.0)
+    gugat = iterated_linf(problem, ExactBackend(), inner="gugat")
+    bisection = iterated_linf(problem, ExactBackend(), inner="bisection")
+    assert gugat.status == RemovalStatus.CERTIFIED, gugat.message
+    assert all(c.valid for c in gugat.certificates)
+    np.testing.assert_array_equal(gugat.inliers, bisection.inliers)

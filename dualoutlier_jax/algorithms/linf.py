@@ -17,8 +17,10 @@ Two inner methods compute ``gamma*``; both count every program they solve.
   ``1 / g_i(x_k)``, at level ``lambda_k``, with ``s >= -lambda_k`` keeping it bounded), and set
   ``lambda_{k+1} = max_i f_i(x_{k+1}) / g_i(x_{k+1})``. It stops when the optimal value is ``>= -rel_tol
   lambda_k`` (then ``lambda_k = gamma*`` to that tolerance), and converges superlinearly. The support is
-  certified by one feasibility program at delta on the support set alone (counted apart, in
-  ``certificate_solves``).
+  named, and certified infeasible, by the duals of one more feasibility program at the level
+  ``max(delta, lambda (1 - 10 rel_tol))`` just below ``gamma*`` (counted in ``n_solves``).
+  When the solver's accuracy stops Gugat above ``gamma*`` (the level just below its answer is still
+  feasible), the support is found by bisection in ``(delta, lambda]`` instead.
 
 Measurements whose denominator is not positive at a point have infinite residual there; the bisection
 then starts from a doubling search, and Gugat's method starts from the bisection's first bracket.
@@ -197,6 +199,10 @@ def iterated_linf(
                 # One program just below gamma*: infeasible, so its duals name the support and certify it.
                 lo = max(delta, upper * (1.0 - 10.0 * rel_tol))
                 solution = _solve(solver, _at_level(problem, lo), active, counter, allow_inaccurate=True)
+                if solution.value <= feasible_tol * lo:
+                    # Gugat stopped above gamma* (its last step did not lower lambda within the solver's
+                    # accuracy): the level below is feasible, so bracket gamma* in (delta, lo] by bisection.
+                    upper, lo, solution = _bisection(solver, problem, active, delta, lo, rel_tol, feasible_tol, counter)
             support, certificate = certified_support(_at_level(problem, lo), solution, active, dual_tol)
             if not support.any():
                 raise _Failure("the min-max program has no positive dual")
