@@ -11,8 +11,10 @@ Subcommands (``demo`` is the default when none is given)::
     dualoutlier accuracy ...                          # dualoutlier_jax.accuracy (exit 3 when it does not import)
 
 Results go to stdout (a table), progress lines to stderr (none with ``--quiet``), errors to stderr as one
-line. Exit codes: 0 the run finished (its status says whether it was certified), 1 bad input or an unexpected
-error, 2 bad command-line arguments, 3 a missing optional dependency.
+line. Exit codes: 0 the run finished and every result is certified, 1 bad input or an unexpected error, 2 bad
+command-line arguments, 3 a missing optional dependency, 4 the run finished but a result is not certified (a
+solver failure, an iteration limit or a failed certificate: one line per such result on stderr; the table and
+the JSON are still written).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 EXIT_MISSING_DEPENDENCY = 3
+EXIT_NOT_CERTIFIED = 4
 
 # Table 1 of Olsson, Eriksson, Hartley (CVPR 2010): averages over 100 synthetic homographies (NOTES section 5).
 DEMO_COLUMNS = (
@@ -422,6 +425,21 @@ def _table_to_stdout(args) -> bool:
     return args.json != "-"
 
 
+def _exit_code(results) -> int:
+    """``EXIT_OK`` when every ``(label, status, message)`` of the run is ``certified``; otherwise one line per
+    failure on stderr (the first five, then a count) and ``EXIT_NOT_CERTIFIED``. Called after the outputs
+    are written, so a failed run still leaves its table and JSON."""
+    failed = [(label, status, message) for label, status, message in results if status != "certified"]
+    if not failed:
+        return EXIT_OK
+    for label, status, message in failed[:5]:
+        detail = f": {_one_line(message)}" if message else ""
+        print(f"{PROG}: error: {label}: not certified ({status}){detail}", file=sys.stderr, flush=True)
+    if len(failed) > 5:
+        print(f"{PROG}: error: ... and {len(failed) - 5} more runs not certified", file=sys.stderr, flush=True)
+    return EXIT_NOT_CERTIFIED
+
+
 def _run_method(args, method: str, problem, backend: str, progress=None):
     from .algorithms import iterated_dual, l1
 
@@ -729,7 +747,7 @@ def _run_table1(args) -> int:
     if out is not None:
         files = _write_table1_files(args, out, backend, columns, payload, paper_setting, plots)
         _write_manifest(args, out, files, started_at, time.perf_counter() - started)
-    return EXIT_OK
+    return _exit_code((f"{r['column']} seed {r['seed']}", r["status"], r["message"]) for r in payload["runs"])
 
 
 def _paper_setting(args) -> bool:
@@ -994,7 +1012,7 @@ def _run_homography(args) -> int:
     _print_advice("", result.advice)
     if args.json is not None:
         _write_json(args, payload)
-    return EXIT_OK
+    return _exit_code([(f"homography {args.file}", payload["status"], payload["message"])])
 
 
 def _ransac_pipeline(args, src, dst, method: str, backend: str, bundle_adjust: bool = True):
@@ -1080,7 +1098,7 @@ def _run_homography_ransac(args, x1, x2, backend: str) -> int:
     _print_advice("", run.advice)
     if args.json is not None:
         _write_json(args, payload)
-    return EXIT_OK
+    return _exit_code([(f"homography {args.file}", payload["status"], payload.get("message", ""))])
 
 
 def _load(loader, *paths):
@@ -1362,7 +1380,7 @@ def _run_homogr(args) -> int:
                 )
             )
         _write_manifest(args, out, files, started_at, time.perf_counter() - started)
-    return EXIT_OK
+    return _exit_code((f"{r['scene']} {r['method']}", r["status"], r["message"]) for r in records if "status" in r)
 
 
 HOMOGR_CELLS = (
@@ -1570,7 +1588,7 @@ def _run_sfm(args) -> int:
         print(_result_table(payload, "observations", extra))
     if args.json is not None:
         _write_json(args, payload)
-    return EXIT_OK
+    return _exit_code([(f"sfm {source}", payload["status"], payload["message"])])
 
 
 SFM_METHOD_LABELS = {
@@ -1583,12 +1601,14 @@ SFM_METHOD_LABELS = {
 
 def _sfm_method_backends(name: str) -> dict:
     """Per-method backends of ``sfm --all-methods``: with ``exact``, HiGHS IPM for Algorithm 2 (no vertex duals
-    needed) and dual simplex (vertex duals, Lemma 1's support) for the others; ``pdhg`` for all."""
+    needed) and dual simplex (vertex duals, Lemma 1's support) for the others; ``pdhg`` for all but Gugat's
+    method, whose programs need a lower bound on ``s`` that PDHG does not take: it runs on the exact backend
+    (the row's ``backend`` says so; a missing exact extra exits 3 before any work)."""
     from .pipeline import METHODS
+    from .reference.exact import ExactBackend
 
     if name != "exact":
-        return {method: name for method in METHODS}
-    from .reference.exact import ExactBackend
+        return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}
 
     return {
         method: ExactBackend(lp_options=(("solver", "ipm"),)) if method == "l1" else ExactBackend()
@@ -1642,7 +1662,7 @@ def _run_sfm_all_methods(args, data, source: str, backend: str) -> int:
         print(_sfm_methods_table(table))
     if args.json is not None:
         _write_json(args, payload)
-    return EXIT_OK
+    return _exit_code((f"sfm {row['method']}", row["status"], row["message"]) for row in table["rows"])
 
 
 def _sfm_methods_table(table: dict) -> str:

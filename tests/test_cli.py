@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -611,3 +612,30 @@ def test_progress_lines(monkeypatch, tty):
     bar.advance("y")
     bar.close()
     assert quiet.getvalue() == ""
+
+
+def test_exit_code_names_every_uncertified_result(capsys):
+    ok = [("a", "certified", "")]
+    assert cli._exit_code(ok) == cli.EXIT_OK
+    assert capsys.readouterr().err == ""
+    failed = ok + [(f"run {i}", "solver_failed", "program 3: ITERATION_LIMIT") for i in range(7)]
+    assert cli._exit_code(failed) == cli.EXIT_NOT_CERTIFIED == 4
+    err = capsys.readouterr().err
+    assert "run 0: not certified (solver_failed): program 3: ITERATION_LIMIT" in err
+    assert "run 5" not in err and "and 2 more runs not certified" in err
+
+
+HOMOGR_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "homography_homogr" / "homogr"
+
+
+@pytest.mark.skipif(not (HOMOGR_DATA / "ExtremeZoom_pts.txt").exists(), reason="homogr data absent")
+def test_uncertified_real_pair_exits_4_after_writing_its_json(tmp_path, capsys):
+    """ExtremeZoom's kept sets are consistent only with points sent to infinity (not_certified, documented):
+    the CLI writes the JSON and exits 4 naming both runs."""
+    out = tmp_path / "ez.json"
+    args = ["homogr", "--data", str(HOMOGR_DATA), "--scenes", "ExtremeZoom", "--backend", "exact", "--quiet"]
+    assert cli.main([*args, "--json", str(out)]) == cli.EXIT_NOT_CERTIFIED
+    err = capsys.readouterr().err
+    assert "ExtremeZoom l1: not certified (not_certified)" in err
+    assert "ExtremeZoom iterated-dual: not certified" in err
+    assert out.exists()

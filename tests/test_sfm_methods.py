@@ -120,3 +120,25 @@ def test_time_cap_keeps_partial_progress(scene):
         TimeCappedBackend("exact", 0.0)
     with pytest.raises(ValueError, match="methods"):
         compare_methods(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, methods=("ransac",))
+
+
+def test_all_methods_with_pdhg_runs_gugat_on_the_exact_backend(scene):
+    """PDHG takes no lower bound on ``s``, which Gugat's programs need: with ``--backend pdhg`` that row runs
+    on the exact backend (and says so) instead of failing the whole table."""
+    from dualoutlier_jax.cli import _sfm_method_backends
+
+    backends = _sfm_method_backends("pdhg")
+    assert backends["l1"] == "pdhg" and backends["iterated-dual"] == "pdhg"
+    assert getattr(backends["linf-gugat"], "name", "") == "exact"
+    table = compare_methods(
+        scene.cameras,
+        scene.cam_idx,
+        scene.point_idx,
+        scene.uv,
+        methods=("linf-gugat",),
+        backends=backends,
+        delta=DELTA,
+        bundle_adjust=False,
+    )
+    (row,) = table["rows"]
+    assert row["backend"] == "exact" and row["certified"], row["message"]
