@@ -16,15 +16,13 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
-import platform
 import subprocess
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from benchkit import agreement, log, machine_notes, markdown_table, now, summarise
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual
@@ -42,14 +40,6 @@ DELTA_PX = 5.0
 SLACK_TOL = 1e-7
 DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
 HIGHS_OPTIONS = {k: v for k, v in ExactBackend().lp_options if k != "output_flag"}
-
-
-def now() -> float:
-    return time.perf_counter()
-
-
-def log(*args) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}]", *args, flush=True)
 
 
 # ----------------------------------------------------------------------------------------------- instances
@@ -80,33 +70,6 @@ class Instance:
 
 def removed_from_solution(inst: Instance, sol) -> np.ndarray:
     return np.asarray(sol.measurement_slack) > SLACK_TOL * inst.delta
-
-
-def agreement(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.mean(np.asarray(a) == np.asarray(b)))
-
-
-def summarise(name, times, agree, values=None, ref_values=None, extra=None, n_total=None, note=""):
-    times = np.asarray(times, float)
-    total = float(times.sum())
-    row = {
-        "solver": name,
-        "instances": int(len(times)) if n_total is None else int(n_total),
-        "total_s": total,
-        "ms_per_instance": 1e3 * total / max(1, (len(times) if n_total is None else n_total)),
-        "instances_per_s": (len(times) if n_total is None else n_total) / total if total > 0 else float("nan"),
-        "median_ms": float(np.median(times) * 1e3) if len(times) and n_total is None else None,
-        "agreement_mean": float(np.mean(agree)) if len(agree) else None,
-        "agreement_min": float(np.min(agree)) if len(agree) else None,
-        "identical_sets": int(np.sum(np.asarray(agree) == 1.0)),
-        "note": note,
-    }
-    if values is not None and ref_values is not None:
-        v, r = np.asarray(values, float), np.asarray(ref_values, float)
-        row["max_rel_objective_diff"] = float(np.max(np.abs(v - r) / (1.0 + np.abs(r))))
-    if extra:
-        row.update(extra)
-    return row
 
 
 # ----------------------------------------------------------------------------------------------- peers
@@ -628,23 +591,6 @@ def bench_dinosaur(args):
 
 
 # ----------------------------------------------------------------------------------------------- report
-def machine_notes():
-    notes = {
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "devices": [str(d) for d in jax.devices()],
-        "cpu_count": os.cpu_count(),
-    }
-    try:
-        notes["uptime_start"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-        with open("/proc/cpuinfo") as handle:
-            notes["cpu"] = next((line.split(":", 1)[1].strip() for line in handle if "model name" in line), "")
-    except OSError:
-        pass
-    return notes
-
-
 def ratio_rows(alg2, alg1):
     out = {}
     by = {r["solver"]: r for r in alg2 + alg1 if "instances_per_s" in r}
@@ -714,15 +660,7 @@ def markdown(result) -> str:
         "",
     ]
 
-    def table(rows, cols):
-        out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-        for r in rows:
-            cells = []
-            for c in cols:
-                v = r.get(c, "")
-                cells.append(f"{v:.4g}" if isinstance(v, float) else str(v))
-            out.append("| " + " | ".join(cells) + " |")
-        return out
+    table = markdown_table
 
     cols = [
         "solver",

@@ -24,15 +24,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import jax
 import numpy as np
+from benchkit import agreement, log, machine_notes, markdown_table, now, summarise
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual
@@ -48,14 +45,6 @@ DELTA_PX = 5.0
 SLACK_TOL = 1e-6
 TARGET_RATIO = 10.0
 TARGET_AGREEMENT = 0.999
-
-
-def now() -> float:
-    return time.perf_counter()
-
-
-def log(*args) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}]", *args, flush=True)
 
 
 class Instance:
@@ -77,36 +66,6 @@ def scs_backend(eps: float) -> ExactBackend:
 
 def removed_of(inst: Instance, sol) -> np.ndarray:
     return np.asarray(sol.measurement_slack) > SLACK_TOL * inst.delta
-
-
-def agreement(a, b) -> float:
-    return float(np.mean(np.asarray(a) == np.asarray(b)))
-
-
-def summarise(name, times, agree, values=None, ref_values=None, n_total=None, extra=None, note=""):
-    times = np.asarray(times, float)
-    count = len(times) if n_total is None else n_total
-    total = float(times.sum())
-    row = {
-        "solver": name,
-        "instances": int(count),
-        "total_s": total,
-        "instances_per_s": count / total if total > 0 else float("nan"),
-        "ms_per_instance": 1e3 * total / max(count, 1),
-        "median_ms": float(np.median(times) * 1e3) if n_total is None and len(times) else None,
-        "agreement_mean": float(np.mean(agree)),
-        "agreement_min": float(np.min(agree)),
-        "identical_sets": int(np.sum(np.asarray(agree) == 1.0)),
-        "note": note,
-    }
-    if values is not None:
-        v, r = np.asarray(values, float), np.asarray(ref_values, float)
-        rel = np.abs(v - r) / (1.0 + np.abs(r))
-        row["max_rel_objective_diff"] = float(np.nanmax(rel)) if np.any(np.isfinite(rel)) else float("nan")
-        row["non_finite_objectives"] = int(np.sum(~np.isfinite(v)))
-    if extra:
-        row.update(extra)
-    return row
 
 
 def run_program(backend, instances, ref_removed, ref_values):
@@ -346,39 +305,6 @@ def ratios_and_targets(alg2, alg1):
     return ratios, checks
 
 
-def machine_notes():
-    notes = {
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "devices": [str(d) for d in jax.devices()],
-        "cpu_count": os.cpu_count(),
-        "uptime_start": subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(),
-    }
-    try:
-        import clarabel
-        import cvxpy
-        import scs
-
-        notes.update(clarabel=clarabel.__version__, cvxpy=cvxpy.__version__, scs=scs.__version__)
-        with open("/proc/cpuinfo") as handle:
-            notes["cpu"] = next((line.split(":", 1)[1].strip() for line in handle if "model name" in line), "")
-    except (ImportError, OSError):
-        pass
-    return notes
-
-
-def table(rows, cols):
-    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        cells = []
-        for c in cols:
-            v = r.get(c, "")
-            cells.append(f"{v:.4g}" if isinstance(v, float) else str(v))
-        out.append("| " + " | ".join(cells) + " |")
-    return out
-
-
 def markdown(result) -> str:
     m = result["machine"]
     lines = [
@@ -395,7 +321,7 @@ def markdown(result) -> str:
     ]
     if result.get("alg2"):
         lines += ["## Algorithm 2 (L1 SOCP, one program per instance)", ""]
-        lines += table(
+        lines += markdown_table(
             result["alg2"],
             [
                 "solver",
@@ -415,7 +341,7 @@ def markdown(result) -> str:
         ) + [""]
     if result.get("alg1"):
         lines += ["## Algorithm 1 (all iterations)", ""]
-        lines += table(
+        lines += markdown_table(
             result["alg1"],
             [
                 "solver",
@@ -439,7 +365,7 @@ def markdown(result) -> str:
     if result.get("ratios"):
         lines += ["## Throughput ratios (PDHG / peer, same run)", ""]
         rr = [{"comparison": k, **v} for k, v in result["ratios"].items()]
-        lines += table(
+        lines += markdown_table(
             rr,
             [
                 "comparison",
@@ -451,7 +377,7 @@ def markdown(result) -> str:
             ],
         ) + [""]
         lines += ["## Targets", ""]
-        lines += table(
+        lines += markdown_table(
             result["targets"], ["target", "measured_ratio", "measured_agreement", "met", "missing_factor"]
         ) + [""]
     return "\n".join(lines)
@@ -471,7 +397,7 @@ def main(argv=None):
     start = now()
     result = {
         "command": "python experiments/bench_socp.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "machine": machine_notes(),
+        "machine": machine_notes(("clarabel", "cvxpy", "scs")),
         "args": vars(args),
         "protocol": {
             "delta_px": DELTA_PX,
