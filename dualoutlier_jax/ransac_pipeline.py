@@ -235,7 +235,7 @@ def _advice(front: RansacFrontEnd, removal, scope, seen, kept, method) -> list[s
     if 0 < kept <= NUM_UNKNOWNS + 1:
         messages.append(
             f"only {kept} matches kept (at most n + 1 = {NUM_UNKNOWNS + 1}): the homography is barely "
-            "constrained and the certificate holds for a nearly trivial set"
+            "constrained: such a set is consistent for almost any data"
         )
     return messages
 

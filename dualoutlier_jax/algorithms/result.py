@@ -129,7 +129,7 @@ class OutlierRemovalResult:
         if 0 < kept <= np.asarray(self.x).size + 1 and kept < seen:
             messages.append(
                 f"{name} kept only {kept} measurements (at most n + 1 = {np.asarray(self.x).size + 1}): the "
-                "certificate holds for a nearly trivial set"
+                "set is consistent for almost any data, so keeping it says little"
             )
         return messages
 
