@@ -1231,15 +1231,9 @@ def _homogr_scenes(args) -> tuple[Path, list[str]]:
     return data, found
 
 
-def _transfer(H, x) -> np.ndarray:
-    h = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ np.asarray(H, float).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return h[:, :2] / h[:, 2:3]
-
-
 def _run_homogr(args) -> int:
     from .io.datasets import load_homogr_model, load_homogr_pair
-    from .problems.homography import homography_problem
+    from .problems.homography import homography_problem, transfer
 
     started_at, started = time.time(), time.perf_counter()
     data, scenes = _homogr_scenes(args)
@@ -1265,7 +1259,7 @@ def _run_homogr(args) -> int:
         xA, xB, is_gt = _load(load_homogr_pair, data / f"{scene}_pts.txt")
         H_gt = _load(load_homogr_model, data / f"{scene}_model.txt")
         xA, xB = xA[~is_gt], xB[~is_gt]
-        xB_in_A = _transfer(H_gt, xB)
+        xB_in_A = transfer(H_gt, xB)
         gt_error = np.linalg.norm(xA - xB_in_A, axis=1)
         gt_error = np.where(np.isfinite(gt_error), gt_error, np.inf)
         correct = gt_error <= args.gt_threshold

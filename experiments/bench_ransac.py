@@ -35,15 +35,9 @@ import numpy as np
 
 import dualoutlier_jax  # noqa: F401  (float64)
 from dualoutlier_jax.problems.fractional import stack_problems
-from dualoutlier_jax.problems.homography import homography_from_x, homography_problem
+from dualoutlier_jax.problems.homography import homography_from_x, homography_problem, transfer
 from dualoutlier_jax.ransac import RANSAC_STATUSES, ransac
 from dualoutlier_jax.synthetic import paper_homography_scene
-
-
-def _transfer(H, x):
-    h = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ np.asarray(H, float).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return h[:, :2] / h[:, 2:3]
 
 
 def model_error(H, scene) -> float:
@@ -51,7 +45,7 @@ def model_error(H, scene) -> float:
     if H is None or not np.all(np.isfinite(H)):
         return float("inf")
     src = scene.src[~scene.is_outlier]
-    err = np.linalg.norm(_transfer(H, src) - _transfer(scene.H_true, src), axis=1)
+    err = np.linalg.norm(transfer(H, src) - transfer(scene.H_true, src), axis=1)
     err = np.where(np.isfinite(err), err, np.inf)
     return float(np.median(err))
 

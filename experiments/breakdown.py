@@ -40,7 +40,7 @@ import dualoutlier_jax  # noqa: F401  (float64)
 from dualoutlier_jax.algorithms import iterated_dual, l1
 from dualoutlier_jax.io.datasets import load_homogr_model, load_homogr_pair
 from dualoutlier_jax.problems.fractional import residuals
-from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.problems.homography import homography_problem, transfer
 from dualoutlier_jax.ransac import ransac_homography
 from dualoutlier_jax.ransac_pipeline import ransac_homography_pipeline
 from dualoutlier_jax.synthetic import paper_homography_scene
@@ -81,12 +81,6 @@ def run_method(name, src, dst, args, seed) -> tuple[np.ndarray, str, float]:
     return np.asarray(run.inliers, bool), run.status, time.perf_counter() - start
 
 
-def _transfer(H, x):
-    h = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ np.asarray(H, float).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return h[:, :2] / h[:, 2:3]
-
-
 def synthetic_study(args) -> list[dict]:
     rows = []
     for share in args.shares:
@@ -95,7 +89,7 @@ def synthetic_study(args) -> list[dict]:
         for seed in range(args.seeds):
             scene = paper_homography_scene(seed, num_points=n_in, outlier_fraction=n_out / n_in)
             truth = ~scene.is_outlier
-            error = np.abs(scene.dst - _transfer(scene.H_true, scene.src))
+            error = np.abs(scene.dst - transfer(scene.H_true, scene.src))
             ceiling = float(
                 np.mean((error.max(axis=1) if args.norm == "linf" else np.hypot(*error.T))[truth] <= args.delta)
             )
@@ -217,7 +211,7 @@ def homogr_study(args) -> list[dict]:
         xA, xB, is_gt = load_homogr_pair(pts)
         H_gt = load_homogr_model(pts.parent / f"{scene}_model.txt")
         xA, xB = xA[~is_gt], xB[~is_gt]
-        error = np.linalg.norm(xA - _transfer(H_gt, xB), axis=1)
+        error = np.linalg.norm(xA - transfer(H_gt, xB), axis=1)
         correct = np.where(np.isfinite(error), error, np.inf) <= args.gt_threshold
         record = {"scene": scene, "tentative": int(len(xA)), "correct": int(correct.sum())}
         for name, _ in METHODS:

@@ -140,7 +140,8 @@ def markdown(result) -> str:
         f"Machine: {result['machine']}; load at start `{result['uptime_start']}`, at end `{result.get('uptime_end')}`",
         "",
         "| observations | cameras | points | unknowns | backend | time s | build s | peak RSS MB "
-        "| RSS after imports MB | removed | status | solver iterations | outlier recall | agreement with exact | note |",
+        "| RSS after imports MB | removed | status | solver iterations | outlier recall "
+        "| agreement with exact | note |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:

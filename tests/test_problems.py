@@ -266,3 +266,12 @@ def test_known_rotation_bad_input():
         known_rotation_problem(cams, *args[1:])
     with pytest.raises(ValueError, match="depth_bounds"):
         known_rotation_problem(*args, depth_bounds=(5.0, 1.0))
+
+
+def test_homography_transfer_maps_points_and_flags_points_at_infinity():
+    from dualoutlier_jax.problems.homography import transfer
+
+    H = np.array([[2.0, 0.0, 1.0], [0.0, 3.0, -1.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(transfer(H, [[1.0, 2.0]]), [[3.0, 5.0]])
+    sends_to_infinity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    assert not np.isfinite(transfer(sends_to_infinity, [[0.0, 5.0]])).all()  # no RuntimeWarning (an error here)

@@ -121,3 +121,12 @@ def x_from_homography(problem: Problem, H) -> jnp.ndarray:
         raise ValueError("H: normalised H'_33 is (nearly) zero, so H is outside the chart h'_33 = 1")
     H_norm = H_norm / H_norm[2, 2]
     return jnp.asarray(H_norm.reshape(9)[:NUM_UNKNOWNS])
+
+
+def transfer(H, points) -> np.ndarray:
+    """``points (m, 2)`` mapped by the pixel homography ``H (3, 3)``: ``(H p~)_{1:2} / (H p~)_3`` with
+    ``p~ = (p, 1)``; rows sent to infinity (third coordinate 0) give inf or NaN, without a warning."""
+    points = np.asarray(points, dtype=np.float64)
+    h = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ np.asarray(H, dtype=np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return h[:, :2] / h[:, 2:3]
