@@ -6,7 +6,7 @@ import numpy as np
 
 from ..problems.fractional import Problem
 from ..problems.rows import explicit_program
-from ..solvers.certificates import certify_infeasible
+from ..solvers.certificates import certify_infeasible, flat_row_positions
 
 
 def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: float):
@@ -41,21 +41,6 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
     if first is None:
         return np.zeros_like(active), None
     return first
-
-
-def _flat_row_positions(problem: Problem, measurements: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(measurement, column)`` of every row of ``explicit_program`` in the ``(m, r)`` dual layout."""
-    res_rows = 2 * k if problem.norm == "linf" else 0
-    owners, columns = [], []
-    if res_rows:
-        owners.append(np.repeat(measurements, res_rows))
-        columns.append(np.tile(np.arange(res_rows), measurements.size))
-    if problem.has_depth:
-        owners.append(np.repeat(measurements, 2))
-        columns.append(np.tile(res_rows + np.arange(2), measurements.size))
-    if not owners:
-        return np.zeros(0, int), np.zeros(0, int)
-    return np.concatenate(owners), np.concatenate(columns)
 
 
 def purify_vertex(G: np.ndarray, g: np.ndarray, y: np.ndarray, max_support: int) -> np.ndarray:
@@ -100,7 +85,7 @@ def purified_support(problem: Problem, solution, support: np.ndarray, max_unknow
     if problem.norm != "linf" or problem.n > max_unknowns:
         return None
     ep = explicit_program(problem, support)
-    owners, columns = _flat_row_positions(problem, ep.measurements, ep.k)
+    owners, columns = flat_row_positions(problem, ep)
     row_dual = np.asarray(solution.row_dual, dtype=np.float64)
     y = np.clip(row_dual[owners, columns], 0.0, None)
     y = purify_vertex(ep.G.toarray(), ep.g, y, problem.n + 1)

@@ -80,16 +80,27 @@ class FeasibilityCertificate(NamedTuple):
         return text
 
 
-def _flat_row_duals(problem: Problem, ep, row_dual: np.ndarray) -> np.ndarray:
-    """The ``(m, r)`` dual layout of :class:`ProgramSolution` in the flat order of ``explicit_program``."""
+def flat_row_positions(problem: Problem, ep) -> tuple[np.ndarray, np.ndarray]:
+    """``(measurement, column)`` in the ``(m, r)`` dual layout of :class:`ProgramSolution` of every row of
+    ``ep = explicit_program(problem, ...)``, in its flat order (residual rows of every measurement, then depth rows)."""
     idx = ep.measurements
     res_rows = 2 * ep.k if problem.norm == "linf" else 0
-    parts = []
+    owners, columns = [], []
     if res_rows:
-        parts.append(row_dual[idx, :res_rows].reshape(-1))
+        owners.append(np.repeat(idx, res_rows))
+        columns.append(np.tile(np.arange(res_rows), idx.size))
     if problem.has_depth:
-        parts.append(row_dual[idx, res_rows : res_rows + 2].reshape(-1))
-    return np.concatenate(parts) if parts else np.zeros(0)
+        owners.append(np.repeat(idx, 2))
+        columns.append(np.tile(res_rows + np.arange(2), idx.size))
+    if not owners:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(owners), np.concatenate(columns)
+
+
+def _flat_row_duals(problem: Problem, ep, row_dual: np.ndarray) -> np.ndarray:
+    """The ``(m, r)`` dual layout of :class:`ProgramSolution` in the flat order of ``explicit_program``."""
+    owners, columns = flat_row_positions(problem, ep)
+    return np.asarray(row_dual)[owners, columns]
 
 
 def certify_infeasible(
