@@ -492,14 +492,9 @@ def _missing_dependencies(families) -> list[str]:
     return [name for name in needed if importlib.util.find_spec(name) is None]
 
 
-def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, ref) -> dict:
-    """Metrics of one solve against the reference solve ``ref`` (a record of the same problem, or None)."""
-    x = np.asarray(sol.x, float)
-    finite = bool(np.all(np.isfinite(x)))
-    P = rows.primal_value(program, x) if finite else float("nan")
-    dual_residual, D = rows.dual_metrics(program, sol)
-    value = float(sol.value)
-    rec = dict(
+def _record_head(family, seed, rep, program, setting, problem) -> dict:
+    """The fields that name a solve (family, seed, repetition, program, solver setting, problem size)."""
+    return dict(
         family=family,
         seed=seed,
         rep=rep,
@@ -513,6 +508,18 @@ def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, re
         polish=setting["polish"],
         m=int(problem.num_measurements),
         n=int(problem.n),
+    )
+
+
+def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, ref) -> dict:
+    """Metrics of one solve against the reference solve ``ref`` (a record of the same problem, or None)."""
+    x = np.asarray(sol.x, float)
+    finite = bool(np.all(np.isfinite(x)))
+    P = rows.primal_value(program, x) if finite else float("nan")
+    dual_residual, D = rows.dual_metrics(program, sol)
+    value = float(sol.value)
+    rec = _record_head(family, seed, rep, program, setting, problem)
+    rec.update(
         seconds=float(seconds),
         solver_seconds=float(sol.seconds),
         iterations=int(sol.iterations),
@@ -571,19 +578,7 @@ def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, re
 
 def _failure_record(family, seed, rep, program, setting, problem, error) -> dict:
     return dict(
-        family=family,
-        seed=seed,
-        rep=rep,
-        program=program,
-        curve=setting["curve"],
-        label=setting["label"],
-        kind=setting["kind"],
-        reference=bool(setting["reference"]),
-        tol=setting["tol"],
-        max_iterations=setting["max_iterations"],
-        polish=setting["polish"],
-        m=int(problem.num_measurements),
-        n=int(problem.n),
+        _record_head(family, seed, rep, program, setting, problem),
         seconds=float("nan"),
         status="EXCEPTION",
         message=f"{type(error).__name__}: {error}"[:200],

@@ -16,13 +16,12 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import subprocess
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from benchkit import agreement, log, machine_notes, markdown_table, now, summarise
+from benchkit import agreement, log, machine_notes, markdown_table, now, summarise, uptime
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual
@@ -814,7 +813,7 @@ def main(argv=None):
 
     def save():
         result["wall_s"] = now() - start
-        result["machine"]["uptime_end"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+        result["machine"]["uptime_end"] = uptime()
         (out / "bench_lp.json").write_text(json.dumps(result, indent=2, default=str))
         (out / "bench_lp.md").write_text(markdown(result))
 

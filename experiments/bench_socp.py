@@ -24,12 +24,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
-from benchkit import agreement, log, machine_notes, markdown_table, now, summarise
+from benchkit import agreement, log, machine_notes, markdown_table, now, summarise, uptime
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual
@@ -414,7 +413,7 @@ def main(argv=None):
 
     def save():
         result["wall_s"] = now() - start
-        result["machine"]["uptime_end"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+        result["machine"]["uptime_end"] = uptime()
         (out / "bench_socp.json").write_text(json.dumps(result, indent=2, default=str))
         (out / "bench_socp.md").write_text(markdown(result))
 

@@ -19,6 +19,11 @@ def now() -> float:
     return time.perf_counter()
 
 
+def uptime() -> str:
+    """The ``uptime`` line (load averages), to note the machine's load at the start and end of a run."""
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
 def log(*args) -> None:
     """A time-stamped progress line on stdout."""
     print(f"[{time.strftime('%H:%M:%S')}]", *args, flush=True)
@@ -67,7 +72,7 @@ def machine_notes(modules=()) -> dict:
         "cpu_count": os.cpu_count(),
     }
     try:
-        notes["uptime_start"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+        notes["uptime_start"] = uptime()
         with open("/proc/cpuinfo") as handle:
             notes["cpu"] = next((line.split(":", 1)[1].strip() for line in handle if "model name" in line), "")
     except OSError:
