@@ -168,7 +168,7 @@ def _unit(H) -> np.ndarray:
     return -H if H[2, 2] < 0 else H
 
 
-def _front_end(src, dst, delta, norm, problem, front_end, key, seed, confidence, max_hypotheses) -> RansacFrontEnd:
+def _front_end(src, dst, delta, norm, front_end, key, seed, confidence, max_hypotheses) -> RansacFrontEnd:
     start = time.perf_counter()
     if front_end == "jax":
         result, _ = ransac_homography(
@@ -186,6 +186,7 @@ def _front_end(src, dst, delta, norm, problem, front_end, key, seed, confidence,
     H, _ = opencv_homography(src, dst, delta, method="magsac", confidence=confidence, max_hypotheses=max_hypotheses)
     consensus = np.zeros(src.shape[0], bool)
     if H is not None:
+        problem = homography_problem(src, dst, delta, norm=norm)  # the consensus at RANSAC's threshold
         try:
             x = x_from_homography(problem, H)
             consensus = np.asarray(residuals(problem, x) <= problem.delta_user) & np.asarray(problem.mask)
@@ -293,8 +294,7 @@ def ransac_homography_pipeline(
     if ransac_delta < delta:
         raise ValueError(f"ransac_delta must be >= delta = {delta:g}, got {ransac_delta:g}")
     full = homography_problem(src, dst, delta, norm=norm)
-    loose = full if ransac_delta == delta else homography_problem(src, dst, ransac_delta, norm=norm)
-    front = _front_end(src, dst, ransac_delta, norm, loose, front_end, key, seed, confidence, max_hypotheses)
+    front = _front_end(src, dst, ransac_delta, norm, front_end, key, seed, confidence, max_hypotheses)
     m = src.shape[0]
     consensus = front.consensus
     seconds = {"ransac": front.seconds, "dual": 0.0, "bundle_adjustment": 0.0}

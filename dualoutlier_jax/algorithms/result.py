@@ -114,7 +114,8 @@ class OutlierRemovalResult:
         """Messages where the data looks out of the method's range (empty when none): more than half of the
         measurements removed (the dual methods break down at large outlier shares, where RANSAC belongs
         first), or a kept set too small to constrain ``x``. Diagnostics, not Python warnings."""
-        seen = int(np.sum(self.inliers)) + self.n_removed
+        kept = int(np.sum(self.inliers))
+        seen = kept + self.n_removed
         if not seen:
             return []
         name = _METHOD_NAMES.get(self.method, self.method)
@@ -125,10 +126,10 @@ class OutlierRemovalResult:
                 "probably beyond the method's breakdown point, where the kept set need not be the true inliers; "
                 "run RANSAC first (--ransac; dualoutlier_jax.ransac_pipeline)"
             )
-        kept = int(np.sum(self.inliers))
-        if 0 < kept <= np.asarray(self.x).size + 1 and kept < seen:
+        n = np.asarray(self.x).size
+        if 0 < kept <= n + 1 and kept < seen:
             messages.append(
-                f"{name} kept only {kept} measurements (at most n + 1 = {np.asarray(self.x).size + 1}): the "
+                f"{name} kept only {kept} measurements (at most n + 1 = {n + 1}): the "
                 "set is consistent for almost any data, so keeping it says little"
             )
         return messages
