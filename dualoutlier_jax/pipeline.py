@@ -17,8 +17,8 @@ import numpy as np
 from .algorithms import iterated_dual, iterated_linf, l1
 from .algorithms.backends import resolve_backend
 from .algorithms.result import OutlierRemovalResult
-from .problems.fractional import num_rows_per_measurement
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
+from .reference.exact import _empty_solution
 from .refine import refine_structure_and_motion, triangulate_linear
 from .solvers.results import ProgramSolution, Status
 
@@ -88,19 +88,8 @@ class TimeCappedBackend:
 
 
 def _stopped_solution(problem, message: str) -> ProgramSolution:
-    m, k, r = problem.num_measurements, problem.measurement_dim, num_rows_per_measurement(problem)
-    return ProgramSolution(
-        x=np.full(problem.n, np.nan),
-        value=float("nan"),
-        row_dual=np.zeros((m, r)),
-        row_slack=np.zeros((m, r)),
-        cone_z=np.zeros(m),
-        cone_w=np.zeros((m, k)),
-        cone_slack=np.zeros(m),
-        status=Status.ITERATION_LIMIT,
-        iterations=0,
-        seconds=0.0,
-        message=message,
+    return _empty_solution(problem, np.full(problem.n, np.nan), Status.ITERATION_LIMIT, 0.0, message)._replace(
+        iterations=0
     )
 
 

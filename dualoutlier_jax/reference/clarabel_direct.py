@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program
 from ..solvers.results import PROGRAMS, ProgramSolution, Status
-from .exact import _empty_solution, _scatter_rows
+from .exact import _empty_solution, _scatter_cones, _scatter_rows
 
 TIGHT = (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9))
 
@@ -151,11 +151,7 @@ class ClarabelDirectBackend:
             _scatter_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
         if M:
             cone_dual = dual[R + num_s :].reshape(M, k + 1)
-            cone_z[ep.cone_owner] = cone_dual[:, 0]
-            cone_w[ep.cone_owner] = cone_dual[:, 1:]
-            num_v = (ep.cone_A @ x + ep.cone_b).reshape(M, k)
-            den_v = ep.delta * (ep.cone_c @ x + ep.cone_d)
-            cone_slack[ep.cone_owner] = np.maximum(0.0, np.linalg.norm(num_v, axis=1) - den_v)
+            _scatter_cones(ep, x, cone_dual[:, 0], cone_dual[:, 1:], cone_z, cone_w, cone_slack)
         return ProgramSolution(
             x=x,
             value=float(solution.obj_val),

@@ -155,11 +155,7 @@ class ExactBackend:
             _scatter_rows(problem, ep, viol, row_slack)
         if M:
             z_dual, w_dual = cone_con.dual_value
-            cone_z[ep.cone_owner] = np.asarray(z_dual, dtype=np.float64).reshape(M)
-            cone_w[ep.cone_owner] = np.asarray(w_dual, dtype=np.float64).reshape(M, k)
-            num_v = (ep.cone_A @ xv + ep.cone_b).reshape(M, k)
-            den_v = ep.delta * (ep.cone_c @ xv + ep.cone_d)
-            cone_slack[ep.cone_owner] = np.maximum(0.0, np.linalg.norm(num_v, axis=1) - den_v)
+            _scatter_cones(ep, xv, z_dual, w_dual, cone_z, cone_w, cone_slack)
         iterations = int(getattr(prog.solver_stats, "num_iters", None) or -1)
         return ProgramSolution(
             x=xv,
@@ -222,6 +218,17 @@ def _scatter_rows(problem: Problem, ep, values: np.ndarray, out: np.ndarray) -> 
         pos = num_active * M_rows
     if problem.has_depth:
         out[idx, M_rows : M_rows + 2] = values[pos : pos + 2 * num_active].reshape(num_active, 2)
+
+
+def _scatter_cones(ep, x, z, w, cone_z, cone_w, cone_slack) -> None:
+    """Place the duals ``z (M,)``, ``w (M, k)`` of the explicit cones (ordered as in ``explicit_program``) and
+    the cone slacks at ``x`` into the per-measurement ``cone_z (m,)``, ``cone_w (m, k)``, ``cone_slack (m,)``."""
+    M, k = ep.cone_owner.shape[0], cone_w.shape[1]
+    cone_z[ep.cone_owner] = np.asarray(z, dtype=np.float64).reshape(M)
+    cone_w[ep.cone_owner] = np.asarray(w, dtype=np.float64).reshape(M, k)
+    num_v = (ep.cone_A @ x + ep.cone_b).reshape(M, k)
+    den_v = ep.delta * (ep.cone_c @ x + ep.cone_d)
+    cone_slack[ep.cone_owner] = np.maximum(0.0, np.linalg.norm(num_v, axis=1) - den_v)
 
 
 def _empty_solution(problem: Problem, x, status, seconds, message) -> ProgramSolution:

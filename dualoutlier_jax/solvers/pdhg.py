@@ -212,17 +212,18 @@ def pdhg_core(
         restarts=jnp.zeros((), jnp.int32),
     )
 
-    def step(_, carry):
-        x, y, z, w, sx, sy, sz, sw, omega = carry
-        tau, sigma = eta / omega, eta * omega
+    def step(tau, sigma, carry):
+        x, y, z, w, sx, sy, sz, sw = carry
         x_new = x - tau * adjoint(problem, op, y, z, w)
         gx, ax, tx = forward(problem, op, 2.0 * x_new - x)
         y_new, z_new, w_new = _project(problem, op, program, y + sigma * gx, z - sigma * tx, w + sigma * ax)
-        return x_new, y_new, z_new, w_new, sx + x_new, sy + y_new, sz + z_new, sw + w_new, omega
+        return x_new, y_new, z_new, w_new, sx + x_new, sy + y_new, sz + z_new, sw + w_new
 
     def outer(s: PDHGState) -> PDHGState:
-        carry = (s.x, s.y, s.z, s.w, s.sx, s.sy, s.sz, s.sw, s.omega)
-        x, y, z, w, sx, sy, sz, sw, _ = jax.lax.fori_loop(0, check_every, step, carry)
+        # omega (hence the step sizes) changes only at restarts: fixed over the inner loop
+        tau, sigma = eta / s.omega, eta * s.omega
+        carry = (s.x, s.y, s.z, s.w, s.sx, s.sy, s.sz, s.sw)
+        x, y, z, w, sx, sy, sz, sw = jax.lax.fori_loop(0, check_every, lambda _, c: step(tau, sigma, c), carry)
         count = s.count + check_every
         iteration = s.iteration + check_every
         ax_, ay, az, aw = sx / count, sy / count, sz / count, sw / count
@@ -518,8 +519,9 @@ class PDHGBackend:
         core_problem = self._core_problem(problem)
         out, note = self._core(problem, core_problem, active, weights, x0, y0, first_tol, self.max_iterations, program)
         iterations = int(out.iterations)
+        rows = _host_rows(problem)  # once for every finish and slack below
         if finishing:
-            sol, message = self._finish(problem, program, ok, weights, out)
+            sol, message = self._finish(problem, program, ok, weights, out, rows)
             if sol is None and int(out.status) != _NAN and iterations < self.max_iterations:
                 out, note2 = self._core(
                     problem,
@@ -534,15 +536,15 @@ class PDHGBackend:
                 )
                 note = note or note2
                 iterations += int(out.iterations)
-                sol, message = self._finish(problem, program, ok, weights, out)
+                sol, message = self._finish(problem, program, ok, weights, out, rows)
             if sol is not None:
                 text = f"{sol.message}; {note}" if note else sol.message
                 return sol._replace(iterations=iterations, seconds=time.perf_counter() - start, message=text)
             failed = f"exact finish failed ({message}); PDHG solution returned"
             return self._from_output(
-                problem, ok, out, iterations, time.perf_counter() - start, f"{failed}; {note}" if note else failed
+                problem, ok, out, iterations, time.perf_counter() - start, f"{failed}; {note}" if note else failed, rows
             )
-        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, note)
+        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, note, rows)
 
     def _screen(self, problem: Problem, program: str) -> float:
         if problem.norm != "linf":
@@ -555,10 +557,12 @@ class PDHGBackend:
             return False
         return problem.norm == "linf" or not problem.has_depth
 
-    def _finish(self, problem: Problem, program: str, ok, weights, out):
+    def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None):
+        """The exact finish of a PDHG point: ``(solution, "")`` or ``(None, why)``; ``rows`` from
+        :func:`_host_rows` (computed when ``None``)."""
+        rows = _host_rows(problem) if rows is None else rows
         if problem.norm == "l2":
-            return self._finish_socp(problem, program, ok, weights, out)
-        rows = _host_rows(problem)
+            return self._finish_socp(problem, program, ok, weights, out, rows)
         G, g = _dense_rows(problem, rows)
         r = G.shape[0] // problem.num_measurements
         row_ok = np.repeat(ok, r)
@@ -592,17 +596,17 @@ class PDHGBackend:
         )
         return sol, ""
 
-    def _finish_socp(self, problem: Problem, program: str, ok, weights, out):
+    def _finish_socp(self, problem: Problem, program: str, ok, weights, out, rows=None):
         idx = np.flatnonzero(ok)
         A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
         if not problem.dense:
             cols = np.asarray(problem.cols)[idx]
             A_dense = np.zeros((idx.size, A.shape[1], problem.n))
             c_dense = np.zeros((idx.size, problem.n))
-            rows = np.arange(idx.size)[:, None]
+            local = np.arange(idx.size)
             for j in range(cols.shape[1]):
-                np.add.at(A_dense, (rows[:, 0], slice(None), cols[:, j]), A[:, :, j])
-                np.add.at(c_dense, (rows[:, 0], cols[:, j]), c[:, j])
+                np.add.at(A_dense, (local, slice(None), cols[:, j]), A[:, :, j])
+                np.add.at(c_dense, (local, cols[:, j]), c[:, j])
             A, c = A_dense, c_dense
         x0 = np.asarray(out.x, float)
         if not np.all(np.isfinite(x0)):
@@ -621,7 +625,7 @@ class PDHGBackend:
         cone_z = np.zeros(m)
         cone_w = np.zeros((m, k))
         cone_z[idx], cone_w[idx] = z, w
-        row_slack, cone_slack = _slacks(problem, ok, x)
+        row_slack, cone_slack = _slacks(problem, ok, x, rows)
         sol = ProgramSolution(
             x=x,
             value=float(value),
@@ -637,9 +641,9 @@ class PDHGBackend:
         )
         return sol, ""
 
-    def _from_output(self, problem: Problem, ok, out, iterations: int, seconds: float, message: str):
+    def _from_output(self, problem: Problem, ok, out, iterations: int, seconds: float, message: str, rows=None):
         x = np.asarray(out.x, float)
-        row_slack, cone_slack = _slacks(problem, ok, x)
+        row_slack, cone_slack = _slacks(problem, ok, x, rows)
         status = Status(int(out.status))
         detail = f"PDHG: rel gap {float(out.rel_gap):.1e}, rel dual residual {float(out.rel_dual):.1e}"
         return ProgramSolution(
