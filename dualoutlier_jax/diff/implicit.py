@@ -40,6 +40,21 @@ def _implicit_root_jvp(residual, primals, tangents):
     return z_star, -jnp.linalg.solve(jac, rhs)
 
 
+def guarded(residual):
+    """``residual`` where the active system is usable (``aux[-1]``), else ``z`` (identity: zero tangent)."""
+
+    def guarded_residual(z, theta, aux):
+        return jnp.where(aux[-1], residual(z, theta, aux), z)
+
+    return guarded_residual
+
+
+def well_posed(matrix: jax.Array, cond_max: float) -> jax.Array:
+    """Whether ``matrix`` (a constant) is finite and has condition number below ``cond_max``."""
+    cond = jnp.linalg.cond(jax.lax.stop_gradient(matrix))
+    return jnp.isfinite(cond) & (cond < cond_max)
+
+
 def newton_refine(residual, z_start, theta, aux, steps: int = 4):
     """``steps`` Newton steps on ``residual(z, theta, aux) = 0`` from ``z_start``, each kept only when it
     lowers ``||residual||`` (a constant for differentiation). Turns a solver's point, accurate to its

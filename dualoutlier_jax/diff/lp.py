@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 
 from .host import HostSolution
-from .implicit import implicit_root, newton_refine
-from .programs import ProgramData, lp_rows
+from .implicit import guarded, implicit_root, newton_refine, well_posed
+from .programs import ProgramData, lp_rows, measurement_scores, per_measurement
 from .result import DiffSolution
 
 TIE_TOL = 1e-9
@@ -46,24 +46,6 @@ def _select_active(distance: jax.Array, row_mask: jax.Array, count: int):
     key = jnp.where(row_mask, -distance, -jnp.inf)
     values, index = jax.lax.top_k(key, count + 1)
     return index[:count], -values[count]
-
-
-def _guarded_residual(core):
-    """``core`` where the active system is usable (``aux[-1]``), else ``z`` (identity: zero tangent)."""
-
-    def residual(z, theta, aux):
-        return jnp.where(aux[-1], core(z, theta, aux), z)
-
-    return residual
-
-
-def _well_posed(matrix: jax.Array) -> jax.Array:
-    cond = jnp.linalg.cond(jax.lax.stop_gradient(matrix))
-    return jnp.isfinite(cond) & (cond < COND_MAX)
-
-
-def _per_measurement(rows: jax.Array, m: int, reduce) -> jax.Array:
-    return reduce(rows.reshape(m, -1), axis=-1)
 
 
 def _vertex_l1(z, theta, aux):
@@ -86,8 +68,8 @@ def lp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolutio
     active, gap = _select_active(jnp.abs(rho0) / scale, row_mask, n)
     is_active = jnp.zeros(G.shape[0], bool).at[active].set(True)
     violated = row_mask & (rho0 > 0) & ~is_active
-    usable = _well_posed(G0[active])
-    residual = _guarded_residual(_vertex_l1)
+    usable = well_posed(G0[active], COND_MAX)
+    residual = guarded(_vertex_l1)
     x_vertex = newton_refine(residual, x0, data, (active, usable), steps=1)
     x = implicit_root(residual, x_vertex, data, (active, usable))
     pushed = jnp.where(violated, row_weight, 0.0)
@@ -104,13 +86,14 @@ def lp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolutio
     rho_v = G0 @ x_vertex - g0
     signs = jnp.where(is_active, True, jnp.where(violated, rho_v > 0, rho_v <= 0))
     regular = usable & (gap > TIE_TOL) & strict & jnp.all(jnp.where(row_mask, signs, True))
+    margin, slack = measurement_scores(rho, mask)
     return DiffSolution(
         x=x,
         value=value,
-        margin=jnp.where(mask, _per_measurement(rho, m, jnp.max), 0.0),
-        slack=_per_measurement(jnp.where(row_mask, jnp.maximum(rho, 0.0), 0.0), m, jnp.sum),
-        dual=_per_measurement(y, m, jnp.sum),
-        removed=_per_measurement(violated, m, jnp.any),
+        margin=margin,
+        slack=slack,
+        dual=per_measurement(y, m, jnp.sum),
+        removed=per_measurement(violated, m, jnp.any),
         status=host.status,
         regular=regular,
     )
@@ -136,8 +119,8 @@ def lp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> Di
     scale = _row_norms(G0)
     active, gap = _select_active(jnp.abs(rho0 - s0) / scale, row_mask, n + 1)
     system0 = jnp.concatenate([G0[active], -jnp.ones((n + 1, 1), G0.dtype)], axis=1)
-    usable = _well_posed(system0) & (s0 > 0)
-    residual = _guarded_residual(_vertex_feasibility)
+    usable = well_posed(system0, COND_MAX) & (s0 > 0)
+    residual = guarded(_vertex_feasibility)
     z_vertex = newton_refine(residual, jnp.append(x0, s0), data, (active, usable), steps=1)
     z = implicit_root(residual, z_vertex, data, (active, usable))
     x = z[:-1]
@@ -152,13 +135,14 @@ def lp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> Di
     rho_v = G0 @ z_vertex[:-1] - g0
     below = jnp.all(jnp.where(row_mask, rho_v <= z_vertex[-1] * (1.0 + TIE_TOL), True))
     regular = usable & (gap > TIE_TOL) & jnp.all(y0_active > DUAL_TOL) & below
+    margin, slack = measurement_scores(rho, mask)
     return DiffSolution(
         x=x,
         value=value,
-        margin=jnp.where(mask, _per_measurement(rho, m, jnp.max), 0.0),
-        slack=_per_measurement(jnp.where(row_mask, jnp.maximum(rho, 0.0), 0.0), m, jnp.sum),
-        dual=_per_measurement(y, m, jnp.sum),
-        removed=_per_measurement(jax.lax.stop_gradient(y) > DUAL_TOL, m, jnp.any),
+        margin=margin,
+        slack=slack,
+        dual=per_measurement(y, m, jnp.sum),
+        removed=per_measurement(jax.lax.stop_gradient(y) > DUAL_TOL, m, jnp.any),
         status=host.status,
         regular=regular,
     )

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
+from ..solvers.sets import safe_norm
 
 
 class ProgramData(NamedTuple):
@@ -80,18 +81,6 @@ def lp_rows(data: ProgramData) -> tuple[jax.Array, jax.Array]:
     return G, g
 
 
-def rows_per_measurement(data: ProgramData) -> int:
-    """``2k`` LP rows per measurement."""
-    return 2 * data.A.shape[1]
-
-
-def safe_norm(v: jax.Array) -> jax.Array:
-    """``||v||_2`` over the last axis with a finite (zero) derivative at 0."""
-    squared = jnp.sum(v * v, axis=-1)
-    positive = squared > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
-
-
 def cone_residuals(data: ProgramData, x: jax.Array) -> jax.Array:
     """``||A_i x + b_i||_2 - delta (c_i^T x + d_i)`` for every measurement, ``(m,)``."""
     num = jnp.einsum("mkn,n->mk", data.A, x) + data.b
@@ -106,6 +95,21 @@ def program_residuals(data: ProgramData, x: jax.Array, norm: str) -> jax.Array:
     return cone_residuals(data, x)
 
 
+def per_measurement(rows: jax.Array, m: int, reduce) -> jax.Array:
+    """``reduce`` over each measurement's rows: ``(m * r,) -> (m,)``."""
+    return reduce(rows.reshape(m, -1), axis=-1)
+
+
+def measurement_scores(rho: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``margin`` (max of the measurement's rows, 0 for padding) and ``slack`` (sum of their positive
+    parts) of :class:`~dualoutlier_jax.diff.result.DiffSolution` from ``rho`` (LP rows or cones)."""
+    m = mask.shape[0]
+    row_mask = jnp.repeat(mask, rho.shape[0] // m)
+    margin = jnp.where(mask, per_measurement(rho, m, jnp.max), 0.0)
+    slack = per_measurement(jnp.where(row_mask, jnp.maximum(rho, 0.0), 0.0), m, jnp.sum)
+    return margin, slack
+
+
 def hartley_transform_jax(points: jax.Array) -> jax.Array:
     """The Hartley similarity of ``(m, 2)`` points (centroid 0, mean distance sqrt(2)), differentiable."""
     centroid = jnp.mean(points, axis=0)
@@ -118,6 +122,32 @@ def hartley_transform_jax(points: jax.Array) -> jax.Array:
             jnp.stack([zero, scale, -scale * centroid[1]]),
             jnp.stack([zero, zero, one]),
         ]
+    )
+
+
+def _dense_problem(A, b, c, d, *, delta_px, scale, dtype, aux: dict, norm: str, kind: str) -> Problem:
+    """The dense, depth-free :class:`Problem` of the traceable builders; ``scale`` maps pixels to
+    internal units (the Hartley scale of the observations), ``dtype`` is that of the observations."""
+    m, _, n = A.shape
+    zero = jnp.zeros(m, dtype)
+    return Problem(
+        A=A,
+        b=b,
+        c=c,
+        d=d,
+        cols=jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (m, n)),
+        mask=jnp.ones(m, bool),
+        delta=jnp.asarray(delta_px, dtype) * scale,
+        residual_scale=jnp.full(m, 1.0, dtype) / scale,
+        depth_lower=zero,
+        depth_upper=zero,
+        depth_weight=jnp.ones((), dtype),
+        aux=aux,
+        n=n,
+        norm=norm,
+        dense=True,
+        has_depth=False,
+        kind=kind,
     )
 
 
@@ -145,24 +175,16 @@ def homography_problem_jax(src, dst, delta_px, norm: str = "linf") -> Problem:
     one, zero = jnp.ones(m, src.dtype), jnp.zeros(m, src.dtype)
     row_u = jnp.stack([px, py, one, zero, zero, zero, -u * px, -u * py], axis=1)
     row_v = jnp.stack([zero, zero, zero, px, py, one, -v * px, -v * py], axis=1)
-    s_dst = T_dst[0, 0]
-    return Problem(
+    return _dense_problem(
         A=jnp.stack([row_u, row_v], axis=1),
         b=jnp.stack([-u, -v], axis=1),
         c=jnp.stack([zero, zero, zero, zero, zero, zero, px, py], axis=1),
         d=one,
-        cols=jnp.broadcast_to(jnp.arange(8, dtype=jnp.int32), (m, 8)),
-        mask=jnp.ones(m, bool),
-        delta=jnp.asarray(delta_px, src.dtype) * s_dst,
-        residual_scale=jnp.full(m, 1.0, src.dtype) / s_dst,
-        depth_lower=zero,
-        depth_upper=zero,
-        depth_weight=jnp.ones((), src.dtype),
+        delta_px=delta_px,
+        scale=T_dst[0, 0],
+        dtype=src.dtype,
         aux={"T_src": T_src, "T_dst": T_dst},
-        n=8,
         norm=norm,
-        dense=True,
-        has_depth=False,
         kind="homography",
     )
 
@@ -183,30 +205,20 @@ def triangulation_problem_jax(cameras, points, delta_px, norm: str = "linf") -> 
     points = jnp.asarray(points)
     if cameras.ndim != 3 or cameras.shape[1:] != (3, 4) or points.shape != (cameras.shape[0], 2):
         raise ValueError(f"cameras must be (m, 3, 4) and points (m, 2), got {cameras.shape} and {points.shape}")
-    m = cameras.shape[0]
     M = cameras[:, :, :3]
     scale = jnp.sign(jax.lax.stop_gradient(jnp.linalg.det(M))) / safe_norm(M[:, 2, :])
     T = hartley_transform_jax(points)
     P = jnp.einsum("ab,mbc->mac", T, cameras * scale[:, None, None])
     uv = points @ T[:2, :2].T + T[:2, 2]
-    s = T[0, 0]
-    zero = jnp.zeros(m, points.dtype)
-    return Problem(
+    return _dense_problem(
         A=P[:, :2, :3] - uv[:, :, None] * P[:, 2:3, :3],
         b=P[:, :2, 3] - uv * P[:, 2:3, 3],
         c=P[:, 2, :3],
         d=P[:, 2, 3],
-        cols=jnp.broadcast_to(jnp.arange(3, dtype=jnp.int32), (m, 3)),
-        mask=jnp.ones(m, bool),
-        delta=jnp.asarray(delta_px, points.dtype) * s,
-        residual_scale=jnp.full(m, 1.0, points.dtype) / s,
-        depth_lower=zero,
-        depth_upper=zero,
-        depth_weight=jnp.ones((), points.dtype),
+        delta_px=delta_px,
+        scale=T[0, 0],
+        dtype=points.dtype,
         aux={"T": T},
-        n=3,
         norm=norm,
-        dense=True,
-        has_depth=False,
         kind="triangulation",
     )

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from .implicit import implicit_root
-from .programs import ProgramData, program_residuals
+from .programs import ProgramData, measurement_scores, per_measurement, program_residuals
 from .result import DiffSolution
 
 NEWTON_TOL = 1e-24
@@ -121,16 +121,14 @@ def smoothed_solution(
         dual_rows = weight * jax.nn.sigmoid(rho / eps)
     else:
         dual_rows = jax.nn.softmax(jnp.append(jnp.where(row_mask, rho / eps, -jnp.inf), 0.0))[:-1]
-    per = lambda rows, reduce: reduce(rows.reshape(m, -1), axis=-1)
-    margin = jnp.where(mask, per(rho, jnp.max), 0.0)
-    slack = per(jnp.where(row_mask, jnp.maximum(rho, 0.0), 0.0), jnp.sum)
+    margin, slack = measurement_scores(rho, mask)
     removed = jax.lax.stop_gradient(slack > 0) if program == "l1" else jax.lax.stop_gradient(margin > 0)
     return DiffSolution(
         x=x,
         value=value,
         margin=margin,
         slack=slack,
-        dual=per(dual_rows, jnp.sum),
+        dual=per_measurement(dual_rows, m, jnp.sum),
         removed=removed,
         status=jnp.where(converged, 0, 1).astype(jnp.int32),
         regular=converged,

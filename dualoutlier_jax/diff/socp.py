@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 
 from .host import HostSolution
-from .implicit import implicit_root, newton_refine
+from .implicit import guarded, implicit_root, newton_refine, well_posed
 from .lp import COND_MAX, DUAL_TOL
-from .programs import ProgramData, cone_residuals
+from .programs import ProgramData, cone_residuals, measurement_scores
 from .result import DiffSolution
 
 ACTIVE_TOL = 1e-7
@@ -74,17 +74,8 @@ def _kkt_feasibility(z, theta, aux):
     return jnp.concatenate([station, (1.0 - jnp.sum(lam_used))[None], comp])
 
 
-def _guard(residual):
-    def guarded(z, theta, aux):
-        return jnp.where(aux[-1], residual(z, theta, aux), z)
-
-    return guarded
-
-
 def _usable(residual, z0, theta, aux) -> jax.Array:
-    jac = jax.jacfwd(residual)(z0, jax.lax.stop_gradient(theta), aux)
-    cond = jnp.linalg.cond(jac)
-    return jnp.isfinite(cond) & (cond < COND_MAX)
+    return well_posed(jax.jacfwd(residual)(z0, jax.lax.stop_gradient(theta), aux), COND_MAX)
 
 
 def socp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolution:
@@ -101,8 +92,9 @@ def socp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolut
     z_start = jnp.concatenate([x0, jnp.where(valid, z_host[slots], 0.0)])
     usable = _usable(_kkt_l1, z_start, data, (slots, valid, violated, mask, True))
     aux = (slots, valid, violated, mask, usable)
-    z_kkt = newton_refine(_guard(_kkt_l1), z_start, data, aux)
-    z = implicit_root(_guard(_kkt_l1), z_kkt, data, aux)
+    residual = guarded(_kkt_l1)
+    z_kkt = newton_refine(residual, z_start, data, aux)
+    z = implicit_root(residual, z_kkt, data, aux)
     x, lam = z[:n], z[n:]
     weights = jnp.where(mask, data.weights, 0.0)
     dual = jnp.where(violated, weights, 0.0).at[slots].add(jnp.where(valid, lam, 0.0))
@@ -120,11 +112,12 @@ def socp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolut
     solved = _kkt_norm(_kkt_l1, z_kkt, theta0, aux) <= KKT_TOL
     certified = solved & jnp.all(jnp.where(mask, signs, True)) & jnp.all(inside)
     regular = certified & usable & (jnp.sum(interior) <= n) & ~jnp.any(near)
+    margin, slack = measurement_scores(rho, mask)
     return DiffSolution(
         x=x,
         value=value,
-        margin=jnp.where(mask, rho, 0.0),
-        slack=jnp.where(mask, jnp.maximum(rho, 0.0), 0.0),
+        margin=margin,
+        slack=slack,
         dual=dual,
         removed=violated,
         status=host.status,
@@ -145,8 +138,9 @@ def socp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> 
     z_start = jnp.concatenate([x0, s0[None], jnp.where(valid, z_host[slots], 0.0)])
     usable = _usable(_kkt_feasibility, z_start, data, (slots, valid, True)) & (s0 > 0)
     aux = (slots, valid, usable)
-    z_kkt = newton_refine(_guard(_kkt_feasibility), z_start, data, aux)
-    z = implicit_root(_guard(_kkt_feasibility), z_kkt, data, aux)
+    residual = guarded(_kkt_feasibility)
+    z_kkt = newton_refine(residual, z_start, data, aux)
+    z = implicit_root(residual, z_kkt, data, aux)
     x, lam = z[:n], z[n + 1 :]
     dual = jnp.zeros_like(z_host).at[slots].add(jnp.where(valid, lam, 0.0))
     value = jnp.sum(jax.lax.stop_gradient(dual) * cone_residuals(data, z_kkt[:n]))
@@ -157,11 +151,12 @@ def socp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> 
     positive = jnp.all(jnp.where(valid, z_kkt[n + 1 :] > DUAL_TOL, True))
     solved = _kkt_norm(_kkt_feasibility, z_kkt, theta0, aux) <= KKT_TOL
     regular = solved & below & positive & usable & (jnp.sum(support) <= n + 1) & ~jnp.any(near)
+    margin, slack = measurement_scores(rho, mask)
     return DiffSolution(
         x=x,
         value=value,
-        margin=jnp.where(mask, rho, 0.0),
-        slack=jnp.where(mask, jnp.maximum(rho, 0.0), 0.0),
+        margin=margin,
+        slack=slack,
         dual=dual,
         removed=support,
         status=host.status,
