@@ -1,0 +1,119 @@
+"""The exact vertex finish (``solvers/finish.py``) on its own, against HiGHS on the same rows.
+
+The L1 finish works on a working set of rows near their breakpoint; these tests start it from
+points of every quality (exact, rough, far away) so that the working set is wrong, too small or
+unbounded, and check the value, the vertex duals and the optimality conditions every time.
+"""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from dualoutlier_jax.solvers.finish import _has_duplicate_rows, _line_min, polish_l1
+
+pytest.importorskip("highspy")
+from dualoutlier_jax.reference.highs_direct import solve_lp_highs  # noqa: E402
+
+
+def l1_rows(seed, R=600, n=6, outliers=60, duplicate=False, unused=0):
+    rng = np.random.default_rng(seed)
+    x_true = rng.normal(size=n)
+    G = rng.normal(size=(R, n))
+    g = G @ x_true + rng.uniform(0.0, 0.05, R)
+    g[:outliers] -= rng.uniform(0.5, 3.0, outliers)
+    if duplicate:
+        G, g = np.vstack([G, G[: R // 3]]), np.concatenate([g, g[: R // 3]])
+    if unused:
+        G = np.hstack([G, np.zeros((G.shape[0], unused))])
+    u = rng.uniform(0.5, 2.0, G.shape[0])
+    return G, g, u, np.concatenate([x_true, np.zeros(unused)])
+
+
+def highs_l1(G, g, u):
+    x, value, *_ = solve_lp_highs(sp.csr_matrix(G), g, u, False, {})
+    return value
+
+
+def check_optimal(G, g, u, pol, reference):
+    assert pol.ok, pol.message
+    assert pol.value == pytest.approx(reference, rel=1e-9, abs=1e-10)
+    primal = float(np.sum(u * np.maximum(0.0, G @ pol.x - g)))
+    assert primal == pytest.approx(pol.value, rel=1e-12, abs=1e-12)
+    assert np.all(pol.y >= -1e-12) and np.all(pol.y <= u + 1e-12)  # dual feasible: 0 <= y <= u
+    assert np.abs(G.T @ pol.y).max() <= 1e-8 * (1 + np.abs(G).max() * u.max())  # G^T y = 0
+    assert float(-g @ pol.y) == pytest.approx(pol.value, rel=1e-9, abs=1e-10)  # zero gap
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("start", ["truth", "rough", "far"])
+def test_polish_l1_matches_highs_from_any_start(seed, start):
+    G, g, u, x_true = l1_rows(seed)
+    rng = np.random.default_rng(100 + seed)
+    x0 = {"truth": x_true, "rough": x_true + 0.05 * rng.normal(size=x_true.size), "far": 10 * rng.normal(size=6)}
+    pol = polish_l1(G, g, u, x0[start])
+    check_optimal(G, g, u, pol, highs_l1(G, g, u))
+
+
+def test_polish_l1_with_duplicate_rows_and_unused_columns():
+    G, g, u, x_true = l1_rows(7, duplicate=True, unused=2)
+    assert _has_duplicate_rows(np.column_stack([G, g]))
+    pol = polish_l1(G, g, u, x_true + 0.01)
+    check_optimal(G, g, u, pol, highs_l1(G, g, u))
+
+
+def test_polish_l1_when_the_working_rows_alone_are_unbounded():
+    """The rows near x0 are satisfied and stay so as x decreases; the rows that stop x (violated
+    by 50 at x0) are far from their breakpoints. On the near rows with the far rows' constant
+    gradient the program is unbounded, so the working set must grow before a vertex exists."""
+    rng = np.random.default_rng(3)
+    n = 3
+    x0 = np.ones(n)
+    near = np.abs(rng.normal(size=(200, n)))
+    far = np.abs(rng.normal(size=(20, n)))
+    G = np.vstack([near, far])
+    g = np.concatenate([near @ x0 + 1e-3, far @ x0 - 50.0])
+    u = np.ones(G.shape[0])
+    pol = polish_l1(G, g, u, x0)
+    check_optimal(G, g, u, pol, highs_l1(G, g, u))
+    assert pol.value == pytest.approx(0.0, abs=1e-12)
+
+
+def test_duplicate_row_check_is_exact():
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(50, 4))
+    assert not _has_duplicate_rows(M)
+    assert _has_duplicate_rows(np.vstack([M, M[7]]))
+    assert not _has_duplicate_rows(M[:1])
+
+
+def test_line_min_matches_a_full_sort():
+    """The partial sort finds the breakpoint a full stable sort finds, ties included."""
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        R = 500
+        res = np.round(rng.normal(size=R), 1)  # many ties
+        a = rng.choice([-1.0, 1.0], R) * rng.uniform(0.1, 1.0, R)
+        u = rng.uniform(0.5, 1.5, R)
+        future = rng.random(R) < 0.9
+        slope0 = -rng.uniform(0, 1.2) * float(np.sum(u * np.abs(a)))
+        idx = np.flatnonzero(future)
+        t = -res[idx] / a[idx]
+        order = np.argsort(t, kind="stable")
+        slope = slope0 + np.cumsum(u[idx[order]] * np.abs(a[idx[order]]))
+        hit = np.flatnonzero(slope >= -1e-12 * (abs(slope0) + np.sum(u[idx] * np.abs(a[idx]))))
+        expected = (None, -1) if hit.size == 0 else (float(t[order[hit[0]]]), int(idx[order[hit[0]]]))
+        assert _line_min(res, a, u, slope0, future) == expected
+
+
+@pytest.mark.parametrize("seed", [73, 89, 271, 279, 291])
+def test_polish_l1_on_degenerate_integer_data(seed):
+    """Small integer coefficients put many rows through each vertex; these seeds made the pivots
+    cycle (hundreds of zero steps) until the perturbation fallback. All must end optimal."""
+    rng = np.random.default_rng(seed)
+    R, n = int(rng.integers(10, 800)), int(rng.integers(1, 6))
+    G = rng.integers(-3, 4, size=(R, n)).astype(float)
+    g = rng.integers(-5, 6, size=R).astype(float)
+    u = np.ones(R) if seed % 2 else rng.integers(1, 3, R).astype(float)
+    x0 = rng.integers(-2, 3, n).astype(float) if seed % 3 else rng.normal(size=n)
+    pol = polish_l1(G, g, u, x0)
+    check_optimal(G, g, u, pol, highs_l1(G, g, u))
