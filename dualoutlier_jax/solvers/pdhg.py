@@ -78,6 +78,13 @@ _DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 _linear_rows = jax.jit(linear_rows)
 
 
+class _StartPoint(NamedTuple):
+    """A starting point for the exact finish that did not come from PDHG (a warm start; no duals)."""
+
+    x: np.ndarray
+    y: None
+
+
 class PDHGState(NamedTuple):
     """Loop state of one problem (scaled coordinates)."""
 
@@ -407,6 +414,11 @@ class PDHGBackend:
         polish: run the exact finish (``linf``; ``l2`` without depth rows).
         polish_max_n: largest ``n`` for the dense finish (larger problems return PDHG's solution).
         max_pivots: pivot cap of the finish.
+        warm_finish_pivots: with a warm start (an LP with an exact finish), the finish is first tried from the
+            warm start's ``x`` alone, capped at ``warm_finish_pivots * (n + 1)`` pivots, and PDHG runs only
+            when that fails. Algorithm 1 and the bisection of iterated L-infinity solve a chain of programs
+            that differ by a few rows, so the previous vertex is usually a few pivots from the next one.
+            ``0`` always runs PDHG first.
         batch_mode: how :meth:`solve_batch` runs the core over the batch: ``"vmap"`` (one vectorised loop;
             every member iterates until the slowest converges, which suits accelerators), ``"map"``
             (``lax.map``, members in sequence inside one compiled call; measured 4-8x faster on a 2-core
@@ -426,6 +438,7 @@ class PDHGBackend:
     polish: bool = True
     polish_max_n: int = 400
     max_pivots: int = 1000
+    warm_finish_pivots: int = 4
     batch_mode: str = "auto"
     name: str = "pdhg"
     dtype: object = None
@@ -440,6 +453,8 @@ class PDHGBackend:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if int(self.max_iterations) < 1 or int(self.check_every) < 1:
             raise ValueError("max_iterations and check_every must be positive integers")
+        if int(self.warm_finish_pivots) < 0:
+            raise ValueError(f"warm_finish_pivots must be an integer >= 0, got {self.warm_finish_pivots!r}")
 
     @property
     def iteration_dtype(self):
@@ -515,11 +530,18 @@ class PDHGBackend:
         if not ok.any():
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
+        rows = _host_rows(problem)  # once for every finish and slack below
+        if finishing and warm_start is not None and self.warm_finish_pivots > 0 and problem.norm == "linf":
+            start_point = _StartPoint(x=x0, y=None)
+            cap = self.warm_finish_pivots * (problem.n + 1)
+            sol, _ = self._finish(problem, program, ok, weights, start_point, rows, max_pivots=cap)
+            if sol is not None:
+                text = f"{sol.message} from the warm start (no PDHG iterations)"
+                return sol._replace(seconds=time.perf_counter() - start, message=text)
         first_tol = self._tol(self._screen(problem, program) if finishing else self.tol)
         core_problem = self._core_problem(problem)
         out, note = self._core(problem, core_problem, active, weights, x0, y0, first_tol, self.max_iterations, program)
         iterations = int(out.iterations)
-        rows = _host_rows(problem)  # once for every finish and slack below
         if finishing:
             sol, message = self._finish(problem, program, ok, weights, out, rows)
             if sol is None and int(out.status) != _NAN and iterations < self.max_iterations:
@@ -557,9 +579,11 @@ class PDHGBackend:
             return False
         return problem.norm == "linf" or not problem.has_depth
 
-    def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None):
-        """The exact finish of a PDHG point: ``(solution, "")`` or ``(None, why)``; ``rows`` from
-        :func:`_host_rows` (computed when ``None``)."""
+    def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None, max_pivots=None):
+        """The exact finish of a PDHG point ``out`` (its ``x``, ``y``; ``z`` for SOCPs): ``(solution, "")``
+        or ``(None, why)``; ``rows`` from :func:`_host_rows` (computed when ``None``); ``max_pivots``
+        defaults to the backend's."""
+        max_pivots = self.max_pivots if max_pivots is None else int(max_pivots)
         rows = _host_rows(problem) if rows is None else rows
         if problem.norm == "l2":
             return self._finish_socp(problem, program, ok, weights, out, rows)
@@ -571,9 +595,10 @@ class PDHGBackend:
         if not np.all(np.isfinite(x0)):
             return None, "non-finite PDHG point"
         if program == "l1":
-            pol = polish_l1(Ga, ga, np.repeat(weights, r)[row_ok], x0, self.max_pivots)
+            pol = polish_l1(Ga, ga, np.repeat(weights, r)[row_ok], x0, max_pivots)
         else:
-            pol = polish_feasibility(Ga, ga, x0, self.max_pivots, y0=np.asarray(out.y).reshape(-1)[row_ok])
+            y0 = None if out.y is None else np.asarray(out.y).reshape(-1)[row_ok]
+            pol = polish_feasibility(Ga, ga, x0, max_pivots, y0=y0)
         if not pol.ok:
             return None, pol.message
         y = np.zeros(G.shape[0])
