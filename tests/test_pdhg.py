@@ -146,6 +146,39 @@ def test_sparse_operator_matches_explicit_rows():
     assert float(operator_norm(problem, op)) == pytest.approx(np.linalg.norm(G, 2), rel=0.02)
 
 
+@pytest.mark.parametrize("norm", ["linf", "l2"])
+@pytest.mark.parametrize("kind", ["dense", "sparse"])
+def test_operator_norm_small_gram_equals_matrix_free_power_iteration(norm, kind):
+    """For small n the power iteration runs on the formed n x n K^T K; it must give the matrix-free value."""
+    problem = with_norm(random_problem(4) if kind == "dense" else sparse_problem(4), norm)
+    m = problem.num_measurements
+    op = build_operator(problem, jnp.ones(m, bool), jnp.ones(m))
+    gram = float(operator_norm(problem, op))
+    matrix_free = float(operator_norm(problem, op, gram_max_n=0))
+    assert gram == pytest.approx(matrix_free, rel=1e-12)
+
+
+@pytest.mark.parametrize("program", ["feasibility", "l1"])
+def test_warm_start_finish_skips_pdhg_and_matches_a_cold_solve(program):
+    """Algorithm 1's chain: the next program from the previous solution is finished from the warm start
+    alone (no PDHG iterations), with the cold solve's value; warm_finish_pivots=0 runs PDHG as before."""
+    problem = random_problem(5)
+    first = PDHG.solve(problem, program)
+    active = np.ones(problem.num_measurements, bool)
+    active[np.argsort(-np.asarray(first.measurement_slack))[:3]] = False
+    cold = PDHG.solve(problem, program, active=active)
+    warm = PDHG.solve(problem, program, active=active, warm_start=first)
+    assert warm.status == Status.OPTIMAL and warm.iterations == 0
+    assert "from the warm start" in warm.message
+    assert warm.value == pytest.approx(cold.value, rel=1e-9, abs=1e-12)
+    no_shortcut = dataclasses.replace(PDHG, warm_finish_pivots=0).solve(
+        problem, program, active=active, warm_start=first
+    )
+    assert no_shortcut.iterations > 0 and no_shortcut.value == pytest.approx(cold.value, rel=1e-9, abs=1e-12)
+    with pytest.raises(ValueError, match="warm_finish_pivots"):
+        PDHGBackend(warm_finish_pivots=-1)
+
+
 @pytest.mark.parametrize("program", ["feasibility", "l1"])
 def test_active_subset_has_zero_duals_outside(program):
     problem = random_problem(4)

@@ -163,8 +163,19 @@ def dual_constant(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w:
     return -jnp.sum(op.rhs * y) + jnp.sum(op.cone_b * w) - problem.delta * jnp.sum(op.cone_d * z)
 
 
-def operator_norm(problem: Problem, op: Operator, iterations: int = 40, seed: int = 0) -> jax.Array:
-    """Estimate of ``||K||_2`` by power iteration on ``K^T K`` (matrix-free), padded by 1%."""
+GRAM_MAX_N = 32
+
+
+def operator_norm(
+    problem: Problem, op: Operator, iterations: int = 40, seed: int = 0, gram_max_n: int = GRAM_MAX_N
+) -> jax.Array:
+    """``||K||_2`` (the square root of the largest eigenvalue of ``K^T K``), padded by 1%.
+
+    For ``n <= gram_max_n`` the ``n x n`` matrix ``K^T K`` is formed by applying ``K^T K`` to the ``n``
+    unit vectors in one batched (``vmap``) pass over the rows, and power iteration runs on that small
+    matrix: one pass instead of ``iterations``. Larger problems run power iteration matrix-free.
+    Both are power iteration on the same operator, so they agree to rounding.
+    """
     n = problem.n
     v0 = jax.random.normal(jax.random.PRNGKey(seed), (n,), dtype=op.coef.dtype)
     v0 = v0 / jnp.linalg.norm(v0)
@@ -176,9 +187,15 @@ def operator_norm(problem: Problem, op: Operator, iterations: int = 40, seed: in
         cz = -(cx - problem.delta * op.cone_d)
         return adjoint(problem, op, gx, cz, ax)
 
+    if n <= gram_max_n:
+        gram = jax.vmap(kt_k)(jnp.eye(n, dtype=v0.dtype))
+        apply = lambda v: gram @ v  # noqa: E731
+    else:
+        apply = kt_k
+
     def body(_, carry):
         v, _ = carry
-        u = kt_k(v)
+        u = apply(v)
         norm = jnp.linalg.norm(u)
         return jnp.where(norm > 0, u / jnp.where(norm > 0, norm, 1.0), v), norm
 
