@@ -214,7 +214,10 @@ def test_smoothed_gradients_match_central_differences(norm, program):
         f = jax.jit(lambda d: _solve(src, d, None, DELTA, norm, program, smoothing=eps).x @ probe)
         point, coords = dst, np.arange(0, dst.size, 25)
     grad = np.asarray(jax.grad(f)(point)).reshape(-1)[coords]
-    fd = _central_differences(f, point, coords, 1e-6)
+    # The smoothed solve is Newton on f_eps to its rounding floor (x to about 1e-13), so a step of 1e-6
+    # would leave 1e-7 of noise in each difference; f_eps is smooth on the scale of eps, and at 1e-4 the
+    # differences agreed with the analytic gradient to 1e-6 relative or better (measured, h = 1e-4 to 1e-3).
+    fd = _central_differences(f, point, coords, 1e-4)
     assert np.max(np.abs(grad)) > 1e-5
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
 

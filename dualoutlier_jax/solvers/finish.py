@@ -493,6 +493,30 @@ def polish_feasibility(
     return Polish(x0, y_full, np.nan, max_pivots, False, f"no optimal vertex after {max_pivots} pivots")
 
 
+def _newton_converged(step: np.ndarray, x: np.ndarray, previous: float, strict: bool) -> bool:
+    """Whether Newton's method stops after ``step``.
+
+    While the active set may still change, it stops at rounding level: a step below ``1e-13``
+    relative, or below ``1e-11`` relative and no longer halving (quadratic convergence has reached the
+    noise floor). Once the set has settled (``strict``) it runs until a step is below ``1e-15``
+    relative or the step cap, as the accepted point should be as exact as float64 allows.
+    """
+    size, scale = float(np.abs(step).max()), 1.0 + float(np.abs(x).max())
+    if strict:
+        return size <= 1e-15 * scale
+    return size <= 1e-13 * scale or (size <= 1e-11 * scale and size > 0.5 * previous)
+
+
+def _cone_newton_terms(A_act: np.ndarray, uhat: np.ndarray, weight: np.ndarray, norm_act: np.ndarray):
+    """``A_i^T uhat_i`` ``(a, n)`` and ``sum_i weight_i / ||u_i|| A_i^T (I - uhat_i uhat_i^T) A_i`` ``(n, n)``,
+    the gradient and Hessian pieces of the cone norms ``||u_i|| = ||A_i x + b_i||`` (``uhat_i = u_i / ||u_i||``)."""
+    n = A_act.shape[2]
+    grad_u = np.matmul(uhat[:, None, :], A_act)[:, 0, :]
+    projected = A_act - uhat[:, :, None] * grad_u[:, None, :]
+    hessian = (A_act * (weight / norm_act)[:, None, None]).reshape(-1, n).T @ projected.reshape(-1, n)
+    return grad_u, hessian
+
+
 def polish_socp_feasibility(
     A: np.ndarray,
     b: np.ndarray,
@@ -520,8 +544,10 @@ def polish_socp_feasibility(
     x = np.asarray(x0, float).copy()
     z0 = np.clip(np.asarray(z0, float), 0.0, None)
 
+    A_rows = A.reshape(M * k, n)
+
     def parts(x):
-        u = np.einsum("mkn,n->mk", A, x) + b
+        u = (A_rows @ x).reshape(M, k) + b
         norm = np.linalg.norm(u, axis=1)
         h = norm - delta * (c @ x + d)
         return u, norm, h
@@ -532,20 +558,22 @@ def polish_socp_feasibility(
     total = z0.sum()
     S = np.flatnonzero(z0 > 1e-3 * total) if total > 0 else np.array([int(np.argmax(h))])
     scale = np.abs(A).max() + delta * np.abs(c).max() + 1e-300
-    for _ in range(rounds):
+    strict, done_rounds = False, 0
+    while done_rounds < rounds:
         if S.size == 0:
             S = np.array([int(np.argmax(h))])
-        zs = z0[S] / z0[S].sum() if z0[S].sum() > 0 else np.full(S.size, 1.0 / S.size)
+        if not strict:
+            zs = z0[S] / z0[S].sum() if z0[S].sum() > 0 else np.full(S.size, 1.0 / S.size)
         s = float(h[S].max())
+        previous = np.inf
         for _ in range(newton_steps):
             u, norm, h = parts(x)
             if np.any(norm[S] <= 0):
                 return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator on the support"
             uhat = u[S] / norm[S][:, None]
-            grads = np.einsum("mkn,mk->mn", A[S], uhat) - delta * c[S]
+            grad_u, H = _cone_newton_terms(A[S], uhat, zs, norm[S])
+            grads = grad_u - delta * c[S]
             F = np.concatenate([grads.T @ zs, [1.0 - zs.sum()], h[S] - s])
-            proj = np.eye(k)[None] - uhat[:, :, None] * uhat[:, None, :]
-            H = np.einsum("mkn,mkp->np", A[S] * (zs / norm[S])[:, None, None], proj @ A[S])
             size = S.size
             J = np.zeros((n + 1 + size, n + 1 + size))
             J[:n, :n] = H
@@ -557,8 +585,9 @@ def polish_socp_feasibility(
             x = x + step[:n]
             s = s + step[n]
             zs = zs + step[n + 1 :]
-            if np.abs(step).max() <= 1e-15 * (1.0 + np.abs(x).max()):
+            if _newton_converged(step, x, previous, strict):
                 break
+            previous = float(np.abs(step).max())
         u, norm, h = parts(x)
         s = float(h[S].max())
         negative = zs < -1e-12
@@ -567,11 +596,16 @@ def polish_socp_feasibility(
             return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
         if negative.any():
             S = S[~negative]
+            strict, done_rounds = False, done_rounds + 1
             continue
         if violated.any():
             S = np.union1d(S, np.flatnonzero(violated))
             z0 = z0.copy()
             z0[S] = np.maximum(z0[S], 1e-3 * total)
+            strict, done_rounds = False, done_rounds + 1
+            continue
+        if not strict:
+            strict = True  # the support settled: Newton once more on it, to full precision
             continue
         z = np.zeros(M)
         z[S] = np.clip(zs, 0.0, None)
@@ -618,10 +652,16 @@ def polish_socp_l1(
     x = np.asarray(x0, float).copy()
     z0 = np.asarray(z0, float)
 
+    A_rows = A.reshape(M * k, n)
+
     def parts(x):
-        u = np.einsum("mkn,n->mk", A, x) + b
+        u = (A_rows @ x).reshape(M, k) + b
         norm = np.linalg.norm(u, axis=1)
         return u, norm, norm - delta * (c @ x + d)
+
+    def boundary_values(x, B):
+        """``h_i(x)`` on the cones ``B`` only (the line search)."""
+        return np.linalg.norm(np.matmul(A[B], x) + b[B], axis=1) - delta * (c[B] @ x + d[B])
 
     u, norm, h = parts(x)
     inside = (z0 > 1e-3 * u_w) & (z0 < (1.0 - 1e-3) * u_w)
@@ -630,17 +670,18 @@ def polish_socp_l1(
     V = np.setdiff1d(np.flatnonzero(h > 0), B)
     zb = np.clip(z0[B], 0.0, u_w[B])
     scale = np.abs(A).max() + delta * np.abs(c).max() + 1e-300
-    for _ in range(rounds):
+    strict, done_rounds = False, 0
+    while done_rounds < rounds:
+        previous = np.inf
         for _ in range(newton_steps):
             u, norm, h = parts(x)
             act = np.concatenate([V, B])
             if np.any(norm[act] <= 0):
                 return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator"
             uhat = u[act] / norm[act][:, None]
-            grads = np.einsum("mkn,mk->mn", A[act], uhat) - delta * c[act]
             mult = np.concatenate([u_w[V], zb])
-            proj = np.eye(k)[None] - uhat[:, :, None] * uhat[:, None, :]
-            H = np.einsum("mkn,mkp->np", A[act] * (mult / norm[act])[:, None, None], proj @ A[act])
+            grad_u, H = _cone_newton_terms(A[act], uhat, mult, norm[act])
+            grads = grad_u - delta * c[act]
             gB = grads[V.size :]
             F = np.concatenate([grads.T @ mult, h[B]])
             J = np.zeros((n + B.size, n + B.size))
@@ -650,14 +691,17 @@ def polish_socp_l1(
             step = np.linalg.lstsq(J, -F, rcond=None)[0]
             size0 = np.linalg.norm(F)
             for _ in range(20):
-                h_try = parts(x + step[:n])[2]
-                if np.linalg.norm(h_try[B]) <= max(size0, 1e-300) or np.abs(step).max() <= 1e-15:
+                if (
+                    np.linalg.norm(boundary_values(x + step[:n], B)) <= max(size0, 1e-300)
+                    or np.abs(step).max() <= 1e-15
+                ):
                     break
                 step = 0.5 * step
             x = x + step[:n]
             zb = zb + step[n:]
-            if np.abs(step).max() <= 1e-15 * (1.0 + np.abs(x).max()):
+            if _newton_converged(step, x, previous, strict):
                 break
+            previous = float(np.abs(step).max())
         u, norm, h = parts(x)
         size = norm + delta * np.abs(c @ x + d) + 1e-300
         rel = h / size
@@ -682,6 +726,10 @@ def polish_socp_l1(
                 pos = np.searchsorted(B, worst)
                 B = np.insert(B, pos, worst)
                 zb = np.insert(zb, pos, u_w[worst] if in_v[worst] else 0.0)
+            strict, done_rounds = False, done_rounds + 1
+            continue
+        if not strict:
+            strict = True  # the classification settled: Newton once more on it, to full precision
             continue
         z = np.zeros(M)
         z[V] = u_w[V]
