@@ -31,7 +31,7 @@ from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.reference.exact import ExactBackend
 from dualoutlier_jax.reference.highs_direct import solve_lp_highs
 from dualoutlier_jax.solvers import pdhg as pdhg_module
-from dualoutlier_jax.solvers.finish import polish_l1
+from dualoutlier_jax.solvers.finish import _has_duplicate_rows, polish_l1
 from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -475,7 +475,7 @@ def profile_pdhg(instances, args):
     act, w, x0, y0 = jnp.ones(m, bool), jnp.ones(m), jnp.zeros(n), jnp.zeros((m, r))
     for max_it in (be.max_iterations, 0):  # compile both calls below once, outside the timing
         jax.block_until_ready(pdhg_core(subset[0].problem, act, w, x0, y0, be.screen_tol, max_it, program="l1"))
-    t_core, its, t_fixed, t_finish, t_total, t_dense, t_unique, t_polish, t_slacks = ([] for _ in range(9))
+    t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_polish, t_slacks = ([] for _ in range(9))
     for inst in subset:
         p = inst.problem
         t = now()
@@ -493,8 +493,8 @@ def profile_pdhg(instances, args):
         G, g = pdhg_module._dense_rows(p)
         t_dense.append(now() - t)
         t = now()
-        np.unique(np.column_stack([G, g]), axis=0, return_index=True, return_inverse=True)
-        t_unique.append(now() - t)
+        _has_duplicate_rows(np.column_stack([G, g]))
+        t_duplicates.append(now() - t)
         t = now()
         pol = polish_l1(G, g, np.ones(G.shape[0]), np.asarray(out.x), be.max_pivots)
         t_polish.append(now() - t)
@@ -515,8 +515,8 @@ def profile_pdhg(instances, args):
         "pdhg_us_per_iteration_marginal": 1e6 * per_iter,
         "finish_ms (_finish: dense rows + polish_l1 + slacks)": ms(t_finish),
         "finish_dense_rows_ms": ms(t_dense),
-        "finish_np_unique_rows_ms (inside polish_l1)": ms(t_unique),
-        "finish_polish_l1_ms (incl. unique)": ms(t_polish),
+        "finish_duplicate_row_check_ms (inside polish_l1)": ms(t_duplicates),
+        "finish_polish_l1_ms (incl. the duplicate check)": ms(t_polish),
         "finish_slacks_ms": ms(t_slacks),
         "python_overhead_ms (total - core - finish)": ms(t_total) - ms(t_core) - ms(t_finish),
     }
