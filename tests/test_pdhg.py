@@ -277,6 +277,19 @@ def test_iterated_dual_l2_with_pdhg():
     assert all(c.valid for c in result.certificates)
 
 
+@pytest.mark.parametrize("seed", [24, 87])
+def test_iterated_dual_l2_with_pdhg_matches_exact_on_paper_scenes(seed):
+    """Paper Table 1 scenes whose SOCP feasibility finish used to fail (seed 24: more than n + 1 tight cones
+    left a primal-dual gap; seed 87: adding every violated cone at once made the support diverge), so the
+    run stopped uncertified. Now the whole removal path is the exact one."""
+    problem = homography(seed, num_points=600, norm="l2")
+    pdhg = iterated_dual(problem, PDHG)
+    exact = iterated_dual(problem, EXACT)
+    assert pdhg.status == RemovalStatus.CERTIFIED, pdhg.message
+    assert pdhg.n_solves == exact.n_solves
+    np.testing.assert_array_equal(pdhg.inliers, exact.inliers)
+
+
 def test_capped_simplex_projection_matches_sorting():
     rng = np.random.default_rng(0)
     for scale in (0.01, 1.0, 10.0):

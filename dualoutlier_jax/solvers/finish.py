@@ -525,7 +525,7 @@ def polish_socp_feasibility(
     delta: float,
     x0: np.ndarray,
     z0: np.ndarray,
-    rounds: int = 8,
+    rounds: int | None = None,
     newton_steps: int = 30,
 ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, bool, str]:
     """Exact finish of ``min_{x, s >= 0} s`` s.t. ``||A_i x + b_i|| <= delta (c_i^T x + d_i) + s`` (cones only).
@@ -535,12 +535,15 @@ def polish_socp_feasibility(
 
         sum_S z_i (A_i^T u_i / ||u_i|| - delta c_i) = 0,   1^T z_S = 1,   ||u_i|| - t_i = s  (i in S),
 
-    is solved by Newton's method from ``x0``. Cones with a negative multiplier leave ``S``, violated
-    cones join it, and the result is verified: ``z >= 0``, every cone within ``s``, zero stationarity
-    and the primal-dual gap. Returns ``(x, s, z, w, ok, message)`` with ``w`` in the certificate's sign
+    is solved by Newton's method from ``x0``. Cones with a negative multiplier leave ``S``, the most
+    violated cone joins it, and a support of more than ``n + 1`` cones that leaves a gap loses one by a
+    Caratheodory step on the multipliers, for at most ``rounds`` (default ``4 (n + 1)``) changes of ``S``.
+    The result is verified: ``z >= 0``, every cone within ``s``, zero stationarity and the primal-dual
+    gap. Returns ``(x, s, z, w, ok, message)`` with ``w`` in the certificate's sign
     convention (``w_i = -z_i u_i / ||u_i||``). Arrays are dense: ``A (M, k, n)``, ``c (M, n)``.
     """
     M, k, n = A.shape
+    rounds = 4 * (n + 1) if rounds is None else int(rounds)
     x = np.asarray(x0, float).copy()
     z0 = np.clip(np.asarray(z0, float), 0.0, None)
 
@@ -599,7 +602,7 @@ def polish_socp_feasibility(
             strict, done_rounds = False, done_rounds + 1
             continue
         if violated.any():
-            S = np.union1d(S, np.flatnonzero(violated))
+            S = np.union1d(S, [int(np.argmax(np.where(violated, h, -np.inf)))])  # the most violated cone joins
             z0 = z0.copy()
             z0[S] = np.maximum(z0[S], 1e-3 * total)
             strict, done_rounds = False, done_rounds + 1
@@ -610,9 +613,26 @@ def polish_socp_feasibility(
         z = np.zeros(M)
         z[S] = np.clip(zs, 0.0, None)
         uhat = u[S] / norm[S][:, None]
-        stationarity = np.abs(z[S] @ (np.einsum("mkn,mk->mn", A[S], uhat) - delta * c[S])).max()
+        grads = np.einsum("mkn,mk->mn", A[S], uhat) - delta * c[S]
+        stationarity = np.abs(z[S] @ grads).max()
         dual = float(z[S] @ (np.sum(b[S] * uhat, axis=1) - delta * d[S]))
         value = max(0.0, float(h.max()))
+        if abs(value - dual) > 1e-9 * (1.0 + value) and S.size > n + 1:
+            # More than n + 1 tight cones over-determine (x, s): Newton's least-squares point leaves a gap.
+            # A Caratheodory step on the multipliers (a null vector of [grads^T; 1^T], stationarity kept)
+            # drops one cone; Newton then runs on the smaller support.
+            null = np.linalg.svd(np.vstack([grads.T, np.ones(S.size)]))[2][-1]
+            null = null if null.min() < 0 else -null
+            shrink = null < 0
+            t = float(np.min(z[S][shrink] / -null[shrink]))
+            zs = np.clip(z[S] + t * null, 0.0, None)
+            keep = zs > 1e-14 * zs.max()
+            keep[np.argmin(zs)] = False
+            S, zs = S[keep], zs[keep]
+            z0 = z0.copy()
+            z0[S] = zs * max(total, 1e-300) / zs.sum()
+            strict, done_rounds = False, done_rounds + 1
+            continue
         if stationarity > 1e-10 * scale or abs(value - dual) > 1e-9 * (1.0 + value):
             return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "Newton did not converge"
         w = np.zeros((M, k))
