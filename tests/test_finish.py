@@ -117,3 +117,27 @@ def test_polish_l1_on_degenerate_integer_data(seed):
     x0 = rng.integers(-2, 3, n).astype(float) if seed % 3 else rng.normal(size=n)
     pol = polish_l1(G, g, u, x0)
     check_optimal(G, g, u, pol, highs_l1(G, g, u))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_polish_feasibility_matches_highs(seed):
+    """The min-max finish (primal simplex; square bases through one inverse) against HiGHS, on random
+    and on degenerate integer rows, from a random start."""
+    from dualoutlier_jax.solvers.finish import polish_feasibility
+
+    rng = np.random.default_rng(seed)
+    R, n = int(rng.integers(20, 600)), int(rng.integers(1, 9))
+    if seed % 2:
+        G, g = rng.integers(-3, 4, size=(R, n)).astype(float), rng.integers(-5, 6, size=R).astype(float)
+    else:
+        G, g = rng.normal(size=(R, n)), rng.normal(size=R) + 1.0
+    pol = polish_feasibility(G, g, rng.normal(size=n))
+    _, reference, *_ = solve_lp_highs(sp.csr_matrix(G), g, np.ones(1), True, {})
+    assert pol.ok, pol.message
+    assert pol.value == pytest.approx(reference, rel=1e-9, abs=1e-12)
+    assert float(max(0.0, (G @ pol.x - g).max())) == pytest.approx(pol.value, rel=1e-12, abs=1e-12)
+    if pol.value > 0:  # vertex duals: y >= 0, sum 1, G^T y = 0, -g^T y = value, at most n + 1 of them
+        assert np.all(pol.y >= 0) and pol.y.sum() == pytest.approx(1.0)
+        assert np.abs(G.T @ pol.y).max() <= 1e-9 * (1 + np.abs(G).max())
+        assert float(-g @ pol.y) == pytest.approx(pol.value, rel=1e-9)
+        assert np.count_nonzero(pol.y) <= n + 1

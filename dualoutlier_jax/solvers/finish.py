@@ -445,12 +445,18 @@ def polish_feasibility(
     e_s[n] = 1.0
     for pivots in range(1, max_pivots + 1):
         M = np.hstack([Gr[A], -np.ones((len(A), 1))])
-        dz, *_ = np.linalg.lstsq(Gr[A], -np.ones(len(A)), rcond=None)
-        leave = None
-        if len(A) < n + 1 and np.abs(Gr[A] @ dz + 1.0).max() <= 1e-10:
+        leave, inverse = None, None
+        if len(A) == n + 1:
+            try:  # a square basis: one inverse gives the duals and the edge direction
+                inverse = np.linalg.inv(M)
+            except np.linalg.LinAlgError:
+                inverse = None
+        if inverse is None:
+            dz, *_ = np.linalg.lstsq(Gr[A], -np.ones(len(A)), rcond=None)
+        if inverse is None and len(A) < n + 1 and np.abs(Gr[A] @ dz + 1.0).max() <= 1e-10:
             d = np.append(dz, -1.0)
         else:
-            y, *_ = np.linalg.lstsq(M.T, -e_s, rcond=None)
+            y = -inverse[n] if inverse is not None else np.linalg.lstsq(M.T, -e_s, rcond=None)[0]
             if np.abs(M.T @ y + e_s).max() > 1e-9:
                 return Polish(x0, y_full, np.nan, pivots, False, "active set without a dual")
             leave = int(np.argmin(y))
@@ -465,7 +471,7 @@ def polish_feasibility(
                 return Polish(to_x(z), y_full, value, pivots, True)
             e = np.zeros(len(A))
             e[leave] = -1.0
-            d, *_ = np.linalg.lstsq(M, e, rcond=None)
+            d = -inverse[:, leave] if inverse is not None else np.linalg.lstsq(M, e, rcond=None)[0]
         dz, ds = d[:n], float(d[n])
         b = Gr @ dz - ds
         step = np.where(b > 1e-14, (s - res) / np.where(b > 1e-14, b, 1.0), np.inf)
