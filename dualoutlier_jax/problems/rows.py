@@ -68,8 +68,12 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
         """Rows with local coefficients ``coef (rows, q)`` on columns ``cols`` repeated per row."""
         rows_per = coef.shape[0] // max(M, 1) if M else 0
         col_idx = np.repeat(cols, rows_per, axis=0) if M else np.zeros((0, q), int)
-        row_idx = np.repeat(np.arange(coef.shape[0]), q)
-        return sp.csr_matrix((coef.reshape(-1), (row_idx, col_idx.reshape(-1))), shape=(coef.shape[0], n))
+        # Every row has exactly q entries: build the CSR arrays directly (duplicate columns within a row, if a
+        # measurement lists one twice, are summed like the COO constructor does).
+        indptr = np.arange(0, coef.shape[0] * q + 1, q)
+        matrix = sp.csr_matrix((coef.reshape(-1), col_idx.reshape(-1), indptr), shape=(coef.shape[0], n))
+        matrix.sum_duplicates()
+        return matrix
 
     row_blocks, rhs, owners, kinds = [], [], [], []
     if problem.norm == "linf":
@@ -91,7 +95,7 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
         owners.append(np.repeat(idx, 2))
         kinds.append(np.full(M * 2, ROW_DEPTH, np.int8))
     if row_blocks:
-        G = sp.vstack(row_blocks, format="csr")
+        G = row_blocks[0] if len(row_blocks) == 1 else sp.vstack(row_blocks, format="csr")
         g = np.concatenate(rhs)
         row_owner = np.concatenate(owners)
         row_kind = np.concatenate(kinds)
