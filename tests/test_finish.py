@@ -141,3 +141,18 @@ def test_polish_feasibility_matches_highs(seed):
         assert np.abs(G.T @ pol.y).max() <= 1e-9 * (1 + np.abs(G).max())
         assert float(-g @ pol.y) == pytest.approx(pol.value, rel=1e-9)
         assert np.count_nonzero(pol.y) <= n + 1
+
+
+def test_polish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
+    """60 programs in one seeded stream (a third with integer rows in {-2..2}); case 27 used to cycle in the
+    perturbed solve (its near-ties fell under the tie tolerance) until that solve classified rows by sign."""
+    rng = np.random.default_rng(1)
+    for case in range(60):
+        n, R = int(rng.integers(2, 6)), int(rng.integers(100, 400))
+        if case % 3 == 0:
+            G, g = rng.integers(-2, 3, (R, n)).astype(float), rng.integers(-2, 3, R).astype(float)
+        else:
+            G, g = rng.standard_normal((R, n)), rng.standard_normal(R)
+        u = rng.uniform(0.5, 2, R)
+        x0 = rng.standard_normal(n) * (3 if case % 2 else 0.01)
+        check_optimal(G, g, u, polish_l1(G, g, u, x0, 1000), highs_l1(G, g, u))

@@ -178,8 +178,10 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     active_rows = None
     pivots = 0
     while True:
+        if pivots >= max_pivots:
+            return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {pivots} pivots")
         idx = np.flatnonzero(working)
-        outside_violated = ~working & (Gk @ z - gk > 0)
+        outside_violated = ~working & (Gk @ z - gk > _classify_tol(Gk, gk, z))
         c = Gk[outside_violated].T @ uk[outside_violated]
         local_active = None if active_rows is None else np.searchsorted(idx, active_rows)
         vertex = _l1_vertex(Gk[idx], gk[idx], uk[idx], c, z, local_active, max_pivots - pivots)
@@ -218,6 +220,9 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     dual = float(-gk @ y)
     if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
         return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
+    stationarity = np.abs(Gk.T @ y).max(initial=0.0)
+    if stationarity > 1e-9 * (np.abs(Gk).T @ y).max(initial=0.0) + 1e-300:
+        return Polish(x0, y_full, value, pivots, False, f"vertex duals with G^T y = {stationarity:.2e}")
     y_full[keep] = y
     x = x_perp + (basis @ z if basis is not None else z)
     return Polish(x, y_full, value, pivots, True)
@@ -250,12 +255,13 @@ def _l1_vertex(
     pivots of the module docstring. Returns the vertex, its active rows and its row duals.
 
     Degenerate data (many rows through one vertex, e.g. integer coordinates) can make the pivots
-    cycle without moving. After ``5 n + 20`` pivots in a row with a zero step (to rounding), the right-hand sides
-    are perturbed at random by ``1e-10`` of their size (which breaks the ties) and the perturbed
-    program is solved from the current vertex (``perturbed`` marks that solve, which does not perturb
-    again). Its basis and duals are returned with the basis's vertex on the original data: the duals
-    are exactly feasible for the original program and the vertex is within the perturbation of
-    optimal, which the caller's primal-dual gap test checks.
+    cycle without moving. After ``5 n + 20`` pivots in a row with a zero step (to rounding), the
+    right-hand sides are perturbed at random by ``1e-10`` of their size and the perturbed program is
+    solved from the current vertex (``perturbed`` marks that solve, which does not perturb again and
+    classifies rows by sign, without the tie tolerance the perturbation could fall under). Its basis
+    and duals are returned with the basis's vertex on the original data: the duals are exactly
+    feasible for the original program and the vertex is within the perturbation of optimal, which
+    the caller's primal-dual gap test checks.
     """
     R, n = Gk.shape
     pivots = 0
@@ -286,6 +292,7 @@ def _l1_vertex(
             pivots += 1
     A = np.array(active)
     abs_G, abs_g = np.abs(Gk), np.abs(gk)
+    tie_scale = 0.0 if perturbed else 1e-12  # the perturbed data has no ties: classify by sign there
     for _ in range(max_pivots):
         try:
             z = np.linalg.solve(Gk[A], gk[A])
@@ -294,7 +301,7 @@ def _l1_vertex(
             return _Vertex(z, A, np.zeros(R), pivots, False, "singular active set")
         res = Gk @ z - gk
         res[A] = 0.0
-        tol = 1e-12 * (abs_G @ np.abs(z) + abs_g + 1e-300)  # _classify_tol
+        tol = tie_scale * (abs_G @ np.abs(z) + abs_g + 1e-300)  # _classify_tol, or 0 when perturbed
         viol = res > tol
         viol[A] = False
         rhs = -Gk[viol].T @ uk[viol] - c
@@ -422,6 +429,13 @@ def polish_feasibility(
     def to_x(z):
         return x_perp + (basis @ z if basis is not None else z)
 
+    def zero_value(z, pivots):
+        """``s = 0`` at ``z``, checked on every row (to rounding) before it is returned."""
+        excess = float((Gr @ z - g).max(initial=0.0))
+        if excess > 1e-12 * (1.0 + np.abs(g).max(initial=0.0) + np.abs(Gr).max(initial=0.0) * np.abs(z).sum()):
+            return Polish(x0, y_full, np.nan, pivots, False, f"s = 0 claimed but a row exceeds by {excess:.2e}")
+        return Polish(to_x(z), y_full, 0.0, pivots, True)
+
     R, n = Gr.shape
     res = Gr @ z - g
     if R == 0 or res.max() <= 0:
@@ -433,7 +447,7 @@ def polish_feasibility(
             z_ex, s_ex, A_ex, y_ex, pivots = _dual_exchange(Gr, g, A0, max_pivots)
             if y_ex is not None:
                 if s_ex <= 0:
-                    return Polish(to_x(z_ex), y_full, 0.0, pivots, True)
+                    return zero_value(z_ex, pivots)
                 value = float(max(0.0, (Gr @ z_ex - g).max()))
                 dual = float(-g[A_ex] @ y_ex)
                 if abs(value - dual) <= 1e-9 * (1.0 + abs(value)):
@@ -480,7 +494,7 @@ def polish_feasibility(
         t = max(float(step[row]), 0.0)
         t_zero = s / -ds if ds < 0 else np.inf
         if t_zero <= t:
-            return Polish(to_x(z + t_zero * dz), y_full, 0.0, pivots, True)
+            return zero_value(z + t_zero * dz, pivots)
         if not np.isfinite(t):
             return Polish(x0, y_full, np.nan, pivots, False, "pivot: no entering row")
         z = z + t * dz
@@ -627,14 +641,17 @@ def polish_socp_feasibility(
             # More than n + 1 tight cones over-determine (x, s): Newton's least-squares point leaves a gap.
             # A Caratheodory step on the multipliers (a null vector of [grads^T; 1^T], stationarity kept)
             # drops one cone; Newton then runs on the smaller support.
-            null = np.linalg.svd(np.vstack([grads.T, np.ones(S.size)]))[2][-1]
-            null = null if null.min() < 0 else -null
-            shrink = null < 0
-            t = float(np.min(z[S][shrink] / -null[shrink]))
-            zs = np.clip(z[S] + t * null, 0.0, None)
-            keep = zs > 1e-14 * zs.max()
-            keep[np.argmin(zs)] = False
-            S, zs = S[keep], zs[keep]
+            # With stationarity, gap = sum_S z_i (value - h_i): move along the sign that does not raise it.
+            zs = z[S]
+            while S.size > n + 1:
+                null = np.linalg.svd(np.vstack([grads.T, np.ones(S.size)]))[2][-1]  # 1^T null = 0: both signs
+                null = null if null @ (value - h[S]) <= 0 else -null
+                shrink = null < 0
+                t = float(np.min(zs[shrink] / -null[shrink]))
+                zs = np.clip(zs + t * null, 0.0, None)
+                keep = np.ones(S.size, bool)
+                keep[np.argmin(zs)] = False
+                S, zs, grads = S[keep], zs[keep], grads[keep]
             z0 = z0.copy()
             z0[S] = zs * max(total, 1e-300) / zs.sum()
             strict, done_rounds = False, done_rounds + 1

@@ -79,7 +79,8 @@ _linear_rows = jax.jit(linear_rows)
 
 
 class _StartPoint(NamedTuple):
-    """A starting point for the exact finish that did not come from PDHG (a warm start; no duals)."""
+    """A starting point for the exact finish that did not come from PDHG (a warm start; no duals, and no
+    cone ``z``: only the LP finish takes it)."""
 
     x: np.ndarray
     y: None
@@ -531,7 +532,8 @@ class PDHGBackend:
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
         rows = _host_rows(problem)  # once for every finish and slack below
-        if finishing and warm_start is not None and self.warm_finish_pivots > 0 and problem.norm == "linf":
+        warm_x_used = warm_start is not None and np.array_equal(x0, np.asarray(warm_start.x, float))
+        if finishing and warm_x_used and self.warm_finish_pivots > 0 and problem.norm == "linf":
             start_point = _StartPoint(x=x0, y=None)
             cap = self.warm_finish_pivots * (problem.n + 1)
             sol, _ = self._finish(problem, program, ok, weights, start_point, rows, max_pivots=cap)
