@@ -387,10 +387,10 @@ def bench_batch_scaling(instances, args):
         )
         inputs = _core_inputs(batch, B, m, r, n)
         row = {"batch_size": B, "unique_instances": min(B, len(uniq))}
-        for label, fn in (
-            ("vmap_core", functools.partial(vmapped, *inputs, tol, be.max_iterations)),
-            ("laxmap_core", functools.partial(mapped, *inputs)),
-        ):
+        variants = [("laxmap_core", functools.partial(mapped, *inputs))]
+        if B <= args.vmap_max:
+            variants.insert(0, ("vmap_core", functools.partial(vmapped, *inputs, tol, be.max_iterations)))
+        for label, fn in variants:
             t = now()
             out = jax.block_until_ready(fn())
             first = now() - t
@@ -401,7 +401,7 @@ def bench_batch_scaling(instances, args):
             row[f"{label}_compile_s_est"] = first - run
             row[f"{label}_max_iterations"] = int(np.max(out.iterations))
             row[f"{label}_mean_iterations"] = float(np.mean(out.iterations))
-            per_instance_s = max(per_instance_s, run / B) if label == "vmap_core" else per_instance_s
+            per_instance_s = max(per_instance_s, run / B) if label == variants[0][0] else per_instance_s
         if B <= args.full_batch_max:
             be.solve_batch(batch, "l1") if B > 1 else be.solve(probs[0], "l1")
             t = now()
@@ -788,6 +788,9 @@ def main(argv=None):
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 10, 100, 1000, 10000])
     parser.add_argument("--full-batch-max", type=int, default=100, help="largest B timed with full solve_batch")
     parser.add_argument("--batch-budget", type=float, default=150.0, help="seconds before skipping larger B")
+    parser.add_argument(
+        "--vmap-max", type=int, default=10**9, help="largest B for the vmapped core (larger B: lax.map only)"
+    )
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 1000, 10000, 100000])
     parser.add_argument("--highs-time-limit", type=float, default=120.0)
     parser.add_argument("--dino-seconds", type=float, default=120.0, help="PDHG time budget on the dinosaur")
