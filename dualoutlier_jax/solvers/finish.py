@@ -55,6 +55,19 @@ def _row_space(G: np.ndarray) -> np.ndarray | None:
     return eigvec[:, eigval > top * 1e-20]
 
 
+def _row_space_coordinates(G: np.ndarray, x0: np.ndarray, rows=None):
+    """``(Gr, z, to_x)``: ``G`` in an orthonormal basis of the row space of ``G[rows]`` (``G`` itself at full
+    column rank), the coordinates ``z`` of ``x0`` in it, and ``to_x(z)``, which adds back the component of
+    ``x0`` outside the row space (the unknowns no row determines keep their starting values)."""
+    x0 = np.asarray(x0, float)
+    basis = _row_space(G if rows is None else G[rows])
+    if basis is None:
+        return G, x0.copy(), lambda z: z
+    z = basis.T @ x0
+    x_perp = x0 - basis @ z
+    return G @ basis, z, lambda z: x_perp + basis @ z
+
+
 def _line_min(res: np.ndarray, a: np.ndarray, u: np.ndarray, slope0: float, future: np.ndarray):
     """Minimise the convex piecewise-linear ``t -> sum u_r max(0, res_r + t a_r)`` from its slope
     ``slope0`` just after the start, over the breakpoints ``t_r = -res_r / a_r`` of the rows ``future``.
@@ -149,22 +162,15 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     G = np.asarray(G, float)
     g = np.asarray(g, float)
     u = np.asarray(u, float)
-    n_full = G.shape[1]
     keep = u > 0
-    basis = _row_space(G[keep])
-    if basis is None:
-        Gr, x_perp, z = G, np.zeros(n_full), np.asarray(x0, float).copy()
-    else:
-        Gr = G @ basis
-        z = basis.T @ x0
-        x_perp = x0 - basis @ z
+    Gr, z, to_x = _row_space_coordinates(G, x0, keep)
     Gk, gk, uk = Gr[keep], g[keep], u[keep]
     R, n = Gk.shape
     y_full = np.zeros(G.shape[0])
     if n == 0:
         value = float(np.sum(u * np.maximum(0.0, -g)))
         y_full[keep] = np.where(-gk > 0, uk, 0.0)
-        return Polish(x_perp + (basis @ z if basis is not None else 0.0), y_full, value, 0, True)
+        return Polish(to_x(z), y_full, value, 0, True)
 
     def nearest(z, count, exclude):
         """The ``count`` rows outside ``exclude`` nearest to their breakpoint at ``z`` (relative)."""
@@ -177,25 +183,26 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     working[nearest(z, min(R, max(64, 16 * n)), working)] = True
     active_rows = None
     pivots = 0
+    res, tol = Gk @ z - gk, _classify_tol(Gk, gk, z)
     while True:
         if pivots >= max_pivots:
             return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {pivots} pivots")
         idx = np.flatnonzero(working)
-        outside_violated = ~working & (Gk @ z - gk > _classify_tol(Gk, gk, z))
+        outside_violated = ~working & (res > tol)
         c = Gk[outside_violated].T @ uk[outside_violated]
         local_active = None if active_rows is None else np.searchsorted(idx, active_rows)
         vertex = _l1_vertex(Gk[idx], gk[idx], uk[idx], c, z, local_active, max_pivots - pivots)
         pivots += vertex.pivots
+        z = vertex.z
+        res, tol = Gk @ z - gk, _classify_tol(Gk, gk, z)
+        changed = ~working & ((res > tol) != outside_violated)
         if not vertex.ok:
             if vertex.ray is None or working.all() or pivots >= max_pivots:
                 return Polish(x0, y_full, np.nan, pivots, False, vertex.message)
             # Unbounded on the working rows alone: the outside rows whose class changed on the way to z,
             # and those that the ray from z crosses first, join.
-            z = vertex.z
             active_rows = None if vertex.active.size < n else idx[vertex.active]
             a = Gk @ vertex.ray
-            res = Gk @ z - gk
-            changed = ~working & ((res > _classify_tol(Gk, gk, z)) != outside_violated)
             crossing = ~working & ~changed & (a != 0) & (-res * np.sign(a) > 0)
             t = np.where(crossing, -res / np.where(a != 0, a, 1.0), np.inf)
             count = min(int(crossing.sum()), 16 * n)
@@ -205,10 +212,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
             if count:
                 working[np.argpartition(t, count - 1)[:count]] = True
             continue
-        z, active_rows = vertex.z, idx[vertex.active]
-        res = Gk @ z - gk
-        tol = _classify_tol(Gk, gk, z)
-        changed = ~working & ((res > tol) != outside_violated)
+        active_rows = idx[vertex.active]
         if not changed.any():
             break
         working |= changed
@@ -224,8 +228,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     if stationarity > 1e-9 * (np.abs(Gk).T @ y).max(initial=0.0) + 1e-300:
         return Polish(x0, y_full, value, pivots, False, f"vertex duals with G^T y = {stationarity:.2e}")
     y_full[keep] = y
-    x = x_perp + (basis @ z if basis is not None else z)
-    return Polish(x, y_full, value, pivots, True)
+    return Polish(to_x(z), y_full, value, pivots, True)
 
 
 class _Vertex(NamedTuple):
@@ -418,16 +421,7 @@ def polish_feasibility(
     g = np.asarray(g, float)
     x0 = np.asarray(x0, float)
     y_full = np.zeros(G.shape[0])
-    basis = _row_space(G)
-    if basis is None:
-        Gr, x_perp, z = G, np.zeros(G.shape[1]), x0.copy()
-    else:
-        Gr = G @ basis
-        z = basis.T @ x0
-        x_perp = x0 - basis @ z
-
-    def to_x(z):
-        return x_perp + (basis @ z if basis is not None else z)
+    Gr, z, to_x = _row_space_coordinates(G, x0)
 
     def zero_value(z, pivots):
         """``s = 0`` at ``z``, checked on every row (to rounding) before it is returned."""
@@ -527,11 +521,16 @@ def _newton_converged(step: np.ndarray, x: np.ndarray, previous: float, strict: 
     return size <= 1e-13 * scale or (size <= 1e-11 * scale and size > 0.5 * previous)
 
 
+def _cone_norm_gradients(A_act: np.ndarray, uhat: np.ndarray) -> np.ndarray:
+    """``A_i^T uhat_i`` ``(a, n)``: the gradients of the cone norms ``||A_i x + b_i||``."""
+    return np.matmul(uhat[:, None, :], A_act)[:, 0, :]
+
+
 def _cone_newton_terms(A_act: np.ndarray, uhat: np.ndarray, weight: np.ndarray, norm_act: np.ndarray):
     """``A_i^T uhat_i`` ``(a, n)`` and ``sum_i weight_i / ||u_i|| A_i^T (I - uhat_i uhat_i^T) A_i`` ``(n, n)``,
     the gradient and Hessian pieces of the cone norms ``||u_i|| = ||A_i x + b_i||`` (``uhat_i = u_i / ||u_i||``)."""
     n = A_act.shape[2]
-    grad_u = np.matmul(uhat[:, None, :], A_act)[:, 0, :]
+    grad_u = _cone_norm_gradients(A_act, uhat)
     projected = A_act - uhat[:, :, None] * grad_u[:, None, :]
     hessian = (A_act * (weight / norm_act)[:, None, None]).reshape(-1, n).T @ projected.reshape(-1, n)
     return grad_u, hessian
@@ -633,7 +632,7 @@ def polish_socp_feasibility(
         z = np.zeros(M)
         z[S] = np.clip(zs, 0.0, None)
         uhat = u[S] / norm[S][:, None]
-        grads = np.einsum("mkn,mk->mn", A[S], uhat) - delta * c[S]
+        grads = _cone_norm_gradients(A[S], uhat) - delta * c[S]
         stationarity = np.abs(z[S] @ grads).max()
         dual = float(z[S] @ (np.sum(b[S] * uhat, axis=1) - delta * d[S]))
         value = max(0.0, float(h.max()))
@@ -779,7 +778,7 @@ def polish_socp_l1(
         z[B] = np.clip(zb, 0.0, u_w[B])
         act = np.flatnonzero(z > 0)
         uhat = u[act] / norm[act][:, None]
-        stationarity = np.abs(z[act] @ (np.einsum("mkn,mk->mn", A[act], uhat) - delta * c[act])).max(initial=0.0)
+        stationarity = np.abs(z[act] @ (_cone_norm_gradients(A[act], uhat) - delta * c[act])).max(initial=0.0)
         value = float(np.sum(u_w * np.maximum(h, 0.0)))
         dual = float(z[act] @ (np.sum(b[act] * uhat, axis=1) - delta * d[act]))
         if stationarity > 1e-10 * scale * (1.0 + z.sum()) or abs(value - dual) > 1e-9 * (1.0 + value):
