@@ -137,12 +137,13 @@ def build_operator(problem: Problem, active: jax.Array, weights: jax.Array, scal
 def forward(problem: Problem, op: Operator, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """``(G x - g, A x + b, delta (c^T x + d))`` in scaled coordinates: ``(m, r)``, ``(m, k)``, ``(m,)``."""
     xl = _gather(problem, x)
+    gx = jnp.einsum("mrq,q->mr" if problem.dense else "mrq,mq->mr", op.coef, xl)
+    if problem.norm == "linf":  # no cones: their blocks are empty or zero
+        return gx - op.rhs, op.cone_b, jnp.zeros_like(op.cone_d)
     if problem.dense:
-        gx = jnp.einsum("mrq,q->mr", op.coef, xl)
         ax = jnp.einsum("mkq,q->mk", op.cone_A, xl)
         cx = op.cone_c @ xl
     else:
-        gx = jnp.einsum("mrq,mq->mr", op.coef, xl)
         ax = jnp.einsum("mkq,mq->mk", op.cone_A, xl)
         cx = jnp.sum(op.cone_c * xl, axis=-1)
     return gx - op.rhs, ax + op.cone_b, problem.delta * (cx + op.cone_d)
@@ -150,6 +151,8 @@ def forward(problem: Problem, op: Operator, x: jax.Array) -> tuple[jax.Array, ja
 
 def adjoint(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w: jax.Array) -> jax.Array:
     """``G^T y + A^T w - delta C^T z`` (scaled coordinates), the x-gradient of the saddle function."""
+    if problem.norm == "linf":  # no cones: skip their (zero) blocks
+        return _scatter(problem, jnp.einsum("mrq,mr->mq", op.coef, y))
     local = (
         jnp.einsum("mrq,mr->mq", op.coef, y)
         + jnp.einsum("mkq,mk->mq", op.cone_A, w)
@@ -166,14 +169,24 @@ def dual_constant(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w:
 GRAM_MAX_N = 32
 
 
+def _dense_gram(problem: Problem, op: Operator) -> jax.Array:
+    """``K^T K = G^T G + A^T A + delta^2 C^T C`` of a dense problem, summed over the row blocks in one pass."""
+    return (
+        jnp.einsum("mrq,mrp->qp", op.coef, op.coef)
+        + jnp.einsum("mkq,mkp->qp", op.cone_A, op.cone_A)
+        + problem.delta**2 * (op.cone_c.T @ op.cone_c)
+    )
+
+
 def operator_norm(
     problem: Problem, op: Operator, iterations: int = 40, seed: int = 0, gram_max_n: int = GRAM_MAX_N
 ) -> jax.Array:
     """``||K||_2`` (the square root of the largest eigenvalue of ``K^T K``), padded by 1%.
 
-    For ``n <= gram_max_n`` the ``n x n`` matrix ``K^T K`` is formed by applying ``K^T K`` to the ``n``
-    unit vectors in one batched (``vmap``) pass over the rows, and power iteration runs on that small
-    matrix: one pass instead of ``iterations``. Larger problems run power iteration matrix-free.
+    For ``n <= gram_max_n`` the ``n x n`` matrix ``K^T K`` is formed (from the row blocks for dense
+    problems, otherwise by applying ``K^T K`` to the ``n`` unit vectors in one batched (``vmap``) pass over
+    the rows), and power iteration runs on that small matrix: one pass instead of ``iterations``. Larger
+    problems run power iteration matrix-free.
     Both are power iteration on the same operator, so they agree to rounding.
     """
     n = problem.n
@@ -188,7 +201,7 @@ def operator_norm(
         return adjoint(problem, op, gx, cz, ax)
 
     if n <= gram_max_n:
-        gram = jax.vmap(kt_k)(jnp.eye(n, dtype=v0.dtype))
+        gram = _dense_gram(problem, op) if problem.dense else jax.vmap(kt_k)(jnp.eye(n, dtype=v0.dtype))
         apply = lambda v: gram @ v  # noqa: E731
     else:
         apply = kt_k
