@@ -71,6 +71,7 @@ from .operators import (
 )
 from .results import PROGRAMS, ProgramSolution, Status
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
+from .vertex import l1_vertex_finish
 
 _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
 FLOAT32_TOL_FLOOR = 1e-5
@@ -316,6 +317,16 @@ def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *
     return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
 
 
+@functools.partial(jax.jit, static_argnames=("mode",))
+def _batched_vertex_finish(problem_batch, active, weights, x, max_pivots, max_rounds, *, mode):
+    """:func:`~dualoutlier_jax.solvers.vertex.l1_vertex_finish` over a leading batch axis (``mode`` as in
+    :func:`_batched_core`)."""
+    finish = lambda p, a, w, x0: l1_vertex_finish(p, a, w, x0, max_pivots, max_rounds)  # noqa: E731
+    if mode == "vmap":
+        return jax.vmap(finish)(problem_batch, active, weights, x)
+    return jax.lax.map(lambda args: finish(*args), (problem_batch, active, weights, x))
+
+
 def _iteration_dtype(dtype):
     """``dtype`` (``None``, float32 or float64 in any spelling) as a numpy dtype or ``None``; ValueError otherwise."""
     try:
@@ -372,10 +383,31 @@ def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(coef), np.asarray(rhs)
 
 
+class _LazyRows:
+    """:func:`_host_rows` of one problem, fetched on first use: one solve may need them for several host
+    finishes and slacks, or (after the compiled finish) not at all."""
+
+    def __init__(self, problem: Problem):
+        self._problem = problem
+        self._rows = None
+
+    def get(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._rows is None:
+            self._rows = _host_rows(self._problem)
+        return self._rows
+
+
+def _resolve_rows(problem: Problem, rows):
+    """``rows`` as a ``(coef, rhs)`` tuple: given, fetched from a :class:`_LazyRows`, or computed (``None``)."""
+    if rows is None:
+        return _host_rows(problem)
+    return rows.get() if isinstance(rows, _LazyRows) else rows
+
+
 def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
     """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements;
-    ``rows`` (from :func:`_host_rows`) avoids recomputing the rows."""
-    coef, rhs = _host_rows(problem) if rows is None else rows
+    ``rows`` (from :func:`_host_rows`, or a :class:`_LazyRows`) avoids recomputing the rows."""
+    coef, rhs = _resolve_rows(problem, rows)
     cols = np.asarray(problem.cols)
     xl = x[cols]
     row = np.maximum(0.0, np.einsum("mrq,mq->mr", coef, xl) - rhs) * active[:, None]
@@ -389,7 +421,7 @@ def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
 
 def _dense_rows(problem: Problem, rows=None):
     """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, for the host finish."""
-    coef, rhs = _host_rows(problem) if rows is None else rows
+    coef, rhs = _resolve_rows(problem, rows)
     m, r, q = coef.shape
     if problem.dense:
         return coef.reshape(m * r, q), rhs.reshape(-1)
@@ -420,6 +452,11 @@ class PDHGBackend:
             when that fails. Algorithm 1 and the bisection of iterated L-infinity solve a chain of programs
             that differ by a few rows, so the previous vertex is usually a few pivots from the next one.
             ``0`` always runs PDHG first.
+        compiled_finish: finish the L1 LP of dense problems (homographies, triangulations, 1D) by the compiled
+            vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificate; several times faster
+            than the host method on a CPU, and vmapped in :meth:`solve_batch`); the host method of
+            :mod:`dualoutlier_jax.solvers.finish` runs only where it gives up.
+        compiled_finish_rounds: working sets the compiled finish may use before it gives up.
         batch_mode: how :meth:`solve_batch` runs the core over the batch: ``"vmap"`` (one vectorised loop;
             every member iterates until the slowest converges, which suits accelerators), ``"map"``
             (``lax.map``, members in sequence inside one compiled call; measured 4-8x faster on a 2-core
@@ -440,6 +477,8 @@ class PDHGBackend:
     polish_max_n: int = 400
     max_pivots: int = 1000
     warm_finish_pivots: int = 4
+    compiled_finish: bool = True
+    compiled_finish_rounds: int = 8
     batch_mode: str = "auto"
     name: str = "pdhg"
     dtype: object = None
@@ -454,6 +493,8 @@ class PDHGBackend:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if int(self.max_iterations) < 1 or int(self.check_every) < 1:
             raise ValueError("max_iterations and check_every must be positive integers")
+        if int(self.compiled_finish_rounds) < 1:
+            raise ValueError(f"compiled_finish_rounds must be an integer >= 1, got {self.compiled_finish_rounds!r}")
         if int(self.warm_finish_pivots) < 0:
             raise ValueError(f"warm_finish_pivots must be an integer >= 0, got {self.warm_finish_pivots!r}")
 
@@ -481,12 +522,12 @@ class PDHGBackend:
         dtype = core_problem.A.dtype
 
         def run(p, dt):
-            out = pdhg_core(
+            out = pdhg_core(  # numpy arguments: jit's own transfer is cheaper than jnp.asarray's
                 p,
-                jnp.asarray(active),
-                jnp.asarray(weights, dt),
-                jnp.asarray(x0, dt),
-                jnp.asarray(y0, dt),
+                np.asarray(active),
+                np.asarray(weights, dt),
+                np.asarray(x0, dt),
+                np.asarray(y0, dt),
                 tol,
                 max_iterations,
                 program=program,
@@ -531,7 +572,7 @@ class PDHGBackend:
         if not ok.any():
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
-        rows = _host_rows(problem)  # once for every finish and slack below
+        rows = _LazyRows(problem)  # fetched once, if a host finish or the slacks below need them
         warm_x_used = warm_start is not None and np.array_equal(x0, np.asarray(warm_start.x, float))
         if finishing and warm_x_used and self.warm_finish_pivots > 0 and problem.norm == "linf":
             start_point = _StartPoint(x=x0, y=None)
@@ -581,12 +622,27 @@ class PDHGBackend:
             return False
         return problem.norm == "linf" or not problem.has_depth
 
-    def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None, max_pivots=None):
+    def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None, max_pivots=None, compiled=True):
         """The exact finish of a PDHG point ``out`` (its ``x``, ``y``; ``z`` for SOCPs): ``(solution, "")``
         or ``(None, why)``; ``rows`` from :func:`_host_rows` (computed when ``None``); ``max_pivots``
-        defaults to the backend's."""
+        defaults to the backend's. An L1 LP goes to the compiled finish first (unless ``compiled`` is False:
+        it already gave up on this point) and to the host method where that gives up."""
         max_pivots = self.max_pivots if max_pivots is None else int(max_pivots)
-        rows = _host_rows(problem) if rows is None else rows
+        compiled = compiled and program == "l1" and self._compiled_l1(problem)
+        if compiled and np.all(np.isfinite(np.asarray(out.x, float))):
+            finish = jax.device_get(
+                l1_vertex_finish(
+                    problem,
+                    np.asarray(ok),
+                    np.asarray(weights, np.float64),
+                    np.asarray(out.x, np.float64),
+                    max_pivots,
+                    self.compiled_finish_rounds,
+                )
+            )
+            if bool(finish.ok):
+                return self._vertex_solution(problem, finish), ""
+        rows = _resolve_rows(problem, rows)
         if problem.norm == "l2":
             return self._finish_socp(problem, program, ok, weights, out, rows)
         G, g = _dense_rows(problem, rows)
@@ -622,6 +678,27 @@ class PDHGBackend:
             message=f"exact vertex finish: {pol.pivots} pivots",
         )
         return sol, ""
+
+    def _compiled_l1(self, problem: Problem) -> bool:
+        """Whether the L1 LP of ``problem`` goes to the compiled vertex finish first."""
+        return self.compiled_finish and problem.norm == "linf" and problem.dense and problem.A.dtype == jnp.float64
+
+    def _vertex_solution(self, problem: Problem, finish) -> ProgramSolution:
+        """A :class:`ProgramSolution` from one problem's certified :class:`VertexFinish` (host arrays)."""
+        m, k = problem.num_measurements, problem.measurement_dim
+        return ProgramSolution(
+            x=np.asarray(finish.x, np.float64),
+            value=float(finish.value),
+            row_dual=np.asarray(finish.row_dual, np.float64),
+            row_slack=np.asarray(finish.row_slack, np.float64),
+            cone_z=np.zeros(m),
+            cone_w=np.zeros((m, k)),
+            cone_slack=np.zeros(m),
+            status=Status.OPTIMAL,
+            iterations=0,
+            seconds=0.0,
+            message=(f"exact vertex finish (compiled): {int(finish.pivots)} pivots, {int(finish.rounds)} working sets"),
+        )
 
     def _finish_socp(self, problem: Problem, program: str, ok, weights, out, rows=None):
         idx = np.flatnonzero(ok)
@@ -692,21 +769,35 @@ class PDHGBackend:
         the batch in one call, then the exact finish per problem on the host (``linf``)."""
         start = time.perf_counter()
         problems, inputs, (act, wts, x0, y0), tol = self.batch_inputs(problem_batch, program, active, weights)
-        outs = _to_host(
-            _batched_core(
-                self._core_problem(problem_batch),
-                jnp.asarray(act),
-                jnp.asarray(wts),
-                jnp.asarray(x0),
-                jnp.asarray(y0),
-                tol,
-                self.max_iterations,
-                program=program,
-                check_every=self.check_every,
-                mode=self.resolved_batch_mode(),
-            )
+        mode = self.resolved_batch_mode()
+        core = _batched_core(
+            self._core_problem(problem_batch),
+            act,
+            wts,
+            x0,
+            y0,
+            tol,
+            self.max_iterations,
+            program=program,
+            check_every=self.check_every,
+            mode=mode,
         )
-        return self.finish_batch(problems, inputs, outs, program, time.perf_counter() - start)
+        vertex = None
+        if program == "l1" and self._finishes(problem_batch, program) and self._compiled_l1(problem_batch):
+            dtype = problem_batch.A.dtype  # the finish runs on the original (float64) problem
+            vertex = jax.device_get(
+                _batched_vertex_finish(
+                    problem_batch,
+                    act,
+                    wts.astype(dtype),
+                    core.x.astype(dtype),
+                    self.max_pivots,
+                    self.compiled_finish_rounds,
+                    mode=mode,
+                )
+            )
+        outs = _to_host(core)
+        return self.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, vertex)
 
     def resolved_batch_mode(self) -> str:
         """``batch_mode`` with ``"auto"`` resolved for the default JAX backend."""
@@ -734,9 +825,12 @@ class PDHGBackend:
         tol = self._tol(self._screen(problem_batch, program) if finishing else self.tol)
         return problems, inputs, stacked, tol
 
-    def finish_batch(self, problems, inputs, outs, program: str, batch_seconds: float) -> list[ProgramSolution]:
-        """The exact finish per problem on the host after a batched core (float64 ``outs`` with a leading
-        batch axis); a problem whose finish fails is re-solved alone by :meth:`solve`."""
+    def finish_batch(
+        self, problems, inputs, outs, program: str, batch_seconds: float, vertex=None
+    ) -> list[ProgramSolution]:
+        """The exact finish per problem after a batched core (float64 ``outs`` with a leading batch axis):
+        ``vertex``, the batched compiled L1 finish (host arrays), where it succeeded, otherwise the host
+        method; a problem whose finish fails is re-solved alone by :meth:`solve`."""
         B = len(problems)
         finishing = bool(problems) and self._finishes(problems[0], program)
         results = []
@@ -748,7 +842,11 @@ class PDHGBackend:
                 continue
             if finishing:
                 t0 = time.perf_counter()
-                sol, _ = self._finish(problem, program, ok, inputs[i][1], out_i)
+                vertex_i = None if vertex is None else jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], vertex)
+                if vertex_i is not None and bool(vertex_i.ok):
+                    sol = self._vertex_solution(problem, vertex_i)
+                else:
+                    sol, _ = self._finish(problem, program, ok, inputs[i][1], out_i, compiled=vertex_i is None)
                 if sol is None:
                     sol = self.solve(problem, program, active=inputs[i][0], weights=inputs[i][1])
                 else:

@@ -1,0 +1,441 @@
+"""Compiled exact vertex finish of the L1 LP (JAX; one problem, ``vmap`` over a batch).
+
+The program is Algorithm 2's LP on the explicit rows ``G x - g`` of a dense problem::
+
+    min_x f(x) = sum_r u_r max(0, G_r x - g_r)        (u_r = weight of the row's measurement, 0 if inactive)
+
+with dual ``max_y -g^T y`` s.t. ``G^T y = 0``, ``0 <= y <= u``. This is the simplex method of
+:func:`dualoutlier_jax.solvers.finish.polish_l1` written with fixed shapes, so that it compiles and
+vectorises; the host method stays the fallback for every case this one gives up on.
+
+Working set: the method pivots on ``W = min(R, max(128, 16 n))`` rows, those nearest to their breakpoint
+(relative to the classification tolerance ``1e-12 (|G| |x| + |g|)``, by powers of two). Every other row
+keeps its class (violated or satisfied) and enters as the constant gradient ``c = sum_{violated} u_r G_r``.
+
+* Crash (from ``x0``): ``n`` exact line minimisations, each along the projection ``d`` of ``-grad f`` onto
+  the null space of the rows already active (or along ``-d`` where that descends and ``d`` does not), each
+  adding the row of the first breakpoint ahead where the slope turns nonnegative.
+* Pivots: at a vertex with active rows ``A`` the duals are ``y_V = u_V`` on the violated rows, ``0`` on the
+  satisfied ones and ``G_A^T y_A = -G_V^T u_V - c``; the vertex is optimal iff ``0 <= y_A <= u_A`` (to
+  ``1e-9 max(1, max u)``). Otherwise the most violating active row leaves and the exact line minimisation
+  along its edge (``G_A d = +-e_j``) picks the entering row.
+* Rounds: at the working set's optimal vertex every other row is checked. If none changed class the
+  vertex is optimal for the whole program; otherwise the working set is chosen again at the vertex (its
+  active rows and the rows that changed class first) and the pivots go on, up to ``max_rounds`` rounds.
+
+Termination and verification: the answer is accepted (``ok``) only when a round ended at an optimal
+vertex with no outside row changed, and on all rows the duals are within ``[0, u]``, the primal-dual gap
+is at most ``1e-9 (1 + f)`` and ``||G^T y||_inf <= 1e-9 || |G|^T y ||_inf``: the certificate the host
+finish checks. The method gives up (``ok = False``) after ``max_pivots`` pivots, after ``5 n + 20`` pivots
+in a row that do not move (degenerate cycling), on a singular basis (rank-deficient rows, duplicate
+rows), when a line minimisation finds no minimum (the working rows alone are unbounded along the line),
+or after ``max_rounds`` rounds; the caller then uses the host method, which handles all of these.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..problems.fractional import Problem
+from .operators import linear_rows
+
+CLASSIFY_TOL = 1e-12
+DUAL_TOL = 1e-9
+GAP_TOL = 1e-9
+_CLOSENESS_BINS = 130  # powers of two 2^-64 .. 2^64 of |res| / tol, and 0
+
+#: Why the compiled finish gave up, indexed by :attr:`VertexFinish.reason` (0: it did not).
+REASONS = (
+    "",
+    "the crash found no minimum along a line (the working rows alone are unbounded)",
+    "an edge with no entering row (the working rows alone are unbounded)",
+    "degenerate pivots stalled",
+    "singular basis (rank-deficient or duplicate rows)",
+    "pivot cap reached",
+    "working-set rounds exhausted",
+    "the certificate check failed",
+)
+_CRASH_UNBOUNDED, _EDGE_UNBOUNDED, _STALLED, _SINGULAR, _PIVOT_CAP, _ROUNDS, _CERTIFICATE = range(1, 8)
+
+
+class VertexFinish(NamedTuple):
+    """Result of :func:`l1_vertex_finish` (a leading batch axis under ``vmap``).
+
+    ``x (n,)``; ``row_dual (m, r)`` and ``row_slack (m, r) = max(0, G x - g)`` on the active rows (zero
+    elsewhere); ``value`` the L1 objective at ``x``; ``pivots`` counts crash steps and pivots; ``rounds``
+    the working sets used; ``ok`` says whether the certificate of the module docstring holds (otherwise the
+    other fields are not meaningful) and ``reason`` why not (an index into :data:`REASONS`).
+    """
+
+    x: jax.Array
+    row_dual: jax.Array
+    row_slack: jax.Array
+    value: jax.Array
+    pivots: jax.Array
+    rounds: jax.Array
+    ok: jax.Array
+    reason: jax.Array
+
+
+class _SearchState(NamedTuple):
+    t: jax.Array
+    slope: jax.Array
+    row: jax.Array
+    found: jax.Array
+    exhausted: jax.Array
+
+
+class _PivotState(NamedTuple):
+    """Pivots on the working rows: ``basis (n,)`` local indices of the active rows."""
+
+    basis: jax.Array
+    z: jax.Array
+    dual: jax.Array
+    pivots: jax.Array
+    stalled: jax.Array
+    optimal: jax.Array
+    reason: jax.Array
+    ray: jax.Array
+    leaving: jax.Array
+    leaving_slope: jax.Array
+
+
+class _RoundState(NamedTuple):
+    """Working-set rounds: ``basis (n,)`` row indices of the vertex ``z``; ``promote (R,)`` the rows the next
+    working set takes first after the basis (those that changed class); ``working (W,)`` and
+    ``outside_violated (R,)`` (the class the rows outside it entered ``c`` with) of the last round."""
+
+    basis: jax.Array
+    z: jax.Array
+    promote: jax.Array
+    working: jax.Array
+    outside_violated: jax.Array
+    dual: jax.Array
+    pivots: jax.Array
+    rounds: jax.Array
+    done: jax.Array
+    reason: jax.Array
+
+
+def _classify_tol(G, g, x):
+    """Rows within this of their breakpoint are ties: ``1e-12 (|G| |x| + |g|)``."""
+    return CLASSIFY_TOL * (jnp.abs(G) @ jnp.abs(x) + jnp.abs(g) + 1e-300)
+
+
+def _edge_slope(res, a, u, tie, eligible, extra_slope):
+    """The slope just after ``t = 0`` of ``t -> extra_slope t + sum_eligible u_r max(0, res_r + t a_r)``, ties
+    (rows at their breakpoint, ``res`` set to 0 there) counted on their left, and the breakpoints ahead:
+    ``(slope0, ahead, weight)`` with ``ahead`` the breakpoint of each row (``inf`` where none lies ahead; a
+    tie is a breakpoint at 0) and ``weight = u |a|`` the slope change there."""
+    nonzero = eligible & (a != 0)
+    t_row = -res / jnp.where(nonzero, a, 1.0)
+    future = nonzero & ((t_row > 0) | tie)
+    on_now = eligible & jnp.where(nonzero, jnp.where(future, a < 0, a > 0), res > 0)
+    slope0 = jnp.sum(jnp.where(on_now, u * a, 0.0)) + extra_slope
+    ahead = jnp.where(future, jnp.maximum(t_row, 0.0), jnp.inf)
+    return slope0, ahead, jnp.where(future, u * jnp.abs(a), 0.0)
+
+
+def _first_crossing(slope0, ahead, weight):
+    """Minimise the convex piecewise-linear function of :func:`_edge_slope` over ``t >= 0``: take the
+    breakpoints in increasing ``t`` (ties of ``t`` by row index, as a stable sort) until the slope is
+    nonnegative up to rounding (``>= -1e-12`` times the total slope change). Usually only a few are taken.
+
+    Returns ``(t, row, found)``; ``found`` is False when the slope stays negative (unbounded).
+    """
+    floor = -CLASSIFY_TOL * (jnp.abs(slope0) + jnp.sum(weight))
+
+    def step(s: _SearchState) -> _SearchState:
+        row = jnp.argmin(s.t).astype(jnp.int32)
+        exhausted = ~jnp.isfinite(s.t[row])
+        slope = s.slope + jnp.where(exhausted, 0.0, weight[row])
+        return _SearchState(s.t.at[row].set(jnp.inf), slope, row, ~exhausted & (slope >= floor), exhausted)
+
+    init = _SearchState(ahead, slope0, jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.zeros((), bool))
+    final = jax.lax.while_loop(lambda s: ~s.found & ~s.exhausted, step, init)
+    return jnp.where(final.found, ahead[final.row], 0.0), final.row, final.found
+
+
+def _first_crossing_sorted(slope0, ahead, weight):
+    """:func:`_first_crossing` by one stable sort of all breakpoints: for the rare line that needs many
+    (the working rows alone had no minimum on it)."""
+    floor = -CLASSIFY_TOL * (jnp.abs(slope0) + jnp.sum(weight))
+    order = jnp.argsort(ahead, stable=True)
+    hit = (slope0 + jnp.cumsum(weight[order]) >= floor) & jnp.isfinite(ahead[order])
+    first = jnp.argmax(hit)
+    row = order[first].astype(jnp.int32)
+    return jnp.where(hit[first], ahead[row], 0.0), row, hit[first]
+
+
+def _search_all_rows(G, g, u, valid_rows, in_basis, z, d, extra_slope):
+    """Line minimisation from ``z`` along ``d`` on every row (not the basis rows), ``extra_slope`` added."""
+    res = G @ z - g
+    tie = jnp.abs(res) <= _classify_tol(G, g, z)
+    a = G @ d
+    row_norm = jnp.maximum(jnp.linalg.norm(G, axis=1), 1e-300)
+    eligible = valid_rows & ~in_basis & (jnp.abs(a) > 1e-14 * row_norm * jnp.linalg.norm(d))
+    return _first_crossing_sorted(*_edge_slope(jnp.where(tie, 0.0, res), a, u, tie, eligible, extra_slope))
+
+
+def _crash(G, g, u, valid_rows, working, c, z):
+    """``n`` exact line minimisations from ``z`` to a vertex (module docstring), on the rows ``working``
+    with the others as the constant gradient ``c``; a line along which the working rows alone have no
+    minimum is searched again on all rows. Returns ``(z, basis, ok)`` with ``basis`` row indices."""
+    R, n = G.shape
+    Gw, gw, uw, valid = G[working], g[working], u[working], valid_rows[working]
+    row_norm = jnp.maximum(jnp.linalg.norm(Gw, axis=1), 1e-300)
+
+    def step(k, carry):
+        z, basis, Q, ok = carry
+        projector = jnp.eye(n, dtype=G.dtype) - Q @ Q.T
+        res = Gw @ z - gw
+        tol = _classify_tol(Gw, gw, z)
+        grad = Gw.T @ jnp.where(res > tol, uw, 0.0) + c
+        d = -projector @ grad
+        flat = jnp.linalg.norm(d) <= 1e-14 * (1.0 + jnp.linalg.norm(grad))
+        d = jnp.where(flat, projector[:, jnp.argmax(jnp.linalg.norm(projector, axis=0))], d)
+        in_basis = jnp.zeros(R, bool).at[basis].set(jnp.arange(n) < k)
+        a = Gw @ d
+        eligible = valid & ~in_basis[working] & (jnp.abs(a) > 1e-14 * row_norm * jnp.linalg.norm(d))
+        tie = jnp.abs(res) <= tol
+        res = jnp.where(tie, 0.0, res)
+        slope_forward = _edge_slope(res, a, uw, tie, eligible, c @ d)[0]
+        backward = (slope_forward >= 0) & (_edge_slope(res, -a, uw, tie, eligible, -(c @ d))[0] < 0)
+        d = jnp.where(backward, -d, d)
+        a = jnp.where(backward, -a, a)
+        t, local_row, found = _first_crossing(*_edge_slope(res, a, uw, tie, eligible, c @ d))
+        t, row, found = jax.lax.cond(
+            found,
+            lambda: (t, working[local_row], found),
+            lambda: _search_all_rows(G, g, u, valid_rows, in_basis, z, d, 0.0),
+        )
+        z = z + t * d
+        basis = basis.at[k].set(row.astype(jnp.int32))
+        direction = projector @ G[row]
+        Q = Q.at[:, k].set(direction / jnp.maximum(jnp.linalg.norm(direction), 1e-300))
+        return z, basis, Q, ok & found
+
+    init = (z, jnp.zeros(n, jnp.int32), jnp.zeros((n, n), G.dtype), jnp.ones((), bool))
+    z, basis, _, ok = jax.lax.fori_loop(0, n, step, init)
+    return z, basis, ok
+
+
+def _pivots(G, g, u, valid, c, basis, z, max_pivots):
+    """Pivots from the vertex of ``basis`` to an optimal vertex of the working rows (module docstring)."""
+    R, n = G.shape
+    abs_G, abs_g = jnp.abs(G), jnp.abs(g)
+    dual_tol = DUAL_TOL * jnp.maximum(1.0, jnp.max(u))
+    stall_limit = 5 * n + 20
+    eye = jnp.eye(n, dtype=G.dtype)
+
+    def body(s: _PivotState) -> _PivotState:
+        inverse = jnp.linalg.solve(G[s.basis], eye)
+        z = inverse @ g[s.basis]
+        in_basis = jnp.zeros(R, bool).at[s.basis].set(True)
+        res = jnp.where(in_basis, 0.0, G @ z - g)
+        tol = CLASSIFY_TOL * (abs_G @ jnp.abs(z) + abs_g + 1e-300)
+        violated = (res > tol) & ~in_basis & valid
+        y_basis = inverse.T @ (-G.T @ jnp.where(violated, u, 0.0) - c)
+        u_basis = u[s.basis]
+        bad = jnp.maximum(-y_basis, y_basis - u_basis)
+        j = jnp.argmax(bad)
+        finite = jnp.all(jnp.isfinite(inverse)) & jnp.all(jnp.isfinite(y_basis))
+        optimal = finite & (bad[j] <= dual_tol)
+        dual = jnp.where(violated, u, 0.0).at[s.basis].set(jnp.clip(y_basis, 0.0, u_basis))
+
+        sigma = jnp.where(y_basis[j] < 0, -1.0, 1.0)
+        d = sigma * inverse[:, j]
+        a = G @ d
+        tie = jnp.abs(res) <= tol
+        leaving_slope = jnp.where(sigma > 0, u_basis[j], 0.0)
+        edge = _edge_slope(jnp.where(tie, 0.0, res), a, u, tie, valid & ~in_basis, leaving_slope + c @ d)
+        t, row, found = _first_crossing(*edge)
+        moved = jnp.abs(t) * jnp.max(jnp.abs(d)) > 1e-12 * (1.0 + jnp.max(jnp.abs(z)))
+        stalled = jnp.where(moved, 0, s.stalled + 1)
+        reason = jnp.where(
+            ~finite,
+            _SINGULAR,
+            jnp.where(optimal, 0, jnp.where(~found, _EDGE_UNBOUNDED, jnp.where(stalled > stall_limit, _STALLED, 0))),
+        ).astype(jnp.int32)
+        pivot = ~optimal & (reason == 0)
+        return _PivotState(
+            ray=d,
+            leaving=j.astype(jnp.int32),
+            leaving_slope=leaving_slope,
+            basis=jnp.where(pivot, s.basis.at[j].set(row.astype(jnp.int32)), s.basis),
+            z=z,
+            dual=dual,
+            pivots=s.pivots + pivot.astype(jnp.int32),
+            stalled=stalled,
+            optimal=optimal,
+            reason=reason,
+        )
+
+    init = _PivotState(
+        basis=basis,
+        z=z,
+        dual=jnp.zeros(R, G.dtype),
+        pivots=jnp.zeros((), jnp.int32),
+        stalled=jnp.zeros((), jnp.int32),
+        optimal=jnp.zeros((), bool),
+        reason=jnp.zeros((), jnp.int32),
+        ray=jnp.zeros(n, G.dtype),
+        leaving=jnp.zeros((), jnp.int32),
+        leaving_slope=jnp.zeros((), G.dtype),
+    )
+    final = jax.lax.while_loop(lambda s: ~s.optimal & (s.reason == 0) & (s.pivots < max_pivots), body, init)
+    capped = ~final.optimal & (final.reason == 0)
+    return final._replace(reason=jnp.where(capped, _PIVOT_CAP, final.reason).astype(jnp.int32))
+
+
+def _nearest_rows(closeness, first, promote, valid, W: int):
+    """Indices of ``W`` rows: the ``first`` rows, then the ``promote`` rows, then the other valid rows, then
+    the rest; within each group by increasing power of two of ``closeness`` (row order within one power)."""
+    exponent = jnp.where(closeness > 0, jnp.clip(jnp.frexp(closeness)[1], -64, 64) + 65, 0)
+    group = jnp.where(first, 0, jnp.where(promote, 1, jnp.where(valid, 2, 3)))
+    key = group * _CLOSENESS_BINS + exponent
+    top = 4 * _CLOSENESS_BINS
+
+    def bisect(_, bounds):
+        low, high = bounds
+        mid = (low + high) // 2
+        enough = jnp.sum(key <= mid) >= W
+        return jnp.where(enough, low, mid + 1), jnp.where(enough, mid, high)
+
+    _, cut = jax.lax.fori_loop(0, 10, bisect, (jnp.zeros((), jnp.int32), jnp.asarray(top, jnp.int32)))
+    below = key < cut
+    at_cut = key == cut
+    take = below | (at_cut & (jnp.cumsum(at_cut) <= W - jnp.sum(below)))
+    position = jnp.cumsum(take) - 1
+    rows = jnp.arange(closeness.shape[0], dtype=jnp.int32)
+    return jnp.zeros(W, jnp.int32).at[jnp.where(take, position, W)].set(rows, mode="drop")
+
+
+def working_set_size(num_rows: int, n: int) -> int:
+    """``min(R, max(128, 16 n))``: the number of rows the compiled finish pivots on."""
+    return min(num_rows, max(128, 16 * n))
+
+
+@jax.jit
+def l1_vertex_finish(
+    problem: Problem,
+    active: jax.Array,
+    weights: jax.Array,
+    x0: jax.Array,
+    max_pivots=200,
+    max_rounds=8,
+) -> VertexFinish:
+    """Exact vertex of Algorithm 2's L1 LP from ``x0`` for one dense max-norm problem (module docstring).
+
+    ``active (m,)`` bool and ``weights (m,)`` select and weight the measurements (``mask`` applies too);
+    ``max_pivots`` caps the pivots after the crash and ``max_rounds`` the working sets (both may be traced;
+    changing them does not recompile). ``ok`` in the result says whether it succeeded.
+    """
+    if problem.norm != "linf" or not problem.dense:
+        raise ValueError("l1_vertex_finish takes a dense max-norm (norm='linf') problem")
+    coef, rhs = linear_rows(problem)
+    m, r, n = coef.shape
+    R = m * r
+    G, g = coef.reshape(R, n), rhs.reshape(R)
+    measurement_ok = active & problem.mask
+    u = jnp.repeat(jnp.where(measurement_ok, jnp.asarray(weights, G.dtype), 0.0), r)
+    valid_rows = u > 0
+    W = working_set_size(R, n)
+
+    def classify(x):
+        res = G @ x - g
+        tol = _classify_tol(G, g, x)
+        return res, tol, valid_rows & (res > tol)
+
+    none = jnp.zeros(R, bool)
+    x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, G.dtype), 0.0)
+    res0, tol0, violated0 = classify(x0)
+    crash_rows = _nearest_rows(jnp.abs(res0) / tol0, none, none, valid_rows, W)
+    crash_outside = jnp.ones(R, bool).at[crash_rows].set(False)
+    crash_c = G.T @ jnp.where(crash_outside & violated0, u, 0.0)
+    z, basis, crash_ok = _crash(G, g, u, valid_rows, crash_rows, crash_c, x0)
+
+    def round_body(s: _RoundState) -> _RoundState:
+        res, tol, violated = classify(s.z)
+        in_basis = none.at[s.basis].set(True)
+        closeness = jnp.abs(res) / tol
+        working = _nearest_rows(closeness, in_basis, s.promote, valid_rows, W)
+        outside = jnp.ones(R, bool).at[working].set(False)
+        outside_violated = outside & violated
+        c = G.T @ jnp.where(outside_violated, u, 0.0)
+        local = jnp.full(R, -1, jnp.int32).at[working].set(jnp.arange(W, dtype=jnp.int32))[s.basis]
+        Gw, gw, uw, valid = G[working], g[working], u[working], valid_rows[working]
+        pivots = _pivots(Gw, gw, uw, valid, c, jnp.maximum(local, 0), s.z, max_pivots - s.pivots)
+        basis = working[pivots.basis]
+        changed = outside & valid_rows & (classify(pivots.z)[2] != outside_violated)
+        # An edge along which the working rows alone have no minimum: minimise along it on all rows (a long
+        # step), and go on from the vertex reached with a working set around it.
+        unbounded = pivots.reason == _EDGE_UNBOUNDED
+        t, row, found = jax.lax.cond(
+            unbounded,
+            lambda: _search_all_rows(
+                G, g, u, valid_rows, none.at[basis].set(True), pivots.z, pivots.ray, pivots.leaving_slope
+            ),
+            lambda: (jnp.zeros((), G.dtype), jnp.zeros((), jnp.int32), jnp.zeros((), bool)),
+        )
+        long_step = unbounded & found
+        reason = jnp.where(jnp.any(local < 0), _SINGULAR, jnp.where(long_step, 0, pivots.reason))
+        return _RoundState(
+            basis=jnp.where(long_step, basis.at[pivots.leaving].set(row), basis),
+            z=jnp.where(long_step, pivots.z + t * pivots.ray, pivots.z),
+            promote=changed & ~long_step,
+            working=working,
+            outside_violated=outside_violated,
+            dual=pivots.dual,
+            pivots=s.pivots + pivots.pivots + long_step.astype(jnp.int32),
+            rounds=s.rounds + 1,
+            done=pivots.optimal & ~jnp.any(changed),
+            reason=reason.astype(jnp.int32),
+        )
+
+    init = _RoundState(
+        basis=basis,
+        z=z,
+        promote=none,
+        working=crash_rows,
+        outside_violated=crash_outside & violated0,
+        dual=jnp.zeros(W, G.dtype),
+        pivots=jnp.zeros((), jnp.int32),
+        rounds=jnp.zeros((), jnp.int32),
+        done=jnp.zeros((), bool),
+        reason=jnp.where(crash_ok, 0, _CRASH_UNBOUNDED).astype(jnp.int32),
+    )
+    final = jax.lax.while_loop(lambda s: ~s.done & (s.reason == 0) & (s.rounds < max_rounds), round_body, init)
+
+    x = final.z
+    outside = jnp.ones(R, bool).at[final.working].set(False)
+    res = (G @ x - g).at[final.basis].set(0.0)
+    y = (
+        jnp.where(outside & final.outside_violated, u, 0.0)
+        .at[final.working]
+        .set(jnp.where(valid_rows[final.working], final.dual, 0.0))
+    )
+    value = jnp.sum(u * jnp.maximum(res, 0.0))
+    stationarity = jnp.max(jnp.abs(G.T @ y))
+    certified = (
+        (jnp.abs(value + g @ y) <= GAP_TOL * (1.0 + jnp.abs(value)))
+        & (stationarity <= DUAL_TOL * jnp.max(jnp.abs(G).T @ y) + 1e-300)
+        & jnp.all((y >= 0) & (y <= u))
+        & jnp.all(jnp.isfinite(x))
+    )
+    row_ok = jnp.repeat(measurement_ok, r)
+    return VertexFinish(
+        x=x,
+        row_dual=y.reshape(m, r),
+        row_slack=jnp.where(row_ok, jnp.maximum(G @ x - g, 0.0), 0.0).reshape(m, r),
+        value=value,
+        pivots=final.pivots + n,
+        rounds=final.rounds,
+        ok=final.done & certified,
+        reason=jnp.where(
+            final.reason != 0, final.reason, jnp.where(~final.done, _ROUNDS, jnp.where(certified, 0, _CERTIFICATE))
+        ).astype(jnp.int32),
+    )

@@ -1,0 +1,217 @@
+"""The compiled L1 vertex finish (``solvers/vertex.py``) against HiGHS and the host finish on the same rows.
+
+It must never return a wrong answer: whenever ``ok`` is True the value is HiGHS's optimum and the duals
+certify it; where it gives up it says why, and the backend falls back to the host method.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from dualoutlier_jax.problems.fractional import make_problem, stack_problems, unstack_problems, with_norm
+from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.problems.rows import explicit_program
+from dualoutlier_jax.solvers.operators import rows_per_measurement
+from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.vertex import REASONS, l1_vertex_finish
+from dualoutlier_jax.synthetic import paper_homography_scene
+
+pytest.importorskip("highspy")
+from dualoutlier_jax.reference.highs_direct import solve_lp_highs  # noqa: E402
+
+
+def random_problem(seed, m=80, n=4, outliers=8, duplicate=False):
+    """Fractional max-norm residuals around a true x with planted outliers (as in test_pdhg)."""
+    rng = np.random.default_rng(seed)
+    x_true = rng.normal(size=n)
+    A = rng.normal(size=(m, 2, n))
+    c = 0.05 * rng.normal(size=(m, n))
+    den = c @ x_true + 1.0
+    b = -(A @ x_true) + 0.01 * rng.uniform(-1, 1, size=(m, 2)) * den[:, None]
+    b[:outliers] += rng.normal(size=(outliers, 2)) * 2.0
+    d = np.ones(m)
+    if duplicate:
+        A, b, c, d = (np.concatenate([v, v]) for v in (A, b, c, d))
+    return make_problem(A, b, c, d, delta=0.03, norm="linf", kind="test"), x_true
+
+
+def homography(seed, num_points=150):
+    scene = paper_homography_scene(seed, num_points=num_points)
+    return homography_problem(scene.src, scene.dst, 5.0)
+
+
+def rows_and_weights(problem, active, weights):
+    ep = explicit_program(problem)
+    owner = np.asarray(ep.row_owner)
+    u = np.where(np.asarray(active) & np.asarray(problem.mask), np.asarray(weights), 0.0)[owner]
+    return ep.G.toarray(), ep.g, u
+
+
+def highs_value(G, g, u):
+    keep = u > 0
+    _, value, *_ = solve_lp_highs(sp.csr_matrix(G[keep]), g[keep], u[keep], False, {})
+    return value
+
+
+def pdhg_point(problem, active, weights, tol=1e-3):
+    m, r = problem.num_measurements, rows_per_measurement(problem)
+    out = pdhg_core(
+        problem,
+        jnp.asarray(active),
+        jnp.asarray(weights),
+        jnp.zeros(problem.n),
+        jnp.zeros((m, r)),
+        tol,
+        20000,
+        program="l1",
+    )
+    return np.asarray(out.x)
+
+
+def check_certified(problem, active, weights, finish):
+    """The finish's own certificate, recomputed in numpy on the explicit rows, and HiGHS's value."""
+    G, g, u = rows_and_weights(problem, active, weights)
+    x, y = np.asarray(finish.x), np.asarray(finish.row_dual).reshape(-1)
+    value = float(np.sum(u * np.maximum(0.0, G @ x - g)))
+    assert float(finish.value) == pytest.approx(value, rel=1e-12, abs=1e-12)
+    assert np.all(y >= 0) and np.all(y <= u)  # dual feasible, zero on inactive rows
+    assert np.abs(G.T @ y).max() <= 1e-8 * (1 + np.abs(G).max() * u.max())  # G^T y = 0
+    assert float(-g @ y) == pytest.approx(value, rel=1e-9, abs=1e-10)  # zero gap
+    assert value == pytest.approx(highs_value(G, g, u), rel=1e-9, abs=1e-10)
+    slack = np.where(u > 0, np.maximum(0.0, G @ x - g), 0.0)
+    np.testing.assert_allclose(np.asarray(finish.row_slack).reshape(-1), slack, atol=1e-13)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_paper_homographies_from_pdhg_points_match_highs(seed):
+    problem = homography(seed)
+    m = problem.num_measurements
+    active, weights = np.ones(m, bool), np.ones(m)
+    finish = l1_vertex_finish(problem, active, weights, pdhg_point(problem, active, weights))
+    if bool(finish.ok):
+        check_certified(problem, active, weights, finish)
+    else:
+        assert int(finish.reason) > 0 and REASONS[int(finish.reason)]
+
+
+def test_most_paper_homographies_finish_compiled():
+    """The working set and its rounds suffice on most PDHG points (the rest go to the host method)."""
+    oks = []
+    for seed in range(20, 40):
+        problem = homography(seed)
+        m = problem.num_measurements
+        active, weights = np.ones(m, bool), np.ones(m)
+        finish = l1_vertex_finish(problem, active, weights, pdhg_point(problem, active, weights))
+        oks.append(bool(finish.ok))
+        assert bool(finish.ok) == (int(finish.reason) == 0)
+    assert sum(oks) >= 17, oks
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("start", ["truth", "rough", "zero"])
+def test_weights_inactive_measurements_and_any_start(seed, start):
+    """Random weights, a fifth of the measurements inactive, starts of every quality: when ok, optimal."""
+    problem, x_true = random_problem(seed)
+    m = problem.num_measurements
+    rng = np.random.default_rng(50 + seed)
+    active = rng.uniform(size=m) > 0.2
+    weights = rng.uniform(0.5, 2.0, m)
+    x0 = {"truth": x_true, "rough": x_true + 0.05 * rng.normal(size=x_true.size), "zero": np.zeros(x_true.size)}
+    finish = l1_vertex_finish(problem, active, weights, x0[start])
+    if start != "zero":
+        assert bool(finish.ok), REASONS[int(finish.reason)]
+    if bool(finish.ok):
+        check_certified(problem, active, weights, finish)
+
+
+def test_duplicate_rows_are_certified_or_given_up():
+    """Every measurement twice: a basis may hold two identical rows (singular); never a wrong answer."""
+    problem, x_true = random_problem(3, duplicate=True)
+    m = problem.num_measurements
+    active, weights = np.ones(m, bool), np.ones(m)
+    finish = l1_vertex_finish(problem, active, weights, x_true + 0.01)
+    if bool(finish.ok):
+        check_certified(problem, active, weights, finish)
+    else:
+        assert int(finish.reason) > 0
+
+
+def test_pivot_cap_and_round_cap_give_up_with_a_reason():
+    problem = homography(4)
+    m = problem.num_measurements
+    active, weights = np.ones(m, bool), np.ones(m)
+    x0 = pdhg_point(problem, active, weights, tol=0.1)
+    full = l1_vertex_finish(problem, active, weights, x0)
+    assert bool(full.ok) and int(full.pivots) > problem.n  # it needs pivots beyond the crash
+    capped = l1_vertex_finish(problem, active, weights, x0, 0)
+    assert not bool(capped.ok) and REASONS[int(capped.reason)] == "pivot cap reached"
+    if int(full.rounds) > 1:
+        one_round = l1_vertex_finish(problem, active, weights, x0, 200, 1)
+        assert not bool(one_round.ok) and REASONS[int(one_round.reason)] == "working-set rounds exhausted"
+
+
+def test_vmap_over_a_padded_batch_equals_each_problem_alone():
+    problems = [homography(seed, num_points=num) for seed, num in zip(range(4), (60, 90, 120, 150))]
+    batch = stack_problems(problems)
+    m = batch.num_measurements
+    actives = np.stack([np.asarray(p.mask) for p in unstack_problems(batch)])
+    weights = np.ones((4, m))
+    x0 = np.stack([pdhg_point(p, a, w) for p, a, w in zip(unstack_problems(batch), actives, weights)])
+    batched = jax.vmap(l1_vertex_finish)(batch, actives, weights, x0)
+    for i, member in enumerate(unstack_problems(batch)):
+        alone = l1_vertex_finish(member, actives[i], weights[i], x0[i])
+        assert bool(batched.ok[i]) == bool(alone.ok)
+        np.testing.assert_allclose(np.asarray(batched.x[i]), np.asarray(alone.x), rtol=1e-12, atol=1e-12)
+        assert float(batched.value[i]) == pytest.approx(float(alone.value), rel=1e-12)
+
+
+def test_backend_uses_it_and_matches_the_host_finish():
+    problem = homography(7)
+    compiled = PDHGBackend().solve(problem, "l1")
+    host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
+    assert "compiled" in compiled.message and "compiled" not in host.message
+    assert compiled.value == pytest.approx(host.value, rel=1e-9)
+    np.testing.assert_array_equal(compiled.measurement_slack > 1e-7, host.measurement_slack > 1e-7)
+
+
+def test_backend_solve_batch_uses_the_vmapped_finish():
+    problems = [homography(seed, num_points=num) for seed, num in zip(range(10, 13), (80, 100, 120))]
+    batch = stack_problems(problems)
+    for mode in ("map", "vmap"):
+        solutions = PDHGBackend(batch_mode=mode).solve_batch(batch, "l1")
+        for member, sol in zip(unstack_problems(batch), solutions):
+            alone = PDHGBackend(compiled_finish=False).solve(member, "l1")
+            assert sol.value == pytest.approx(alone.value, rel=1e-9)
+    assert any("compiled" in sol.message for sol in solutions)
+
+
+def test_rejects_what_it_cannot_finish():
+    problem, _ = random_problem(0)
+    m = problem.num_measurements
+    with pytest.raises(ValueError, match="linf"):
+        l1_vertex_finish(with_norm(problem, "l2"), np.ones(m, bool), np.ones(m), np.zeros(problem.n))
+    with pytest.raises(ValueError, match="compiled_finish_rounds"):
+        PDHGBackend(compiled_finish_rounds=0)
+
+
+def test_degenerate_integer_data_stream_is_never_wrong():
+    """Small integer coefficients put many rows through one vertex (ties, degenerate pivots). Over a seeded
+    stream every certified answer is HiGHS's optimum; the stalls (the host method perturbs, this one does
+    not) say so, and the backend's answer, through the host fallback, is HiGHS's optimum too."""
+    reasons = []
+    for seed in range(12):
+        rng = np.random.default_rng(900 + seed)
+        m, n = 40, 3
+        A = rng.integers(-3, 4, size=(m, 2, n)).astype(float)
+        b = rng.integers(-3, 4, size=(m, 2)).astype(float)
+        problem = make_problem(A, b, np.zeros((m, n)), np.ones(m), delta=1.0, norm="linf", kind="test")
+        active, weights = np.ones(m, bool), np.ones(m)
+        finish = l1_vertex_finish(problem, active, weights, rng.integers(-1, 2, size=n).astype(float))
+        reasons.append(REASONS[int(finish.reason)])
+        if bool(finish.ok):
+            check_certified(problem, active, weights, finish)
+        solution = PDHGBackend().solve(problem, "l1")
+        assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
+    assert set(reasons) <= {"", "degenerate pivots stalled"} and "" in reasons, reasons
