@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from dualoutlier_jax.algorithms import iterated_dual
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, unstack_problems, with_norm
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.solvers.operators import rows_per_measurement
 from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
-from dualoutlier_jax.solvers.vertex import REASONS, l1_vertex_finish
+from dualoutlier_jax.solvers.vertex import REASONS, feasibility_vertex_finish, l1_vertex_finish, vertex_finish
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("highspy")
@@ -192,6 +193,8 @@ def test_rejects_what_it_cannot_finish():
     m = problem.num_measurements
     with pytest.raises(ValueError, match="linf"):
         l1_vertex_finish(with_norm(problem, "l2"), np.ones(m, bool), np.ones(m), np.zeros(problem.n))
+    with pytest.raises(ValueError, match="feasibility"):
+        vertex_finish(problem, "linf", np.ones(m, bool), np.ones(m), np.zeros(problem.n))
     with pytest.raises(ValueError, match="compiled_finish_rounds"):
         PDHGBackend(compiled_finish_rounds=0)
 
@@ -215,3 +218,64 @@ def test_degenerate_integer_data_stream_is_never_wrong():
         solution = PDHGBackend().solve(problem, "l1")
         assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
     assert set(reasons) <= {"", "degenerate pivots stalled"} and "" in reasons, reasons
+
+
+def highs_feasibility_value(G, g, u):
+    keep = u > 0
+    _, value, *_ = solve_lp_highs(sp.csr_matrix(G[keep]), g[keep], np.ones(1), True, {})
+    return value
+
+
+def check_feasibility_certified(problem, active, finish):
+    """Algorithm 1's LP: s* = max(0, max residual) at x equals HiGHS's; the row duals are a vertex
+    (at most n + 1 of them), sum to 1, annihilate G and give the value as -g^T y."""
+    G, g, u = rows_and_weights(problem, active, np.ones(problem.num_measurements))
+    x, y = np.asarray(finish.x), np.asarray(finish.row_dual).reshape(-1)
+    value = max(0.0, float(np.max((G @ x - g)[u > 0])))
+    assert float(finish.value) == pytest.approx(value, rel=1e-12, abs=1e-12)
+    assert value == pytest.approx(highs_feasibility_value(G, g, u), rel=1e-9, abs=1e-10)
+    if value > 0:
+        assert np.all(y >= 0) and np.all(y[u == 0] == 0) and y.sum() == pytest.approx(1.0, rel=1e-12)
+        assert np.count_nonzero(y) <= problem.n + 1
+        assert np.abs(G.T @ y).max() <= 1e-8 * (1 + np.abs(G).max())
+        assert float(-g @ y) == pytest.approx(value, rel=1e-9)
+    else:
+        assert not y.any()
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("start", ["zero", "rough"])
+def test_feasibility_finish_matches_highs(seed, start):
+    """The exact-penalty form of min s s.t. G x - g <= s, on paper homographies and random problems with a
+    fifth of the measurements inactive, from a zero and a rough start."""
+    problem = homography(seed) if seed % 2 == 0 else random_problem(seed)[0]
+    m = problem.num_measurements
+    active = np.random.default_rng(70 + seed).uniform(size=m) > 0.2
+    x0 = np.zeros(problem.n)
+    if start == "rough":
+        x0 = PDHGBackend(compiled_finish=False).solve(problem, "feasibility", active=active).x
+        x0 = x0 + 1e-3 * np.random.default_rng(seed).normal(size=problem.n)
+    finish = feasibility_vertex_finish(problem, active, x0)
+    assert bool(finish.ok), REASONS[int(finish.reason)]
+    check_feasibility_certified(problem, active, finish)
+
+
+def test_feasibility_finish_of_a_feasible_set_has_value_zero_and_no_duals():
+    problem, x_true = random_problem(11, outliers=0)
+    m = problem.num_measurements
+    finish = feasibility_vertex_finish(problem, np.ones(m, bool), np.zeros(problem.n))
+    assert bool(finish.ok) and float(finish.value) == 0.0
+    check_feasibility_certified(problem, np.ones(m, bool), finish)
+
+
+def test_solve_batch_feasibility_uses_the_vmapped_finish_and_algorithm_1_is_unchanged():
+    problems = [homography(seed, num_points=num) for seed, num in zip(range(20, 23), (80, 100, 120))]
+    batch = stack_problems(problems)
+    solutions = PDHGBackend(batch_mode="vmap").solve_batch(batch, "feasibility")
+    for member, sol in zip(unstack_problems(batch), solutions):
+        alone = PDHGBackend(compiled_finish=False).solve(member, "feasibility")
+        assert sol.value == pytest.approx(alone.value, rel=1e-9)
+        assert "compiled" in sol.message
+    compiled, host = (iterated_dual(problems[0], PDHGBackend(compiled_finish=flag)) for flag in (True, False))
+    assert compiled.certified and host.certified
+    np.testing.assert_array_equal(compiled.inliers, host.inliers)

@@ -51,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+import weakref
 from typing import NamedTuple
 
 import jax
@@ -71,7 +72,7 @@ from .operators import (
 )
 from .results import PROGRAMS, ProgramSolution, Status
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
-from .vertex import l1_vertex_finish
+from .vertex import vertex_finish
 
 _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
 FLOAT32_TOL_FLOOR = 1e-5
@@ -317,11 +318,11 @@ def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *
     return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
 
 
-@functools.partial(jax.jit, static_argnames=("mode",))
-def _batched_vertex_finish(problem_batch, active, weights, x, max_pivots, max_rounds, *, mode):
-    """:func:`~dualoutlier_jax.solvers.vertex.l1_vertex_finish` over a leading batch axis (``mode`` as in
+@functools.partial(jax.jit, static_argnames=("program", "mode"))
+def _batched_vertex_finish(problem_batch, active, weights, x, max_pivots, max_rounds, *, program, mode):
+    """:func:`~dualoutlier_jax.solvers.vertex.vertex_finish` over a leading batch axis (``mode`` as in
     :func:`_batched_core`)."""
-    finish = lambda p, a, w, x0: l1_vertex_finish(p, a, w, x0, max_pivots, max_rounds)  # noqa: E731
+    finish = lambda p, a, w, x0: vertex_finish(p, program, a, w, x0, max_pivots, max_rounds)  # noqa: E731
     if mode == "vmap":
         return jax.vmap(finish)(problem_batch, active, weights, x)
     return jax.lax.map(lambda args: finish(*args), (problem_batch, active, weights, x))
@@ -377,10 +378,23 @@ def _batched(value, name: str, B: int) -> list:
     return list(arr)
 
 
+_HOST_ROWS: dict[int, tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
+
+
 def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host."""
-    coef, rhs = jax.device_get(_linear_rows(problem))
-    return np.asarray(coef), np.asarray(rhs)
+    """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host (read-only).
+
+    Remembered per problem object while it lives (problems are immutable): Algorithm 1 and the bisection
+    of iterated L-infinity solve one problem dozens of times with different active sets."""
+    key = id(problem)
+    hit = _HOST_ROWS.get(key)
+    if hit is not None and hit[0]() is problem:
+        return hit[1]
+    coef, rhs = (np.array(leaf) for leaf in jax.device_get(_linear_rows(problem)))
+    coef.flags.writeable = False
+    rhs.flags.writeable = False
+    _HOST_ROWS[key] = (weakref.ref(problem, lambda _, key=key: _HOST_ROWS.pop(key, None)), (coef, rhs))
+    return coef, rhs
 
 
 class _LazyRows:
@@ -452,10 +466,11 @@ class PDHGBackend:
             when that fails. Algorithm 1 and the bisection of iterated L-infinity solve a chain of programs
             that differ by a few rows, so the previous vertex is usually a few pivots from the next one.
             ``0`` always runs PDHG first.
-        compiled_finish: finish the L1 LP of dense problems (homographies, triangulations, 1D) by the compiled
-            vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificate; several times faster
-            than the host method on a CPU, and vmapped in :meth:`solve_batch`); the host method of
-            :mod:`dualoutlier_jax.solvers.finish` runs only where it gives up.
+        compiled_finish: finish the LPs of dense problems (homographies, triangulations, 1D) by the compiled
+            vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificates), the L1 LP in
+            :meth:`solve` (about 3x faster than the host method on a CPU) and both LPs in :meth:`solve_batch`
+            (vmapped or mapped over the batch); the host method of :mod:`dualoutlier_jax.solvers.finish` runs
+            only where it gives up.
         compiled_finish_rounds: working sets the compiled finish may use before it gives up.
         batch_mode: how :meth:`solve_batch` runs the core over the batch: ``"vmap"`` (one vectorised loop;
             every member iterates until the slowest converges, which suits accelerators), ``"map"``
@@ -625,14 +640,17 @@ class PDHGBackend:
     def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None, max_pivots=None, compiled=True):
         """The exact finish of a PDHG point ``out`` (its ``x``, ``y``; ``z`` for SOCPs): ``(solution, "")``
         or ``(None, why)``; ``rows`` from :func:`_host_rows` (computed when ``None``); ``max_pivots``
-        defaults to the backend's. An L1 LP goes to the compiled finish first (unless ``compiled`` is False:
-        it already gave up on this point) and to the host method where that gives up."""
+        defaults to the backend's. An LP of a dense problem goes to the compiled finish first (unless
+        ``compiled`` is False: it already gave up on this point) and to the host method where that gives up."""
         max_pivots = self.max_pivots if max_pivots is None else int(max_pivots)
-        compiled = compiled and program == "l1" and self._compiled_l1(problem)
+        # One feasibility LP: the compiled finish measured no faster than the host method on a CPU (its fixed
+        # cost, about 0.9 ms on a paper homography, is the host's whole finish); batches use it (solve_batch).
+        compiled = compiled and program == "l1" and self._compiled_lp(problem)
         if compiled and np.all(np.isfinite(np.asarray(out.x, float))):
             finish = jax.device_get(
-                l1_vertex_finish(
+                vertex_finish(
                     problem,
+                    program,
                     np.asarray(ok),
                     np.asarray(weights, np.float64),
                     np.asarray(out.x, np.float64),
@@ -679,8 +697,8 @@ class PDHGBackend:
         )
         return sol, ""
 
-    def _compiled_l1(self, problem: Problem) -> bool:
-        """Whether the L1 LP of ``problem`` goes to the compiled vertex finish first."""
+    def _compiled_lp(self, problem: Problem) -> bool:
+        """Whether the LPs of ``problem`` go to the compiled vertex finish first."""
         return self.compiled_finish and problem.norm == "linf" and problem.dense and problem.A.dtype == jnp.float64
 
     def _vertex_solution(self, problem: Problem, finish) -> ProgramSolution:
@@ -783,7 +801,7 @@ class PDHGBackend:
             mode=mode,
         )
         vertex = None
-        if program == "l1" and self._finishes(problem_batch, program) and self._compiled_l1(problem_batch):
+        if self._finishes(problem_batch, program) and self._compiled_lp(problem_batch):
             dtype = problem_batch.A.dtype  # the finish runs on the original (float64) problem
             vertex = jax.device_get(
                 _batched_vertex_finish(
@@ -793,6 +811,7 @@ class PDHGBackend:
                     core.x.astype(dtype),
                     self.max_pivots,
                     self.compiled_finish_rounds,
+                    program=program,
                     mode=mode,
                 )
             )

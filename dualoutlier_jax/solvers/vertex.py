@@ -80,6 +80,16 @@ class VertexFinish(NamedTuple):
     reason: jax.Array
 
 
+class _RowsVertex(NamedTuple):
+    x: jax.Array
+    y: jax.Array
+    value: jax.Array
+    pivots: jax.Array
+    rounds: jax.Array
+    ok: jax.Array
+    reason: jax.Array
+
+
 class _SearchState(NamedTuple):
     t: jax.Array
     slope: jax.Array
@@ -180,10 +190,11 @@ def _search_all_rows(G, g, u, valid_rows, in_basis, z, d, extra_slope):
     return _first_crossing_sorted(*_edge_slope(jnp.where(tie, 0.0, res), a, u, tie, eligible, extra_slope))
 
 
-def _crash(G, g, u, valid_rows, working, c, z):
+def _crash(G, g, u, valid_rows, working, c, c0, z):
     """``n`` exact line minimisations from ``z`` to a vertex (module docstring), on the rows ``working``
-    with the others as the constant gradient ``c``; a line along which the working rows alone have no
-    minimum is searched again on all rows. Returns ``(z, basis, ok)`` with ``basis`` row indices."""
+    with the others and the linear term ``c0`` as the constant gradient ``c``; a line along which the
+    working rows alone have no minimum is searched again on all rows (with ``c0``). Returns
+    ``(z, basis, ok)`` with ``basis`` row indices."""
     R, n = G.shape
     Gw, gw, uw, valid = G[working], g[working], u[working], valid_rows[working]
     row_norm = jnp.maximum(jnp.linalg.norm(Gw, axis=1), 1e-300)
@@ -210,7 +221,7 @@ def _crash(G, g, u, valid_rows, working, c, z):
         t, row, found = jax.lax.cond(
             found,
             lambda: (t, working[local_row], found),
-            lambda: _search_all_rows(G, g, u, valid_rows, in_basis, z, d, 0.0),
+            lambda: _search_all_rows(G, g, u, valid_rows, in_basis, z, d, c0 @ d),
         )
         z = z + t * d
         basis = basis.at[k].set(row.astype(jnp.int32))
@@ -319,29 +330,11 @@ def working_set_size(num_rows: int, n: int) -> int:
     return min(num_rows, max(128, 16 * n))
 
 
-@jax.jit
-def l1_vertex_finish(
-    problem: Problem,
-    active: jax.Array,
-    weights: jax.Array,
-    x0: jax.Array,
-    max_pivots=200,
-    max_rounds=8,
-) -> VertexFinish:
-    """Exact vertex of Algorithm 2's L1 LP from ``x0`` for one dense max-norm problem (module docstring).
-
-    ``active (m,)`` bool and ``weights (m,)`` select and weight the measurements (``mask`` applies too);
-    ``max_pivots`` caps the pivots after the crash and ``max_rounds`` the working sets (both may be traced;
-    changing them does not recompile). ``ok`` in the result says whether it succeeded.
-    """
-    if problem.norm != "linf" or not problem.dense:
-        raise ValueError("l1_vertex_finish takes a dense max-norm (norm='linf') problem")
-    coef, rhs = linear_rows(problem)
-    m, r, n = coef.shape
-    R = m * r
-    G, g = coef.reshape(R, n), rhs.reshape(R)
-    measurement_ok = active & problem.mask
-    u = jnp.repeat(jnp.where(measurement_ok, jnp.asarray(weights, G.dtype), 0.0), r)
+def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
+    """Optimal vertex of ``min_z c0^T z + sum_r u_r max(0, G_r z - g_r)`` from ``x0`` (rows with ``u_r = 0``
+    ignored): the crash, pivots and rounds of the module docstring, and the certificate (dual
+    ``max -g^T y`` s.t. ``G^T y + c0 = 0``, ``0 <= y <= u``)."""
+    R, n = G.shape
     valid_rows = u > 0
     W = working_set_size(R, n)
 
@@ -355,8 +348,8 @@ def l1_vertex_finish(
     res0, tol0, violated0 = classify(x0)
     crash_rows = _nearest_rows(jnp.abs(res0) / tol0, none, none, valid_rows, W)
     crash_outside = jnp.ones(R, bool).at[crash_rows].set(False)
-    crash_c = G.T @ jnp.where(crash_outside & violated0, u, 0.0)
-    z, basis, crash_ok = _crash(G, g, u, valid_rows, crash_rows, crash_c, x0)
+    crash_c = c0 + G.T @ jnp.where(crash_outside & violated0, u, 0.0)
+    z, basis, crash_ok = _crash(G, g, u, valid_rows, crash_rows, crash_c, c0, x0)
 
     def round_body(s: _RoundState) -> _RoundState:
         res, tol, violated = classify(s.z)
@@ -365,7 +358,7 @@ def l1_vertex_finish(
         working = _nearest_rows(closeness, in_basis, s.promote, valid_rows, W)
         outside = jnp.ones(R, bool).at[working].set(False)
         outside_violated = outside & violated
-        c = G.T @ jnp.where(outside_violated, u, 0.0)
+        c = c0 + G.T @ jnp.where(outside_violated, u, 0.0)
         local = jnp.full(R, -1, jnp.int32).at[working].set(jnp.arange(W, dtype=jnp.int32))[s.basis]
         Gw, gw, uw, valid = G[working], g[working], u[working], valid_rows[working]
         pivots = _pivots(Gw, gw, uw, valid, c, jnp.maximum(local, 0), s.z, max_pivots - s.pivots)
@@ -377,7 +370,14 @@ def l1_vertex_finish(
         t, row, found = jax.lax.cond(
             unbounded,
             lambda: _search_all_rows(
-                G, g, u, valid_rows, none.at[basis].set(True), pivots.z, pivots.ray, pivots.leaving_slope
+                G,
+                g,
+                u,
+                valid_rows,
+                none.at[basis].set(True),
+                pivots.z,
+                pivots.ray,
+                pivots.leaving_slope + c0 @ pivots.ray,
             ),
             lambda: (jnp.zeros((), G.dtype), jnp.zeros((), jnp.int32), jnp.zeros((), bool)),
         )
@@ -418,24 +418,118 @@ def l1_vertex_finish(
         .at[final.working]
         .set(jnp.where(valid_rows[final.working], final.dual, 0.0))
     )
-    value = jnp.sum(u * jnp.maximum(res, 0.0))
-    stationarity = jnp.max(jnp.abs(G.T @ y))
+    value = c0 @ x + jnp.sum(u * jnp.maximum(res, 0.0))
+    stationarity = jnp.max(jnp.abs(G.T @ y + c0))
     certified = (
         (jnp.abs(value + g @ y) <= GAP_TOL * (1.0 + jnp.abs(value)))
-        & (stationarity <= DUAL_TOL * jnp.max(jnp.abs(G).T @ y) + 1e-300)
+        & (stationarity <= DUAL_TOL * (jnp.max(jnp.abs(G).T @ y) + jnp.max(jnp.abs(c0))) + 1e-300)
         & jnp.all((y >= 0) & (y <= u))
         & jnp.all(jnp.isfinite(x))
     )
+    reason = jnp.where(
+        final.reason != 0, final.reason, jnp.where(~final.done, _ROUNDS, jnp.where(certified, 0, _CERTIFICATE))
+    )
+    return _RowsVertex(x, y, value, final.pivots + n, final.rounds, final.done & certified, reason.astype(jnp.int32))
+
+
+@jax.jit
+def l1_vertex_finish(
+    problem: Problem,
+    active: jax.Array,
+    weights: jax.Array,
+    x0: jax.Array,
+    max_pivots=200,
+    max_rounds=8,
+) -> VertexFinish:
+    """Exact vertex of Algorithm 2's L1 LP from ``x0`` for one dense max-norm problem (module docstring).
+
+    ``active (m,)`` bool and ``weights (m,)`` select and weight the measurements (``mask`` applies too);
+    ``max_pivots`` caps the pivots after the crash and ``max_rounds`` the working sets (both may be traced;
+    changing them does not recompile). ``ok`` in the result says whether it succeeded.
+    """
+    if problem.norm != "linf" or not problem.dense:
+        raise ValueError("l1_vertex_finish takes a dense max-norm (norm='linf') problem")
+    coef, rhs = linear_rows(problem)
+    m, r, n = coef.shape
+    G, g = coef.reshape(m * r, n), rhs.reshape(m * r)
+    measurement_ok = active & problem.mask
+    u = jnp.repeat(jnp.where(measurement_ok, jnp.asarray(weights, G.dtype), 0.0), r)
+    x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, G.dtype), 0.0)
+    vertex = _vertex_rows(G, g, u, jnp.zeros(n, G.dtype), x0, max_pivots, max_rounds)
     row_ok = jnp.repeat(measurement_ok, r)
+    return VertexFinish(
+        x=vertex.x,
+        row_dual=vertex.y.reshape(m, r),
+        row_slack=jnp.where(row_ok, jnp.maximum(G @ vertex.x - g, 0.0), 0.0).reshape(m, r),
+        value=vertex.value,
+        pivots=vertex.pivots,
+        rounds=vertex.rounds,
+        ok=vertex.ok,
+        reason=vertex.reason,
+    )
+
+
+FEASIBILITY_PENALTY = 2.0
+
+
+@jax.jit
+def feasibility_vertex_finish(
+    problem: Problem, active: jax.Array, x0: jax.Array, max_pivots=200, max_rounds=8
+) -> VertexFinish:
+    """Exact vertex of Algorithm 1's LP ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (one dense
+    max-norm problem; ``active (m,)`` and ``mask`` select the measurements).
+
+    Solved as the exact penalty ``min_{x, s} s + 2 sum_r max(0, G_r x - g_r - s) + 2 max(0, -s)`` by the method
+    of the module docstring on the rows ``[G, -1]`` and ``[0, -1]``: the LP's duals satisfy ``y >= 0``,
+    ``1^T y + y_s = 1``, so every one is below the penalty weight 2 and the two programs have the same
+    minimisers. Accepted (``ok``) with the penalty problem's certificate and, on the LP itself, a primal
+    value ``max(0, max_r (G_r x - g_r))`` within ``1e-9 (1 + value)`` of both ``s`` and ``-g^T y``. The row
+    duals are returned normalised to ``1^T y = 1`` when the value is positive, and zero when it is 0 (then
+    ``y = 0`` is optimal), as the host finish does.
+    """
+    if problem.norm != "linf" or not problem.dense:
+        raise ValueError("feasibility_vertex_finish takes a dense max-norm (norm='linf') problem")
+    coef, rhs = linear_rows(problem)
+    m, r, n = coef.shape
+    R = m * r
+    G, g = coef.reshape(R, n), rhs.reshape(R)
+    row_ok = jnp.repeat(active & problem.mask, r)
+    augmented = jnp.concatenate(
+        [jnp.concatenate([G, -jnp.ones((R, 1), G.dtype)], axis=1), jnp.zeros((1, n + 1), G.dtype).at[0, n].set(-1.0)]
+    )
+    u = jnp.concatenate([jnp.where(row_ok, FEASIBILITY_PENALTY, 0.0), jnp.full(1, FEASIBILITY_PENALTY)]).astype(G.dtype)
+    x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, G.dtype), 0.0)
+    s0 = jnp.maximum(jnp.max(jnp.where(row_ok, G @ x0 - g, 0.0)), 0.0)
+    c0 = jnp.zeros(n + 1, G.dtype).at[n].set(1.0)
+    vertex = _vertex_rows(
+        augmented, jnp.concatenate([g, jnp.zeros(1, G.dtype)]), u, c0, jnp.append(x0, s0), max_pivots, max_rounds
+    )
+    x, s = vertex.x[:n], vertex.x[n]
+    residual = G @ x - g
+    value = jnp.maximum(jnp.max(jnp.where(row_ok, residual, -jnp.inf)), 0.0)
+    y = vertex.y[:R]
+    close = lambda a, b: jnp.abs(a - b) <= GAP_TOL * (1.0 + jnp.abs(value))  # noqa: E731
+    exact = close(value, s) & close(value, -g @ y)
+    positive = value > 0
+    y = jnp.where(positive, y / jnp.where(positive, jnp.sum(y), 1.0), 0.0)
+    ok = vertex.ok & exact
     return VertexFinish(
         x=x,
         row_dual=y.reshape(m, r),
-        row_slack=jnp.where(row_ok, jnp.maximum(G @ x - g, 0.0), 0.0).reshape(m, r),
+        row_slack=jnp.where(row_ok, jnp.maximum(residual, 0.0), 0.0).reshape(m, r),
         value=value,
-        pivots=final.pivots + n,
-        rounds=final.rounds,
-        ok=final.done & certified,
-        reason=jnp.where(
-            final.reason != 0, final.reason, jnp.where(~final.done, _ROUNDS, jnp.where(certified, 0, _CERTIFICATE))
-        ).astype(jnp.int32),
+        pivots=vertex.pivots,
+        rounds=vertex.rounds,
+        ok=ok,
+        reason=jnp.where(vertex.ok & ~exact, _CERTIFICATE, vertex.reason).astype(jnp.int32),
     )
+
+
+def vertex_finish(problem: Problem, program: str, active, weights, x0, max_pivots=200, max_rounds=8) -> VertexFinish:
+    """:func:`l1_vertex_finish` (``program="l1"``) or :func:`feasibility_vertex_finish` (``"feasibility"``,
+    which has no weights)."""
+    if program == "l1":
+        return l1_vertex_finish(problem, active, weights, x0, max_pivots, max_rounds)
+    if program == "feasibility":
+        return feasibility_vertex_finish(problem, active, x0, max_pivots, max_rounds)
+    raise ValueError(f"program must be 'l1' or 'feasibility', got {program!r}")
