@@ -37,14 +37,13 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from .problems.fractional import Problem
+from .problems.fractional import MEASUREMENT_FIELDS, Problem, pad_measurements  # noqa: F401 (re-exported)
 from .solvers.operators import Operator, adjoint, forward
 from .solvers.pdhg import PDHGBackend, _batched_core, _to_host
 from .solvers.results import ProgramSolution
 
 BATCH_AXIS = "batch"
 MEASUREMENT_AXIS = "obs"
-MEASUREMENT_FIELDS = ("A", "b", "c", "d", "cols", "mask", "residual_scale", "depth_lower", "depth_upper")
 
 
 def device_mesh(axis_name: str = BATCH_AXIS, devices=None) -> Mesh:
@@ -133,32 +132,8 @@ def solve_batch_sharded(
         mesh=mesh,
     )
     outs = jax.tree_util.tree_map(lambda leaf: leaf[:B], _to_host(outs))
-    return backend.finish_batch(problems, inputs, outs, program, time.perf_counter() - start)
-
-
-def pad_measurements(problem: Problem, multiple: int) -> Problem:
-    """A single problem with its measurement axis padded to a multiple of ``multiple`` by masked
-    measurements (zero coefficients, ``d = 1``, column 0), which every program and residual ignores."""
-    if problem.batch_shape:
-        raise ValueError("pad_measurements takes a single problem")
-    m = problem.num_measurements
-    extra = (-m) % int(multiple)
-    if extra == 0:
-        return problem
-    fills = {"d": 1.0, "mask": False, "residual_scale": 1.0, "depth_upper": 1.0}
-
-    def grow(name):
-        leaf = getattr(problem, name)
-        if name == "cols" and problem.dense:
-            return jnp.broadcast_to(jnp.arange(problem.n, dtype=leaf.dtype), (m + extra, problem.n))
-        widths = [(0, extra)] + [(0, 0)] * (leaf.ndim - 1)
-        return jnp.pad(leaf, widths, constant_values=fills.get(name, 0))
-
-    return eqx.tree_at(
-        lambda p: tuple(getattr(p, name) for name in MEASUREMENT_FIELDS),
-        problem,
-        tuple(grow(name) for name in MEASUREMENT_FIELDS),
-    )
+    vertex = backend.batch_vertex_finish(problem_batch, program, inputs, outs.x)
+    return backend.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, vertex)
 
 
 def measurement_specs(problem: Problem, axis: str = MEASUREMENT_AXIS) -> Problem:

@@ -33,6 +33,7 @@ from dualoutlier_jax.reference.highs_direct import solve_lp_highs
 from dualoutlier_jax.solvers import pdhg as pdhg_module
 from dualoutlier_jax.solvers.finish import _has_duplicate_rows, polish_l1
 from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.vertex import l1_vertex_finish
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 DELTA_PX = 5.0
@@ -476,6 +477,7 @@ def profile_pdhg(instances, args):
     for max_it in (be.max_iterations, 0):  # compile both calls below once, outside the timing
         jax.block_until_ready(pdhg_core(subset[0].problem, act, w, x0, y0, be.screen_tol, max_it, program="l1"))
     t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_polish, t_slacks = ([] for _ in range(9))
+    t_compiled = []
     for inst in subset:
         p = inst.problem
         t = now()
@@ -489,6 +491,9 @@ def profile_pdhg(instances, args):
         t = now()
         be._finish(p, "l1", ok, np.ones(m), out)
         t_finish.append(now() - t)
+        t = now()
+        jax.device_get(l1_vertex_finish(p, ok, np.ones(m), out.x, be.max_pivots, be.compiled_finish_rounds))
+        t_compiled.append(now() - t)
         t = now()
         G, g = pdhg_module._dense_rows(p)
         t_dense.append(now() - t)
@@ -513,10 +518,11 @@ def profile_pdhg(instances, args):
         "pdhg_core_mean_iterations": float(np.mean(its)),
         "pdhg_core_setup_plus_64_iterations_ms": ms(t_fixed),
         "pdhg_us_per_iteration_marginal": 1e6 * per_iter,
-        "finish_ms (_finish: dense rows + polish_l1 + slacks)": ms(t_finish),
-        "finish_dense_rows_ms": ms(t_dense),
+        "finish_ms (_finish: the compiled vertex finish, or the host one where it gives up)": ms(t_finish),
+        "finish_compiled_ms (l1_vertex_finish alone)": ms(t_compiled),
+        "host finish, for comparison: finish_dense_rows_ms": ms(t_dense),
         "finish_duplicate_row_check_ms (inside polish_l1)": ms(t_duplicates),
-        "finish_polish_l1_ms (incl. the duplicate check)": ms(t_polish),
+        "host finish: finish_polish_l1_ms (incl. the duplicate check)": ms(t_polish),
         "finish_slacks_ms": ms(t_slacks),
         "python_overhead_ms (total - core - finish)": ms(t_total) - ms(t_core) - ms(t_finish),
     }

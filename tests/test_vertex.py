@@ -136,7 +136,9 @@ def test_duplicate_rows_are_certified_or_given_up():
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
     else:
-        assert int(finish.reason) > 0
+        assert REASONS[int(finish.reason)] == "degenerate pivots stalled"
+    solution = PDHGBackend().solve(problem, "l1")  # through the host fallback, which merges duplicates
+    assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
 
 
 def test_pivot_cap_and_round_cap_give_up_with_a_reason():
@@ -148,9 +150,23 @@ def test_pivot_cap_and_round_cap_give_up_with_a_reason():
     assert bool(full.ok) and int(full.pivots) > problem.n  # it needs pivots beyond the crash
     capped = l1_vertex_finish(problem, active, weights, x0, 0)
     assert not bool(capped.ok) and REASONS[int(capped.reason)] == "pivot cap reached"
-    if int(full.rounds) > 1:
-        one_round = l1_vertex_finish(problem, active, weights, x0, 200, 1)
-        assert not bool(one_round.ok) and REASONS[int(one_round.reason)] == "working-set rounds exhausted"
+
+
+def test_round_cap_gives_up_with_a_reason():
+    """A random problem and start that needs several working sets (found in a seeded search)."""
+    for seed in range(6):
+        problem, x_true = random_problem(seed)
+        m = problem.num_measurements
+        rng = np.random.default_rng(50 + seed)
+        active, weights = rng.uniform(size=m) > 0.2, rng.uniform(0.5, 2.0, m)
+        x0 = x_true + 0.05 * rng.normal(size=x_true.size)
+        full = l1_vertex_finish(problem, active, weights, x0)
+        if bool(full.ok) and int(full.rounds) > 1:
+            break
+    else:
+        pytest.fail("no seed needed more than one working set")
+    one_round = l1_vertex_finish(problem, active, weights, x0, 200, 1)
+    assert not bool(one_round.ok) and REASONS[int(one_round.reason)] == "working-set rounds exhausted"
 
 
 def test_vmap_over_a_padded_batch_equals_each_problem_alone():
@@ -166,6 +182,28 @@ def test_vmap_over_a_padded_batch_equals_each_problem_alone():
         assert bool(batched.ok[i]) == bool(alone.ok)
         np.testing.assert_allclose(np.asarray(batched.x[i]), np.asarray(alone.x), rtol=1e-12, atol=1e-12)
         assert float(batched.value[i]) == pytest.approx(float(alone.value), rel=1e-12)
+
+
+def test_vmap_lanes_that_give_up_do_not_disturb_the_others():
+    """A batch mixing a NaN start, a duplicated problem (stalls) and ordinary lanes: vmap, lax.map and one
+    problem at a time agree lane by lane, and every certified lane is HiGHS's optimum."""
+    base, x_true = random_problem(21)
+    dup, x_dup = random_problem(22, m=40, duplicate=True)
+    problems = [base, dup, random_problem(23)[0]]
+    batch = stack_problems(problems)
+    m = batch.num_measurements
+    active = np.stack([np.asarray(p.mask) for p in unstack_problems(batch)])
+    weights = np.ones((3, m))
+    x0 = np.stack([np.full(base.n, np.nan), x_dup + 0.01, np.zeros(base.n)])
+    vmapped = jax.vmap(l1_vertex_finish)(batch, active, weights, x0)
+    mapped = jax.lax.map(lambda a: l1_vertex_finish(*a), (batch, active, weights, x0))
+    for i, member in enumerate(unstack_problems(batch)):
+        alone = l1_vertex_finish(member, active[i], weights[i], x0[i])
+        for other in (vmapped, mapped):
+            assert bool(other.ok[i]) == bool(alone.ok) and int(other.reason[i]) == int(alone.reason)
+            np.testing.assert_allclose(np.asarray(other.x[i]), np.asarray(alone.x), rtol=1e-12, atol=1e-12)
+        if bool(alone.ok):
+            check_certified(member, active[i], weights[i], alone)
 
 
 def test_backend_uses_it_and_matches_the_host_finish():
@@ -185,7 +223,36 @@ def test_backend_solve_batch_uses_the_vmapped_finish():
         for member, sol in zip(unstack_problems(batch), solutions):
             alone = PDHGBackend(compiled_finish=False).solve(member, "l1")
             assert sol.value == pytest.approx(alone.value, rel=1e-9)
-    assert any("compiled" in sol.message for sol in solutions)
+            assert sol.row_dual.shape == alone.row_dual.shape
+        assert any("compiled" in sol.message for sol in solutions), mode
+
+
+def test_float32_batch_finish_uses_the_float64_weights():
+    """The iterations run in float32, the finish in float64 on the caller's weights (not their float32
+    rounding): duals within the true weights and the float64 optimum."""
+    problems = [homography(seed, num_points=100) for seed in (30, 31)]
+    batch = stack_problems(problems)
+    m = batch.num_measurements
+    weights = np.random.default_rng(5).uniform(0.3, 3.0, (2, m))
+    solutions = PDHGBackend(dtype=jnp.float32).solve_batch(batch, "l1", weights=weights)
+    for member, w, sol in zip(unstack_problems(batch), weights, solutions):
+        assert "compiled" in sol.message
+        assert np.all(sol.row_dual <= w[:, None])
+        reference = PDHGBackend(compiled_finish=False).solve(member, "l1", weights=w)
+        assert sol.value == pytest.approx(reference.value, rel=1e-10)
+
+
+def test_single_solves_pad_to_size_buckets():
+    """One compile serves every m of a bucket (padded measurements are masked and dropped again)."""
+    from dualoutlier_jax.solvers.pdhg import _finish_bucket_step
+
+    assert [_finish_bucket_step(m) for m in (5, 100, 127, 128, 660, 1000)] == [8, 16, 16, 32, 128, 128]
+    for num in (97, 103):  # 107 and 113 measurements: one bucket of 112
+        problem = homography(40, num_points=num)
+        sol = PDHGBackend().solve(problem, "l1")
+        assert "compiled" in sol.message and sol.row_dual.shape[0] == problem.num_measurements
+        host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
+        assert sol.value == pytest.approx(host.value, rel=1e-9)
 
 
 def test_rejects_what_it_cannot_finish():
@@ -234,7 +301,7 @@ def check_feasibility_certified(problem, active, finish):
     value = max(0.0, float(np.max((G @ x - g)[u > 0])))
     assert float(finish.value) == pytest.approx(value, rel=1e-12, abs=1e-12)
     assert value == pytest.approx(highs_feasibility_value(G, g, u), rel=1e-9, abs=1e-10)
-    if value > 0:
+    if float(finish.value) > 0:  # (a value at rounding level is reported as 0)
         assert np.all(y >= 0) and np.all(y[u == 0] == 0) and y.sum() == pytest.approx(1.0, rel=1e-12)
         assert np.count_nonzero(y) <= problem.n + 1
         assert np.abs(G.T @ y).max() <= 1e-8 * (1 + np.abs(G).max())

@@ -224,6 +224,34 @@ def with_mask(problem: Problem, mask) -> Problem:
     return eqx.tree_at(lambda p: p.mask, problem, jnp.logical_and(problem.mask, jnp.asarray(mask, bool)))
 
 
+MEASUREMENT_FIELDS = ("A", "b", "c", "d", "cols", "mask", "residual_scale", "depth_lower", "depth_upper")
+
+
+def pad_measurements(problem: Problem, multiple: int) -> Problem:
+    """A single problem with its measurement axis padded to a multiple of ``multiple`` by masked
+    measurements (zero coefficients, ``d = 1``, column 0), which every program and residual ignores."""
+    if problem.batch_shape:
+        raise ValueError("pad_measurements takes a single problem")
+    m = problem.num_measurements
+    extra = (-m) % int(multiple)
+    if extra == 0:
+        return problem
+    fills = {"d": 1.0, "mask": False, "residual_scale": 1.0, "depth_upper": 1.0}
+
+    def grow(name):
+        leaf = getattr(problem, name)
+        if name == "cols" and problem.dense:
+            return jnp.broadcast_to(jnp.arange(problem.n, dtype=leaf.dtype), (m + extra, problem.n))
+        widths = [(0, extra)] + [(0, 0)] * (leaf.ndim - 1)
+        return jnp.pad(leaf, widths, constant_values=fills.get(name, 0))
+
+    return eqx.tree_at(
+        lambda p: tuple(getattr(p, name) for name in MEASUREMENT_FIELDS),
+        problem,
+        tuple(grow(name) for name in MEASUREMENT_FIELDS),
+    )
+
+
 def numerators(problem: Problem, x: jax.Array) -> jax.Array:
     """``A_i x + b_i`` for every measurement, shape ``(m, k)`` (single problem)."""
     if problem.dense:

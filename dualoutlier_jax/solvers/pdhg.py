@@ -58,7 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..problems.fractional import Problem, unstack_problems, with_dtype
+from ..problems.fractional import Problem, pad_measurements, unstack_problems, with_dtype
 from .finish import polish_feasibility, polish_l1, polish_socp_feasibility, polish_socp_l1
 from .operators import (
     Operator,
@@ -78,6 +78,14 @@ _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
 FLOAT32_TOL_FLOOR = 1e-5
 _DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 _linear_rows = jax.jit(linear_rows)
+_pad_measurements = jax.jit(pad_measurements, static_argnums=1)
+
+
+def _finish_bucket_step(m: int) -> int:
+    """One problem is padded to a multiple of this many measurements (masked) before the compiled finish,
+    so that it compiles once per size bucket (four per doubling of ``m``, at most 25% padding) instead of
+    once per ``m`` (a compile takes seconds)."""
+    return max(8, 2 ** (max(int(m), 1).bit_length() - 3))
 
 
 class _StartPoint(NamedTuple):
@@ -647,12 +655,15 @@ class PDHGBackend:
         # cost, about 0.9 ms on a paper homography, is the host's whole finish); batches use it (solve_batch).
         compiled = compiled and program == "l1" and self._compiled_lp(problem)
         if compiled and np.all(np.isfinite(np.asarray(out.x, float))):
+            m = problem.num_measurements
+            padded = _pad_measurements(problem, _finish_bucket_step(m))
+            size = padded.num_measurements
             finish = jax.device_get(
                 vertex_finish(
-                    problem,
+                    padded,
                     program,
-                    np.asarray(ok),
-                    np.asarray(weights, np.float64),
+                    np.concatenate([ok, np.zeros(size - m, bool)]),
+                    np.concatenate([np.asarray(weights, np.float64), np.zeros(size - m)]),
                     np.asarray(out.x, np.float64),
                     max_pivots,
                     self.compiled_finish_rounds,
@@ -702,20 +713,23 @@ class PDHGBackend:
         return self.compiled_finish and problem.norm == "linf" and problem.dense and problem.A.dtype == jnp.float64
 
     def _vertex_solution(self, problem: Problem, finish) -> ProgramSolution:
-        """A :class:`ProgramSolution` from one problem's certified :class:`VertexFinish` (host arrays)."""
+        """A :class:`ProgramSolution` from one problem's certified :class:`VertexFinish` (host arrays; padded
+        measurements beyond the problem's are dropped)."""
         m, k = problem.num_measurements, problem.measurement_dim
+        rounds = int(finish.rounds)
         return ProgramSolution(
             x=np.asarray(finish.x, np.float64),
             value=float(finish.value),
-            row_dual=np.asarray(finish.row_dual, np.float64),
-            row_slack=np.asarray(finish.row_slack, np.float64),
+            row_dual=np.asarray(finish.row_dual, np.float64)[:m],
+            row_slack=np.asarray(finish.row_slack, np.float64)[:m],
             cone_z=np.zeros(m),
             cone_w=np.zeros((m, k)),
             cone_slack=np.zeros(m),
             status=Status.OPTIMAL,
             iterations=0,
             seconds=0.0,
-            message=(f"exact vertex finish (compiled): {int(finish.pivots)} pivots, {int(finish.rounds)} working sets"),
+            message=f"exact vertex finish (compiled): {int(finish.pivots)} pivots, {rounds} working set"
+            + ("" if rounds == 1 else "s"),
         )
 
     def _finish_socp(self, problem: Problem, program: str, ok, weights, out, rows=None):
@@ -800,23 +814,28 @@ class PDHGBackend:
             check_every=self.check_every,
             mode=mode,
         )
-        vertex = None
-        if self._finishes(problem_batch, program) and self._compiled_lp(problem_batch):
-            dtype = problem_batch.A.dtype  # the finish runs on the original (float64) problem
-            vertex = jax.device_get(
-                _batched_vertex_finish(
-                    problem_batch,
-                    act,
-                    wts.astype(dtype),
-                    core.x.astype(dtype),
-                    self.max_pivots,
-                    self.compiled_finish_rounds,
-                    program=program,
-                    mode=mode,
-                )
-            )
+        vertex = self.batch_vertex_finish(problem_batch, program, inputs, core.x)
         outs = _to_host(core)
         return self.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, vertex)
+
+    def batch_vertex_finish(self, problem_batch: Problem, program: str, inputs, x):
+        """The compiled vertex finish over a batch from the core's points ``x (B, n)`` (host arrays), or
+        ``None`` where it does not apply; float64 on the original problems, weights from ``inputs`` (the
+        per-problem inputs of :meth:`batch_inputs`, not rounded to the iteration dtype)."""
+        if not (self._finishes(problem_batch, program) and self._compiled_lp(problem_batch)):
+            return None
+        return jax.device_get(
+            _batched_vertex_finish(
+                problem_batch,
+                np.stack([active for active, *_ in inputs]),
+                np.stack([np.asarray(weights, np.float64) for _, weights, *_ in inputs]),
+                np.asarray(x, np.float64),
+                self.max_pivots,
+                self.compiled_finish_rounds,
+                program=program,
+                mode=self.resolved_batch_mode(),
+            )
+        )
 
     def resolved_batch_mode(self) -> str:
         """``batch_mode`` with ``"auto"`` resolved for the default JAX backend."""
@@ -862,6 +881,8 @@ class PDHGBackend:
             if finishing:
                 t0 = time.perf_counter()
                 vertex_i = None if vertex is None else jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], vertex)
+                if vertex_i is not None and not np.all(np.isfinite(out_i.x)):
+                    vertex_i = None  # as in solve: a non-finite PDHG point is not finished
                 if vertex_i is not None and bool(vertex_i.ok):
                     sol = self._vertex_solution(problem, vertex_i)
                 else:

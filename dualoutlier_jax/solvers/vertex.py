@@ -23,13 +23,18 @@ keeps its class (violated or satisfied) and enters as the constant gradient ``c 
   vertex is optimal for the whole program; otherwise the working set is chosen again at the vertex (its
   active rows and the rows that changed class first) and the pivots go on, up to ``max_rounds`` rounds.
 
+* Long steps: where the working rows alone leave an edge (or a crash line) without a minimum, the line is
+  minimised on all rows (one sort), and the next round starts from the vertex reached.
+
 Termination and verification: the answer is accepted (``ok``) only when a round ended at an optimal
-vertex with no outside row changed, and on all rows the duals are within ``[0, u]``, the primal-dual gap
-is at most ``1e-9 (1 + f)`` and ``||G^T y||_inf <= 1e-9 || |G|^T y ||_inf``: the certificate the host
-finish checks. The method gives up (``ok = False``) after ``max_pivots`` pivots, after ``5 n + 20`` pivots
-in a row that do not move (degenerate cycling), on a singular basis (rank-deficient rows, duplicate
-rows), when a line minimisation finds no minimum (the working rows alone are unbounded along the line),
-or after ``max_rounds`` rounds; the caller then uses the host method, which handles all of these.
+vertex with no outside row changed, the basis rows are at their breakpoints to the classification
+tolerance, and on all rows the duals are within ``[0, u]``, the primal-dual gap is at most ``1e-9 (1 + f)``
+and ``||G^T y||_inf <= 1e-9 || |G|^T y ||_inf``: the certificate the host finish checks. The method gives up
+(``ok = False``, with a :data:`REASONS` entry) after ``max_pivots`` pivots, after ``5 n + 20`` pivots in a
+row that do not move (degenerate cycling, which is also what duplicated measurements lead to: a basis row
+that needs a dual above its weight lets its copy in and out), on a singular basis, when a line has no
+minimum even on all rows (e.g. unknowns that no row determines), or after ``max_rounds`` rounds; the caller
+then uses the host method, which merges duplicates, perturbs degenerate vertices and works in the row space.
 """
 
 from __future__ import annotations
@@ -53,7 +58,7 @@ REASONS = (
     "the crash found no minimum along a line (the working rows alone are unbounded)",
     "an edge with no entering row (the working rows alone are unbounded)",
     "degenerate pivots stalled",
-    "singular basis (rank-deficient or duplicate rows)",
+    "singular basis",
     "pivot cap reached",
     "working-set rounds exhausted",
     "the certificate check failed",
@@ -81,6 +86,8 @@ class VertexFinish(NamedTuple):
 
 
 class _RowsVertex(NamedTuple):
+    """Result of :func:`_vertex_rows` on explicit rows: ``x``, row duals ``y``, the objective ``value``."""
+
     x: jax.Array
     y: jax.Array
     value: jax.Array
@@ -180,14 +187,21 @@ def _first_crossing_sorted(slope0, ahead, weight):
     return jnp.where(hit[first], ahead[row], 0.0), row, hit[first]
 
 
-def _search_all_rows(G, g, u, valid_rows, in_basis, z, d, extra_slope):
-    """Line minimisation from ``z`` along ``d`` on every row (not the basis rows), ``extra_slope`` added."""
+def _search_all_rows(G, g, u, valid_rows, in_basis, z, d, extra_slope, either_way=False):
+    """Line minimisation from ``z`` along ``d`` on every row (not the basis rows), ``extra_slope`` being the
+    slope of the linear term along ``d``. With ``either_way`` the line is searched along ``-d`` instead
+    when ``d`` does not descend there and ``-d`` does. Returns ``(t, row, found)``, ``t`` signed."""
     res = G @ z - g
     tie = jnp.abs(res) <= _classify_tol(G, g, z)
+    res = jnp.where(tie, 0.0, res)
     a = G @ d
     row_norm = jnp.maximum(jnp.linalg.norm(G, axis=1), 1e-300)
     eligible = valid_rows & ~in_basis & (jnp.abs(a) > 1e-14 * row_norm * jnp.linalg.norm(d))
-    return _first_crossing_sorted(*_edge_slope(jnp.where(tie, 0.0, res), a, u, tie, eligible, extra_slope))
+    forward = _edge_slope(res, a, u, tie, eligible, extra_slope)[0]
+    backward = either_way & (forward >= 0) & (_edge_slope(res, -a, u, tie, eligible, -extra_slope)[0] < 0)
+    sign = jnp.where(backward, -1.0, 1.0)
+    t, row, found = _first_crossing_sorted(*_edge_slope(res, sign * a, u, tie, eligible, sign * extra_slope))
+    return sign * t, row, found
 
 
 def _crash(G, g, u, valid_rows, working, c, c0, z):
@@ -208,7 +222,7 @@ def _crash(G, g, u, valid_rows, working, c, c0, z):
         d = -projector @ grad
         flat = jnp.linalg.norm(d) <= 1e-14 * (1.0 + jnp.linalg.norm(grad))
         d = jnp.where(flat, projector[:, jnp.argmax(jnp.linalg.norm(projector, axis=0))], d)
-        in_basis = jnp.zeros(R, bool).at[basis].set(jnp.arange(n) < k)
+        in_basis = jnp.zeros(R, bool).at[jnp.where(jnp.arange(n) < k, basis, R)].set(True, mode="drop")
         a = Gw @ d
         eligible = valid & ~in_basis[working] & (jnp.abs(a) > 1e-14 * row_norm * jnp.linalg.norm(d))
         tie = jnp.abs(res) <= tol
@@ -221,7 +235,7 @@ def _crash(G, g, u, valid_rows, working, c, c0, z):
         t, row, found = jax.lax.cond(
             found,
             lambda: (t, working[local_row], found),
-            lambda: _search_all_rows(G, g, u, valid_rows, in_basis, z, d, c0 @ d),
+            lambda: _search_all_rows(G, g, u, valid_rows, in_basis, z, d, c0 @ d, either_way=True),
         )
         z = z + t * d
         basis = basis.at[k].set(row.astype(jnp.int32))
@@ -243,8 +257,9 @@ def _pivots(G, g, u, valid, c, basis, z, max_pivots):
     eye = jnp.eye(n, dtype=G.dtype)
 
     def body(s: _PivotState) -> _PivotState:
-        inverse = jnp.linalg.solve(G[s.basis], eye)
-        z = inverse @ g[s.basis]
+        B = G[s.basis]
+        inverse = jnp.linalg.solve(B, eye)
+        z = jnp.linalg.solve(B, g[s.basis])
         in_basis = jnp.zeros(R, bool).at[s.basis].set(True)
         res = jnp.where(in_basis, 0.0, G @ z - g)
         tol = CLASSIFY_TOL * (abs_G @ jnp.abs(z) + abs_g + 1e-300)
@@ -392,7 +407,7 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
             dual=pivots.dual,
             pivots=s.pivots + pivots.pivots + long_step.astype(jnp.int32),
             rounds=s.rounds + 1,
-            done=pivots.optimal & ~jnp.any(changed),
+            done=pivots.optimal & ~jnp.any(changed) & (reason == 0),
             reason=reason.astype(jnp.int32),
         )
 
@@ -412,7 +427,10 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
 
     x = final.z
     outside = jnp.ones(R, bool).at[final.working].set(False)
-    res = (G @ x - g).at[final.basis].set(0.0)
+    raw = G @ x - g
+    # The basis rows are at their breakpoint (zero residual) to the classification tolerance.
+    basis_tight = jnp.all(jnp.abs(raw[final.basis]) <= _classify_tol(G, g, x)[final.basis])
+    res = raw.at[final.basis].set(0.0)
     y = (
         jnp.where(outside & final.outside_violated, u, 0.0)
         .at[final.working]
@@ -421,7 +439,8 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
     value = c0 @ x + jnp.sum(u * jnp.maximum(res, 0.0))
     stationarity = jnp.max(jnp.abs(G.T @ y + c0))
     certified = (
-        (jnp.abs(value + g @ y) <= GAP_TOL * (1.0 + jnp.abs(value)))
+        basis_tight
+        & (jnp.abs(value + g @ y) <= GAP_TOL * (1.0 + jnp.abs(value)))
         & (stationarity <= DUAL_TOL * (jnp.max(jnp.abs(G).T @ y) + jnp.max(jnp.abs(c0))) + 1e-300)
         & jnp.all((y >= 0) & (y <= u))
         & jnp.all(jnp.isfinite(x))
@@ -483,9 +502,9 @@ def feasibility_vertex_finish(
     of the module docstring on the rows ``[G, -1]`` and ``[0, -1]``: the LP's duals satisfy ``y >= 0``,
     ``1^T y + y_s = 1``, so every one is below the penalty weight 2 and the two programs have the same
     minimisers. Accepted (``ok``) with the penalty problem's certificate and, on the LP itself, a primal
-    value ``max(0, max_r (G_r x - g_r))`` within ``1e-9 (1 + value)`` of both ``s`` and ``-g^T y``. The row
-    duals are returned normalised to ``1^T y = 1`` when the value is positive, and zero when it is 0 (then
-    ``y = 0`` is optimal), as the host finish does.
+    value ``max(0, max_r (G_r x - g_r))`` within ``1e-9 (1 + value)`` of both ``s`` and ``-g^T y``. A value
+    below ``1e-12 (1 + |g| + |G| |x|)`` is rounding and reported as 0 with zero duals (then ``y = 0`` is
+    optimal), as the host finish does; otherwise the row duals are normalised to ``1^T y = 1``.
     """
     if problem.norm != "linf" or not problem.dense:
         raise ValueError("feasibility_vertex_finish takes a dense max-norm (norm='linf') problem")
@@ -510,9 +529,13 @@ def feasibility_vertex_finish(
     y = vertex.y[:R]
     close = lambda a, b: jnp.abs(a - b) <= GAP_TOL * (1.0 + jnp.abs(value))  # noqa: E731
     exact = close(value, s) & close(value, -g @ y)
-    positive = value > 0
-    y = jnp.where(positive, y / jnp.where(positive, jnp.sum(y), 1.0), 0.0)
-    ok = vertex.ok & exact
+    # s = 0 to rounding (as the host finish decides it): the value is 0 and y = 0 is optimal.
+    rounding = CLASSIFY_TOL * (1.0 + jnp.max(jnp.abs(g)) + jnp.max(jnp.abs(G)) * jnp.sum(jnp.abs(x)))
+    positive = value > rounding
+    value = jnp.where(positive, value, 0.0)
+    total = jnp.sum(y)
+    y = jnp.where(positive, y / jnp.where(total > 0, total, 1.0), 0.0)
+    ok = vertex.ok & exact & (~positive | (total > 0))
     return VertexFinish(
         x=x,
         row_dual=y.reshape(m, r),
