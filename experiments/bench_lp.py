@@ -476,6 +476,8 @@ def profile_pdhg(instances, args):
     act, w, x0, y0 = jnp.ones(m, bool), jnp.ones(m), jnp.zeros(n), jnp.zeros((m, r))
     for max_it in (be.max_iterations, 0):  # compile both calls below once, outside the timing
         jax.block_until_ready(pdhg_core(subset[0].problem, act, w, x0, y0, be.screen_tol, max_it, program="l1"))
+    ones = np.ones(m, bool)
+    jax.block_until_ready(l1_vertex_finish(subset[0].problem, ones, np.ones(m), x0, be.max_pivots, 8))
     t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_polish, t_slacks = ([] for _ in range(9))
     t_compiled = []
     for inst in subset:
@@ -519,7 +521,7 @@ def profile_pdhg(instances, args):
         "pdhg_core_setup_plus_64_iterations_ms": ms(t_fixed),
         "pdhg_us_per_iteration_marginal": 1e6 * per_iter,
         "finish_ms (_finish: the compiled vertex finish, or the host one where it gives up)": ms(t_finish),
-        "finish_compiled_ms (l1_vertex_finish alone)": ms(t_compiled),
+        "finish_compiled_ms (l1_vertex_finish alone, unpadded)": ms(t_compiled),
         "host finish, for comparison: finish_dense_rows_ms": ms(t_dense),
         "finish_duplicate_row_check_ms (inside polish_l1)": ms(t_duplicates),
         "host finish: finish_polish_l1_ms (incl. the duplicate check)": ms(t_polish),

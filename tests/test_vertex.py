@@ -346,3 +346,11 @@ def test_solve_batch_feasibility_uses_the_vmapped_finish_and_algorithm_1_is_unch
     compiled, host = (iterated_dual(problems[0], PDHGBackend(compiled_finish=flag)) for flag in (True, False))
     assert compiled.certified and host.certified
     np.testing.assert_array_equal(compiled.inliers, host.inliers)
+
+
+def test_problems_above_the_row_limit_go_to_the_host_finish():
+    problem = homography(8)  # 165 measurements, 660 rows
+    above = PDHGBackend(compiled_finish_max_rows=659).solve(problem, "l1")
+    at = PDHGBackend(compiled_finish_max_rows=660).solve(problem, "l1")
+    assert "compiled" not in above.message and "compiled" in at.message
+    assert above.value == pytest.approx(at.value, rel=1e-9)
