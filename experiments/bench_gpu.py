@@ -114,7 +114,7 @@ def agreement(problems, outs, norm, dtype, subsample, exact_cache):
     from dualoutlier_jax.reference import ExactBackend
 
     exact = ExactBackend()
-    finished = PDHGBackend(dtype=dtype)
+    finished = PDHGBackend(dtype=dtype, compiled_finish=True)
     same_raw = same_fin = total = sets_raw = sets_fin = 0
     fin_seconds = []
     for i in subsample:

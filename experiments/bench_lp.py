@@ -8,7 +8,9 @@ Every solver gets the same ``G, g`` (``explicit_program`` of the Hartley-normali
 ``1e-7 delta`` (internal units), the rule of :func:`dualoutlier_jax.algorithms.l1`; agreement is the
 fraction of measurements classified as the exact HiGHS solve classifies them. JAX compile time is
 excluded from throughput (one warm-up) and reported separately. Slow peers (OR-Tools PDLP, MPAX,
-Algorithm 1) run on the first ``--slow-cap`` / ``--alg1-cap`` instances.
+Algorithm 1) run on the first ``--slow-cap`` / ``--alg1-cap`` instances. PDHG runs with
+``compiled_finish=True`` (the compiled finish from the first solve on, as a throughput user sets it; the
+default ``"auto"`` switches to it only after 32 solves of one size, when its compile has paid).
 """
 
 from __future__ import annotations
@@ -164,7 +166,7 @@ def bench_alg2(instances, args):
     rows.append(summarise("cvxpy + HiGHS (ExactBackend(lp_interface='cvxpy'))", times, agree, vals, ref_values[:n_cvx]))
 
     log("Algorithm 2: PDHG per problem (PDHGBackend.solve)")
-    backend = PDHGBackend()
+    backend = PDHGBackend(compiled_finish=True)
     t = now()
     backend.solve(instances[0].problem, "l1")
     compile_single = now() - t
@@ -300,12 +302,12 @@ def bench_alg1(instances, args):
     n1 = min(len(instances), args.alg1_cap)
     subset = instances[:n1]
     log(f"Algorithm 1 on {n1} instances")
-    pd = PDHGBackend()
+    pd = PDHGBackend(compiled_finish=True)
     t = now()
     iterated_dual(subset[0].problem, pd)
     warm = now() - t
     results = {}
-    pd_loose = PDHGBackend(screen_tol=args.alg1_screen_tol)
+    pd_loose = PDHGBackend(screen_tol=args.alg1_screen_tol, compiled_finish=True)
     iterated_dual(subset[0].problem, pd_loose)
     for name, backend in (
         ("exact", ExactBackend()),
@@ -355,7 +357,7 @@ def bench_batch_scaling(instances, args):
     vmapped ``pdhg_core`` (the first phase of solve_batch, screen tol, no finish), and ``lax.map``."""
     rows = []
     uniq = [inst.problem for inst in instances]
-    be = PDHGBackend()
+    be = PDHGBackend(compiled_finish=True)
     m, n = instances[0].m, instances[0].problem.n
     r = 4
     tol = be.screen_tol
@@ -418,7 +420,7 @@ def bench_batch_scaling(instances, args):
 
 def bench_size_scaling(args):
     rows = []
-    be = PDHGBackend()
+    be = PDHGBackend(compiled_finish=True)
     for num_points in args.sizes:
         log(f"  size scaling: num_points = {num_points}")
         inst = Instance(0, num_points=num_points)
@@ -467,7 +469,7 @@ def bench_size_scaling(args):
 
 def profile_pdhg(instances, args):
     """Where one Algorithm-2 PDHG solve spends its time (single problem, warm)."""
-    be = PDHGBackend()
+    be = PDHGBackend(compiled_finish=True)
     k = min(len(instances), 20)
     subset = instances[:k]
     for inst in subset[:1]:

@@ -208,7 +208,7 @@ def test_vmap_lanes_that_give_up_do_not_disturb_the_others():
 
 def test_backend_uses_it_and_matches_the_host_finish():
     problem = homography(7)
-    compiled = PDHGBackend().solve(problem, "l1")
+    compiled = PDHGBackend(compiled_finish=True).solve(problem, "l1")
     host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
     assert "compiled" in compiled.message and "compiled" not in host.message
     assert compiled.value == pytest.approx(host.value, rel=1e-9)
@@ -219,7 +219,7 @@ def test_backend_solve_batch_uses_the_vmapped_finish():
     problems = [homography(seed, num_points=num) for seed, num in zip(range(10, 13), (80, 100, 120))]
     batch = stack_problems(problems)
     for mode in ("map", "vmap"):
-        solutions = PDHGBackend(batch_mode=mode).solve_batch(batch, "l1")
+        solutions = PDHGBackend(batch_mode=mode, compiled_finish=True).solve_batch(batch, "l1")
         for member, sol in zip(unstack_problems(batch), solutions):
             alone = PDHGBackend(compiled_finish=False).solve(member, "l1")
             assert sol.value == pytest.approx(alone.value, rel=1e-9)
@@ -234,7 +234,7 @@ def test_float32_batch_finish_uses_the_float64_weights():
     batch = stack_problems(problems)
     m = batch.num_measurements
     weights = np.random.default_rng(5).uniform(0.3, 3.0, (2, m))
-    solutions = PDHGBackend(dtype=jnp.float32).solve_batch(batch, "l1", weights=weights)
+    solutions = PDHGBackend(dtype=jnp.float32, compiled_finish=True).solve_batch(batch, "l1", weights=weights)
     for member, w, sol in zip(unstack_problems(batch), weights, solutions):
         assert "compiled" in sol.message
         assert np.all(sol.row_dual <= w[:, None])
@@ -249,7 +249,7 @@ def test_single_solves_pad_to_size_buckets():
     assert [_finish_bucket_step(m) for m in (5, 100, 127, 128, 660, 1000)] == [8, 16, 16, 32, 128, 128]
     for num in (97, 103):  # 107 and 113 measurements: one bucket of 112
         problem = homography(40, num_points=num)
-        sol = PDHGBackend().solve(problem, "l1")
+        sol = PDHGBackend(compiled_finish=True).solve(problem, "l1")
         assert "compiled" in sol.message and sol.row_dual.shape[0] == problem.num_measurements
         host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
         assert sol.value == pytest.approx(host.value, rel=1e-9)
@@ -262,6 +262,8 @@ def test_rejects_what_it_cannot_finish():
         l1_vertex_finish(with_norm(problem, "l2"), np.ones(m, bool), np.ones(m), np.zeros(problem.n))
     with pytest.raises(ValueError, match="feasibility"):
         vertex_finish(problem, "linf", np.ones(m, bool), np.ones(m), np.zeros(problem.n))
+    with pytest.raises(ValueError, match="compiled_finish must be"):
+        PDHGBackend(compiled_finish="yes")
     with pytest.raises(ValueError, match="compiled_finish_rounds"):
         PDHGBackend(compiled_finish_rounds=0)
 
@@ -338,7 +340,7 @@ def test_feasibility_finish_of_a_feasible_set_has_value_zero_and_no_duals():
 def test_solve_batch_feasibility_uses_the_vmapped_finish_and_algorithm_1_is_unchanged():
     problems = [homography(seed, num_points=num) for seed, num in zip(range(20, 23), (80, 100, 120))]
     batch = stack_problems(problems)
-    solutions = PDHGBackend(batch_mode="vmap").solve_batch(batch, "feasibility")
+    solutions = PDHGBackend(batch_mode="vmap", compiled_finish=True).solve_batch(batch, "feasibility")
     for member, sol in zip(unstack_problems(batch), solutions):
         alone = PDHGBackend(compiled_finish=False).solve(member, "feasibility")
         assert sol.value == pytest.approx(alone.value, rel=1e-9)
@@ -350,7 +352,28 @@ def test_solve_batch_feasibility_uses_the_vmapped_finish_and_algorithm_1_is_unch
 
 def test_problems_above_the_row_limit_go_to_the_host_finish():
     problem = homography(8)  # 165 measurements, 660 rows
-    above = PDHGBackend(compiled_finish_max_rows=659).solve(problem, "l1")
-    at = PDHGBackend(compiled_finish_max_rows=660).solve(problem, "l1")
+    above = PDHGBackend(compiled_finish=True, compiled_finish_max_rows=659).solve(problem, "l1")
+    at = PDHGBackend(compiled_finish=True, compiled_finish_max_rows=660).solve(problem, "l1")
     assert "compiled" not in above.message and "compiled" in at.message
     assert above.value == pytest.approx(at.value, rel=1e-9)
+
+
+def test_auto_waits_until_the_compile_pays(monkeypatch):
+    """compiled_finish="auto" (the default): single solves of a size bucket use the host method until the
+    COMPILED_FINISH_AFTER-th, batches below that size too; the answers are the same either way."""
+    import collections
+
+    import dualoutlier_jax.solvers.pdhg as pdhg_module
+
+    monkeypatch.setattr(pdhg_module, "COMPILED_FINISH_AFTER", 3)
+    monkeypatch.setattr(pdhg_module, "_BUCKET_SOLVES", collections.Counter())
+    problem = homography(50)
+    messages = [PDHGBackend().solve(problem, "l1").message for _ in range(4)]
+    assert ["compiled" in text for text in messages] == [False, False, True, True]
+    batch = stack_problems([homography(seed, num_points=80) for seed in (51, 52)])
+    small = PDHGBackend().solve_batch(batch, "l1")
+    assert not any("compiled" in sol.message for sol in small)
+    forced = PDHGBackend(compiled_finish=True).solve_batch(batch, "l1")
+    assert all("compiled" in sol.message for sol in forced)
+    for a, b in zip(small, forced):
+        assert a.value == pytest.approx(b.value, rel=1e-9)

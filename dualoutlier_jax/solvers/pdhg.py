@@ -48,6 +48,7 @@ The caller's arrays (``active``, ``weights``, warm starts, the problem) are neve
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import time
@@ -78,6 +79,8 @@ _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
 FLOAT32_TOL_FLOOR = 1e-5
 _DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 _linear_rows = jax.jit(linear_rows)
+COMPILED_FINISH_AFTER = 32
+_BUCKET_SOLVES: collections.Counter = collections.Counter()  # (program, n, bucket m) -> single solves so far
 _pad_measurements = jax.jit(pad_measurements, static_argnums=1)
 
 
@@ -478,7 +481,11 @@ class PDHGBackend:
             vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificates), the L1 LP in
             :meth:`solve` (about 3x faster than the host method on a CPU) and both LPs in :meth:`solve_batch`
             (vmapped or mapped over the batch); the host method of :mod:`dualoutlier_jax.solvers.finish` runs
-            only where it gives up.
+            only where it gives up. Compiling it takes 3-4 s per size bucket, the time of some 1,500 host
+            finishes, so ``"auto"`` (the default) waits until it pays: :meth:`solve` uses it for a bucket from
+            the ``COMPILED_FINISH_AFTER``-th L1 solve of that bucket in this process on, :meth:`solve_batch` for
+            batches of at least that many problems. ``True`` always uses it (benchmarks, long runs), ``False``
+            never.
         compiled_finish_rounds: working sets the compiled finish may use before it gives up.
         compiled_finish_max_rows: problems with more explicit rows (measurements x rows per measurement) go to
             the host method directly: its working set grows with the problem, the compiled one's (128 rows) does
@@ -504,7 +511,7 @@ class PDHGBackend:
     polish_max_n: int = 400
     max_pivots: int = 1000
     warm_finish_pivots: int = 4
-    compiled_finish: bool = True
+    compiled_finish: bool | str = "auto"
     compiled_finish_rounds: int = 8
     compiled_finish_max_rows: int = 20000
     batch_mode: str = "auto"
@@ -521,6 +528,8 @@ class PDHGBackend:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if int(self.max_iterations) < 1 or int(self.check_every) < 1:
             raise ValueError("max_iterations and check_every must be positive integers")
+        if self.compiled_finish not in (True, False, "auto"):
+            raise ValueError(f"compiled_finish must be True, False or 'auto', got {self.compiled_finish!r}")
         if int(self.compiled_finish_rounds) < 1:
             raise ValueError(f"compiled_finish_rounds must be an integer >= 1, got {self.compiled_finish_rounds!r}")
         if int(self.warm_finish_pivots) < 0:
@@ -659,9 +668,14 @@ class PDHGBackend:
         # One feasibility LP: the compiled finish measured no faster than the host method on a CPU (its fixed
         # cost, about 0.9 ms on a paper homography, is the host's whole finish); batches use it (solve_batch).
         compiled = compiled and program == "l1" and self._compiled_lp(problem)
+        m = problem.num_measurements
+        step = _finish_bucket_step(m)
+        if compiled and self.compiled_finish == "auto":
+            bucket = (program, problem.n, -(-m // step) * step)
+            _BUCKET_SOLVES[bucket] += 1
+            compiled = _BUCKET_SOLVES[bucket] >= COMPILED_FINISH_AFTER
         if compiled and np.all(np.isfinite(np.asarray(out.x, float))):
-            m = problem.num_measurements
-            padded = _pad_measurements(problem, _finish_bucket_step(m))
+            padded = _pad_measurements(problem, step)
             size = padded.num_measurements
             finish = jax.device_get(
                 vertex_finish(
@@ -835,6 +849,8 @@ class PDHGBackend:
         ``None`` where it does not apply; float64 on the original problems, weights from ``inputs`` (the
         per-problem inputs of :meth:`batch_inputs`, not rounded to the iteration dtype)."""
         if not (self._finishes(problem_batch, program) and self._compiled_lp(problem_batch)):
+            return None
+        if self.compiled_finish == "auto" and len(inputs) < COMPILED_FINISH_AFTER:
             return None
         return jax.device_get(
             _batched_vertex_finish(
