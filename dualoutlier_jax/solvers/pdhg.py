@@ -408,31 +408,10 @@ def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     return coef, rhs
 
 
-class _LazyRows:
-    """:func:`_host_rows` of one problem, fetched on first use: one solve may need them for several host
-    finishes and slacks, or (after the compiled finish) not at all."""
-
-    def __init__(self, problem: Problem):
-        self._problem = problem
-        self._rows = None
-
-    def get(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._rows is None:
-            self._rows = _host_rows(self._problem)
-        return self._rows
-
-
-def _resolve_rows(problem: Problem, rows):
-    """``rows`` as a ``(coef, rhs)`` tuple: given, fetched from a :class:`_LazyRows`, or computed (``None``)."""
-    if rows is None:
-        return _host_rows(problem)
-    return rows.get() if isinstance(rows, _LazyRows) else rows
-
-
 def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
     """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)``, zero for inactive measurements;
-    ``rows`` (from :func:`_host_rows`, or a :class:`_LazyRows`) avoids recomputing the rows."""
-    coef, rhs = _resolve_rows(problem, rows)
+    ``rows`` (from :func:`_host_rows`, fetched when ``None``)."""
+    coef, rhs = _host_rows(problem) if rows is None else rows
     cols = np.asarray(problem.cols)
     xl = x[cols]
     row = np.maximum(0.0, np.einsum("mrq,mq->mr", coef, xl) - rhs) * active[:, None]
@@ -446,7 +425,7 @@ def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
 
 def _dense_rows(problem: Problem, rows=None):
     """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, for the host finish."""
-    coef, rhs = _resolve_rows(problem, rows)
+    coef, rhs = _host_rows(problem) if rows is None else rows
     m, r, q = coef.shape
     if problem.dense:
         return coef.reshape(m * r, q), rhs.reshape(-1)
@@ -609,12 +588,11 @@ class PDHGBackend:
         if not ok.any():
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
-        rows = _LazyRows(problem)  # fetched once, if a host finish or the slacks below need them
         warm_x_used = warm_start is not None and np.array_equal(x0, np.asarray(warm_start.x, float))
         if finishing and warm_x_used and self.warm_finish_pivots > 0 and problem.norm == "linf":
             start_point = _StartPoint(x=x0, y=None)
             cap = self.warm_finish_pivots * (problem.n + 1)
-            sol, _ = self._finish(problem, program, ok, weights, start_point, rows, max_pivots=cap)
+            sol, _ = self._finish(problem, program, ok, weights, start_point, max_pivots=cap)
             if sol is not None:
                 text = f"{sol.message} from the warm start (no PDHG iterations)"
                 return sol._replace(seconds=time.perf_counter() - start, message=text)
@@ -623,7 +601,7 @@ class PDHGBackend:
         out, note = self._core(problem, core_problem, active, weights, x0, y0, first_tol, self.max_iterations, program)
         iterations = int(out.iterations)
         if finishing:
-            sol, message = self._finish(problem, program, ok, weights, out, rows)
+            sol, message = self._finish(problem, program, ok, weights, out)
             if sol is None and int(out.status) != _NAN and iterations < self.max_iterations:
                 out, note2 = self._core(
                     problem,
@@ -638,15 +616,15 @@ class PDHGBackend:
                 )
                 note = note or note2
                 iterations += int(out.iterations)
-                sol, message = self._finish(problem, program, ok, weights, out, rows)
+                sol, message = self._finish(problem, program, ok, weights, out)
             if sol is not None:
                 text = f"{sol.message}; {note}" if note else sol.message
                 return sol._replace(iterations=iterations, seconds=time.perf_counter() - start, message=text)
             failed = f"exact finish failed ({message}); PDHG solution returned"
             return self._from_output(
-                problem, ok, out, iterations, time.perf_counter() - start, f"{failed}; {note}" if note else failed, rows
+                problem, ok, out, iterations, time.perf_counter() - start, f"{failed}; {note}" if note else failed
             )
-        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, note, rows)
+        return self._from_output(problem, ok, out, iterations, time.perf_counter() - start, note)
 
     def _screen(self, problem: Problem, program: str) -> float:
         if problem.norm != "linf":
@@ -690,7 +668,7 @@ class PDHGBackend:
             )
             if bool(finish.ok):
                 return self._vertex_solution(problem, finish), ""
-        rows = _resolve_rows(problem, rows)
+        rows = _host_rows(problem) if rows is None else rows
         if problem.norm == "l2":
             return self._finish_socp(problem, program, ok, weights, out, rows)
         G, g = _dense_rows(problem, rows)

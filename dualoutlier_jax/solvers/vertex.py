@@ -121,12 +121,16 @@ class _PivotState(NamedTuple):
 
 
 class _RoundState(NamedTuple):
-    """Working-set rounds: ``basis (n,)`` row indices of the vertex ``z``; ``promote (R,)`` the rows the next
+    """Working-set rounds: ``basis (n,)`` row indices of the vertex ``z``, and at ``z`` every row's
+    ``residual``, classification tolerance ``tie_tol`` and class ``violated``; ``promote (R,)`` the rows the next
     working set takes first after the basis (those that changed class); ``working (W,)`` and
     ``outside_violated (R,)`` (the class the rows outside it entered ``c`` with) of the last round."""
 
     basis: jax.Array
     z: jax.Array
+    residual: jax.Array
+    tie_tol: jax.Array
+    violated: jax.Array
     promote: jax.Array
     working: jax.Array
     outside_violated: jax.Array
@@ -137,9 +141,10 @@ class _RoundState(NamedTuple):
     reason: jax.Array
 
 
-def _classify_tol(G, g, x):
-    """Rows within this of their breakpoint are ties: ``1e-12 (|G| |x| + |g|)``."""
-    return CLASSIFY_TOL * (jnp.abs(G) @ jnp.abs(x) + jnp.abs(g) + 1e-300)
+def _classify_tol(abs_G, abs_g, x):
+    """Rows within this of their breakpoint are ties: ``1e-12 (|G| |x| + |g|)`` (``|G|``, ``|g|`` given, so that
+    the loops do not recompute them)."""
+    return CLASSIFY_TOL * (abs_G @ jnp.abs(x) + abs_g + 1e-300)
 
 
 def _edge_slope(res, a, u, tie, eligible, extra_slope):
@@ -187,15 +192,31 @@ def _first_crossing_sorted(slope0, ahead, weight):
     return jnp.where(hit[first], ahead[row], 0.0), row, hit[first]
 
 
-def _search_all_rows(G, g, u, valid_rows, in_basis, z, d, extra_slope, either_way=False):
+class _Rows(NamedTuple):
+    """Explicit rows with the quantities every loop reuses: ``|G|``, ``|g|`` and the row norms."""
+
+    G: jax.Array
+    g: jax.Array
+    u: jax.Array
+    valid: jax.Array
+    abs_G: jax.Array
+    abs_g: jax.Array
+    norm: jax.Array
+
+
+def _rows(G, g, u) -> _Rows:
+    return _Rows(G, g, u, u > 0, jnp.abs(G), jnp.abs(g), jnp.maximum(jnp.linalg.norm(G, axis=1), 1e-300))
+
+
+def _search_all_rows(rows: _Rows, in_basis, z, d, extra_slope, either_way=False):
     """Line minimisation from ``z`` along ``d`` on every row (not the basis rows), ``extra_slope`` being the
     slope of the linear term along ``d``. With ``either_way`` the line is searched along ``-d`` instead
     when ``d`` does not descend there and ``-d`` does. Returns ``(t, row, found)``, ``t`` signed."""
+    G, g, u, valid_rows, row_norm = rows.G, rows.g, rows.u, rows.valid, rows.norm
     res = G @ z - g
-    tie = jnp.abs(res) <= _classify_tol(G, g, z)
+    tie = jnp.abs(res) <= _classify_tol(rows.abs_G, rows.abs_g, z)
     res = jnp.where(tie, 0.0, res)
     a = G @ d
-    row_norm = jnp.maximum(jnp.linalg.norm(G, axis=1), 1e-300)
     eligible = valid_rows & ~in_basis & (jnp.abs(a) > 1e-14 * row_norm * jnp.linalg.norm(d))
     forward = _edge_slope(res, a, u, tie, eligible, extra_slope)[0]
     backward = either_way & (forward >= 0) & (_edge_slope(res, -a, u, tie, eligible, -extra_slope)[0] < 0)
@@ -204,20 +225,21 @@ def _search_all_rows(G, g, u, valid_rows, in_basis, z, d, extra_slope, either_wa
     return sign * t, row, found
 
 
-def _crash(G, g, u, valid_rows, working, c, c0, z):
+def _crash(rows: _Rows, working, c, c0, z):
     """``n`` exact line minimisations from ``z`` to a vertex (module docstring), on the rows ``working``
     with the others and the linear term ``c0`` as the constant gradient ``c``; a line along which the
     working rows alone have no minimum is searched again on all rows (with ``c0``). Returns
     ``(z, basis, ok)`` with ``basis`` row indices."""
+    G = rows.G
     R, n = G.shape
-    Gw, gw, uw, valid = G[working], g[working], u[working], valid_rows[working]
-    row_norm = jnp.maximum(jnp.linalg.norm(Gw, axis=1), 1e-300)
+    Gw, gw, uw, valid = G[working], rows.g[working], rows.u[working], rows.valid[working]
+    abs_Gw, abs_gw, row_norm = rows.abs_G[working], rows.abs_g[working], rows.norm[working]
 
     def step(k, carry):
         z, basis, Q, ok = carry
         projector = jnp.eye(n, dtype=G.dtype) - Q @ Q.T
         res = Gw @ z - gw
-        tol = _classify_tol(Gw, gw, z)
+        tol = _classify_tol(abs_Gw, abs_gw, z)
         grad = Gw.T @ jnp.where(res > tol, uw, 0.0) + c
         d = -projector @ grad
         flat = jnp.linalg.norm(d) <= 1e-14 * (1.0 + jnp.linalg.norm(grad))
@@ -235,7 +257,7 @@ def _crash(G, g, u, valid_rows, working, c, c0, z):
         t, row, found = jax.lax.cond(
             found,
             lambda: (t, working[local_row], found),
-            lambda: _search_all_rows(G, g, u, valid_rows, in_basis, z, d, c0 @ d, either_way=True),
+            lambda: _search_all_rows(rows, in_basis, z, d, c0 @ d, either_way=True),
         )
         z = z + t * d
         basis = basis.at[k].set(row.astype(jnp.int32))
@@ -248,10 +270,10 @@ def _crash(G, g, u, valid_rows, working, c, c0, z):
     return z, basis, ok
 
 
-def _pivots(G, g, u, valid, c, basis, z, max_pivots):
-    """Pivots from the vertex of ``basis`` to an optimal vertex of the working rows (module docstring)."""
+def _pivots(rows: _Rows, c, basis, z, max_pivots):
+    """Pivots from the vertex of ``basis`` to an optimal vertex of the (working) ``rows`` (module docstring)."""
+    G, g, u, valid, abs_G, abs_g = rows.G, rows.g, rows.u, rows.valid, rows.abs_G, rows.abs_g
     R, n = G.shape
-    abs_G, abs_g = jnp.abs(G), jnp.abs(g)
     dual_tol = DUAL_TOL * jnp.maximum(1.0, jnp.max(u))
     stall_limit = 5 * n + 20
     eye = jnp.eye(n, dtype=G.dtype)
@@ -262,7 +284,7 @@ def _pivots(G, g, u, valid, c, basis, z, max_pivots):
         z = jnp.linalg.solve(B, g[s.basis])
         in_basis = jnp.zeros(R, bool).at[s.basis].set(True)
         res = jnp.where(in_basis, 0.0, G @ z - g)
-        tol = CLASSIFY_TOL * (abs_G @ jnp.abs(z) + abs_g + 1e-300)
+        tol = _classify_tol(abs_G, abs_g, z)
         violated = (res > tol) & ~in_basis & valid
         y_basis = inverse.T @ (-G.T @ jnp.where(violated, u, 0.0) - c)
         u_basis = u[s.basis]
@@ -350,12 +372,13 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
     ignored): the crash, pivots and rounds of the module docstring, and the certificate (dual
     ``max -g^T y`` s.t. ``G^T y + c0 = 0``, ``0 <= y <= u``)."""
     R, n = G.shape
-    valid_rows = u > 0
+    rows = _rows(G, g, u)
+    valid_rows = rows.valid
     W = working_set_size(R, n)
 
     def classify(x):
         res = G @ x - g
-        tol = _classify_tol(G, g, x)
+        tol = _classify_tol(rows.abs_G, rows.abs_g, x)
         return res, tol, valid_rows & (res > tol)
 
     none = jnp.zeros(R, bool)
@@ -364,43 +387,40 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
     crash_rows = _nearest_rows(jnp.abs(res0) / tol0, none, none, valid_rows, W)
     crash_outside = jnp.ones(R, bool).at[crash_rows].set(False)
     crash_c = c0 + G.T @ jnp.where(crash_outside & violated0, u, 0.0)
-    z, basis, crash_ok = _crash(G, g, u, valid_rows, crash_rows, crash_c, c0, x0)
+    z, basis, crash_ok = _crash(rows, crash_rows, crash_c, c0, x0)
 
     def round_body(s: _RoundState) -> _RoundState:
-        res, tol, violated = classify(s.z)
         in_basis = none.at[s.basis].set(True)
-        closeness = jnp.abs(res) / tol
-        working = _nearest_rows(closeness, in_basis, s.promote, valid_rows, W)
+        working = _nearest_rows(jnp.abs(s.residual) / s.tie_tol, in_basis, s.promote, valid_rows, W)
         outside = jnp.ones(R, bool).at[working].set(False)
-        outside_violated = outside & violated
+        outside_violated = outside & s.violated
         c = c0 + G.T @ jnp.where(outside_violated, u, 0.0)
         local = jnp.full(R, -1, jnp.int32).at[working].set(jnp.arange(W, dtype=jnp.int32))[s.basis]
-        Gw, gw, uw, valid = G[working], g[working], u[working], valid_rows[working]
-        pivots = _pivots(Gw, gw, uw, valid, c, jnp.maximum(local, 0), s.z, max_pivots - s.pivots)
+        working_rows = jax.tree_util.tree_map(lambda leaf: leaf[working], rows)
+        pivots = _pivots(working_rows, c, jnp.maximum(local, 0), s.z, max_pivots - s.pivots)
         basis = working[pivots.basis]
-        changed = outside & valid_rows & (classify(pivots.z)[2] != outside_violated)
         # An edge along which the working rows alone have no minimum: minimise along it on all rows (a long
         # step), and go on from the vertex reached with a working set around it.
         unbounded = pivots.reason == _EDGE_UNBOUNDED
         t, row, found = jax.lax.cond(
             unbounded,
             lambda: _search_all_rows(
-                G,
-                g,
-                u,
-                valid_rows,
-                none.at[basis].set(True),
-                pivots.z,
-                pivots.ray,
-                pivots.leaving_slope + c0 @ pivots.ray,
+                rows, none.at[basis].set(True), pivots.z, pivots.ray, pivots.leaving_slope + c0 @ pivots.ray
             ),
             lambda: (jnp.zeros((), G.dtype), jnp.zeros((), jnp.int32), jnp.zeros((), bool)),
         )
         long_step = unbounded & found
+        z_next = jnp.where(long_step, pivots.z + t * pivots.ray, pivots.z)
+        residual, tie_tol, violated = classify(z_next)  # also the next round's classification
+        # (after a long step the round is not done and promotes nothing, so ``changed`` only counts without one)
+        changed = outside & valid_rows & (violated != outside_violated)
         reason = jnp.where(jnp.any(local < 0), _SINGULAR, jnp.where(long_step, 0, pivots.reason))
         return _RoundState(
             basis=jnp.where(long_step, basis.at[pivots.leaving].set(row), basis),
-            z=jnp.where(long_step, pivots.z + t * pivots.ray, pivots.z),
+            z=z_next,
+            residual=residual,
+            tie_tol=tie_tol,
+            violated=violated,
             promote=changed & ~long_step,
             working=working,
             outside_violated=outside_violated,
@@ -411,9 +431,13 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
             reason=reason.astype(jnp.int32),
         )
 
+    residual, tie_tol, violated = classify(z)
     init = _RoundState(
         basis=basis,
         z=z,
+        residual=residual,
+        tie_tol=tie_tol,
+        violated=violated,
         promote=none,
         working=crash_rows,
         outside_violated=crash_outside & violated0,
@@ -427,10 +451,9 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
 
     x = final.z
     outside = jnp.ones(R, bool).at[final.working].set(False)
-    raw = G @ x - g
     # The basis rows are at their breakpoint (zero residual) to the classification tolerance.
-    basis_tight = jnp.all(jnp.abs(raw[final.basis]) <= _classify_tol(G, g, x)[final.basis])
-    res = raw.at[final.basis].set(0.0)
+    basis_tight = jnp.all(jnp.abs(final.residual[final.basis]) <= final.tie_tol[final.basis])
+    res = final.residual.at[final.basis].set(0.0)
     y = (
         jnp.where(outside & final.outside_violated, u, 0.0)
         .at[final.working]
@@ -441,7 +464,7 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
     certified = (
         basis_tight
         & (jnp.abs(value + g @ y) <= GAP_TOL * (1.0 + jnp.abs(value)))
-        & (stationarity <= DUAL_TOL * (jnp.max(jnp.abs(G).T @ y) + jnp.max(jnp.abs(c0))) + 1e-300)
+        & (stationarity <= DUAL_TOL * (jnp.max(rows.abs_G.T @ y) + jnp.max(jnp.abs(c0))) + 1e-300)
         & jnp.all((y >= 0) & (y <= u))
         & jnp.all(jnp.isfinite(x))
     )
@@ -473,7 +496,6 @@ def l1_vertex_finish(
     G, g = coef.reshape(m * r, n), rhs.reshape(m * r)
     measurement_ok = active & problem.mask
     u = jnp.repeat(jnp.where(measurement_ok, jnp.asarray(weights, G.dtype), 0.0), r)
-    x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, G.dtype), 0.0)
     vertex = _vertex_rows(G, g, u, jnp.zeros(n, G.dtype), x0, max_pivots, max_rounds)
     row_ok = jnp.repeat(measurement_ok, r)
     return VertexFinish(
