@@ -479,7 +479,9 @@ def profile_pdhg(instances, args):
     for max_it in (be.max_iterations, 0):  # compile both calls below once, outside the timing
         jax.block_until_ready(pdhg_core(subset[0].problem, act, w, x0, y0, be.screen_tol, max_it, program="l1"))
     ones = np.ones(m, bool)
-    jax.block_until_ready(l1_vertex_finish(subset[0].problem, ones, np.ones(m), x0, be.max_pivots, 8))
+    jax.block_until_ready(
+        l1_vertex_finish(subset[0].problem, ones, np.ones(m), x0, be.max_pivots, be.compiled_finish_rounds)
+    )
     t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_polish, t_slacks = ([] for _ in range(9))
     t_compiled = []
     for inst in subset:
