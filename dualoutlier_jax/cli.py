@@ -42,7 +42,7 @@ PROG = "dualoutlier"
 SUBCOMMANDS = ("demo", "table1", "homography", "homogr", "sfm", "accuracy")
 METHODS = ("iterated-dual", "l1")
 NORMS = ("linf", "l2")
-BACKEND_NAMES = ("exact", "pdhg")
+BACKEND_NAMES = ("exact", "pdhg", "ipm")
 NOISE_IN = ("both", "dst")
 
 EXIT_OK = 0
@@ -182,8 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend",
         choices=BACKEND_NAMES,
         default=None,
-        help="program solver: 'exact' (cvxpy / HiGHS / Clarabel) or 'pdhg' (JAX); default "
-        "'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact'",
+        help="program solver: 'exact' (cvxpy / HiGHS / Clarabel), 'pdhg' (JAX) or 'ipm' (sparse interior point, "
+        "LPs only: --norm linf); default 'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact' "
+        "(sfm: 'ipm' for --norm linf)",
     )
     group.add_argument(
         "--json",
@@ -397,12 +398,18 @@ def _check_backend(name: str, norms) -> None:
         ok, why = pdhg_available()
         if not ok:
             raise CLIError(f"the pdhg backend is not available ({why}); use --backend exact", EXIT_MISSING_DEPENDENCY)
+    elif name == "ipm" and "l2" in norms:
+        raise CLIError("--backend ipm solves LPs only; use --norm linf, or --backend pdhg / exact for --norm l2")
 
 
 def _preload_backend(name: str) -> None:
     """Import the solver modules before anything is timed (the exact backend imports them lazily)."""
     modules = ["cvxpy", "highspy", "clarabel", "dualoutlier_jax.reference.exact"] if name == "exact" else []
-    modules.append("dualoutlier_jax.solvers.pdhg" if name == "pdhg" else "dualoutlier_jax.algorithms")
+    modules.append(
+        {"pdhg": "dualoutlier_jax.solvers.pdhg", "ipm": "dualoutlier_jax.solvers.ipm"}.get(
+            name, "dualoutlier_jax.algorithms"
+        )
+    )
     for module in modules:
         with contextlib.suppress(ImportError):
             importlib.import_module(module)
@@ -1484,11 +1491,15 @@ def _accuracy_missing(why: str) -> str:
 
 
 def _sfm_backend(args):
-    """The sfm default is ``exact`` when its solvers are installed: the PDHG finish stops at n = 400 unknowns
-    and PDHG alone does not converge on sequences of the dinosaur's size. For Algorithm 2 the exact LP uses
+    """The sfm default for LPs (``--norm linf``) is ``ipm``: PDHG does not converge on sequences of the
+    dinosaur's size (and its exact finish stops at n = 400 unknowns), while the sparse interior point method
+    solves the dinosaur's Algorithm 2 LP in a few seconds, about 10x faster than HiGHS. For ``--norm l2`` the
+    default is ``exact`` when its solvers are installed, else ``pdhg``. With ``exact``, Algorithm 2's LP uses
     HiGHS's interior point method (no vertex duals are needed, and it is 2-4x faster there)."""
     name = args.backend
-    if name is None:
+    if name is None and args.norm == "linf":
+        name = "ipm"
+    elif name is None:
         exact_ok = all(importlib.util.find_spec(module) is not None for module in ("cvxpy", "highspy", "clarabel"))
         name = "exact" if exact_ok else _resolve_backend_name(args)
     _check_backend(name, {args.norm})
@@ -1597,10 +1608,16 @@ def _sfm_method_backends(name: str) -> dict:
     """Per-method backends of ``sfm --all-methods``: with ``exact``, HiGHS IPM for Algorithm 2 (no vertex duals
     needed) and dual simplex (vertex duals, Lemma 1's support) for the others; ``pdhg`` for all but Gugat's
     method, whose programs need a lower bound on ``s`` that PDHG does not take: it runs on the exact backend
-    (the row's ``backend`` says so; a missing exact extra exits 3 before any work)."""
+    (the row's ``backend`` says so; a missing exact extra exits 3 before any work); ``ipm`` for Algorithms 1
+    and 2, and the exact backend (dual simplex) for the iterated L-infinity baselines when it is installed: their
+    programs near ``gamma*`` are degenerate, and the interior-point duals there do not always certify the
+    support set (an equality residual just above the certificate's 1e-9)."""
     from .pipeline import METHODS
     from .reference.exact import ExactBackend
 
+    if name == "ipm":
+        exact_ok = all(importlib.util.find_spec(module) is not None for module in ("cvxpy", "highspy"))
+        return {method: ExactBackend() if (method.startswith("linf") and exact_ok) else name for method in METHODS}
     if name != "exact":
         return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}
 

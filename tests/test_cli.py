@@ -639,3 +639,27 @@ def test_uncertified_real_pair_exits_4_after_writing_its_json(tmp_path, capsys):
     assert "ExtremeZoom l1: not certified (not_certified)" in err
     assert "ExtremeZoom iterated-dual: not certified" in err
     assert out.exists()
+
+
+def test_sfm_default_backend_is_ipm(known_rotation_files, tmp_path, capsys):
+    """For LPs the sfm default is the sparse interior point method (PDHG does not converge at the dinosaur's
+    size); the run is certified and says which backend it used."""
+    _, npz, csv = known_rotation_files
+    out = tmp_path / "sfm_ipm.json"
+    rc = cli.main(
+        ["sfm", "--cameras", str(npz), "--observations", str(csv), "--delta", "3", "--no-ba", "--json", str(out)]
+    )
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    data = json.loads(out.read_text())
+    assert data["backend"] == "ipm" and data["status"] == "certified"
+    assert "backend ipm" in captured.err
+
+
+def test_ipm_backend_refuses_socp(known_rotation_files, capsys):
+    _, npz, csv = known_rotation_files
+    rc = cli.main(
+        ["sfm", "--cameras", str(npz), "--observations", str(csv), "--backend", "ipm", "--norm", "l2", "--quiet"]
+    )
+    assert rc == cli.EXIT_FAILED
+    assert "--backend ipm solves LPs only" in capsys.readouterr().err

@@ -142,3 +142,30 @@ def test_all_methods_with_pdhg_runs_gugat_on_the_exact_backend(scene):
     )
     (row,) = table["rows"]
     assert row["backend"] == "exact" and row["certified"], row["message"]
+
+
+def test_all_methods_on_the_ipm_backend_are_certified(scene):
+    """Algorithms 1 and 2 on the sparse interior point backend, the iterated L-infinity baselines on the exact
+    one (their degenerate programs near gamma* are not reliably certified from interior-point duals); the kept
+    sets checked independently."""
+    from dualoutlier_jax.cli import _sfm_method_backends
+
+    backends = _sfm_method_backends("ipm")
+    assert backends["l1"] == "ipm" and backends["iterated-dual"] == "ipm"
+    assert all(getattr(backends[m], "name", "") == "exact" for m in ("linf-bisection", "linf-gugat"))
+    table = compare_methods(
+        scene.cameras,
+        scene.cam_idx,
+        scene.point_idx,
+        scene.uv,
+        backends=backends,
+        delta=DELTA,
+        bundle_adjust=False,
+    )
+    for row in table["rows"]:
+        if row["method"] == "all":
+            continue
+        assert row["status"] == "certified", (row["method"], row["message"])
+        inliers = np.asarray(row["inliers"], bool)
+        assert _exact_feasibility_value(scene, inliers) <= 1e-7, row["method"]
+        assert np.mean(~inliers[scene.is_outlier]) >= 0.7, row["method"]

@@ -9,7 +9,7 @@ from typing import Protocol
 from ..problems.fractional import Problem
 from ..solvers.results import ProgramSolution
 
-BACKENDS = ("exact", "pdhg")
+BACKENDS = ("exact", "pdhg", "ipm")
 
 
 class Backend(Protocol):
@@ -20,7 +20,8 @@ class Backend(Protocol):
 
 
 def resolve_backend(backend) -> Backend:
-    """``"exact"`` (cvxpy: HiGHS / Clarabel, needs the test extra), ``"pdhg"`` (JAX), or a backend object."""
+    """``"exact"`` (cvxpy: HiGHS / Clarabel, needs the test extra), ``"pdhg"`` (JAX), ``"ipm"`` (sparse
+    interior point, LPs only), or a backend object."""
     if not isinstance(backend, str):
         if not hasattr(backend, "solve"):
             raise TypeError(f"backend must be a name in {BACKENDS} or an object with a solve method, got {backend!r}")
@@ -33,4 +34,8 @@ def resolve_backend(backend) -> Backend:
         from ..solvers.pdhg import PDHGBackend
 
         return PDHGBackend()
+    if backend == "ipm":
+        from ..solvers.ipm import IPMBackend
+
+        return IPMBackend()
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

@@ -75,6 +75,13 @@ def iterated_dual(
     x = np.zeros(problem.n)
     warm = None
     n_solves = 0
+    certification_solves = []
+
+    def own_program(support):
+        """The feasibility program of a removed set alone, when the whole program's duals do not certify it."""
+        certification_solves.append(1)
+        return solver.solve(problem, "feasibility", active=support)
+
     while n_solves < max_iterations:
         if not active.any():
             status, message = RemovalStatus.CERTIFIED, "every measurement was removed"
@@ -96,7 +103,7 @@ def iterated_dual(
         if solution.value <= feasible_tol * delta_internal:
             status = RemovalStatus.CERTIFIED
             break
-        support, certificate = certified_support(problem, solution, active, dual_tol)
+        support, certificate = certified_support(problem, solution, active, dual_tol, resolve=own_program)
         if not support.any():
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: s* = {solution.value:.3e} > 0 but no dual is positive"
@@ -132,4 +139,5 @@ def iterated_dual(
         seconds=time.perf_counter() - start,
         message=message,
         solver_iterations=iterations,
+        certification_solves=len(certification_solves),
     )

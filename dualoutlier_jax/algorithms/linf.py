@@ -170,6 +170,7 @@ def iterated_linf(
     delta = float(problem.delta)
     max_removals = int(mask.sum()) if max_removals is None else int(max_removals)
     counter: list[int] = []
+    certification_solves: list[int] = []
     removed, certificates = [], []
     status, message = RemovalStatus.ITERATION_LIMIT, ""
     x = np.zeros(problem.n)
@@ -203,7 +204,14 @@ def iterated_linf(
                     # Gugat stopped above gamma* (its last step did not lower lambda within the solver's
                     # accuracy): the level below is feasible, so bracket gamma* in (delta, lo] by bisection.
                     upper, lo, solution = _bisection(solver, problem, active, delta, lo, rel_tol, feasible_tol, counter)
-            support, certificate = certified_support(_at_level(problem, lo), solution, active, dual_tol)
+            level_problem = _at_level(problem, lo)
+
+            def own_program(support, level_problem=level_problem):
+                """The program at ``lo`` on the support alone, when the whole program's duals do not certify it."""
+                certification_solves.append(1)
+                return solver.solve(level_problem, "feasibility", active=support)
+
+            support, certificate = certified_support(level_problem, solution, active, dual_tol, resolve=own_program)
             if not support.any():
                 raise _Failure("the min-max program has no positive dual")
             certificates.append(certificate)
@@ -229,4 +237,5 @@ def iterated_linf(
         seconds=time.perf_counter() - start,
         message=message,
         solver_iterations=counter,
+        certification_solves=len(certification_solves),
     )

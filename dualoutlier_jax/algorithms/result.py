@@ -76,6 +76,9 @@ class OutlierRemovalResult:
         seconds: wall time of the run.
         message: details when the status is not ``CERTIFIED``.
         solver_iterations: iterations of each program solve.
+        certification_solves: programs solved on a removed set alone to certify it, when the whole
+            program's duals did not (interior-point duals; see
+            :func:`~dualoutlier_jax.algorithms.support.certified_support`); not counted in ``n_solves``.
     """
 
     method: str
@@ -93,6 +96,7 @@ class OutlierRemovalResult:
     seconds: float
     message: str = ""
     solver_iterations: list[int] = field(default_factory=list)
+    certification_solves: int = 0
 
     @property
     def n_removed(self) -> int:
@@ -144,6 +148,7 @@ class OutlierRemovalResult:
             "n_removed": self.n_removed,
             "n_remaining": int(np.sum(self.inliers)),
             "n_solves": int(self.n_solves),
+            "certification_solves": int(self.certification_solves),
             "seconds": float(self.seconds),
             "max_inlier_residual": float(self.max_inlier_residual),
             "delta": float(self.delta),

@@ -7,9 +7,10 @@ import numpy as np
 from ..problems.fractional import Problem
 from ..problems.rows import explicit_program
 from ..solvers.certificates import certify_infeasible, flat_row_positions
+from ..solvers.results import Status
 
 
-def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: float):
+def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: float, resolve=None):
     """The measurements with nonzero dual mass, and the certificate that they are infeasible.
 
     A measurement is in the support when its mass exceeds ``tol`` times the total mass. The first
@@ -19,28 +20,60 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
     measurements (duals that are not a vertex: an interior-point or unfinished first-order solution, or a
     degenerate optimum) is reduced by Caratheodory purification (:func:`purified_support`, LPs) to at most
     ``n + 1``, Lemma 1's bound, when the purified set is certified too.
+
+    ``resolve(support) -> ProgramSolution`` (optional) solves the feasibility program on ``support`` alone,
+    for duals that do not certify their own support. Interior-point duals (``solution.interior_duals``) are
+    positive on every row, ``O(mu)`` off the support: dropping them leaves an equality residual of their size,
+    which the program of the set alone does not have (it has the same optimum when the set holds an optimal
+    dual's support), and the thresholds 1e-9 and 1e-12 would reach into that noise and name nearly every
+    measurement. For such duals each threshold (``dual_tol``, then 1e-9) is tried with the whole program's
+    duals and then with ``resolve`` before the next, smaller one; 1e-12 is not used. Vertex duals keep the
+    order above, ``resolve`` coming last.
     """
     mass = solution.measurement_dual * active
     total = mass.sum()
-    first = None
-    for tol in sorted({dual_tol, 1e-9, 1e-12}, reverse=True):
-        if tol > dual_tol:
-            continue
+    interior = bool(getattr(solution, "interior_duals", False))
+    thresholds = (dual_tol, 1e-9) if interior else (dual_tol, 1e-9, 1e-12)
+    candidates = []
+    for tol in sorted(set(thresholds), reverse=True):
         support = active & (mass > tol * total)
-        if not support.any():
-            continue
+        if tol <= dual_tol and support.any() and not any(np.array_equal(support, c) for c in candidates):
+            candidates.append(support)
+
+    def own_certificate(support):
+        own = resolve(support)
+        if own is not None and own.status == Status.OPTIMAL:
+            certificate = certify_infeasible(problem, support, own)
+            if certificate.valid:
+                return own, certificate
+        return None
+
+    first = None
+    for support in candidates:
         certificate = certify_infeasible(problem, support, solution)
         if certificate.valid:
-            if support.sum() > problem.n + 1:
-                purified = purified_support(problem, solution, support)
-                if purified is not None:
-                    return purified
-            return support, certificate
+            return _at_most_n_plus_1(problem, solution, support, certificate)
         if first is None:
             first = (support, certificate)
+        found = own_certificate(support) if (interior and resolve is not None) else None
+        if found is not None:
+            return _at_most_n_plus_1(problem, found[0], support, found[1])
+    for support in candidates if (resolve is not None and not interior) else []:
+        found = own_certificate(support)
+        if found is not None:
+            return _at_most_n_plus_1(problem, found[0], support, found[1])
     if first is None:
         return np.zeros_like(active), None
     return first
+
+
+def _at_most_n_plus_1(problem: Problem, solution, support: np.ndarray, certificate):
+    """A certified set of more than ``n + 1`` measurements purified to at most ``n + 1`` when that stays certified."""
+    if support.sum() > problem.n + 1:
+        purified = purified_support(problem, solution, support)
+        if purified is not None:
+            return purified
+    return support, certificate
 
 
 def purify_vertex(G: np.ndarray, g: np.ndarray, y: np.ndarray, max_support: int) -> np.ndarray:

@@ -121,7 +121,9 @@ def certify_infeasible(
     if idx.size == 0:
         return InfeasibilityCertificate(False, 0.0, 0.0, idx, "empty set")
     ep = explicit_program(problem, subset)
-    G = ep.G.toarray()
+    # Only the columns the set touches enter F's coefficient e; the others are zero (dense work stays small).
+    touched = np.unique(np.concatenate([ep.G.indices, ep.cone_A.indices, ep.cone_c.indices]))
+    G = ep.G[:, touched].toarray()
     y = np.clip(_flat_row_duals(problem, ep, np.asarray(solution.row_dual)), 0.0, None)
     delta = ep.delta
     k = ep.k
@@ -131,13 +133,13 @@ def certify_infeasible(
         norms = np.linalg.norm(w, axis=1)
         shrink = np.where(norms > z, z / np.where(norms > 0, norms, 1.0), 1.0)
         w *= shrink[:, None]
-        cone_A = ep.cone_A.toarray()
-        cone_C = ep.cone_c.toarray()
+        cone_A = ep.cone_A[:, touched].toarray()
+        cone_C = ep.cone_c[:, touched].toarray()
     else:
         z = np.zeros(0)
         w = np.zeros((0, k))
-        cone_A = np.zeros((0, ep.n))
-        cone_C = np.zeros((0, ep.n))
+        cone_A = np.zeros((0, touched.size))
+        cone_C = np.zeros((0, touched.size))
     total = y.sum() + z.sum()
     if total <= 0:
         return InfeasibilityCertificate(False, 0.0, 0.0, idx, "the duals vanish on this set")

@@ -70,6 +70,9 @@ class ProgramSolution(NamedTuple):
         iterations: solver iterations (simplex/IPM/PDHG; -1 when the solver does not report them).
         seconds: wall time of the solve.
         message: free text from the solver (empty when there is nothing to add).
+        interior_duals: True when the duals lie inside the optimal face (an interior-point method's), so
+            that every row carries an ``O(mu)`` dual and a support threshold near the noise picks it up;
+            False for vertex duals (simplex, the exact finishes) and for PDHG's.
     """
 
     x: np.ndarray
@@ -83,6 +86,7 @@ class ProgramSolution(NamedTuple):
     iterations: int
     seconds: float
     message: str = ""
+    interior_duals: bool = False
 
     @property
     def measurement_dual(self) -> np.ndarray:

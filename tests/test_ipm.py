@@ -1,0 +1,215 @@
+"""The sparse interior-point backend (``backend="ipm"``): the standard-form method against HiGHS, both programs
+against the exact backend on the same rows, both algorithms certified, errors, and the dinosaur (slow)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.optimize
+import scipy.sparse as sp
+
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1, resolve_backend
+from dualoutlier_jax.algorithms.support import certified_support
+from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+from dualoutlier_jax.problems.triangulation import triangulation_problem
+from dualoutlier_jax.solvers.certificates import certify_infeasible
+from dualoutlier_jax.solvers.ipm import IPMBackend, solve_standard_form
+from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
+
+pytest.importorskip("cvxpy")
+pytest.importorskip("highspy")
+from dualoutlier_jax.reference import ExactBackend  # noqa: E402
+
+DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
+
+
+def relative(a, b):
+    return abs(a - b) / (1.0 + abs(b))
+
+
+@pytest.fixture(scope="module")
+def sfm_problem():
+    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+    return known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+
+
+@pytest.fixture(scope="module")
+def homography():
+    scene = paper_homography_scene(0, num_points=120)
+    return homography_problem(scene.src, scene.dst, 5.0)
+
+
+@pytest.fixture(scope="module")
+def triangulation():
+    scene = triangulation_scene(2, num_cameras=25)
+    return triangulation_problem(scene.cameras, scene.points, 5.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("bounded", [True, False])
+def test_standard_form_matches_highs(seed, bounded):
+    """min c^T y s.t. A y = b, 0 <= y <= u on random feasible, bounded LPs."""
+    rng = np.random.default_rng(seed)
+    m, N = 12, 40
+    A = sp.random(m, N, density=0.4, random_state=seed, format="csr") + sp.eye(m, N, format="csr")
+    y_feasible = rng.uniform(0.1, 0.9, N)
+    b = A @ y_feasible
+    c = rng.normal(size=N) + (0.0 if bounded else 2.0)  # unbounded y needs c with a bounded minimum
+    upper = np.ones(N) if bounded else np.full(N, np.inf)
+    if not bounded:
+        c = np.abs(c)
+    ours = solve_standard_form(A, b, c, upper)
+    ref = scipy.optimize.linprog(c, A_eq=A.toarray(), b_eq=b, bounds=list(zip(np.zeros(N), upper)), method="highs")
+    assert ours.status == Status.OPTIMAL, ours.message
+    assert relative(c @ ours.y, ref.fun) <= 1e-8
+    assert np.abs(A @ ours.y - b).max() <= 1e-8
+    assert ours.y.min() >= 0 and np.all(ours.y <= upper)
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
+@pytest.mark.parametrize("case", ["sfm_problem", "homography", "triangulation"])
+def test_programs_match_exact(case, program, request):
+    problem = request.getfixturevalue(case)
+    ours = IPMBackend().solve(problem, program)
+    ref = ExactBackend().solve(problem, program)
+    assert ours.status == Status.OPTIMAL, ours.message
+    assert relative(ours.value, ref.value) <= 1e-6
+    if program == "l1":
+        tol = 1e-6 * float(problem.delta)
+        agree = np.mean((ours.measurement_slack > tol) == (ref.measurement_slack > tol))
+        assert agree >= 0.999
+        assert np.all(ours.row_dual >= 0) and np.all(ours.row_dual <= 1.0)
+    else:
+        assert ours.measurement_dual.sum() == pytest.approx(1.0, abs=1e-6)  # s* > 0: the simplex cap is tight
+
+
+def test_weights_active_and_slack_lower_match_exact(sfm_problem):
+    rng = np.random.default_rng(3)
+    m = sfm_problem.num_measurements
+    weights = rng.uniform(0.2, 2.0, m)
+    active = rng.uniform(size=m) > 0.2
+    ours = IPMBackend().solve(sfm_problem, "l1", weights=weights, active=active)
+    ref = ExactBackend().solve(sfm_problem, "l1", weights=weights, active=active)
+    assert relative(ours.value, ref.value) <= 1e-6
+    assert np.all(ours.row_dual[~active] == 0) and np.all(ours.row_slack[~active] == 0)
+    assert np.all(ours.row_dual <= weights[:, None] + 1e-12)
+    lower = -float(sfm_problem.delta)
+    ours = IPMBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
+    ref = ExactBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
+    assert relative(ours.value, ref.value) <= 1e-6
+
+
+def test_unused_columns_are_left_at_zero(sfm_problem):
+    """Deactivating every observation of a point leaves its three columns out of the program (no singular
+    normal matrix); they come back as 0."""
+    scene_points = np.asarray(sfm_problem.cols)[:, 0] // 3
+    active = scene_points != 0
+    solution = IPMBackend().solve(sfm_problem, "l1", active=active)
+    assert solution.status == Status.OPTIMAL, solution.message
+    np.testing.assert_array_equal(solution.x[:3], 0.0)
+
+
+@pytest.mark.parametrize("case", ["sfm_problem", "homography"])
+def test_algorithms_certified_like_exact(case, request):
+    problem = request.getfixturevalue(case)
+    for run in (l1, iterated_dual):
+        ours = run(problem, "ipm")
+        ref = run(problem, "exact")
+        assert ours.status == RemovalStatus.CERTIFIED, ours.message
+        assert ours.backend == "ipm"
+        assert all(c.valid for c in ours.certificates)
+        assert ours.max_inlier_residual <= ours.delta * (1 + 1e-6)
+        assert abs(int(ours.inliers.sum()) - int(ref.inliers.sum())) <= max(1, 0.01 * ref.inliers.sum())
+        if run is iterated_dual:
+            assert all(1 <= len(r) <= problem.n + 1 for r in ours.removed_per_iteration)
+
+
+def test_certified_support_resolves_on_the_support_alone(sfm_problem):
+    """Interior-point duals are positive off the support; dropping them leaves an equality residual that the
+    certificate rejects, and a smaller threshold names every measurement. The program on the support alone
+    has no such residual and certifies the set."""
+    active = np.asarray(sfm_problem.mask, bool).copy()
+    solution = IPMBackend().solve(sfm_problem, "feasibility")
+    assert solution.interior_duals
+    mass = solution.measurement_dual
+    support = mass > 1e-6 * mass.sum()
+    rng = np.random.default_rng(0)
+    noise = np.where(support[:, None], 0.0, 1e-6 * rng.uniform(size=solution.row_dual.shape))
+    noisy = solution._replace(row_dual=solution.row_dual + noise)
+    # A threshold just above the smallest supported mass drops one genuine member: the rest lose the dual
+    # equality G^T y = 0, although (as the resolve shows) they are still infeasible on their own.
+    share = np.sort(mass[support] / mass.sum())
+    dual_tol = float(np.sqrt(share[0] * share[1]))
+    support = mass > dual_tol * mass.sum()
+    assert not certify_infeasible(sfm_problem, support, noisy).valid
+    calls = []
+
+    def resolve(subset):
+        calls.append(subset.copy())
+        return IPMBackend().solve(sfm_problem, "feasibility", active=subset)
+
+    found, certificate = certified_support(sfm_problem, noisy, active, dual_tol, resolve=resolve)
+    assert certificate.valid and certificate.lower_bound > 0
+    assert len(calls) == 1 and np.array_equal(calls[0], support) and np.array_equal(found, support)
+    # Read as vertex duals, the smaller thresholds come first and certify most of the measurements at once.
+    calls.clear()
+    whole, certificate = certified_support(
+        sfm_problem, noisy._replace(interior_duals=False), active, dual_tol, resolve=resolve
+    )
+    assert certificate.valid and whole.sum() > 2 * support.sum() and not calls
+
+
+def test_iteration_limit_is_reported(homography):
+    solution = IPMBackend(max_iterations=2).solve(homography, "l1")
+    assert solution.status == Status.ITERATION_LIMIT
+    assert "2 interior-point iterations" in solution.message
+    result = l1(homography, IPMBackend(max_iterations=2))
+    assert result.status == RemovalStatus.SOLVER_FAILED
+    assert "ITERATION_LIMIT" in result.message
+
+
+def test_resolve_backend_by_name():
+    assert isinstance(resolve_backend("ipm"), IPMBackend)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"tol": 0.0}, "tol"), ({"max_iterations": 0}, "max_iterations"), ({"regularisation": 1.0}, "regularisation")],
+)
+def test_bad_options(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        IPMBackend(**kwargs)
+
+
+def test_bad_input(homography, sfm_problem):
+    backend = IPMBackend()
+    scene = paper_homography_scene(0, num_points=20)
+    with pytest.raises(ValueError, match="norm"):
+        backend.solve(homography_problem(scene.src, scene.dst, 5.0, norm="l2"), "l1")
+    with pytest.raises(ValueError, match="program"):
+        backend.solve(homography, "socp")
+    with pytest.raises(ValueError, match="weights"):
+        backend.solve(homography, "l1", weights=-np.ones(homography.num_measurements))
+    with pytest.raises(ValueError, match="slack_lower"):
+        backend.solve(homography, "feasibility", slack_lower=1.0)
+    with pytest.raises(ValueError, match="empty"):
+        backend.solve(homography, "l1", active=np.zeros(homography.num_measurements, bool))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
+def test_dinosaur_both_algorithms_certified():
+    """The known-rotation LP of the dinosaur (98,592 rows, 15,054 unknowns), where PDHG does not converge."""
+    from dualoutlier_jax.io import load_dinosaur
+
+    data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
+    problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
+    alg2 = l1(problem, "ipm")
+    assert alg2.status == RemovalStatus.CERTIFIED, alg2.message
+    assert 100 <= alg2.n_removed <= 120  # the exact optimum removes 108 (experiments/results/table2)
+    alg1 = iterated_dual(problem, "ipm")
+    assert alg1.status == RemovalStatus.CERTIFIED, alg1.message
+    assert all(c.valid for c in alg1.certificates)
+    assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
