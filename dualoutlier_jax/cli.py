@@ -1493,7 +1493,7 @@ def _accuracy_missing(why: str) -> str:
 def _sfm_backend(args):
     """The sfm default for LPs (``--norm linf``) is ``ipm``: PDHG does not converge on sequences of the
     dinosaur's size (and its exact finish stops at n = 400 unknowns), while the sparse interior point method
-    solves the dinosaur's Algorithm 2 LP in a few seconds, about 10x faster than HiGHS. For ``--norm l2`` the
+    solves the dinosaur's Algorithm 2 LP in about 4 s, 8x faster than HiGHS. For ``--norm l2`` the
     default is ``exact`` when its solvers are installed, else ``pdhg``. With ``exact``, Algorithm 2's LP uses
     HiGHS's interior point method (no vertex duals are needed, and it is 2-4x faster there)."""
     name = args.backend

@@ -70,9 +70,11 @@ class ProgramSolution(NamedTuple):
         iterations: solver iterations (simplex/IPM/PDHG; -1 when the solver does not report them).
         seconds: wall time of the solve.
         message: free text from the solver (empty when there is nothing to add).
-        interior_duals: True when the duals lie inside the optimal face (an interior-point method's), so
-            that every row carries an ``O(mu)`` dual and a support threshold near the noise picks it up;
-            False for vertex duals (simplex, the exact finishes) and for PDHG's.
+        interior_duals: True when the duals lie inside the optimal face with every row carrying an ``O(mu)``
+            dual, so that a support threshold near that noise picks up nearly every row (the ``ipm``
+            backend's LP duals). False (the default) for vertex duals (simplex, the exact finishes), for
+            PDHG's, and for Clarabel's SOCP duals, whose tightened tolerances put the off-support duals far
+            below the support thresholds.
     """
 
     x: np.ndarray
