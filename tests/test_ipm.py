@@ -213,3 +213,18 @@ def test_dinosaur_both_algorithms_certified():
     assert alg1.status == RemovalStatus.CERTIFIED, alg1.message
     assert all(c.valid for c in alg1.certificates)
     assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
+
+
+def test_zero_weights_leave_the_l1_program(homography):
+    """A weight of 0 gives its rows the dual box [0, 0]: they leave the program and cost nothing, as in the
+    exact backend; all weights 0 is a program with value 0."""
+    m = homography.num_measurements
+    weights = np.ones(m)
+    weights[::3] = 0.0
+    ours = IPMBackend().solve(homography, "l1", weights=weights)
+    ref = ExactBackend().solve(homography, "l1", weights=weights)
+    assert ours.status == Status.OPTIMAL, ours.message
+    assert relative(ours.value, ref.value) <= 1e-6
+    assert np.all(ours.row_dual[::3] == 0)
+    nothing = IPMBackend().solve(homography, "l1", weights=np.zeros(m))
+    assert nothing.status == Status.OPTIMAL and nothing.value == 0.0

@@ -105,8 +105,7 @@ class _NormalSolver:
         diagonal = N.diagonal()
         floor = REGULARISATION_FLOOR * max(float(diagonal.max(initial=0.0)), 1e-300)
         self.factor = None
-        self.matrix = N
-        self.unregularised = N
+        self.matrix = N  # unregularised: the refinement's reference
         for reg in (regularisation, 1e3 * regularisation, 1e6 * regularisation):
             matrix = (N + sp.diags(reg * diagonal + floor)).tocsc()
             try:
@@ -120,7 +119,7 @@ class _NormalSolver:
                     )
             except RuntimeError:
                 continue
-            self.factor, self.matrix = factor, matrix
+            self.factor = factor
             break
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
@@ -129,7 +128,7 @@ class _NormalSolver:
         inherit the error; a regularised solve alone leaves an error of the regularisation's size)."""
         solution = self.factor.solve(rhs)
         target = REFINE_TOL * max(float(np.linalg.norm(rhs)), 1e-300)
-        matrix = self.unregularised
+        matrix = self.matrix
         best, best_norm = solution, float(np.linalg.norm(rhs - matrix @ solution))
         for _ in range(REFINE_STEPS):
             if best_norm <= target:
@@ -180,10 +179,10 @@ def solve_standard_form(
     A first pass takes long separate primal and dual steps (``STEP_FRACTION``). On nearly degenerate programs
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
     ``A y = b`` needs while ``mu`` still falls, and the primal residual stops decreasing: the pass is then
-    stopped as stalled, and a second, cautious pass (one step length for both sides, half the way to the
-    boundary, products kept above 0.1 of their mean) starts over with the iterations left. The better of the
-    two passes is returned: ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol`` after a
-    stall (the message then says so); ``NUMERICAL_ERROR`` when the first pass stalled (lost accuracy) and the
+    stopped as stalled, and unless it already reached ``acceptable_tol`` a second, cautious pass (one step
+    length for both sides, half the way to the boundary, products kept above 0.1 of their mean) starts over
+    with the iterations left. The better of the two passes is returned: ``OPTIMAL`` when its measures are
+    ``<= tol``, or ``<= acceptable_tol`` after a stall (the message then says so); ``NUMERICAL_ERROR`` when the first pass stalled (lost accuracy) and the
     cautious pass did not reach ``acceptable_tol`` either; ``ITERATION_LIMIT`` otherwise. ``A`` must have no
     all-zero row; ``upper`` may hold ``inf``.
     """
@@ -196,7 +195,7 @@ def solve_standard_form(
     upper = np.asarray(upper, np.float64)
     passes = [_mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious=False)]
     used = passes[0].iterations
-    if passes[0].status != Status.OPTIMAL and used < max_iterations:
+    if passes[0].status != Status.OPTIMAL and _worst_measure(passes[0]) > acceptable_tol and used < max_iterations:
         passes.append(_mehrotra(A, b, c, upper, tol, max_iterations - used, regularisation, cautious=True))
         used += passes[1].iterations
     result = min(passes, key=_worst_measure)
@@ -425,10 +424,15 @@ class IPMBackend:
         R, n = G.shape
         if R == 0:
             raise ValueError("no active measurements: the program is empty")
-        used = np.flatnonzero(np.diff(G.tocsc().indptr) > 0)
-        G_used = G[:, used]
+        # Rows of weight 0 cost nothing and have the dual box [0, 0]: they leave the program (y = 0 there).
+        # Columns no remaining row touches are not determined by it and come back as 0.
+        costs = weights[ep.row_owner] if program == "l1" else np.ones(R)
+        priced = costs > 0
+        G_priced = G[priced]
+        used = np.flatnonzero(np.diff(G_priced.tocsc().indptr) > 0)
+        G_used = G_priced[:, used]
         if program == "l1":
-            A, b, c, upper = G_used.T.tocsr(), np.zeros(used.size), g, weights[ep.row_owner]
+            A, b, c, upper = G_used.T.tocsr(), np.zeros(used.size), g[priced], costs[priced]
         else:
             A = sp.vstack(
                 [sp.hstack([G_used.T, sp.csr_matrix((used.size, 1))]), sp.csr_matrix(np.ones((1, R + 1)))],
@@ -437,23 +441,27 @@ class IPMBackend:
             b = np.concatenate([np.zeros(used.size), [1.0]])
             c = np.concatenate([g + slack_lower, [0.0]])
             upper = np.full(R + 1, np.inf)
-        solution = solve_standard_form(
-            A,
-            b,
-            c,
-            upper,
-            tol=self.tol,
-            acceptable_tol=self.acceptable_tol,
-            max_iterations=self.max_iterations,
-            regularisation=self.regularisation,
-        )
+        if priced.any():
+            solution = solve_standard_form(
+                A,
+                b,
+                c,
+                upper,
+                tol=self.tol,
+                acceptable_tol=self.acceptable_tol,
+                max_iterations=self.max_iterations,
+                regularisation=self.regularisation,
+            )
+        else:  # every weight is 0: any x is optimal, with value 0
+            solution = StandardFormSolution(np.zeros(0), np.zeros(0), Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
         x = np.zeros(n)
         x[used] = solution.multipliers[: used.size]
         residual = G @ x - g
         row_slack_flat = np.maximum(0.0, residual)
+        y = np.zeros(R)
         if program == "l1":
-            y = np.clip(solution.y, 0.0, upper)
-            value = float(upper @ row_slack_flat)
+            y[priced] = np.clip(solution.y, 0.0, upper)
+            value = float(costs @ row_slack_flat)
         else:
             y = np.clip(solution.y[:R], 0.0, None)
             value = max(float(slack_lower), float(residual.max()))
