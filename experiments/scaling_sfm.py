@@ -1,5 +1,5 @@
 """Scaling of Algorithm 2 (L1 LP) on synthetic known-rotation sequences: time and peak memory against the
-number of observations, exact backend (HiGHS) and PDHG.
+number of observations, for the exact backend (HiGHS), this library's sparse interior point method and PDHG.
 
 Run: ``python experiments/scaling_sfm.py --observations 10000 30000 100000 300000 1000000 --cap 600
 --out experiments/results/scaling``.
@@ -10,11 +10,12 @@ apart) belongs to that run alone, and a run over ``--cap`` seconds is killed and
 larger sizes of that backend are then skipped. Scenes: ``known_rotation_scene(seed, num_cameras, num_points)``
 with 2-6 views per point (about 4 on average), so ``num_points = observations / 4``, and
 ``num_cameras = clip(observations / 2000, 10, 200)``; noise 0.5 px, 5% gross outliers (10-100 px), delta 5 px,
-depth bounds [0.1, 100]. Backends: ``exact`` = HiGHS interior point through highspy (``ExactBackend(lp_options=
-(("solver", "ipm"),))``, the ``sfm`` default for Algorithm 2); ``pdhg`` = ``PDHGBackend(max_iterations=
---pdhg-iterations)`` (no exact finish at these sizes: n > 400), whose status says whether it converged. The time
-is Algorithm 2 end to end for ``exact`` (``l1``: the LP, its removal rule and the inlier check); for ``pdhg`` the
-L1 program alone (``PDHGBackend.solve``) with Algorithm 2's removal rule (slack > 1e-6 delta) applied to its point,
+depth bounds [0.1, 100]. Backends: ``exact`` = HiGHS interior point through highspy
+(``ExactBackend(lp_options=(("solver", "ipm"),))``); ``ipm`` = this library's sparse interior point method
+(``IPMBackend()``, the ``sfm`` default for LPs); ``pdhg`` = ``PDHGBackend(max_iterations=--pdhg-iterations)``
+(no exact finish at these sizes: n > 400), whose status says whether it converged. The time is Algorithm 2 end
+to end for ``exact`` and ``ipm`` (``l1``: the LP, its removal rule and the inlier check); for ``pdhg`` the L1
+program alone (``PDHGBackend.solve``) with Algorithm 2's removal rule (slack > 1e-6 delta) applied to its point,
 since an unconverged PDHG makes ``l1`` stop with ``solver_failed``; JAX compilation is excluded (a 64-iteration
 warm-up on the same problem, reported apart). The problem build is timed apart.
 The exponent is the least-squares slope of log(time) against log(observations) over the sizes reached.
@@ -53,6 +54,7 @@ def worker(args) -> int:
     from dualoutlier_jax.algorithms import l1
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.reference.exact import ExactBackend
+    from dualoutlier_jax.solvers.ipm import IPMBackend
     from dualoutlier_jax.solvers.pdhg import PDHGBackend
     from dualoutlier_jax.synthetic import known_rotation_scene
 
@@ -67,9 +69,11 @@ def worker(args) -> int:
     build_s = time.perf_counter() - t
     if args.backend == "exact":
         backend = ExactBackend(lp_options=(("solver", "ipm"),))
+    elif args.backend == "ipm":
+        backend = IPMBackend()
     else:
         backend = PDHGBackend(max_iterations=args.pdhg_iterations)
-    if args.backend == "exact":
+    if args.backend in ("exact", "ipm"):
         t = time.perf_counter()
         result = l1(problem, backend)
         seconds = time.perf_counter() - t
@@ -169,7 +173,7 @@ def markdown(result) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--observations", type=int, nargs="+", default=[10000, 30000, 100000, 300000, 1000000])
-    parser.add_argument("--backends", nargs="+", default=["exact", "pdhg"], choices=["exact", "pdhg"])
+    parser.add_argument("--backends", nargs="+", default=["exact", "pdhg"], choices=["exact", "pdhg", "ipm"])
     parser.add_argument("--cap", type=float, default=600.0, help="seconds per (size, backend) run")
     parser.add_argument("--budget", type=float, default=3600.0, help="total seconds; later runs are skipped")
     parser.add_argument("--pdhg-iterations", type=int, default=5000)
