@@ -96,9 +96,12 @@ def test_weights_active_and_slack_lower_match_exact(sfm_problem):
     assert np.all(ours.row_dual[~active] == 0) and np.all(ours.row_slack[~active] == 0)
     assert np.all(ours.row_dual <= weights[:, None] + 1e-12)
     lower = -float(sfm_problem.delta)
-    ours = IPMBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
-    ref = ExactBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
-    assert relative(ours.value, ref.value) <= 1e-6
+    assert ours.status == Status.OPTIMAL, ours.message
+    for lower in (-float(sfm_problem.delta), -1e4):  # a large |L| must not loosen the accuracy
+        ours = IPMBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
+        ref = ExactBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
+        assert ours.status == Status.OPTIMAL, ours.message
+        assert abs(ours.value - ref.value) <= 1e-8 * (1 + abs(ref.value - lower))
 
 
 def test_unused_columns_are_left_at_zero(sfm_problem):
@@ -152,8 +155,10 @@ def test_certified_support_resolves_on_the_support_alone(sfm_problem):
 
     found, certificate = certified_support(sfm_problem, noisy, active, dual_tol, resolve=resolve)
     assert certificate.valid and certificate.lower_bound > 0
-    assert len(calls) == 1 and np.array_equal(calls[0], support) and np.array_equal(found, support)
-    # Read as vertex duals, the smaller thresholds come first and certify most of the measurements at once.
+    assert len(calls) == 1 and np.array_equal(calls[0], support)
+    assert found.any() and not np.any(found & ~support)  # the set's own support, within it
+    # Read as vertex duals, every threshold (1e-12 too) is tried with the whole program's duals before any
+    # resolve, and the 1e-12 set, noise and all, is certified: most of the measurements at once.
     calls.clear()
     whole, certificate = certified_support(
         sfm_problem, noisy._replace(interior_duals=False), active, dual_tol, resolve=resolve
@@ -176,7 +181,13 @@ def test_resolve_backend_by_name():
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"tol": 0.0}, "tol"), ({"max_iterations": 0}, "max_iterations"), ({"regularisation": 1.0}, "regularisation")],
+    [
+        ({"tol": 0.0}, "tol"),
+        ({"tol": 1e-8, "acceptable_tol": 1e-9}, "acceptable_tol"),
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"max_iterations": 2.5}, "max_iterations"),
+        ({"regularisation": 1.0}, "regularisation"),
+    ],
 )
 def test_bad_options(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -228,3 +239,33 @@ def test_zero_weights_leave_the_l1_program(homography):
     assert np.all(ours.row_dual[::3] == 0)
     nothing = IPMBackend().solve(homography, "l1", weights=np.zeros(m))
     assert nothing.status == Status.OPTIMAL and nothing.value == 0.0
+
+
+def test_standard_form_refuses_a_zero_upper_bound():
+    A = sp.csr_matrix(np.array([[1.0, -1.0, 1.0, -1.0]]))
+    with pytest.raises(ValueError, match="upper"):
+        solve_standard_form(A, np.zeros(1), np.ones(4), np.array([1.0, 1.0, 0.0, 1.0]))
+
+
+def test_degenerate_program_near_gamma_star_takes_the_cautious_pass(sfm_problem):
+    """Just below the min-max residual gamma* the feasibility program has a tiny s* and is nearly degenerate:
+    the long-step pass stalls, the cautious pass solves it, and the message says so."""
+    from dualoutlier_jax.algorithms.linf import _at_level
+
+    exact = ExactBackend()
+    lo, hi = float(sfm_problem.delta), 10.0 * float(sfm_problem.delta)
+    for _ in range(60):  # gamma* by bisection on the exact backend
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if exact.solve(_at_level(sfm_problem, mid), "feasibility").value > 1e-13 else (lo, mid)
+    level = _at_level(sfm_problem, hi * (1 - 1e-6))
+    ours = IPMBackend().solve(level, "feasibility")
+    ref = exact.solve(level, "feasibility")
+    assert ours.status == Status.OPTIMAL, ours.message
+    assert "cautious pass" in ours.message and "stalled" in ours.message
+    assert abs(ours.value - ref.value) <= 1e-9
+    assert IPMBackend(acceptable_tol=1e-10, max_iterations=20).solve(level, "feasibility").status != Status.OPTIMAL
+
+
+def test_certification_solves_in_the_json(sfm_problem):
+    result = iterated_dual(sfm_problem, "ipm")
+    assert result.to_dict()["certification_solves"] == result.certification_solves >= 0

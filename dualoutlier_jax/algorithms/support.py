@@ -28,7 +28,8 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
     dual's support), and the thresholds 1e-9 and 1e-12 would reach into that noise and name nearly every
     measurement. For such duals each threshold (``dual_tol``, then 1e-9) is tried with the whole program's
     duals and then with ``resolve`` before the next, smaller one; 1e-12 is not used. Vertex duals keep the
-    order above, ``resolve`` coming last.
+    order above, ``resolve`` coming after every threshold. A resolved set is narrowed to the support of its own
+    program's duals (at ``dual_tol``) when that is certified.
     """
     mass = solution.measurement_dual * active
     total = mass.sum()
@@ -41,11 +42,18 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
             candidates.append(support)
 
     def own_certificate(support):
+        """``(solution, support, certificate)`` from the program on ``support`` alone, or None. Its own duals
+        name their own support, re-thresholded at ``dual_tol``: a candidate that picked up noise is infeasible
+        too (it holds the true support), and would otherwise be removed whole."""
         own = resolve(support)
-        if own is not None and own.status == Status.OPTIMAL:
-            certificate = certify_infeasible(problem, support, own)
+        if own is None or own.status != Status.OPTIMAL:
+            return None
+        own_mass = own.measurement_dual * support
+        own_support = support & (own_mass > dual_tol * own_mass.sum())
+        for subset in (own_support, support) if own_support.any() else (support,):
+            certificate = certify_infeasible(problem, subset, own)
             if certificate.valid:
-                return own, certificate
+                return own, subset, certificate
         return None
 
     first = None
@@ -57,11 +65,12 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
             first = (support, certificate)
         found = own_certificate(support) if (interior and resolve is not None) else None
         if found is not None:
-            return _at_most_n_plus_1(problem, found[0], support, found[1])
-    for support in candidates if (resolve is not None and not interior) else []:
+            return _at_most_n_plus_1(problem, *found)
+    late = candidates if (resolve is not None and not interior) else []
+    for support in late:
         found = own_certificate(support)
         if found is not None:
-            return _at_most_n_plus_1(problem, found[0], support, found[1])
+            return _at_most_n_plus_1(problem, *found)
     if first is None:
         return np.zeros_like(active), None
     return first

@@ -75,10 +75,11 @@ STEP_FRACTION = 0.99  # fraction of the longest step to the boundary of y, u - y
 CAUTIOUS_STEP_FRACTION = 0.5  # the same in the second pass, after a stall
 CAUTIOUS_NEIGHBOURHOOD = 0.1  # second pass: every complementarity product stays >= this times their mean
 STALL_WINDOW = 5  # iterations over which a stall is judged
-PRIMAL_REG = 1e-10  # D = 1 / (z / y + w / (u - y) + PRIMAL_REG max|c|): caps D, i.e. the normal matrix's norm
+PRIMAL_REG = 1e-10  # D = 1 / (z / y + w / (u - y) + PRIMAL_REG max(1, max|c|)): caps D and the normal matrix
 REGULARISATION_FLOOR = 1e-20  # of the largest diagonal entry, added to every diagonal entry of A D A^T
 REFINE_STEPS = 5  # iterative refinement steps per normal-equation solve, at most
 REFINE_TOL = 1e-14  # relative residual at which the refinement stops
+WEIGHT_FLOOR = 1e-12  # "l1" rows whose weight is at most this times the largest leave the program
 
 
 def _max_step(value: np.ndarray, direction: np.ndarray) -> float:
@@ -179,36 +180,41 @@ def solve_standard_form(
     A first pass takes long separate primal and dual steps (``STEP_FRACTION``). On nearly degenerate programs
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
     ``A y = b`` needs while ``mu`` still falls, and the primal residual stops decreasing: the pass is then
-    stopped as stalled, and unless it already reached ``acceptable_tol`` a second, cautious pass (one step
-    length for both sides, half the way to the boundary, products kept above 0.1 of their mean) starts over
-    with the iterations left. The better of the two passes is returned: ``OPTIMAL`` when its measures are
-    ``<= tol``, or ``<= acceptable_tol`` after a stall (the message then says so); ``NUMERICAL_ERROR`` when the first pass stalled (lost accuracy) and the
-    cautious pass did not reach ``acceptable_tol`` either; ``ITERATION_LIMIT`` otherwise. ``A`` must have no
-    all-zero row; ``upper`` may hold ``inf``.
+    stopped as stalled (``NUMERICAL_ERROR``, as for a singular normal matrix), and unless it already reached
+    ``acceptable_tol`` a second, cautious pass (one step length for both sides, half the way to the boundary,
+    products kept above 0.1 of their mean) starts over with the iterations left. The better pass is returned:
+    ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol`` after a stall (the message then says
+    so and names both passes); ``NUMERICAL_ERROR`` after a stall that neither pass overcame;
+    ``ITERATION_LIMIT`` when the first pass used every iteration without stalling. ``A`` must have no all-zero
+    row; ``upper`` must be positive (``inf`` allowed).
     """
+    upper = np.asarray(upper, np.float64)
+    if np.any(~(upper > 0)):
+        raise ValueError("upper must be positive (inf allowed): a variable with upper bound 0 is fixed; remove it")
     A = sp.csr_matrix(A, dtype=np.float64)
     b = np.asarray(b, np.float64)
     # One minimum-degree order for every iteration (the pattern of A D A^T does not change with D).
     order = fill_reducing_order(A, regularisation)
     A, b = A[order], b[order]
     c = np.asarray(c, np.float64)
-    upper = np.asarray(upper, np.float64)
-    passes = [_mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious=False)]
-    used = passes[0].iterations
-    if passes[0].status != Status.OPTIMAL and _worst_measure(passes[0]) > acceptable_tol and used < max_iterations:
+    first = _mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious=False)
+    passes, used = [first], first.iterations
+    # NUMERICAL_ERROR: stalled, a singular normal matrix or a non-finite iterate; ITERATION_LIMIT is final.
+    stalled = first.status == Status.NUMERICAL_ERROR
+    if stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
         passes.append(_mehrotra(A, b, c, upper, tol, max_iterations - used, regularisation, cautious=True))
         used += passes[1].iterations
     result = min(passes, key=_worst_measure)
-    if result.status != Status.OPTIMAL:
-        message = "; ".join(f"{name} pass: {p.message}" for name, p in zip(("first", "cautious"), passes))
-        if _worst_measure(result) <= acceptable_tol:
-            message = f"solved to {_worst_measure(result):.1e} (not {tol:g}) after: {message}"
-            result = result._replace(status=Status.OPTIMAL)
-        elif passes[0].status == Status.NUMERICAL_ERROR:
-            result = result._replace(status=Status.NUMERICAL_ERROR)
-        else:
-            result = result._replace(status=Status.ITERATION_LIMIT)
-        result = result._replace(message=message)
+    history = "; ".join(f"{name} pass: {p.message or 'optimal'}" for name, p in zip(("first", "cautious"), passes))
+    if result.status == Status.OPTIMAL:
+        result = result._replace(message="" if result is first else history)
+    elif stalled and _worst_measure(result) <= acceptable_tol:
+        message = f"solved to {_worst_measure(result):.1e} (not {tol:g}) after a stall: {history}"
+        result = result._replace(status=Status.OPTIMAL, message=message)
+    elif stalled:
+        result = result._replace(status=Status.NUMERICAL_ERROR, message=history)
+    else:
+        result = result._replace(message=history)
     multipliers = np.empty_like(result.multipliers)
     multipliers[order] = result.multipliers
     return result._replace(multipliers=multipliers, iterations=used)
@@ -393,7 +399,9 @@ class IPMBackend:
             raise ValueError(f"tol must be in (0, 1), got {self.tol}")
         if not (self.tol <= self.acceptable_tol < 1):
             raise ValueError(f"acceptable_tol must be in [tol, 1), got {self.acceptable_tol}")
-        if int(self.max_iterations) < 1:
+        if isinstance(self.max_iterations, bool) or not isinstance(self.max_iterations, (int, np.integer)):
+            raise ValueError(f"max_iterations must be an integer, got {self.max_iterations!r}")
+        if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if not (0 <= self.regularisation < 1):
             raise ValueError(f"regularisation must be in [0, 1), got {self.regularisation}")
@@ -424,11 +432,13 @@ class IPMBackend:
         R, n = G.shape
         if R == 0:
             raise ValueError("no active measurements: the program is empty")
-        # Rows of weight 0 cost nothing and have the dual box [0, 0]: they leave the program (y = 0 there).
-        # Columns no remaining row touches are not determined by it and come back as 0.
+        # Rows of weight <= 1e-12 of the largest cost next to nothing and have the dual box [0, ~0]: they leave
+        # the program (y = 0 there; their slacks still count in the value). Columns no remaining row touches
+        # (stored zeros aside) are not determined by it and come back as 0.
         costs = weights[ep.row_owner] if program == "l1" else np.ones(R)
-        priced = costs > 0
+        priced = costs > WEIGHT_FLOOR * float(costs.max(initial=0.0))
         G_priced = G[priced]
+        G_priced.eliminate_zeros()
         used = np.flatnonzero(np.diff(G_priced.tocsc().indptr) > 0)
         G_used = G_priced[:, used]
         if program == "l1":
@@ -439,7 +449,9 @@ class IPMBackend:
                 format="csr",
             )
             b = np.concatenate([np.zeros(used.size), [1.0]])
-            c = np.concatenate([g + slack_lower, [0.0]])
+            # Cost g on the rows and -L on the bound's multiplier y_0: equal to (g + L, 0) on 1^T y + y_0 = 1 up
+            # to the constant L, without L in every row's cost (which would loosen the relative tolerances).
+            c = np.concatenate([g[priced], [-slack_lower]])
             upper = np.full(R + 1, np.inf)
         if priced.any():
             solution = solve_standard_form(
