@@ -75,11 +75,12 @@ def iterated_dual(
     x = np.zeros(problem.n)
     warm = None
     n_solves = 0
-    certification_solves = []
+    certification_solves = 0
 
     def own_program(support):
         """The feasibility program of a removed set alone, when the whole program's duals do not certify it."""
-        certification_solves.append(1)
+        nonlocal certification_solves
+        certification_solves += 1
         return solver.solve(problem, "feasibility", active=support)
 
     while n_solves < max_iterations:
@@ -139,5 +140,5 @@ def iterated_dual(
         seconds=time.perf_counter() - start,
         message=message,
         solver_iterations=iterations,
-        certification_solves=len(certification_solves),
+        certification_solves=certification_solves,
     )

@@ -141,7 +141,8 @@ def iterated_linf(
     Args:
         problem: a single problem (``linf`` or ``l2``); a batch gives a list of results.
         backend: ``"exact"`` or a backend object; ``inner="gugat"`` needs a backend whose ``solve``
-            accepts ``slack_lower``.
+            accepts ``slack_lower``. With ``"ipm"`` the programs near ``gamma*`` are degenerate and its
+            interior duals do not always certify the support (see :class:`~dualoutlier_jax.solvers.ipm.IPMBackend`).
         inner: ``"bisection"`` or ``"gugat"`` (see the module docstring).
         rel_tol: relative accuracy of ``gamma*`` in both inner methods.
         dual_tol: support threshold relative to the total dual mass.
@@ -170,7 +171,7 @@ def iterated_linf(
     delta = float(problem.delta)
     max_removals = int(mask.sum()) if max_removals is None else int(max_removals)
     counter: list[int] = []
-    certification_solves: list[int] = []
+    certification_solves = 0
     removed, certificates = [], []
     status, message = RemovalStatus.ITERATION_LIMIT, ""
     x = np.zeros(problem.n)
@@ -208,7 +209,8 @@ def iterated_linf(
 
             def own_program(support, level_problem=level_problem):
                 """The program at ``lo`` on the support alone, when the whole program's duals do not certify it."""
-                certification_solves.append(1)
+                nonlocal certification_solves
+                certification_solves += 1
                 return solver.solve(level_problem, "feasibility", active=support)
 
             support, certificate = certified_support(level_problem, solution, active, dual_tol, resolve=own_program)
@@ -237,5 +239,5 @@ def iterated_linf(
         seconds=time.perf_counter() - start,
         message=message,
         solver_iterations=counter,
-        certification_solves=len(certification_solves),
+        certification_solves=certification_solves,
     )

@@ -93,12 +93,12 @@ def _max_step(value: np.ndarray, direction: np.ndarray) -> float:
 class _NormalSolver:
     """``(A D A^T + R) v = r`` by one sparse LU per interior-point iteration, in a fill-reducing order.
 
-    ``R`` is diagonal: ``regularisation`` times the matrix's own diagonal, plus ``REGULARISATION_FLOOR`` times
-    its largest diagonal entry. The floor freezes the multipliers whose rows all have ``D -> 0`` (a point
-    that no optimal row pins down), whose block would otherwise fall below rounding against the rest.
-    ``natural=False`` lets SuperLU choose a minimum-degree order (its cost is most of the factorisation's);
-    the solver then runs on a matrix whose rows were permuted by :func:`fill_reducing_order` once, with
-    ``natural=True``.
+    ``R`` is diagonal: ``regularisation`` times the matrix's own diagonal (raised 1e3-fold, then 1e6-fold,
+    when the factorisation fails), plus ``REGULARISATION_FLOOR`` times its largest diagonal entry. The floor
+    freezes the multipliers whose rows all have ``D -> 0`` (a point that no optimal row pins down), whose block
+    would otherwise fall below rounding against the rest. ``natural=False`` lets SuperLU choose a
+    minimum-degree order (its cost is most of the factorisation's); the solver then runs on a matrix whose rows
+    were permuted by :func:`fill_reducing_order` once, with ``natural=True``.
     """
 
     def __init__(self, A: sp.csr_matrix, D: np.ndarray, regularisation: float, natural: bool = True):
@@ -338,7 +338,7 @@ def _mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious: boo
         alpha_p, alpha_d = _step_lengths(point, d_y, d_z, d_w)
         y_a, z_a, w_a = y + alpha_p * d_y, z + alpha_d * d_z, w + alpha_d * d_w
         mu_affine = (float(y_a @ z_a) + float((u - y_a)[bounded] @ w_a[bounded])) / n_comp
-        sigma = (mu_affine / mu) ** 3 if mu > 0 else 0.0
+        sigma = min(1.0, (mu_affine / mu) ** 3) if mu > 0 else 0.0
         r_yz = sigma * mu - y * z - d_y * d_z
         r_vw = np.where(bounded, sigma * mu - v * w + d_y * d_w, 0.0)
         d_y, d_lam, d_z, d_w = _direction(newton, point, r_yz, r_vw)
@@ -378,7 +378,11 @@ class IPMBackend:
 
     Meant for the large sparse known-rotation problems, where PDHG does not converge in a useful time; it
     serves small dense problems too (the normal matrix is then ``n x n``). SOCPs (``norm == "l2"``) are not
-    supported: use ``"pdhg"`` or ``"exact"``.
+    supported: use ``"pdhg"`` or ``"exact"``. Its duals are interior (``interior_duals``): Algorithm 1 removes
+    every measurement some optimal dual uses (all copies of a duplicated one, for instance). The iterated
+    L-infinity baselines (:func:`~dualoutlier_jax.algorithms.linf.iterated_linf`) accept it, but their
+    programs near ``gamma*`` are degenerate and its duals there do not always certify the support set (the
+    result then says ``not_certified`` or ``solver_failed``); use the exact backend for them.
 
     Attributes:
         tol: relative primal residual, dual residual and gap at which it stops.
