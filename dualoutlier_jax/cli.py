@@ -378,15 +378,16 @@ def _resolve_backend_name(args) -> str:
     return "pdhg" if ok else "exact"
 
 
+def _exact_missing(norms) -> list[str]:
+    """The modules the exact backend needs for programs of ``norms`` that are not installed."""
+    needed = ["cvxpy"] + (["highspy"] if "linf" in norms else []) + (["clarabel"] if "l2" in norms else [])
+    return [module for module in needed if importlib.util.find_spec(module) is None]
+
+
 def _check_backend(name: str, norms) -> None:
     """Fail early, with one line, when the chosen backend cannot run here."""
     if name == "exact":
-        needed = ["cvxpy"]
-        if "linf" in norms:
-            needed.append("highspy")
-        if "l2" in norms:
-            needed.append("clarabel")
-        missing = [module for module in needed if importlib.util.find_spec(module) is None]
+        missing = _exact_missing(norms)
         if missing:
             raise CLIError(
                 f"the exact backend needs {', '.join(missing)}, "
@@ -1500,8 +1501,7 @@ def _sfm_backend(args):
     if name is None and args.norm == "linf":
         name = "ipm"
     elif name is None:
-        exact_ok = all(importlib.util.find_spec(module) is not None for module in ("cvxpy", "highspy", "clarabel"))
-        name = "exact" if exact_ok else _resolve_backend_name(args)
+        name = "exact" if not _exact_missing(NORMS) else _resolve_backend_name(args)
     _check_backend(name, {args.norm})
     if name == "exact" and args.method == "l1" and args.norm == "linf":
         from .reference.exact import ExactBackend
@@ -1616,7 +1616,7 @@ def _sfm_method_backends(name: str) -> dict:
     from .reference.exact import ExactBackend
 
     if name == "ipm":
-        exact_ok = all(importlib.util.find_spec(module) is not None for module in ("cvxpy", "highspy"))
+        exact_ok = not _exact_missing({"linf"})
         return {method: ExactBackend() if (method.startswith("linf") and exact_ok) else name for method in METHODS}
     if name != "exact":
         return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}

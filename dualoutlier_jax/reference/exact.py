@@ -18,7 +18,7 @@ import numpy as np
 
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program
-from ..solvers.results import PROGRAMS, ProgramSolution, Status
+from ..solvers.results import PROGRAMS, ProgramSolution, Status, lp_solution
 
 
 def _cvxpy():
@@ -192,14 +192,12 @@ class ExactBackend:
         row_slack = np.zeros((m, r))
         _scatter_rows(problem, ep, y, row_dual)
         _scatter_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
-        return ProgramSolution(
-            x=x,
-            value=value,
-            row_dual=row_dual,
-            row_slack=row_slack,
-            cone_z=np.zeros(m),
-            cone_w=np.zeros((m, k)),
-            cone_slack=np.zeros(m),
+        return lp_solution(
+            x,
+            value,
+            row_dual,
+            row_slack,
+            measurement_dim=k,
             status=status,
             iterations=iterations,
             seconds=seconds,

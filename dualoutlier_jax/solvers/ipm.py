@@ -45,7 +45,7 @@ import scipy.sparse.linalg as spla
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program
 from .certificates import flat_row_positions
-from .results import PROGRAMS, ProgramSolution, Status
+from .results import PROGRAMS, ProgramSolution, Status, lp_solution
 
 
 class StandardFormSolution(NamedTuple):
@@ -98,7 +98,7 @@ class _NormalSolver:
     freezes the multipliers whose rows all have ``D -> 0`` (a point that no optimal row pins down), whose block
     would otherwise fall below rounding against the rest. ``natural=False`` lets SuperLU choose a
     minimum-degree order (its cost is most of the factorisation's); the solver then runs on a matrix whose rows
-    were permuted by :func:`fill_reducing_order` once, with ``natural=True``.
+    were permuted by :func:`_ordered_start` once, with ``natural=True``.
     """
 
     def __init__(self, A: sp.csr_matrix, D: np.ndarray, regularisation: float, natural: bool = True):
@@ -129,13 +129,12 @@ class _NormalSolver:
         inherit the error; a regularised solve alone leaves an error of the regularisation's size)."""
         solution = self.factor.solve(rhs)
         target = REFINE_TOL * max(float(np.linalg.norm(rhs)), 1e-300)
-        matrix = self.matrix
-        best, best_norm = solution, float(np.linalg.norm(rhs - matrix @ solution))
+        best, best_norm = solution, float(np.linalg.norm(rhs - self.matrix @ solution))
         for _ in range(REFINE_STEPS):
             if best_norm <= target:
                 break
-            solution = best + self.factor.solve(rhs - matrix @ best)
-            norm = float(np.linalg.norm(rhs - matrix @ solution))
+            solution = best + self.factor.solve(rhs - self.matrix @ best)
+            norm = float(np.linalg.norm(rhs - self.matrix @ solution))
             if not norm < best_norm:
                 break
             best, best_norm = solution, norm
@@ -156,12 +155,15 @@ def _centred_step(alpha, point, d_y, d_z, d_w, n_comp, neighbourhood) -> float:
     return alpha
 
 
-def fill_reducing_order(A: sp.csr_matrix, regularisation: float = 1e-15) -> np.ndarray:
-    """A minimum-degree order of the rows of ``A`` for factorising ``A D A^T`` (SuperLU's, on ``D = 1``)."""
+def _ordered_start(A: sp.csr_matrix, c: np.ndarray, regularisation: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(order, lambda_ls)``: a minimum-degree order of the rows of ``A`` for factorising ``A D A^T`` (SuperLU's,
+    on ``D = 1``), and from the same factor the least-squares multipliers ``(A A^T)^-1 A c`` of the start, in
+    that order (zeros when the factorisation fails)."""
     solver = _NormalSolver(A, np.ones(A.shape[1]), regularisation, natural=False)
     if solver.factor is None:
-        return np.arange(A.shape[0])
-    return np.argsort(solver.factor.perm_c)
+        return np.arange(A.shape[0]), np.zeros(A.shape[0])
+    order = np.argsort(solver.factor.perm_c)
+    return order, solver.solve(A @ c)[order]
 
 
 def solve_standard_form(
@@ -193,16 +195,16 @@ def solve_standard_form(
         raise ValueError("upper must be positive (inf allowed): a variable with upper bound 0 is fixed; remove it")
     A = sp.csr_matrix(A, dtype=np.float64)
     b = np.asarray(b, np.float64)
-    # One minimum-degree order for every iteration (the pattern of A D A^T does not change with D).
-    order = fill_reducing_order(A, regularisation)
-    A, b = A[order], b[order]
     c = np.asarray(c, np.float64)
-    first = _mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious=False)
+    # One minimum-degree order for every iteration (the pattern of A D A^T does not change with D).
+    order, start = _ordered_start(A, c, regularisation)
+    A, b = A[order], b[order]
+    first = _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautious=False)
     passes, used = [first], first.iterations
     # NUMERICAL_ERROR: stalled, a singular normal matrix or a non-finite iterate; ITERATION_LIMIT is final.
     stalled = first.status == Status.NUMERICAL_ERROR
     if stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
-        passes.append(_mehrotra(A, b, c, upper, tol, max_iterations - used, regularisation, cautious=True))
+        passes.append(_mehrotra(A, b, c, upper, start, tol, max_iterations - used, regularisation, cautious=True))
         used += passes[1].iterations
     result = min(passes, key=_worst_measure)
     history = "; ".join(f"{name} pass: {p.message or 'optimal'}" for name, p in zip(("first", "cautious"), passes))
@@ -274,11 +276,12 @@ def _stalled(history: list[tuple[float, float]], tol: float) -> bool:
     return residual_now > tol and residual_now > 0.5 * residual_then and mu_now < 1e-4 * mu_then
 
 
-def _mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious: bool):
-    """One pass of the predictor-corrector from the standard start, in the row order of ``A`` as given: long
-    separate primal and dual steps, or (``cautious``) one shorter step kept in a neighbourhood of the path."""
+def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautious: bool):
+    """One pass of the predictor-corrector from the standard start (``start``: the least-squares multipliers),
+    in the row order of ``A`` as given: long separate primal and dual steps, or (``cautious``) one shorter step
+    kept in a neighbourhood of the path."""
     step_fraction = CAUTIOUS_STEP_FRACTION if cautious else STEP_FRACTION
-    m, N = A.shape
+    N = A.shape[1]
     bounded = np.isfinite(upper)
     u = np.where(bounded, upper, 0.0)
     AT = A.T.tocsr()
@@ -287,8 +290,7 @@ def _mehrotra(A, b, c, upper, tol, max_iterations, regularisation, cautious: boo
     # and z, w the positive and negative parts of c - A^T lambda plus a margin, so that the products are of
     # one size.
     y = np.where(bounded, 0.5 * u, 1.0 / max(N, 1))
-    start = _NormalSolver(A, np.ones(N), regularisation)
-    lam = start.solve(A @ c) if start.factor is not None else np.zeros(m)
+    lam = start
     fit = c - AT @ lam
     margin = START_MARGIN * max(float(np.mean(np.abs(fit))), 1e-12 * scale_c)
     z = np.maximum(fit, 0.0) + margin
@@ -487,19 +489,16 @@ class IPMBackend:
         row_slack = np.zeros((m, r))
         row_dual[owners, columns] = y
         row_slack[owners, columns] = row_slack_flat
-        k = problem.measurement_dim
         detail = (
             f"{solution.iterations} interior-point iterations; relative primal residual "
             f"{solution.primal_residual:.1e}, dual residual {solution.dual_residual:.1e}, gap {solution.gap:.1e}"
         )
-        return ProgramSolution(
-            x=x,
-            value=value,
-            row_dual=row_dual,
-            row_slack=row_slack,
-            cone_z=np.zeros(m),
-            cone_w=np.zeros((m, k)),
-            cone_slack=np.zeros(m),
+        return lp_solution(
+            x,
+            value,
+            row_dual,
+            row_slack,
+            measurement_dim=problem.measurement_dim,
             status=solution.status,
             iterations=solution.iterations,
             seconds=time.perf_counter() - start,

@@ -71,7 +71,7 @@ from .operators import (
     operator_norm,
     rows_per_measurement,
 )
-from .results import PROGRAMS, ProgramSolution, Status
+from .results import PROGRAMS, ProgramSolution, Status, lp_solution
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
 from .vertex import vertex_finish
 
@@ -719,16 +719,14 @@ class PDHGBackend:
     def _vertex_solution(self, problem: Problem, finish) -> ProgramSolution:
         """A :class:`ProgramSolution` from one problem's certified :class:`VertexFinish` (host arrays; padded
         measurements beyond the problem's are dropped)."""
-        m, k = problem.num_measurements, problem.measurement_dim
+        m = problem.num_measurements
         rounds = int(finish.rounds)
-        return ProgramSolution(
-            x=np.asarray(finish.x, np.float64),
-            value=float(finish.value),
-            row_dual=np.asarray(finish.row_dual, np.float64)[:m],
-            row_slack=np.asarray(finish.row_slack, np.float64)[:m],
-            cone_z=np.zeros(m),
-            cone_w=np.zeros((m, k)),
-            cone_slack=np.zeros(m),
+        return lp_solution(
+            np.asarray(finish.x, np.float64),
+            float(finish.value),
+            np.asarray(finish.row_dual, np.float64)[:m],
+            np.asarray(finish.row_slack, np.float64)[:m],
+            measurement_dim=problem.measurement_dim,
             status=Status.OPTIMAL,
             iterations=0,
             seconds=0.0,

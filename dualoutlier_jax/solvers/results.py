@@ -100,3 +100,35 @@ class ProgramSolution(NamedTuple):
         """Largest slack over the rows and the cone of each measurement."""
         row = self.row_slack.max(axis=-1) if self.row_slack.shape[-1] else np.zeros(self.cone_slack.shape)
         return np.maximum(row, self.cone_slack)
+
+
+def lp_solution(
+    x,
+    value,
+    row_dual,
+    row_slack,
+    *,
+    measurement_dim: int,
+    status,
+    iterations,
+    seconds,
+    message="",
+    interior_duals=False,
+) -> ProgramSolution:
+    """The :class:`ProgramSolution` of an LP (``norm == "linf"``): its cone fields are zeros of the layout's sizes
+    (``m = row_dual.shape[0]`` measurements of dimension ``measurement_dim``)."""
+    m = row_dual.shape[0]
+    return ProgramSolution(
+        x=x,
+        value=value,
+        row_dual=row_dual,
+        row_slack=row_slack,
+        cone_z=np.zeros(m),
+        cone_w=np.zeros((m, measurement_dim)),
+        cone_slack=np.zeros(m),
+        status=status,
+        iterations=iterations,
+        seconds=seconds,
+        message=message,
+        interior_duals=interior_duals,
+    )
