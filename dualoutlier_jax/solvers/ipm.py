@@ -75,6 +75,7 @@ STEP_FRACTION = 0.99  # fraction of the longest step to the boundary of y, u - y
 CAUTIOUS_STEP_FRACTION = 0.5  # the same in the second pass, after a stall
 CAUTIOUS_NEIGHBOURHOOD = 0.1  # second pass: every complementarity product stays >= this times their mean
 STALL_WINDOW = 5  # iterations over which a stall is judged
+PROGRESS_WINDOW = 20  # iterations without a tenth's progress that are a stall too
 PRIMAL_REG = 1e-10  # D = 1 / (z / y + w / (u - y) + PRIMAL_REG max(1, max|c|)): caps D and the normal matrix
 REGULARISATION_FLOOR = 1e-20  # of the largest diagonal entry, added to every diagonal entry of A D A^T
 REFINE_STEPS = 5  # iterative refinement steps per normal-equation solve, at most
@@ -181,8 +182,9 @@ def solve_standard_form(
 
     A first pass takes long separate primal and dual steps (``STEP_FRACTION``). On nearly degenerate programs
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
-    ``A y = b`` needs while ``mu`` still falls, and the primal residual stops decreasing: the pass is then
-    stopped as stalled (``NUMERICAL_ERROR``, as for a singular normal matrix), and unless it already reached
+    ``A y = b`` needs while ``mu`` still falls, and the primal residual (or with it the gap) stops decreasing:
+    the pass is then stopped as stalled (see ``_stalled``; ``NUMERICAL_ERROR``, as for a singular normal
+    matrix), and unless it already reached
     ``acceptable_tol`` a second, cautious pass (one step length for both sides, half the way to the boundary,
     products kept above 0.1 of their mean) starts over with the iterations left. The better pass is returned:
     ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol`` after a stall (the message then says
@@ -269,11 +271,16 @@ def _step_lengths(point: _Point, d_y, d_z, d_w) -> tuple[float, float]:
 
 
 def _stalled(history: list[tuple[float, float]], tol: float) -> bool:
-    """The primal residual has not halved over ``STALL_WINDOW`` iterations in which ``mu`` fell 10^4-fold."""
+    """No progress: the worst relative measure (primal residual, dual residual or gap) has not halved over
+    ``STALL_WINDOW`` iterations in which ``mu`` fell 10^4-fold (the iterate is converging to a point where the
+    measure stays), or has not fallen by a tenth over ``PROGRESS_WINDOW`` iterations (the steps have become
+    too short to matter)."""
     if len(history) <= STALL_WINDOW:
         return False
-    (residual_then, mu_then), (residual_now, mu_now) = history[-1 - STALL_WINDOW], history[-1]
-    return residual_now > tol and residual_now > 0.5 * residual_then and mu_now < 1e-4 * mu_then
+    (worst_then, mu_then), (worst_now, mu_now) = history[-1 - STALL_WINDOW], history[-1]
+    if worst_now > tol and worst_now > 0.5 * worst_then and mu_now < 1e-4 * mu_then:
+        return True
+    return len(history) > PROGRESS_WINDOW and worst_now > tol and worst_now > 0.9 * history[-1 - PROGRESS_WINDOW][0]
 
 
 def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautious: bool):
@@ -318,11 +325,12 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
             status, message = Status.OPTIMAL, ""
             break
         mu = (float(y @ z) + float(v[bounded] @ w[bounded])) / n_comp
-        history.append((primal_residual, mu))
+        history.append((max(primal_residual, dual_residual, gap), mu))
         if _stalled(history, tol):
             status, message = (
                 Status.NUMERICAL_ERROR,
-                f"stalled at iteration {iteration} (primal residual {primal_residual:.1e})",
+                f"stalled at iteration {iteration} (primal residual {primal_residual:.1e}, dual residual "
+                f"{dual_residual:.1e}, gap {gap:.1e})",
             )
             break
         if iteration == max_iterations:
