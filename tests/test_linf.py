@@ -111,3 +111,45 @@ def test_gugat_stopped_above_gamma_star_falls_back_to_bisection():
     assert gugat.status == RemovalStatus.CERTIFIED, gugat.message
     assert all(c.valid for c in gugat.certificates)
     np.testing.assert_array_equal(gugat.inliers, bisection.inliers)
+
+
+def test_scaled_rows_scale_the_depth_rows_with_their_measurement():
+    """Gugat's row scaling keeps every constraint's meaning: each row of measurement i, its depth rows
+    included, is the original row times ``scale[i]`` (the depth bounds scale with the denominator)."""
+    from dualoutlier_jax.algorithms.linf import _scaled_rows
+    from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+    from dualoutlier_jax.problems.rows import explicit_program
+    from dualoutlier_jax.synthetic import known_rotation_scene
+
+    scene = known_rotation_scene(2, num_cameras=4, num_points=20, outlier_fraction=0.1, noise_px=0.3)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+    assert problem.has_depth
+    scale = np.random.default_rng(0).uniform(0.01, 100.0, problem.num_measurements)
+    original, scaled = explicit_program(problem), explicit_program(_scaled_rows(problem, scale))
+    x = np.random.default_rng(1).normal(size=problem.n)
+    np.testing.assert_array_equal(original.row_owner, scaled.row_owner)
+    np.testing.assert_allclose(
+        scaled.G @ x - scaled.g, scale[original.row_owner] * (original.G @ x - original.g), rtol=1e-12, atol=1e-12
+    )
+
+
+@pytest.mark.parametrize("backend", ["exact", "ipm"])
+def test_gugat_matches_bisection_on_structure_and_motion(backend):
+    """Known-rotation problems have depth rows and homogeneous residual rows; both inner methods certify every
+    step on them, with either backend. With exact vertex duals they remove the same sets; interior-point duals
+    name the first step's support alike (later ones may differ by the measurements near the dual threshold)."""
+    from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+    from dualoutlier_jax.synthetic import known_rotation_scene
+
+    scene = known_rotation_scene(5, num_cameras=5, num_points=40, outlier_fraction=0.1, noise_px=0.3)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+    bisection = iterated_linf(problem, backend, inner="bisection")
+    gugat = iterated_linf(problem, backend, inner="gugat")
+    for result in (bisection, gugat):
+        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert all(c.valid for c in result.certificates)
+        assert result.max_inlier_residual <= result.delta * (1 + 1e-6)
+    if backend == "exact":
+        np.testing.assert_array_equal(gugat.inliers, bisection.inliers)
+    np.testing.assert_array_equal(gugat.removed_per_iteration[0], bisection.removed_per_iteration[0])
+    assert gugat.n_solves < bisection.n_solves

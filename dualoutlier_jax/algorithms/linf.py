@@ -10,7 +10,8 @@ Two inner methods compute ``gamma*``; both count every program they solve.
 * ``"bisection"``: the level ``gamma`` is feasible iff the feasibility program with ``delta = gamma``
   has ``s* = 0``. The bracket ``[lo, hi]`` starts at ``[delta, gamma*_previous]`` (warm start: removing
   measurements can only lower ``gamma*``) and halves until ``hi - lo <= rel_tol hi``. The duals at the
-  last infeasible level ``lo > delta`` name the support and certify it infeasible at ``lo``, hence at delta.
+  last infeasible level ``lo > delta`` name the support and certify it infeasible at ``lo``, hence at delta
+  (when duals that are not exact fall short of that, the program at delta on the support alone certifies it).
 * ``"gugat"``: Gugat's Dinkelbach-type method for generalised fractional programs. With
   ``f_i = ||A_i x + b_i||`` and ``g_i = c_i^T x + d_i``, from ``x_k`` and ``lambda_k = max_i f_i(x_k)/g_i(x_k)``
   solve ``min_x max_i (f_i(x) - lambda_k g_i(x)) / g_i(x_k)`` (the feasibility program on rows scaled by
@@ -35,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, denominators, map_over_batch, residual_ratios
-from ..solvers.certificates import certify_feasible
+from ..solvers.certificates import certify_feasible, certify_infeasible
 from ..solvers.results import Status
 from .backends import resolve_backend
 from .result import OutlierRemovalResult, RemovalStatus, checked_status
@@ -54,12 +55,22 @@ def _at_level(problem: Problem, level: float) -> Problem:
 
 def _scaled_rows(problem: Problem, scale: np.ndarray) -> Problem:
     """The same residuals with numerator and denominator of measurement i multiplied by ``scale[i] > 0``
-    (the residuals are unchanged; the program's rows are scaled)."""
+    (the residuals are unchanged; the program's rows are scaled). The depth bounds are scaled with the
+    denominator, so that each depth row ``lower_i <= c_i^T x + d_i <= upper_i`` keeps its meaning (without
+    them the bound would move to ``lower_i / scale[i]``, and Gugat's steps, scaled by ``1 / depth``, would
+    push the depths up without limit)."""
     s = jnp.asarray(scale)
     return eqx.tree_at(
-        lambda p: (p.A, p.b, p.c, p.d),
+        lambda p: (p.A, p.b, p.c, p.d, p.depth_lower, p.depth_upper),
         problem,
-        (problem.A * s[:, None, None], problem.b * s[:, None], problem.c * s[:, None], problem.d * s),
+        (
+            problem.A * s[:, None, None],
+            problem.b * s[:, None],
+            problem.c * s[:, None],
+            problem.d * s,
+            problem.depth_lower * s,
+            problem.depth_upper * s,
+        ),
     )
 
 
@@ -79,6 +90,21 @@ def _solve(solver, problem, active, counter, allow_inaccurate=False, **kwargs):
     if solution.status != Status.OPTIMAL and not usable:
         raise _Failure(f"{solution.status.name}: {solution.status.message} {solution.message}")
     return solution
+
+
+def _certified_at_delta(problem: Problem, support: np.ndarray, certificate, resolve):
+    """The support's certificate from the feasibility program at ``delta`` on the support alone.
+
+    Just below ``gamma*`` the support's own ``s*`` is tiny (``~ rel_tol``), and duals that are not exact (an
+    interior-point method's) may miss the certificate there by rounding; at ``delta < lo <= gamma*(support)``
+    the same set is infeasible by a wider margin. The whole set is certified (the support set is what the
+    baseline removes); the earlier certificate is kept when this one fails too. ``resolve(support, problem)``
+    solves the program."""
+    own = resolve(support, problem)
+    if own.status != Status.OPTIMAL:
+        return certificate
+    at_delta = certify_infeasible(problem, support, own)
+    return at_delta if at_delta.valid else certificate
 
 
 def _bisection(solver, problem, active, lo, hi, rel_tol, feasible_tol, counter):
@@ -111,7 +137,8 @@ def _gugat(solver, problem, active, x, lam, rel_tol, counter, max_steps=100):
         scale = np.where(active, 1.0 / np.where(den > 0, den, 1.0), 1.0)
         scaled = _at_level(_scaled_rows(problem, scale), lam)
         try:
-            solution = _solve(solver, scaled, active, counter, slack_lower=-lam)
+            # An inaccurate solve still gives a point x: lambda at it is an upper bound on gamma* all the same.
+            solution = _solve(solver, scaled, active, counter, allow_inaccurate=True, slack_lower=-lam)
         except TypeError as error:
             raise ValueError(
                 f"inner='gugat' needs a backend whose solve accepts slack_lower; {type(solver).__name__} does not "
@@ -208,7 +235,8 @@ def iterated_linf(
             level_problem = _at_level(problem, lo)
 
             def own_program(support, level_problem=level_problem):
-                """The program at ``lo`` on the support alone, when the whole program's duals do not certify it."""
+                """The program at ``lo`` (or another level) on the support alone, when the whole program's duals do
+                not certify it."""
                 nonlocal certification_solves
                 certification_solves += 1
                 return solver.solve(level_problem, "feasibility", active=support)
@@ -216,6 +244,8 @@ def iterated_linf(
             support, certificate = certified_support(level_problem, solution, active, dual_tol, resolve=own_program)
             if not support.any():
                 raise _Failure("the min-max program has no positive dual")
+            if certificate is None or not certificate.valid:
+                certificate = _certified_at_delta(problem, support, certificate, own_program)
             certificates.append(certificate)
             removed.append(np.flatnonzero(support))
             active &= ~support
