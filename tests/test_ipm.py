@@ -275,10 +275,10 @@ def test_stall_rules():
     """A stall is judged on the worst of the three measures: a gap that stays while mu falls 10^4-fold (the
     primal residual being fine) stalls; steady progress does not; nor does a plateau shorter than
     ``PROGRESS_WINDOW`` while mu stays, but a longer one does."""
-    gap_plateau = [(2.5e-10, 10.0 ** -k) for k in range(0, 4 * (STALL_WINDOW + 1), 4)]
+    gap_plateau = [(2.5e-10, 10.0**-k) for k in range(0, 4 * (STALL_WINDOW + 1), 4)]
     assert _stalled(gap_plateau, 1e-10)
     assert not _stalled(gap_plateau, 1e-9)  # the plateau is below tol: that is convergence, not a stall
-    steady = [(0.5**k, 10.0 ** -k) for k in range(3 * STALL_WINDOW)]
+    steady = [(0.5**k, 10.0**-k) for k in range(3 * STALL_WINDOW)]
     assert not _stalled(steady, 1e-10)
     slow = [(1e-5 * 0.97**k, 1e-19) for k in range(PROGRESS_WINDOW)]  # 3% a step: not a stall
     assert not _stalled(slow, 1e-10)
