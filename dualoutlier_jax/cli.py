@@ -1608,16 +1608,14 @@ def _sfm_method_backends(name: str) -> dict:
     """Per-method backends of ``sfm --all-methods``: with ``exact``, HiGHS IPM for Algorithm 2 (no vertex duals
     needed) and dual simplex (vertex duals, Lemma 1's support) for the others; ``pdhg`` for all but Gugat's
     method, whose programs need a lower bound on ``s`` that PDHG does not take: it runs on the exact backend
-    (the row's ``backend`` says so; a missing exact extra exits 3 before any work); ``ipm`` for Algorithms 1
-    and 2, and the exact backend (dual simplex) for the iterated L-infinity baselines when it is installed: their
-    programs near ``gamma*`` are degenerate, and the interior-point duals there do not always certify the
-    support set (an equality residual just above the certificate's 1e-9)."""
+    (the row's ``backend`` says so; a missing exact extra exits 3 before any work); ``ipm`` for every method
+    (its programs near ``gamma*``, degenerate, are certified at delta on the support alone where their interior
+    duals fall short: ``algorithms.linf``)."""
     from .pipeline import METHODS
     from .reference.exact import ExactBackend
 
     if name == "ipm":
-        exact_ok = not _exact_missing({"linf"})
-        return {method: ExactBackend() if (method.startswith("linf") and exact_ok) else name for method in METHODS}
+        return {method: name for method in METHODS}
     if name != "exact":
         return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}
 

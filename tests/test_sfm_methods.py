@@ -145,14 +145,13 @@ def test_all_methods_with_pdhg_runs_gugat_on_the_exact_backend(scene):
 
 
 def test_all_methods_on_the_ipm_backend_are_certified(scene):
-    """Algorithms 1 and 2 on the sparse interior point backend, the iterated L-infinity baselines on the exact
-    one (their degenerate programs near gamma* are not reliably certified from interior-point duals); the kept
-    sets checked independently."""
+    """Every method on the sparse interior point backend, the iterated L-infinity baselines included (their
+    degenerate programs near gamma* certified at delta where the interior duals fall short); the kept sets
+    checked independently."""
     from dualoutlier_jax.cli import _sfm_method_backends
 
     backends = _sfm_method_backends("ipm")
-    assert backends["l1"] == "ipm" and backends["iterated-dual"] == "ipm"
-    assert all(getattr(backends[m], "name", "") == "exact" for m in ("linf-bisection", "linf-gugat"))
+    assert all(backends[m] == "ipm" for m in ("l1", "iterated-dual", "linf-bisection", "linf-gugat"))
     table = compare_methods(
         scene.cameras,
         scene.cam_idx,

@@ -168,8 +168,9 @@ def iterated_linf(
     Args:
         problem: a single problem (``linf`` or ``l2``); a batch gives a list of results.
         backend: ``"exact"`` or a backend object; ``inner="gugat"`` needs a backend whose ``solve``
-            accepts ``slack_lower``. With ``"ipm"`` the programs near ``gamma*`` are degenerate and its
-            interior duals do not always certify the support (see :class:`~dualoutlier_jax.solvers.ipm.IPMBackend`).
+            accepts ``slack_lower``. With ``"ipm"`` the programs near ``gamma*`` are degenerate: where its
+            interior duals there do not certify the support, the support is certified at delta on its own
+            (counted in ``certification_solves``).
         inner: ``"bisection"`` or ``"gugat"`` (see the module docstring).
         rel_tol: relative accuracy of ``gamma*`` in both inner methods.
         dual_tol: support threshold relative to the total dual mass.

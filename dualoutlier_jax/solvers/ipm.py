@@ -390,9 +390,10 @@ class IPMBackend:
     serves small dense problems too (the normal matrix is then ``n x n``). SOCPs (``norm == "l2"``) are not
     supported: use ``"pdhg"`` or ``"exact"``. Its duals are interior (``interior_duals``): Algorithm 1 removes
     every measurement some optimal dual uses (all copies of a duplicated one, for instance). The iterated
-    L-infinity baselines (:func:`~dualoutlier_jax.algorithms.linf.iterated_linf`) accept it, but their
-    programs near ``gamma*`` are degenerate and its duals there do not always certify the support set (the
-    result then says ``not_certified`` or ``solver_failed``); use the exact backend for them.
+    L-infinity baselines (:func:`~dualoutlier_jax.algorithms.linf.iterated_linf`) run on it too: their programs
+    near ``gamma*`` are degenerate (``s*`` of order ``rel_tol``), where it often stalls short of ``tol`` and
+    its duals miss the certificate by rounding; ``iterated_linf`` then certifies the support on its own at
+    ``delta``.
 
     Attributes:
         tol: relative primal residual, dual residual and gap at which it stops.
