@@ -116,6 +116,7 @@ def main(argv=None) -> int:
                 "remaining": int(np.sum(removal.inliers)),
                 "rms_after_ba": result.rms_after_ba,
                 "programs": removal.n_solves,
+                "certification_solves": removal.certification_solves,
                 "seconds": seconds,
                 "removal_seconds": removal.seconds,
                 "ba_seconds": result.ba_seconds,

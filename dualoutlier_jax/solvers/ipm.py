@@ -184,13 +184,12 @@ def solve_standard_form(
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
     ``A y = b`` needs while ``mu`` still falls, and the primal residual (or with it the gap) stops decreasing:
     the pass is then stopped as stalled (see ``_stalled``; ``NUMERICAL_ERROR``, as for a singular normal
-    matrix), and unless it already reached
-    ``acceptable_tol`` a second, cautious pass (one step length for both sides, half the way to the boundary,
-    products kept above 0.1 of their mean) starts over with the iterations left. The better pass is returned:
-    ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol`` after a stall (the message then says
-    so and names both passes); ``NUMERICAL_ERROR`` after a stall that neither pass overcame;
-    ``ITERATION_LIMIT`` when the first pass used every iteration without stalling. ``A`` must have no all-zero
-    row; ``upper`` must be positive (``inf`` allowed).
+    matrix), and unless it already reached ``acceptable_tol`` a second, cautious pass (one step length for both
+    sides, half the way to the boundary, products kept above 0.1 of their mean) starts over with the iterations
+    left. The better pass is returned: ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol``
+    after a stall (the message then says so and names both passes); ``NUMERICAL_ERROR`` after a stall that
+    neither pass overcame; ``ITERATION_LIMIT`` when the first pass used every iteration without stalling. ``A``
+    must have no all-zero row; ``upper`` must be positive (``inf`` allowed).
     """
     upper = np.asarray(upper, np.float64)
     if np.any(~(upper > 0)):
