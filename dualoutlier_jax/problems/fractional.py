@@ -307,7 +307,7 @@ def stack_problems(problems: list[Problem]) -> Problem:
     """Pad a list of single problems to a common ``m`` and stack them along a new leading axis.
 
     All problems must share ``n``, ``k``, ``q`` and the static fields. Padded measurements have
-    ``mask = False``, zero coefficients and ``d = 1``.
+    ``mask = False``, zero coefficients and ``d = 1``. A host function (numpy), not traceable.
     """
     if not problems:
         raise ValueError("problems must be a non-empty list (an empty batch has nothing to solve)")
@@ -323,15 +323,19 @@ def stack_problems(problems: list[Problem]) -> Problem:
             raise ValueError(f"problems[{index}] has different aux keys")
     m_max = max(p.num_measurements for p in problems)
 
+    # On the host: jnp.pad and jnp.stack dispatch per leaf and per problem (about 5 ms a paper homography,
+    # more than its whole batched solve); numpy pads and stacks, and each stacked leaf moves to the device once.
     def pad(problem: Problem) -> Problem:
         extra = m_max - problem.num_measurements
         if extra == 0:
             return problem
 
         def grow(leaf, fill):
+            leaf = np.asarray(leaf)
             widths = [(0, extra)] + [(0, 0)] * (leaf.ndim - 1)
-            return jnp.pad(leaf, widths, constant_values=fill)
+            return np.pad(leaf, widths, constant_values=fill)
 
+        cols = np.asarray(problem.cols)
         return eqx.tree_at(
             lambda p: (p.A, p.b, p.c, p.d, p.cols, p.mask, p.residual_scale, p.depth_lower, p.depth_upper),
             problem,
@@ -340,9 +344,9 @@ def stack_problems(problems: list[Problem]) -> Problem:
                 grow(problem.b, 0.0),
                 grow(problem.c, 0.0),
                 grow(problem.d, 1.0),
-                grow(problem.cols, 0)
+                grow(cols, 0)
                 if not problem.dense
-                else jnp.broadcast_to(jnp.arange(problem.n, dtype=problem.cols.dtype), (m_max, problem.n)),
+                else np.broadcast_to(np.arange(problem.n, dtype=cols.dtype), (m_max, problem.n)),
                 grow(problem.mask, False),
                 grow(problem.residual_scale, 1.0),
                 grow(problem.depth_lower, 0.0),
@@ -351,7 +355,7 @@ def stack_problems(problems: list[Problem]) -> Problem:
         )
 
     padded = [pad(p) for p in problems]
-    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *padded)
+    return jax.tree_util.tree_map(lambda *leaves: jnp.asarray(np.stack([np.asarray(leaf) for leaf in leaves])), *padded)
 
 
 def map_over_batch(run, problem: Problem, **kwargs) -> list:
