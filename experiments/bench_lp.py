@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import json
 from pathlib import Path
 
@@ -195,6 +196,8 @@ def bench_alg2(instances, args):
     )
 
     log(f"Algorithm 2: PDHG batched (solve_batch, B = {N})")
+    stack_problems([inst.problem for inst in instances[:2]])  # first-use overhead out of the timing
+    gc.collect()  # a full collection over the peers' objects (cvxpy's) would otherwise land in this short timing
     t = now()
     batch = stack_problems([inst.problem for inst in instances])
     stack_s = now() - t
@@ -220,6 +223,16 @@ def bench_alg2(instances, args):
                 "stack_problems_s": stack_s,
                 "mean_iterations": float(np.mean([s.iterations for s in sols])),
             },
+        )
+    )
+    rows.append(
+        summarise(
+            "PDHG batched incl. stack_problems (building the batch from the single problems)",
+            [stack_s + batch_s],
+            agree,
+            vals,
+            ref_values,
+            n_total=N,
         )
     )
 

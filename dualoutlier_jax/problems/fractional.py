@@ -355,7 +355,9 @@ def stack_problems(problems: list[Problem]) -> Problem:
         )
 
     padded = [pad(p) for p in problems]
-    return jax.tree_util.tree_map(lambda *leaves: jnp.asarray(np.stack([np.asarray(leaf) for leaf in leaves])), *padded)
+    return jax.tree_util.tree_map(
+        lambda *leaves: jax.device_put(np.stack([np.asarray(leaf) for leaf in leaves])), *padded
+    )
 
 
 def map_over_batch(run, problem: Problem, **kwargs) -> list:
