@@ -855,9 +855,7 @@ class PDHGBackend:
             raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
         if len(problem_batch.batch_shape) != 1:
             raise ValueError(f"expected one batch axis, got {problem_batch.batch_shape}")
-        # Split on the host: indexing each device leaf costs about 0.1 ms a leaf (1.4 ms a problem, a third of
-        # a paper homography's whole solve); numpy views of one fetched copy cost microseconds.
-        problems = unstack_problems(jax.device_get(problem_batch))
+        problems = unstack_problems(problem_batch)  # numpy views of one host copy (fast)
         B = len(problems)
         actives = [None] * B if active is None else _batched(active, "active", B)
         weights_list = [None] * B if weights is None else _batched(weights, "weights", B)
