@@ -197,7 +197,7 @@ def bench_alg2(instances, args):
 
     log(f"Algorithm 2: PDHG batched (solve_batch, B = {N})")
     stack_problems([inst.problem for inst in instances[:2]])  # first-use overhead out of the timing
-    gc.collect()  # a full collection over the peers' objects (cvxpy's) would otherwise land in this short timing
+    gc.collect()  # keep a collection over the peers' objects (cvxpy's) out of this short, single timing
     t = now()
     batch = stack_problems([inst.problem for inst in instances])
     stack_s = now() - t
