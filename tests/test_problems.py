@@ -147,6 +147,24 @@ def test_stacking_homographies_of_different_sizes():
     np.testing.assert_allclose(np.asarray(back[1].A)[: sizes[1]], np.asarray(problems[1].A))
 
 
+def test_unstack_gives_host_views_that_restack_and_solve_alike():
+    """``unstack_problems`` returns single problems with numpy leaves (views of one host copy; numpy scalars
+    for the per-problem scalars); ``stack_problems`` of them is the batch again, leaf for leaf and dtype for
+    dtype, and a jitted function gives the same value on a host-leaf problem as on the device one."""
+    scenes = [synthetic.paper_homography_scene(seed, num_points=n) for seed, n in ((5, 30), (6, 45))]
+    problems = [homography_problem(sc.src, sc.dst, 5.0) for sc in scenes]
+    batch = stack_problems(problems)
+    singles = unstack_problems(batch)
+    assert all(isinstance(leaf, (np.ndarray, np.generic)) for leaf in jax.tree_util.tree_leaves(singles[0]))
+    again = stack_problems(singles)
+    for a, b in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(again), strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    x = x_from_homography(problems[1], scenes[1].H_true)
+    device = jax.jit(residuals)(jax.tree_util.tree_map(jnp.asarray, singles[1]), x)
+    np.testing.assert_array_equal(np.asarray(jax.jit(residuals)(singles[1], x)), np.asarray(device))
+
+
 # ---------------------------------------------------------------- triangulation
 
 

@@ -367,9 +367,9 @@ def map_over_batch(run, problem: Problem, **kwargs) -> list:
 
 def unstack_problems(batch: Problem) -> list[Problem]:
     """Split a batch with one leading axis into single problems (padding kept). Their leaves are numpy views
-    of one host copy of the batch: indexing each device leaf per problem costs about 0.1 ms a leaf (1.4 ms a
-    paper homography, a third of its batched solve), a view microseconds; jitted functions take them as they
-    take device arrays."""
+    of one host copy of the batch (numpy scalars for per-problem scalars such as ``delta``): indexing each
+    device leaf per problem costs about 0.1 ms a leaf (1.4 ms a paper homography, a third of its batched
+    solve), a view microseconds; jitted functions take them as they take device arrays."""
     if len(batch.batch_shape) != 1:
         raise ValueError(f"expected one batch axis, got batch shape {batch.batch_shape}")
     host = jax.device_get(batch)
