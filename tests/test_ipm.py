@@ -274,7 +274,7 @@ def test_certification_solves_in_the_json(sfm_problem):
 def test_stall_rules():
     """A stall is judged on the worst of the three measures: a gap that stays while mu falls 10^4-fold (the
     primal residual being fine) stalls; steady progress does not; nor does a plateau shorter than
-    ``PROGRESS_WINDOW`` while mu stays, but a longer one does."""
+    ``PROGRESS_WINDOW`` while mu stays, but a longer one does, unless mu still falls."""
     gap_plateau = [(2.5e-10, 10.0**-k) for k in range(0, 4 * (STALL_WINDOW + 1), 4)]
     assert _stalled(gap_plateau, 1e-10)
     assert not _stalled(gap_plateau, 1e-9)  # the plateau is below tol: that is convergence, not a stall
@@ -284,3 +284,5 @@ def test_stall_rules():
     assert not _stalled(slow, 1e-10)
     plateau = [(5.2e-5, 2.2e-19)] * (PROGRESS_WINDOW + 1)
     assert not _stalled(plateau[:-1], 1e-10) and _stalled(plateau, 1e-10)
+    falling_mu = [(5.2e-5, 0.5**k) for k in range(PROGRESS_WINDOW + 5)]  # mu still falls: the pass goes on
+    assert not _stalled(falling_mu, 1e-10)

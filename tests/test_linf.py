@@ -153,3 +153,26 @@ def test_gugat_matches_bisection_on_structure_and_motion(backend):
         np.testing.assert_array_equal(gugat.inliers, bisection.inliers)
     np.testing.assert_array_equal(gugat.removed_per_iteration[0], bisection.removed_per_iteration[0])
     assert gugat.n_solves < bisection.n_solves
+
+
+def test_certified_at_delta_certifies_an_infeasible_set_and_keeps_the_old_certificate_otherwise():
+    """The fallback certificate: the program at delta on the set alone proves a set with an outlier infeasible
+    (the whole set, at delta); for a consistent set it proves nothing and the earlier certificate is kept."""
+    from dualoutlier_jax.algorithms.linf import _certified_at_delta
+
+    problem = random_problem(3)
+    exact = ExactBackend()
+
+    def resolve(support, level_problem):
+        return exact.solve(level_problem, "feasibility", active=support)
+
+    first_step = iterated_linf(problem, "exact").removed_per_iteration[0]
+    support = np.zeros(problem.num_measurements, bool)
+    support[first_step] = True
+    certificate = _certified_at_delta(problem, support, None, resolve)
+    assert certificate is not None and certificate.valid
+    np.testing.assert_array_equal(np.sort(certificate.measurements), np.sort(first_step))
+    consistent = np.zeros(problem.num_measurements, bool)
+    consistent[10:15] = True  # inliers only (the planted outliers are the first four)
+    assert exact.solve(problem, "feasibility", active=consistent).value <= 1e-9
+    assert _certified_at_delta(problem, consistent, "earlier", resolve) == "earlier"

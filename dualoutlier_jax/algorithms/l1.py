@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 
+import jax
 import numpy as np
 
 from ..problems.fractional import Problem
@@ -46,7 +47,7 @@ def l1(
         weights_list = [None] * problem.batch_shape[0] if weights is None else list(np.asarray(weights))
         return [
             l1(p, backend, weights=w, slack_tol=slack_tol, rtol=rtol)
-            for p, w in zip(unstack_problems(problem), weights_list)
+            for p, w in zip(map(jax.device_put, unstack_problems(problem)), weights_list)
         ]
     solver = resolve_backend(backend)
     if weights is not None:

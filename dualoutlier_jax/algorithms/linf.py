@@ -21,7 +21,13 @@ Two inner methods compute ``gamma*``; both count every program they solve.
   named, and certified infeasible, by the duals of one more feasibility program at the level
   ``max(delta, lambda (1 - 10 rel_tol))`` just below ``gamma*`` (counted in ``n_solves``).
   When the solver's accuracy stops Gugat above ``gamma*`` (the level just below its answer is still
-  feasible), the support is found by bisection in ``(delta, lambda]`` instead.
+  feasible), the support is found by bisection in ``(delta, lambda]`` instead. A step solved inaccurately is
+  taken when its point keeps the depth bounds (the max ratio there is then still an upper bound on ``gamma*``).
+
+Each removed set is the support named by the duals at ``lo``, certified infeasible at ``lo``; where duals that
+are not exact (an interior-point method's) miss that certificate, the set is certified at delta instead (its
+certificate's ``lower_bound`` is then that of the program at delta), and it is removed whole: it then proves
+that the set holds an outlier, not that it is the support at ``gamma*``.
 
 Measurements whose denominator is not positive at a point have infinite residual there; the bisection
 then starts from a doubling search, and Gugat's method starts from the bisection's first bracket.
@@ -35,7 +41,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..problems.fractional import Problem, denominators, map_over_batch, residual_ratios
+from ..problems.fractional import Problem, denominators, depth_violations, map_over_batch, residual_ratios
 from ..solvers.certificates import certify_feasible, certify_infeasible
 from ..solvers.results import Status
 from .backends import resolve_backend
@@ -81,9 +87,9 @@ def _max_ratio(problem: Problem, active: np.ndarray, x: np.ndarray) -> float:
 
 def _solve(solver, problem, active, counter, allow_inaccurate=False, **kwargs):
     """One feasibility program. Near ``gamma*`` the program is degenerate (``s* = 0`` on a thin set) and an
-    interior-point solver may stop "inaccurate"; the bisection only needs the sign of ``s*`` there, so
-    ``allow_inaccurate`` accepts such a solution when its value is finite (its duals are still checked by
-    the certificate)."""
+    interior-point solver may stop "inaccurate"; the bisection only needs the sign of ``s*`` there, and a Gugat
+    step only a point x, so ``allow_inaccurate`` accepts such a solution when its value is finite (its duals
+    are still checked by the certificate)."""
     solution = solver.solve(problem, "feasibility", active=active, **kwargs)
     counter.append(int(solution.iterations))
     usable = allow_inaccurate and solution.status == Status.NUMERICAL_ERROR and np.isfinite(solution.value)
@@ -137,7 +143,8 @@ def _gugat(solver, problem, active, x, lam, rel_tol, counter, max_steps=100):
         scale = np.where(active, 1.0 / np.where(den > 0, den, 1.0), 1.0)
         scaled = _at_level(_scaled_rows(problem, scale), lam)
         try:
-            # An inaccurate solve still gives a point x: lambda at it is an upper bound on gamma* all the same.
+            # An inaccurate solve still gives a point x: the max ratio at it bounds gamma* from above all the same
+            # when x keeps the depth bounds (checked below).
             solution = _solve(solver, scaled, active, counter, allow_inaccurate=True, slack_lower=-lam)
         except TypeError as error:
             raise ValueError(
@@ -146,7 +153,8 @@ def _gugat(solver, problem, active, x, lam, rel_tol, counter, max_steps=100):
             ) from error
         x_new = np.asarray(solution.x)
         lam_new = _max_ratio(problem, active, x_new)
-        if solution.value >= -rel_tol * lam or lam_new >= lam:
+        keeps_depth = float(np.asarray(depth_violations(problem, jnp.asarray(x_new)))[active].max(initial=0.0)) <= 0.0
+        if solution.value >= -rel_tol * lam or lam_new >= lam or not keeps_depth:
             return lam, x, solution, scaled
         x, lam = x_new, lam_new
     return lam, x, solution, scaled
@@ -245,7 +253,7 @@ def iterated_linf(
             support, certificate = certified_support(level_problem, solution, active, dual_tol, resolve=own_program)
             if not support.any():
                 raise _Failure("the min-max program has no positive dual")
-            if certificate is None or not certificate.valid:
+            if (certificate is None or not certificate.valid) and lo > delta:
                 certificate = _certified_at_delta(problem, support, certificate, own_program)
             certificates.append(certificate)
             removed.append(np.flatnonzero(support))

@@ -272,14 +272,17 @@ def _step_lengths(point: _Point, d_y, d_z, d_w) -> tuple[float, float]:
 def _stalled(history: list[tuple[float, float]], tol: float) -> bool:
     """No progress: the worst relative measure (primal residual, dual residual or gap) has not halved over
     ``STALL_WINDOW`` iterations in which ``mu`` fell 10^4-fold (the iterate is converging to a point where the
-    measure stays), or has not fallen by a tenth over ``PROGRESS_WINDOW`` iterations (the steps have become
-    too short to matter)."""
+    measure stays), or neither it nor ``mu`` has fallen by a tenth over ``PROGRESS_WINDOW`` iterations (the
+    steps have become too short to matter; a slow pass whose ``mu`` still falls is left to go on)."""
     if len(history) <= STALL_WINDOW:
         return False
     (worst_then, mu_then), (worst_now, mu_now) = history[-1 - STALL_WINDOW], history[-1]
     if worst_now > tol and worst_now > 0.5 * worst_then and mu_now < 1e-4 * mu_then:
         return True
-    return len(history) > PROGRESS_WINDOW and worst_now > tol and worst_now > 0.9 * history[-1 - PROGRESS_WINDOW][0]
+    if len(history) <= PROGRESS_WINDOW or worst_now <= tol:
+        return False
+    worst_before, mu_before = history[-1 - PROGRESS_WINDOW]
+    return worst_now > 0.9 * worst_before and mu_now > 0.9 * mu_before
 
 
 def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautious: bool):
