@@ -22,7 +22,7 @@ from ..solvers.results import Status
 from .backends import resolve_backend
 from .interior import deepest_point
 from .result import OutlierRemovalResult, RemovalStatus, checked_status
-from .support import certified_support
+from .support import CountedResolve, certified_support
 
 
 def iterated_dual(
@@ -75,13 +75,7 @@ def iterated_dual(
     x = np.zeros(problem.n)
     warm = None
     n_solves = 0
-    certification_solves = 0
-
-    def own_program(support):
-        """The feasibility program of a removed set alone, when the whole program's duals do not certify it."""
-        nonlocal certification_solves
-        certification_solves += 1
-        return solver.solve(problem, "feasibility", active=support)
+    own_program = CountedResolve(solver, problem)  # a removed set alone, when the whole program's duals fall short
 
     while n_solves < max_iterations:
         if not active.any():
@@ -140,5 +134,5 @@ def iterated_dual(
         seconds=time.perf_counter() - start,
         message=message,
         solver_iterations=iterations,
-        certification_solves=certification_solves,
+        certification_solves=own_program.count,
     )

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import time
 
-import jax
 import numpy as np
 
 from ..problems.fractional import Problem
@@ -42,12 +41,12 @@ def l1(
         rtol: relative tolerance of the final residual check.
     """
     if problem.batch_shape:
-        from ..problems.fractional import unstack_problems
+        from ..problems.fractional import device_problems
 
         weights_list = [None] * problem.batch_shape[0] if weights is None else list(np.asarray(weights))
         return [
             l1(p, backend, weights=w, slack_tol=slack_tol, rtol=rtol)
-            for p, w in zip(map(jax.device_put, unstack_problems(problem)), weights_list)
+            for p, w in zip(device_problems(problem), weights_list)
         ]
     solver = resolve_backend(backend)
     if weights is not None:

@@ -46,7 +46,7 @@ from ..solvers.certificates import certify_feasible, certify_infeasible
 from ..solvers.results import Status
 from .backends import resolve_backend
 from .result import OutlierRemovalResult, RemovalStatus, checked_status
-from .support import certified_support
+from .support import CountedResolve, certified_support
 
 INNER_METHODS = ("bisection", "gugat")
 
@@ -207,7 +207,7 @@ def iterated_linf(
     delta = float(problem.delta)
     max_removals = int(mask.sum()) if max_removals is None else int(max_removals)
     counter: list[int] = []
-    certification_solves = 0
+    own_program = CountedResolve(solver, problem)  # a support alone, when the whole program's duals fall short
     removed, certificates = [], []
     status, message = RemovalStatus.ITERATION_LIMIT, ""
     x = np.zeros(problem.n)
@@ -242,15 +242,9 @@ def iterated_linf(
                     # accuracy): the level below is feasible, so bracket gamma* in (delta, lo] by bisection.
                     upper, lo, solution = _bisection(solver, problem, active, delta, lo, rel_tol, feasible_tol, counter)
             level_problem = _at_level(problem, lo)
-
-            def own_program(support, level_problem=level_problem):
-                """The program at ``lo`` (or another level) on the support alone, when the whole program's duals do
-                not certify it."""
-                nonlocal certification_solves
-                certification_solves += 1
-                return solver.solve(level_problem, "feasibility", active=support)
-
-            support, certificate = certified_support(level_problem, solution, active, dual_tol, resolve=own_program)
+            support, certificate = certified_support(
+                level_problem, solution, active, dual_tol, resolve=lambda s, p=level_problem: own_program(s, p)
+            )
             if not support.any():
                 raise _Failure("the min-max program has no positive dual")
             if (certificate is None or not certificate.valid) and lo > delta:
@@ -278,5 +272,5 @@ def iterated_linf(
         seconds=time.perf_counter() - start,
         message=message,
         solver_iterations=counter,
-        certification_solves=certification_solves,
+        certification_solves=own_program.count,
     )

@@ -10,6 +10,21 @@ from ..solvers.certificates import certify_infeasible, flat_row_positions
 from ..solvers.results import Status
 
 
+class CountedResolve:
+    """``resolve(support, level_problem=None)``: the feasibility program on ``support`` alone (of
+    ``level_problem``, default the run's problem), for :func:`certified_support`; ``count`` is the number of
+    such solves (``OutlierRemovalResult.certification_solves``)."""
+
+    def __init__(self, solver, problem: Problem):
+        self.solver, self.problem, self.count = solver, problem, 0
+
+    def __call__(self, support: np.ndarray, level_problem: Problem | None = None):
+        self.count += 1
+        return self.solver.solve(
+            self.problem if level_problem is None else level_problem, "feasibility", active=support
+        )
+
+
 def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: float, resolve=None):
     """The measurements with nonzero dual mass, and the certificate that they are infeasible.
 

@@ -361,9 +361,13 @@ def stack_problems(problems: list[Problem]) -> Problem:
 
 
 def map_over_batch(run, problem: Problem, **kwargs) -> list:
-    """``[run(p, **kwargs) for p in unstack_problems(problem)]``: a per-problem function over a batch, each
-    problem put on the device once (its solves then do not copy it again)."""
-    return [run(jax.device_put(p), **kwargs) for p in unstack_problems(problem)]
+    """``[run(p, **kwargs) for p in device_problems(problem)]``: a per-problem function over a batch."""
+    return [run(p, **kwargs) for p in device_problems(problem)]
+
+
+def device_problems(batch: Problem) -> list[Problem]:
+    """:func:`unstack_problems`, each problem put on the device once (its solves then do not copy it again)."""
+    return [jax.device_put(p) for p in unstack_problems(batch)]
 
 
 def unstack_problems(batch: Problem) -> list[Problem]:
@@ -371,7 +375,7 @@ def unstack_problems(batch: Problem) -> list[Problem]:
     of one host copy of the batch (numpy scalars for per-problem scalars such as ``delta``): indexing each
     device leaf per problem costs about 0.1 ms a leaf (1.4 ms a paper homography, a third of its batched
     solve), a view microseconds. Jitted functions take them as they take device arrays, copying them to the
-    device on each call: :func:`map_over_batch` puts each problem on the device once."""
+    device on each call: :func:`device_problems` puts each problem on the device once."""
     if len(batch.batch_shape) != 1:
         raise ValueError(f"expected one batch axis, got batch shape {batch.batch_shape}")
     host = jax.device_get(batch)
