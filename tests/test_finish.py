@@ -143,6 +143,35 @@ def test_polish_feasibility_matches_highs(seed):
         assert np.count_nonzero(pol.y) <= n + 1
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_polish_feasibility_with_repeated_rows_an_unused_column_and_a_zero_optimum(seed):
+    """Rows that repeat (a joining row that depends on the active ones: the dual step instead of the edge),
+    a column no row touches (the row-space coordinates), and a consistent system (s = 0 reached on an edge):
+    HiGHS's value, vertex duals that prove it, and for s = 0 a point that satisfies every row."""
+    from dualoutlier_jax.solvers.finish import polish_feasibility
+
+    rng = np.random.default_rng(100 + seed)
+    R, n = 60, 6
+    base = rng.integers(-3, 4, size=(R, n - 1)).astype(float)
+    G = np.hstack([np.vstack([base, base]), np.zeros((2 * R, 1))])
+    g = np.tile(rng.integers(-5, 6, size=R).astype(float), 2)
+    if seed % 2:
+        g = g + 10.0  # consistent: the optimum is s = 0, reached after a few pivots from x0
+    x0 = 5.0 * rng.normal(size=n)
+    pol = polish_feasibility(G, g, x0)
+    _, reference, *_ = solve_lp_highs(sp.csr_matrix(G), g, np.ones(1), True, {})
+    assert pol.ok, pol.message
+    assert pol.value == pytest.approx(max(reference, 0.0), rel=1e-9, abs=1e-12)
+    assert float(max(0.0, (G @ pol.x - g).max())) == pytest.approx(pol.value, rel=1e-12, abs=1e-12)
+    assert pol.x[-1] == x0[-1]  # the untouched unknown keeps its start
+    if pol.value > 0:
+        assert np.all(pol.y >= 0) and pol.y.sum() == pytest.approx(1.0)
+        assert np.abs(G.T @ pol.y).max() <= 1e-9 * (1 + np.abs(G).max())
+        assert float(-g @ pol.y) == pytest.approx(pol.value, rel=1e-9)
+    else:
+        assert seed % 2 and np.all(G @ pol.x - g <= 1e-9)
+
+
 def test_polish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
     """60 programs in one seeded stream (a third with integer rows in {-2..2}); case 27 used to cycle in the
     perturbed solve (its near-ties fell under the tie tolerance) until that solve classified rows by sign."""

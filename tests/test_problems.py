@@ -293,3 +293,48 @@ def test_homography_transfer_maps_points_and_flags_points_at_infinity():
     np.testing.assert_allclose(transfer(H, [[1.0, 2.0]]), [[3.0, 5.0]])
     sends_to_infinity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
     assert not np.isfinite(transfer(sends_to_infinity, [[0.0, 5.0]])).all()  # no RuntimeWarning (an error here)
+
+
+@pytest.mark.parametrize("kind", ["homography-linf", "homography-l2", "known-rotation-linf", "known-rotation-l2"])
+def test_local_program_is_the_explicit_program_on_the_touched_columns(kind):
+    """The dense rows and cones of a subset (what the certificates use) equal the sparse program's on the
+    columns the subset touches, and every other column of the sparse program is zero there."""
+    from dualoutlier_jax.problems.rows import local_program
+
+    name, norm = kind.rsplit("-", 1)
+    if name == "homography":
+        sc = synthetic.paper_homography_scene(0, num_points=40)
+        problem = homography_problem(sc.src, sc.dst, 5.0, norm=norm)
+    else:
+        sc = synthetic.known_rotation_scene(1, num_cameras=5, num_points=30)
+        problem = known_rotation_problem(sc.cameras, sc.cam_idx, sc.point_idx, sc.uv, 3.0, norm=norm)
+    subset = np.zeros(problem.num_measurements, bool)
+    subset[[0, 3, 7, 11, 20]] = True
+    full, local = explicit_program(problem, subset), local_program(problem, subset)
+    np.testing.assert_array_equal(local.measurements, full.measurements)
+    touched = np.unique(np.concatenate([full.G.indices, full.cone_A.indices, full.cone_c.indices]))
+    assert set(touched) <= set(local.columns)
+    others = np.setdiff1d(np.arange(problem.n), local.columns)
+    for sparse, dense in ((full.G, local.G), (full.cone_A, local.cone_A), (full.cone_c, local.cone_c)):
+        np.testing.assert_array_equal(sparse[:, local.columns].toarray(), dense)
+        assert sparse[:, others].nnz == 0 or not np.any(sparse[:, others].toarray())
+    for name in ("g", "cone_b", "cone_d", "cone_owner"):
+        np.testing.assert_array_equal(getattr(full, name), getattr(local, name))
+    assert (local.delta, local.n, local.k) == (full.delta, full.n, full.k)
+
+
+def test_explicit_program_host_copies_are_per_problem_and_read_only():
+    """The host arrays behind ``explicit_program`` are remembered per problem object: a problem with other
+    data gets its own, and the remembered ones cannot be written through the returned program."""
+    from dualoutlier_jax.problems import rows
+
+    sc = synthetic.paper_homography_scene(2, num_points=30)
+    first = homography_problem(sc.src, sc.dst, 5.0)
+    second = homography_problem(sc.src, sc.dst + 1.0, 5.0)
+    a, b = explicit_program(first), explicit_program(second)
+    assert not np.array_equal(a.g, b.g)
+    np.testing.assert_array_equal(explicit_program(first).g, a.g)
+    a.g[:] = 0.0  # the program's arrays are its own
+    assert np.any(explicit_program(first).g)
+    with pytest.raises(ValueError):
+        rows._numpy(first)["A"][0] = 0.0

@@ -17,6 +17,7 @@ same maps matrix-free.
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import numpy as np
@@ -46,13 +47,68 @@ class ExplicitProgram(NamedTuple):
     k: int
 
 
-def _numpy(problem: Problem) -> dict[str, np.ndarray]:
+_HOST_ARRAYS: dict[int, tuple] = {}
+
+
+def _numpy(problem: Problem) -> dict:
+    """The problem's leaves as read-only host arrays, with ``delta`` and ``depth_weight`` as floats.
+
+    Remembered per problem object while it lives (problems are immutable): Algorithm 1 certifies a set of
+    the same problem at every step, and converting the device leaves costs more than a small set's rows."""
+    key = id(problem)
+    hit = _HOST_ARRAYS.get(key)
+    if hit is not None and hit[0]() is problem:
+        return hit[1]
     names = ("A", "b", "c", "d", "cols", "mask", "depth_lower", "depth_upper")
-    return {name: np.asarray(getattr(problem, name)) for name in names}
+    arrays = {name: np.array(getattr(problem, name)) for name in names}
+    for value in arrays.values():
+        value.flags.writeable = False
+    arrays["delta"] = float(problem.delta)
+    arrays["depth_weight"] = float(problem.depth_weight)
+    _HOST_ARRAYS[key] = (weakref.ref(problem, lambda _, key=key: _HOST_ARRAYS.pop(key, None)), arrays)
+    return arrays
 
 
-def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
-    """Rows and cones of the measurements in ``problem.mask & active`` (single problem)."""
+class LocalProgram(NamedTuple):
+    """The rows and cones of :class:`ExplicitProgram` on the columns they touch, as dense arrays.
+
+    ``G (rows, t)``, ``cone_A (cones k, t)`` and ``cone_c (cones, t)`` hold the coefficients of the unknowns
+    ``columns (t,)`` (sorted; every other unknown has a zero coefficient); the other fields are those of
+    :class:`ExplicitProgram`. For small sets (a removed set of Algorithm 1) this is what the certificates
+    need, without the cost of sparse matrices.
+    """
+
+    G: np.ndarray
+    g: np.ndarray
+    cone_A: np.ndarray
+    cone_b: np.ndarray
+    cone_c: np.ndarray
+    cone_d: np.ndarray
+    cone_owner: np.ndarray
+    measurements: np.ndarray
+    columns: np.ndarray
+    delta: float
+    n: int
+    k: int
+
+
+class _Blocks(NamedTuple):
+    """Local coefficients of every row and cone row: ``(coef (rows, q), rhs, owner, kind)`` per row block and
+    the cone blocks, with the measurements' local columns ``cols (M, q)``."""
+
+    idx: np.ndarray
+    cols: np.ndarray
+    delta: float
+    row_blocks: list
+    cone_A: np.ndarray | None
+    cone_b: np.ndarray | None
+    cone_c: np.ndarray | None
+    cone_d: np.ndarray | None
+
+
+def _blocks(problem: Problem, active) -> _Blocks:
+    """The rows and cones of the measurements in ``problem.mask & active`` in local coordinates (module
+    docstring for the formulas)."""
     if problem.batch_shape:
         raise ValueError("explicit_program takes a single problem; index the batch first")
     arr = _numpy(problem)
@@ -60,9 +116,34 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
     idx = np.flatnonzero(mask)
     A, b, c, d, cols = arr["A"][idx], arr["b"][idx], arr["c"][idx], arr["d"][idx], arr["cols"][idx]
     M, k, q = A.shape
+    delta = arr["delta"]
+    weight = arr["depth_weight"]
+    row_blocks = []
+    if problem.norm == "linf":
+        # For each measurement: rows (+A_j - delta c), (-A_j - delta c) for j = 0..k-1.
+        plus = A - delta * c[:, None, :]
+        minus = -A - delta * c[:, None, :]
+        coef = np.stack([plus, minus], axis=2).reshape(M * 2 * k, q)
+        g_plus = delta * d[:, None] - b
+        g_minus = delta * d[:, None] + b
+        rhs = np.stack([g_plus, g_minus], axis=2).reshape(M * 2 * k)
+        row_blocks.append((coef, rhs, np.repeat(idx, 2 * k), np.full(M * 2 * k, ROW_RESIDUAL, np.int8)))
+    if problem.has_depth:
+        lower, upper = arr["depth_lower"][idx], arr["depth_upper"][idx]
+        coef = np.stack([-weight * c, weight * c], axis=1).reshape(M * 2, q)
+        rhs = np.stack([weight * (d - lower), weight * (upper - d)], axis=1).reshape(M * 2)
+        row_blocks.append((coef, rhs, np.repeat(idx, 2), np.full(M * 2, ROW_DEPTH, np.int8)))
+    if problem.norm == "l2":
+        return _Blocks(idx, cols, delta, row_blocks, A.reshape(M * k, q), b.reshape(M * k), c, d.copy())
+    return _Blocks(idx, cols, delta, row_blocks, None, None, None, None)
+
+
+def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
+    """Rows and cones of the measurements in ``problem.mask & active`` (single problem)."""
+    blocks = _blocks(problem, active)
+    idx, cols = blocks.idx, blocks.cols
+    M, q = cols.shape
     n = problem.n
-    delta = float(problem.delta)
-    weight = float(problem.depth_weight)
 
     def block_matrix(coef: np.ndarray) -> sp.csr_matrix:
         """Rows with local coefficients ``coef (rows, q)`` on columns ``cols`` repeated per row."""
@@ -75,42 +156,19 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
         matrix.sum_duplicates()
         return matrix
 
-    row_blocks, rhs, owners, kinds = [], [], [], []
-    if problem.norm == "linf":
-        # For each measurement: rows (+A_j - delta c), (-A_j - delta c) for j = 0..k-1.
-        plus = A - delta * c[:, None, :]
-        minus = -A - delta * c[:, None, :]
-        coef = np.stack([plus, minus], axis=2).reshape(M * 2 * k, q)
-        g_plus = delta * d[:, None] - b
-        g_minus = delta * d[:, None] + b
-        rhs.append(np.stack([g_plus, g_minus], axis=2).reshape(M * 2 * k))
-        row_blocks.append(block_matrix(coef))
-        owners.append(np.repeat(idx, 2 * k))
-        kinds.append(np.full(M * 2 * k, ROW_RESIDUAL, np.int8))
-    if problem.has_depth:
-        lower, upper = arr["depth_lower"][idx], arr["depth_upper"][idx]
-        coef = np.stack([-weight * c, weight * c], axis=1).reshape(M * 2, q)
-        rhs.append(np.stack([weight * (d - lower), weight * (upper - d)], axis=1).reshape(M * 2))
-        row_blocks.append(block_matrix(coef))
-        owners.append(np.repeat(idx, 2))
-        kinds.append(np.full(M * 2, ROW_DEPTH, np.int8))
-    if row_blocks:
-        G = row_blocks[0] if len(row_blocks) == 1 else sp.vstack(row_blocks, format="csr")
-        g = np.concatenate(rhs)
-        row_owner = np.concatenate(owners)
-        row_kind = np.concatenate(kinds)
+    if blocks.row_blocks:
+        matrices = [block_matrix(coef) for coef, *_ in blocks.row_blocks]
+        G = matrices[0] if len(matrices) == 1 else sp.vstack(matrices, format="csr")
+        g, row_owner, row_kind = (np.concatenate(part) for part in list(zip(*blocks.row_blocks))[1:])
     else:
         G = sp.csr_matrix((0, n))
         g = np.zeros(0)
         row_owner = np.zeros(0, int)
         row_kind = np.zeros(0, np.int8)
 
-    if problem.norm == "l2":
-        cone_A = block_matrix(A.reshape(M * k, q))
-        cone_b = b.reshape(M * k)
-        cone_c = block_matrix(c)
-        cone_d = d.copy()
-        cone_owner = idx
+    if blocks.cone_A is not None:
+        cone_A, cone_b = block_matrix(blocks.cone_A), blocks.cone_b
+        cone_c, cone_d, cone_owner = block_matrix(blocks.cone_c), blocks.cone_d, idx
     else:
         cone_A = sp.csr_matrix((0, n))
         cone_b = np.zeros(0)
@@ -128,7 +186,49 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
         cone_d=cone_d,
         cone_owner=cone_owner,
         measurements=idx,
-        delta=delta,
+        delta=blocks.delta,
         n=n,
-        k=k,
+        k=problem.measurement_dim,
+    )
+
+
+def local_program(problem: Problem, active=None) -> LocalProgram:
+    """:func:`explicit_program` on the columns the measurements in ``problem.mask & active`` touch, dense."""
+    blocks = _blocks(problem, active)
+    idx, cols = blocks.idx, blocks.cols
+    M, q = cols.shape
+    columns = np.unique(cols)
+    local_cols = np.searchsorted(columns, cols)
+
+    def dense(coef: np.ndarray) -> np.ndarray:
+        rows_per = coef.shape[0] // max(M, 1) if M else 0
+        out = np.zeros((coef.shape[0], columns.size))
+        place = np.repeat(local_cols, rows_per, axis=0)
+        np.add.at(out, (np.repeat(np.arange(coef.shape[0]), q), place.reshape(-1)), coef.reshape(-1))
+        return out
+
+    if blocks.row_blocks:
+        G = np.vstack([dense(coef) for coef, *_ in blocks.row_blocks])
+        g = np.concatenate([rhs for _, rhs, *_ in blocks.row_blocks])
+    else:
+        G, g = np.zeros((0, columns.size)), np.zeros(0)
+    if blocks.cone_A is not None:
+        cone_A, cone_b, cone_c, cone_d = dense(blocks.cone_A), blocks.cone_b, dense(blocks.cone_c), blocks.cone_d
+        cone_owner = idx
+    else:
+        cone_A, cone_b = np.zeros((0, columns.size)), np.zeros(0)
+        cone_c, cone_d, cone_owner = np.zeros((0, columns.size)), np.zeros(0), np.zeros(0, int)
+    return LocalProgram(
+        G=G,
+        g=g,
+        cone_A=cone_A,
+        cone_b=cone_b,
+        cone_c=cone_c,
+        cone_d=cone_d,
+        cone_owner=cone_owner,
+        measurements=idx,
+        columns=columns,
+        delta=blocks.delta,
+        n=problem.n,
+        k=problem.measurement_dim,
     )

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..problems.fractional import Problem, denominators, depth_violations, residuals
-from ..problems.rows import explicit_program
+from ..problems.rows import local_program
 from .results import ProgramSolution
 
 
@@ -82,7 +82,8 @@ class FeasibilityCertificate(NamedTuple):
 
 def flat_row_positions(problem: Problem, ep) -> tuple[np.ndarray, np.ndarray]:
     """``(measurement, column)`` in the ``(m, r)`` dual layout of :class:`ProgramSolution` of every row of
-    ``ep = explicit_program(problem, ...)``, in its flat order (residual rows of every measurement, then depth rows)."""
+    ``ep = explicit_program(problem, ...)`` (or ``local_program``), in its flat order (residual rows of every
+    measurement, then depth rows)."""
     idx = ep.measurements
     res_rows = 2 * ep.k if problem.norm == "linf" else 0
     owners, columns = [], []
@@ -120,10 +121,9 @@ def certify_infeasible(
     idx = np.flatnonzero(subset)
     if idx.size == 0:
         return InfeasibilityCertificate(False, 0.0, 0.0, idx, "empty set")
-    ep = explicit_program(problem, subset)
     # Only the columns the set touches enter F's coefficient e; the others are zero (dense work stays small).
-    touched = np.unique(np.concatenate([ep.G.indices, ep.cone_A.indices, ep.cone_c.indices]))
-    G = ep.G[:, touched].toarray()
+    ep = local_program(problem, subset)
+    G = ep.G
     y = np.clip(_flat_row_duals(problem, ep, np.asarray(solution.row_dual)), 0.0, None)
     delta = ep.delta
     k = ep.k
@@ -133,13 +133,11 @@ def certify_infeasible(
         norms = np.linalg.norm(w, axis=1)
         shrink = np.where(norms > z, z / np.where(norms > 0, norms, 1.0), 1.0)
         w *= shrink[:, None]
-        cone_A = ep.cone_A[:, touched].toarray()
-        cone_C = ep.cone_c[:, touched].toarray()
+        cone_A, cone_C = ep.cone_A, ep.cone_c
     else:
         z = np.zeros(0)
         w = np.zeros((0, k))
-        cone_A = np.zeros((0, touched.size))
-        cone_C = np.zeros((0, touched.size))
+        cone_A, cone_C = ep.cone_A, ep.cone_c
     total = y.sum() + z.sum()
     if total <= 0:
         return InfeasibilityCertificate(False, 0.0, 0.0, idx, "the duals vanish on this set")

@@ -25,6 +25,7 @@ and the primal-dual gap; a failure is returned with ``ok = False`` and a reason.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -44,10 +45,17 @@ class Polish(NamedTuple):
 
 def _row_space(G: np.ndarray) -> np.ndarray | None:
     """An orthonormal basis of the row space of ``G`` (``None`` when ``G`` has full column rank),
-    from the eigenvectors of the small ``n x n`` Gram matrix."""
+    from the eigenvectors of the small ``n x n`` Gram matrix; a Gram matrix that has a Cholesky factor is
+    taken as full rank without them."""
     if G.shape[0] == 0:
         return np.zeros((G.shape[1], 0))
-    eigval, eigvec = np.linalg.eigh(G.T @ G)
+    gram = G.T @ G
+    try:
+        np.linalg.cholesky(gram)  # positive definite: full column rank (the common case, a third of eigh's cost)
+        return None
+    except np.linalg.LinAlgError:
+        pass
+    eigval, eigvec = np.linalg.eigh(gram)
     top = eigval[-1]
     rank = int(np.sum(eigval > top * 1e-20)) if top > 0 else 0
     if rank == G.shape[1]:
@@ -408,65 +416,84 @@ def _reference_set(Gr: np.ndarray, order: np.ndarray) -> np.ndarray | None:
     return None
 
 
-def polish_feasibility(
-    G: np.ndarray, g: np.ndarray, x0: np.ndarray, max_pivots: int = 500, y0: np.ndarray | None = None
-) -> Polish:
-    """Exact solution of ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (module docstring).
+class _Descent:
+    """The least-norm ``dz`` with ``G_A dz = -1`` (every active row falls at rate 1) while rows join ``A`` one
+    at a time: a Gram-Schmidt basis ``Q`` of the active rows (indices ``rows``) is extended per row
+    (orthogonalised twice), and ``dz`` moves only along the new basis vector, so each join costs a few
+    ``n``-vectors instead of a least-squares solve. ``dz`` is ``None`` once a joining row depends on the others
+    (the caller then takes the dual step, and rebuilds from :meth:`reset` when a row has left)."""
 
-    With approximate duals ``y0`` the exchange method starts from the ``n + 1`` rows of largest dual
-    (ties broken by residual); when those duals are not all of one sign it falls back to the primal
-    simplex from ``x0``.
-    """
-    G = np.asarray(G, float)
-    g = np.asarray(g, float)
-    x0 = np.asarray(x0, float)
-    y_full = np.zeros(G.shape[0])
-    Gr, z, to_x = _row_space_coordinates(G, x0)
+    def __init__(self, n: int):
+        self.n = n
+        self.reset()
 
-    def zero_value(z, pivots):
-        """``s = 0`` at ``z``, checked on every row (to rounding) before it is returned."""
-        excess = float((Gr @ z - g).max(initial=0.0))
-        if excess > 1e-12 * (1.0 + np.abs(g).max(initial=0.0) + np.abs(Gr).max(initial=0.0) * np.abs(z).sum()):
-            return Polish(x0, y_full, np.nan, pivots, False, f"s = 0 claimed but a row exceeds by {excess:.2e}")
-        return Polish(to_x(z), y_full, 0.0, pivots, True)
+    def reset(self):
+        self.Q = np.zeros((self.n, self.n))  # rows [:size] hold the basis
+        self.size = 0
+        self.dz = np.zeros(self.n)
+        self.rows: list[int] = []
 
+    def join(self, row: np.ndarray, index: int):
+        self.rows = self.rows + [index]
+        if self.dz is None:
+            return
+        Q = self.Q[: self.size]
+        q = row - (Q @ row) @ Q
+        q -= (Q @ q) @ Q
+        rho = math.sqrt(float(q @ q))
+        if self.size == self.n or rho <= 1e-9 * math.sqrt(float(row @ row)):
+            self.dz = None
+            return
+        q /= rho
+        self.dz = self.dz + ((-1.0 - float(row @ self.dz)) / rho) * q
+        self.Q[self.size] = q
+        self.size += 1
+
+
+class _PrimalVertex(NamedTuple):
+    """Outcome of :func:`_primal_simplex`: an optimal vertex (``basis``, ``n + 1`` rows or fewer where the rows
+    are dependent, duals ``y`` on it, ``value > 0``), a point of value 0 (``zero``), or a failure (``message``)."""
+
+    z: np.ndarray
+    basis: list | None
+    y: np.ndarray | None
+    value: float
+    pivots: int
+    zero: bool = False
+    message: str = ""
+
+
+def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarray, max_pivots: int) -> _PrimalVertex:
+    """The primal exchange method for ``min_{z, s} s`` s.t. ``Gr z - g <= s`` from ``z`` (``res = Gr z - g``).
+
+    From the row of largest residual, the active set grows along the edge on which every active row falls
+    with ``s`` (:class:`_Descent`) until it has ``n + 1`` rows; at a vertex the duals of ``[Gr_A, -1]`` decide:
+    all ``>= 0`` is optimal, else the most negative row leaves and the ratio test picks the row that enters.
+    Stops at ``s = 0`` when an edge reaches it."""
     R, n = Gr.shape
-    res = Gr @ z - g
-    if R == 0 or res.max() <= 0:
-        return Polish(to_x(z), y_full, 0.0, 0, True)
-    if y0 is not None:
-        order = np.lexsort((-res, -np.asarray(y0, float)))
-        A0 = _reference_set(Gr, order)
-        if A0 is not None:
-            z_ex, s_ex, A_ex, y_ex, pivots = _dual_exchange(Gr, g, A0, max_pivots)
-            if y_ex is not None:
-                if s_ex <= 0:
-                    return zero_value(z_ex, pivots)
-                value = float(max(0.0, (Gr @ z_ex - g).max()))
-                dual = float(-g[A_ex] @ y_ex)
-                if abs(value - dual) <= 1e-9 * (1.0 + abs(value)):
-                    y_full[A_ex] = y_ex / y_ex.sum()
-                    return Polish(to_x(z_ex), y_full, value, pivots, True)
     s = float(res.max())
     A = [int(np.argmax(res))]
     e_s = np.zeros(n + 1)
     e_s[n] = 1.0
+    G_aug = np.hstack([Gr, -np.ones((R, 1))])  # the rows [Gr_r, -1] of the vertex systems, in (z, s)
+    descent = _Descent(n)  # the growing phase's edge, updated per joining row
+    descent.join(Gr[A[0]], A[0])
+    inverse = None  # inverse of the vertex system [Gr_A, -1] while A has n + 1 rows (kept across pivots)
+    res = res.copy()
+    step = np.empty(R)
     for pivots in range(1, max_pivots + 1):
-        M = np.hstack([Gr[A], -np.ones((len(A), 1))])
-        leave, inverse = None, None
-        if len(A) == n + 1:
-            try:  # a square basis: one inverse gives the duals and the edge direction
-                inverse = np.linalg.inv(M)
-            except np.linalg.LinAlgError:
-                inverse = None
-        if inverse is None:
-            dz, *_ = np.linalg.lstsq(Gr[A], -np.ones(len(A)), rcond=None)
-        if inverse is None and len(A) < n + 1 and np.abs(Gr[A] @ dz + 1.0).max() <= 1e-10:
-            d = np.append(dz, -1.0)
-        else:
+        leave, dz, ds = None, None, -1.0
+        if inverse is None and len(A) < n + 1:
+            if descent.rows != A:  # a row left since the last join: rebuild the basis from the active rows
+                descent.reset()
+                for r in A:
+                    descent.join(Gr[r], r)
+            dz = descent.dz
+        if dz is None:
+            M = G_aug[A]
             y = -inverse[n] if inverse is not None else np.linalg.lstsq(M.T, -e_s, rcond=None)[0]
             if np.abs(M.T @ y + e_s).max() > 1e-9:
-                return Polish(x0, y_full, np.nan, pivots, False, "active set without a dual")
+                return _PrimalVertex(z, None, None, np.nan, pivots, message="active set without a dual")
             leave = int(np.argmin(y))
             if y[leave] >= -1e-12:
                 y = np.clip(y, 0.0, None)
@@ -474,37 +501,106 @@ def polish_feasibility(
                 value = max(0.0, float(res.max()))
                 dual = float(-g[A] @ y)
                 if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
-                    return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
-                y_full[A] = y
-                return Polish(to_x(z), y_full, value, pivots, True)
-            e = np.zeros(len(A))
-            e[leave] = -1.0
-            d = -inverse[:, leave] if inverse is not None else np.linalg.lstsq(M, e, rcond=None)[0]
-        dz, ds = d[:n], float(d[n])
-        b = Gr @ dz - ds
-        step = np.where(b > 1e-14, (s - res) / np.where(b > 1e-14, b, 1.0), np.inf)
-        step[A] = np.inf
+                    return _PrimalVertex(z, None, None, value, pivots, message=f"vertex gap {value - dual:.2e}")
+                return _PrimalVertex(z, A, y, value, pivots)
+            if inverse is not None:
+                d = -inverse[:, leave]
+            else:
+                e = np.zeros(len(A))
+                e[leave] = -1.0
+                d = np.linalg.lstsq(M, e, rcond=None)[0]
+            dz, ds = d[:n], float(d[n])
+        fall = Gr @ dz  # the rows' change along the edge; their excess over s changes by fall - ds
+        rate = fall - ds
+        rising = rate > 1e-14
+        rising[A] = False
+        step.fill(np.inf)
+        np.divide(s - res, rate, out=step, where=rising)
         row = int(np.argmin(step))
         t = max(float(step[row]), 0.0)
         t_zero = s / -ds if ds < 0 else np.inf
         if t_zero <= t:
-            return zero_value(z + t_zero * dz, pivots)
+            return _PrimalVertex(z + t_zero * dz, None, None, 0.0, pivots, zero=True)
         if not np.isfinite(t):
-            return Polish(x0, y_full, np.nan, pivots, False, "pivot: no entering row")
+            return _PrimalVertex(z, None, None, np.nan, pivots, message="pivot: no entering row")
         z = z + t * dz
-        res = Gr @ z - g
         if leave is not None:
             A = A[:leave] + A[leave + 1 :]
+        elif descent.rows == A:
+            descent.join(Gr[row], row)
         A = A + [row]
+        inverse = None
         if len(A) == n + 1:
-            try:
-                sol = np.linalg.solve(np.hstack([Gr[A], -np.ones((n + 1, 1))]), g[A])
-                z = sol[:n]
-                res = Gr @ z - g
+            try:  # a square basis: the vertex itself (exact z), and one inverse for the next pivot's duals and edge
+                inverse = np.linalg.inv(G_aug[A])
+                z = (inverse @ g[A])[:n]
             except np.linalg.LinAlgError:
-                pass
+                inverse = None
+        if inverse is None:
+            res += t * fall  # along the edge (no new vertex to recompute it at)
+        else:
+            res = Gr @ z - g
         s = float(res.max())
-    return Polish(x0, y_full, np.nan, max_pivots, False, f"no optimal vertex after {max_pivots} pivots")
+    return _PrimalVertex(z, None, None, np.nan, max_pivots, message=f"no optimal vertex after {max_pivots} pivots")
+
+
+def polish_feasibility(
+    G: np.ndarray,
+    g: np.ndarray,
+    x0: np.ndarray,
+    max_pivots: int = 500,
+    y0: np.ndarray | None = None,
+) -> Polish:
+    """Exact solution of ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (module docstring).
+
+    With approximate duals ``y0`` the exchange method starts from the ``n + 1`` rows of largest dual
+    (ties broken by residual); when those duals are not all of one sign it falls back to the primal
+    simplex (:func:`_primal_simplex`) from ``x0``.
+    """
+    G = np.asarray(G, float)
+    g = np.asarray(g, float)
+    x0 = np.asarray(x0, float)
+    Gr, z, to_x = _row_space_coordinates(G, x0)
+
+    def zero_value(z, pivots):
+        """``s = 0`` at ``z``, checked on every row (to rounding) before it is returned."""
+        excess = float((Gr @ z - g).max(initial=0.0))
+        if excess > 1e-12 * (1.0 + np.abs(g).max(initial=0.0) + np.abs(Gr).max(initial=0.0) * np.abs(z).sum()):
+            return Polish(x0, np.zeros(R), np.nan, pivots, False, f"s = 0 claimed but a row exceeds by {excess:.2e}")
+        return Polish(to_x(z), np.zeros(R), 0.0, pivots, True)
+
+    def vertex(z, basis, y, value, pivots):
+        y_full = np.zeros(R)
+        y_full[basis] = y / y.sum()
+        return Polish(to_x(z), y_full, value, pivots, True)
+
+    def exchange_from(A0) -> Polish | None:
+        """The dual exchange from the reference set ``A0`` (duals ``>= 0``), verified; or None."""
+        z_ex, s_ex, A_ex, y_ex, pivots = _dual_exchange(Gr, g, A0, max_pivots)
+        if y_ex is None:
+            return None
+        if s_ex <= 0:
+            return zero_value(z_ex, pivots)
+        value = float(max(0.0, (Gr @ z_ex - g).max()))
+        dual = float(-g[A_ex] @ y_ex)
+        return vertex(z_ex, A_ex, y_ex, value, pivots) if abs(value - dual) <= 1e-9 * (1.0 + abs(value)) else None
+
+    R, n = Gr.shape
+    res = Gr @ z - g
+    if R == 0 or res.max() <= 0:
+        return Polish(to_x(z), np.zeros(R), 0.0, 0, True)
+    if y0 is not None:
+        order = np.lexsort((-res, -np.asarray(y0, float)))
+        A0 = _reference_set(Gr, order)
+        found = None if A0 is None else exchange_from(A0)
+        if found is not None:
+            return found
+    sub = _primal_simplex(Gr, g, z, res, max_pivots)
+    if sub.zero:
+        return zero_value(sub.z, sub.pivots)
+    if sub.basis is None:
+        return Polish(x0, np.zeros(R), sub.value, sub.pivots, False, sub.message)
+    return vertex(sub.z, sub.basis, sub.y, sub.value, sub.pivots)
 
 
 def _newton_converged(step: np.ndarray, x: np.ndarray, previous: float, strict: bool) -> bool:
