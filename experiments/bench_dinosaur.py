@@ -50,6 +50,46 @@ def timed(fn):
     return value, time.perf_counter() - start
 
 
+def pdlp_row(problem, reference, seconds: float) -> dict:
+    """OR-Tools PDLP (the strongest CPU PDHG; 2 threads, eps 1e-6) on the L1 LP in columns ``(x, s)``:
+    ``[G, -I] (x, s) <= g``, ``s >= 0``, with a time limit; its removed set by :func:`removed_by`'s rule."""
+    import scipy.sparse as sp
+    from ortools.pdlp import solve_log_pb2, solvers_pb2
+    from ortools.pdlp.python import pdlp
+
+    from dualoutlier_jax.problems.rows import explicit_program
+
+    ep = explicit_program(problem)
+    R, n = ep.G.shape
+    qp = pdlp.QuadraticProgram()
+    qp.objective_vector = np.concatenate([np.zeros(n), np.ones(R)])
+    qp.constraint_matrix = sp.hstack([ep.G, -sp.identity(R)], format="csc")
+    qp.constraint_lower_bounds = np.full(R, -np.inf)
+    qp.constraint_upper_bounds = np.asarray(ep.g, float)
+    qp.variable_lower_bounds = np.concatenate([np.full(n, -np.inf), np.zeros(R)])
+    qp.variable_upper_bounds = np.full(n + R, np.inf)
+    params = solvers_pb2.PrimalDualHybridGradientParams()
+    params.termination_criteria.simple_optimality_criteria.eps_optimal_absolute = 1e-6
+    params.termination_criteria.simple_optimality_criteria.eps_optimal_relative = 1e-6
+    params.termination_criteria.time_sec_limit = float(seconds)
+    params.num_threads = 2
+    params.verbosity_level = 0
+    result, elapsed = timed(lambda: pdlp.primal_dual_hybrid_gradient(qp, params))
+    x = np.asarray(result.primal_solution)[:n]
+    slack = np.maximum(0.0, ep.G @ x - ep.g)
+    removed = np.zeros(problem.num_measurements, bool)
+    removed[ep.row_owner[slack > SLACK_TOL * float(problem.delta)]] = True  # removed_by's rule (largest row slack)
+    return {
+        "seconds": elapsed,
+        "termination": solve_log_pb2.TerminationReason.Name(result.solve_log.termination_reason),
+        "iterations": int(result.solve_log.iteration_count),
+        "value_at_x": float(slack.sum()),
+        "relative_excess_over_optimum": float((slack.sum() - reference.value) / (1 + abs(reference.value))),
+        "removed": int(removed.sum()),
+        "agreement": float(np.mean(removed == removed_by(problem, reference))),
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default=str(ROOT.parent / "shared/data/oxford_dinosaur"))
@@ -59,6 +99,9 @@ def main(argv=None) -> int:
     parser.add_argument("--no-simplex", action="store_true", help="skip HiGHS dual simplex on the L1 LP")
     parser.add_argument("--skip-alg1", action="store_true")
     parser.add_argument("--pdhg-iterations", type=int, default=5000, help="0 skips PDHG")
+    parser.add_argument(
+        "--pdlp-seconds", type=float, default=0.0, help="OR-Tools PDLP on the L1 LP with this time limit (0 skips)"
+    )
     args = parser.parse_args(argv)
     from dualoutlier_jax.reference import ExactBackend
 
@@ -185,6 +228,9 @@ def main(argv=None) -> int:
             "agreement": float(np.mean(removed_by(problem, pdhg) == removed_by(problem, ref_ipm))),
         }
         print(f"PDHG: {report['pdhg']}", flush=True)
+    if args.pdlp_seconds > 0:
+        report["pdlp"] = pdlp_row(problem, ref_ipm, args.pdlp_seconds)
+        print(f"OR-Tools PDLP: {report['pdlp']}", flush=True)
     report["load_end"] = uptime()
     (out / "bench_dinosaur.json").write_text(json.dumps(report, indent=1) + "\n")
     lines = ["# Dinosaur known-rotation LPs: ipm vs HiGHS direct (one run)", ""]
@@ -210,6 +256,8 @@ def main(argv=None) -> int:
         )
     if "pdhg" in report:
         lines += ["", f"PDHG on the L1 LP: {report['pdhg']}"]
+    if "pdlp" in report:
+        lines += ["", f"OR-Tools PDLP on the L1 LP: {report['pdlp']}"]
     (out / "bench_dinosaur.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out}", flush=True)
     return 0

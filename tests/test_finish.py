@@ -185,3 +185,38 @@ def test_polish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
         u = rng.uniform(0.5, 2, R)
         x0 = rng.standard_normal(n) * (3 if case % 2 else 0.01)
         check_optimal(G, g, u, polish_l1(G, g, u, x0, 1000), highs_l1(G, g, u))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_socp_feasibility_by_cuts_matches_clarabel_from_far_starts(seed):
+    """The feasibility SOCP from a point alone (cut LPs, then Newton) against Clarabel on the same cones:
+    the same value, and multipliers that are a certificate (z >= 0, sum 1, ||w_i|| <= z_i, at most n + 1
+    cones); on a consistent set, value 0 and a point inside every cone."""
+    from dualoutlier_jax.problems.homography import homography_problem
+    from dualoutlier_jax.reference import ExactBackend
+    from dualoutlier_jax.solvers.finish import socp_feasibility_by_cuts
+    from dualoutlier_jax.synthetic import paper_homography_scene
+
+    scene = paper_homography_scene(seed, num_points=80)
+    problem = homography_problem(scene.src, scene.dst, 5.0, "l2")
+    active = np.asarray(problem.mask, bool)
+    if seed == 3:  # the measurements within 0.8 delta of the true homography: consistent
+        from dualoutlier_jax.problems.fractional import residuals
+        from dualoutlier_jax.problems.homography import x_from_homography
+
+        active = active & (np.asarray(residuals(problem, x_from_homography(problem, scene.H_true))) <= 4.0)
+    idx = np.flatnonzero(active)
+    A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
+    delta = float(problem.delta)
+    x0 = np.random.default_rng(seed).normal(size=problem.n)
+    x, value, z, w, ok, message = socp_feasibility_by_cuts(A, b, c, d, delta, x0)
+    exact = ExactBackend().solve(problem, "feasibility", active=active)
+    assert ok, message
+    h = np.linalg.norm(np.einsum("mkn,n->mk", A, x) + b, axis=1) - delta * (c @ x + d)
+    assert max(0.0, float(h.max())) == pytest.approx(value, rel=1e-9, abs=1e-12)
+    if exact.value <= 1e-9:
+        assert value == 0.0 and h.max() <= 1e-12  # inside every cone, to rounding
+        return
+    assert value == pytest.approx(exact.value, rel=1e-6)
+    assert np.all(z >= 0) and z.sum() == pytest.approx(1.0) and np.count_nonzero(z) <= problem.n + 1
+    assert np.all(np.linalg.norm(w, axis=1) <= z * (1 + 1e-12))

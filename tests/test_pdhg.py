@@ -261,6 +261,31 @@ def test_l2_socp_matches_exact(program):
         np.testing.assert_allclose(pdhg.cone_w, exact.cone_w, atol=1e-6)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_l2_warm_feasibility_by_cuts_skips_pdhg_and_matches_exact(seed):
+    """Algorithm 1's SOCP chain: the next feasibility program from the previous solution is solved from the
+    warm start's x alone by cut LPs and Newton (no PDHG iterations), with Clarabel's value and a certified
+    support; socp_cut_rounds=0 runs PDHG and its Newton finish instead, to the same value."""
+    problem = homography(seed, num_points=120, norm="l2")
+    first = PDHG.solve(problem, "feasibility")
+    active = np.asarray(problem.mask, bool) & ~support(first)
+    warm = PDHG.solve(problem, "feasibility", active=active, warm_start=first)
+    exact = EXACT.solve(problem, "feasibility", active=active)
+    assert warm.status == Status.OPTIMAL and warm.iterations == 0, warm.message
+    assert "from the warm start" in warm.message and "cut LPs" in warm.message
+    assert_value_close(warm, exact)
+    if warm.value > 1e-9:
+        assert support(warm, active).sum() <= problem.n + 1
+        cert = certify_infeasible(problem, support(warm, active), warm)
+        assert cert.valid, cert.message
+    by_pdhg = dataclasses.replace(PDHG, socp_cut_rounds=0).solve(
+        problem, "feasibility", active=active, warm_start=first
+    )
+    assert by_pdhg.iterations > 0 and by_pdhg.value == pytest.approx(warm.value, rel=1e-9, abs=1e-12)
+    with pytest.raises(ValueError, match="socp_cut_rounds"):
+        PDHGBackend(socp_cut_rounds=-1)
+
+
 def test_l2_without_finish_reaches_tolerance():
     problem = with_norm(random_problem(2, m=40), "l2")
     exact = EXACT.solve(problem, "l1")
@@ -277,13 +302,14 @@ def test_iterated_dual_l2_with_pdhg():
     assert all(c.valid for c in result.certificates)
 
 
-@pytest.mark.parametrize("seed", [24, 87])
-def test_iterated_dual_l2_with_pdhg_matches_exact_on_paper_scenes(seed):
+@pytest.mark.parametrize("seed,cut_rounds", [(24, 8), (87, 8), (24, 0)])
+def test_iterated_dual_l2_with_pdhg_matches_exact_on_paper_scenes(seed, cut_rounds):
     """Paper Table 1 scenes whose SOCP feasibility finish used to fail (seed 24: more than n + 1 tight cones
     left a primal-dual gap; seed 87: adding every violated cone at once made the support diverge), so the
-    run stopped uncertified. Now the whole removal path is the exact one."""
+    run stopped uncertified. Now the whole removal path is the exact one, with the warm programs solved by
+    cut LPs (the default) or by PDHG and its Newton finish (``socp_cut_rounds=0``)."""
     problem = homography(seed, num_points=600, norm="l2")
-    pdhg = iterated_dual(problem, PDHG)
+    pdhg = iterated_dual(problem, dataclasses.replace(PDHG, socp_cut_rounds=cut_rounds))
     exact = iterated_dual(problem, EXACT)
     assert pdhg.status == RemovalStatus.CERTIFIED, pdhg.message
     assert pdhg.n_solves == exact.n_solves

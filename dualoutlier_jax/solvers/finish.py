@@ -759,6 +759,78 @@ def polish_socp_feasibility(
     return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "support did not settle"
 
 
+def socp_feasibility_by_cuts(
+    A: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    delta: float,
+    x0: np.ndarray,
+    max_rounds: int = 8,
+    newton_gap: float = 1e-2,
+    max_pivots: int = 1000,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, bool, str]:
+    """Exact ``min_{x, s >= 0} s`` s.t. ``||A_i x + b_i|| <= delta (c_i^T x + d_i) + s`` from ``x0`` alone (no duals).
+
+    For a unit ``v``, ``||u|| >= v^T u`` with equality at ``v = u / ||u||``, so the rows
+    ``(v^T A_i - delta c_i) x - (delta d_i - v^T b_i) <= s`` over a set of directions per cone form an LP whose
+    value ``s_LP`` is a lower bound on the SOCP's. It starts with ``v = +-e_j`` (the max-norm rows) and each
+    cone's tangent at ``x0``, and is solved exactly by :func:`polish_feasibility`, each round warm from the
+    previous round's vertex duals (added rows keep them feasible); at the LP's point every cone with
+    ``h_i > s_LP`` gets the tangent cut at its ``u_i``. Once ``max_i h_i - s_LP <= newton_gap |s_LP|``,
+    :func:`polish_socp_feasibility` starts from the LP point with the LP duals summed per cone as its support
+    guess, and its verified result is returned; otherwise the cuts go on, for at most ``max_rounds`` LPs (the
+    last one tries Newton whatever the gap). Returns ``polish_socp_feasibility``'s ``(x, s, z, w, ok,
+    message)``; ``ok`` is False when no round's Newton finish was verified.
+    """
+    M, k, n = A.shape
+    x = np.asarray(x0, float).copy()
+    A_rows = A.reshape(M * k, n)
+
+    def heights(x):
+        u = (A_rows @ x).reshape(M, k) + b
+        norm = np.sqrt(np.einsum("mk,mk->m", u, u))
+        return u, norm, norm - delta * (c @ x + d)
+
+    u, norm, h = heights(x)
+    if h.max() <= 0:
+        return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+    # The max-norm rows (+-e_j) of every cone, then the cuts: coefficients, right-hand sides and owning cones.
+    # (newton_gap = 1e-2 measured fastest on paper homographies: 1e-3 and 3e-3 took more LPs, 0.1 and 0.3 more
+    # Newton steps and failed starts.)
+    signs = np.concatenate([np.eye(k), -np.eye(k)])
+    G = (np.einsum("pk,mkn->mpn", signs, A) - delta * c[:, None, :]).reshape(-1, n)
+    g = (delta * d[:, None] - np.einsum("pk,mk->mp", signs, b)).reshape(-1)
+    owner = np.repeat(np.arange(M), 2 * k)
+    v = u / np.maximum(norm, 1e-300)[:, None]  # and every cone's tangent at x0 (measured 1.3x faster than without)
+    G = np.vstack([G, np.einsum("mk,mkn->mn", v, A) - delta * c])
+    g = np.concatenate([g, delta * d - np.einsum("mk,mk->m", v, b)])
+    owner = np.concatenate([owner, np.arange(M)])
+    y = None
+    message = "no round reached the Newton finish"
+    for round_ in range(1, max_rounds + 1):
+        y0 = None if y is None else np.concatenate([y, np.zeros(G.shape[0] - y.size)])
+        lp = polish_feasibility(G, g, x, max_pivots, y0=y0)
+        if not lp.ok:
+            return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, f"cut LP {round_}: {lp.message}"
+        x, y, s_lp = lp.x, lp.y, lp.value
+        u, norm, h = heights(x)
+        if h.max() - s_lp <= newton_gap * abs(s_lp) or round_ == max_rounds:
+            z0 = np.bincount(owner, weights=y, minlength=M)
+            result = polish_socp_feasibility(A, b, c, d, delta, x, z0)
+            if result[4]:
+                return result
+            message = f"Newton finish after cut LP {round_}: {result[5]}"
+        cut = np.flatnonzero(h > s_lp)
+        if cut.size == 0:
+            break
+        v = u[cut] / np.maximum(norm[cut], 1e-300)[:, None]
+        G = np.vstack([G, np.einsum("mk,mkn->mn", v, A[cut]) - delta * c[cut]])
+        g = np.concatenate([g, delta * d[cut] - np.einsum("mk,mk->m", v, b[cut])])
+        owner = np.concatenate([owner, cut])
+    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, message
+
+
 def polish_socp_l1(
     A: np.ndarray,
     b: np.ndarray,

@@ -60,7 +60,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, pad_measurements, unstack_problems, with_dtype
-from .finish import polish_feasibility, polish_l1, polish_socp_feasibility, polish_socp_l1
+from .finish import (
+    polish_feasibility,
+    polish_l1,
+    polish_socp_feasibility,
+    polish_socp_l1,
+    socp_feasibility_by_cuts,
+)
 from .operators import (
     Operator,
     adjoint,
@@ -93,7 +99,7 @@ def _finish_bucket_step(m: int) -> int:
 
 class _StartPoint(NamedTuple):
     """A starting point for the exact finish that did not come from PDHG (a warm start; no duals, and no
-    cone ``z``: only the LP finish takes it)."""
+    cone ``z``: the LP finish and the SOCP feasibility finish by cuts take it)."""
 
     x: np.ndarray
     y: None
@@ -456,6 +462,11 @@ class PDHGBackend:
             when that fails. Algorithm 1 and the bisection of iterated L-infinity solve a chain of programs
             that differ by a few rows, so the previous vertex is usually a few pivots from the next one.
             ``0`` always runs PDHG first.
+        socp_cut_rounds: with a warm start, the feasibility SOCP (no depth rows) is first solved from the warm
+            start's ``x`` alone by LP outer approximations and Newton's method
+            (:func:`~dualoutlier_jax.solvers.finish.socp_feasibility_by_cuts`, at most this many cut LPs), and
+            PDHG runs only when that fails: Algorithm 1 on SOCPs solves a chain of programs that differ by a few
+            cones, whose PDHG screens took 3,000-4,000 iterations each. ``0`` always runs PDHG first.
         compiled_finish: finish the LPs of dense problems (homographies, triangulations, 1D) by the compiled
             vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificates), the L1 LP in
             :meth:`solve` (about 3x faster than the host method on a CPU) and both LPs in :meth:`solve_batch`
@@ -490,6 +501,7 @@ class PDHGBackend:
     polish_max_n: int = 400
     max_pivots: int = 1000
     warm_finish_pivots: int = 4
+    socp_cut_rounds: int = 8
     compiled_finish: bool | str = "auto"
     compiled_finish_rounds: int = 8
     compiled_finish_max_rows: int = 20000
@@ -513,6 +525,8 @@ class PDHGBackend:
             raise ValueError(f"compiled_finish_rounds must be an integer >= 1, got {self.compiled_finish_rounds!r}")
         if int(self.warm_finish_pivots) < 0:
             raise ValueError(f"warm_finish_pivots must be an integer >= 0, got {self.warm_finish_pivots!r}")
+        if int(self.socp_cut_rounds) < 0:
+            raise ValueError(f"socp_cut_rounds must be an integer >= 0, got {self.socp_cut_rounds!r}")
 
     @property
     def iteration_dtype(self):
@@ -589,10 +603,15 @@ class PDHGBackend:
             raise ValueError("no active measurements: the program is empty")
         finishing = self._finishes(problem, program)
         warm_x_used = warm_start is not None and np.array_equal(x0, np.asarray(warm_start.x, float))
-        if finishing and warm_x_used and self.warm_finish_pivots > 0 and problem.norm == "linf":
+        warm_lp = problem.norm == "linf" and self.warm_finish_pivots > 0
+        warm_socp = problem.norm == "l2" and program == "feasibility" and self.socp_cut_rounds > 0
+        if finishing and warm_x_used and (warm_lp or warm_socp):
             start_point = _StartPoint(x=x0, y=None)
-            cap = self.warm_finish_pivots * (problem.n + 1)
-            sol, _ = self._finish(problem, program, ok, weights, start_point, max_pivots=cap)
+            if warm_lp:
+                cap = self.warm_finish_pivots * (problem.n + 1)
+                sol, _ = self._finish(problem, program, ok, weights, start_point, max_pivots=cap)
+            else:
+                sol, _ = self._finish_socp(problem, program, ok, weights, start_point, by_cuts=True)
             if sol is not None:
                 text = f"{sol.message} from the warm start (no PDHG iterations)"
                 return sol._replace(seconds=time.perf_counter() - start, message=text)
@@ -734,7 +753,10 @@ class PDHGBackend:
             + ("" if rounds == 1 else "s"),
         )
 
-    def _finish_socp(self, problem: Problem, program: str, ok, weights, out, rows=None):
+    def _finish_socp(self, problem: Problem, program: str, ok, weights, out, rows=None, by_cuts=False):
+        """The SOCP finish from ``out``'s ``x`` and cone ``z`` (Newton on the identified cones), or with
+        ``by_cuts`` the feasibility program from ``out.x`` alone (cut LPs, then Newton); ``(solution, "")`` or
+        ``(None, why)``."""
         idx = np.flatnonzero(ok)
         A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
         if not problem.dense:
@@ -749,7 +771,11 @@ class PDHGBackend:
         x0 = np.asarray(out.x, float)
         if not np.all(np.isfinite(x0)):
             return None, "non-finite PDHG point"
-        if program == "l1":
+        if by_cuts:
+            x, value, z, w, good, message = socp_feasibility_by_cuts(
+                A, b, c, d, float(problem.delta), x0, self.socp_cut_rounds, max_pivots=self.max_pivots
+            )
+        elif program == "l1":
             x, value, z, w, good, message = polish_socp_l1(
                 A, b, c, d, float(problem.delta), np.asarray(weights, float)[idx], x0, np.asarray(out.z)[idx]
             )
@@ -775,7 +801,7 @@ class PDHGBackend:
             status=Status.OPTIMAL,
             iterations=0,
             seconds=0.0,
-            message=f"exact KKT finish on {int(np.sum(z > 0))} cones",
+            message=("cut LPs and " if by_cuts else "") + f"exact KKT finish on {int(np.sum(z > 0))} cones",
         )
         return sol, ""
 
