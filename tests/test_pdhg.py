@@ -256,6 +256,7 @@ def test_l2_socp_matches_exact(program):
     problem = with_norm(random_problem(2, m=40), "l2")
     pdhg, exact = check_against_exact(problem, program)
     assert "exact KKT finish" in pdhg.message
+    assert ("cut LPs" in pdhg.message) == (program == "feasibility")
     if program == "feasibility":
         np.testing.assert_allclose(pdhg.cone_z, exact.cone_z, atol=1e-6)
         np.testing.assert_allclose(pdhg.cone_w, exact.cone_w, atol=1e-6)
@@ -284,6 +285,25 @@ def test_l2_warm_feasibility_by_cuts_skips_pdhg_and_matches_exact(seed):
     assert by_pdhg.iterations > 0 and by_pdhg.value == pytest.approx(warm.value, rel=1e-9, abs=1e-12)
     with pytest.raises(ValueError, match="socp_cut_rounds"):
         PDHGBackend(socp_cut_rounds=-1)
+
+
+def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
+    """Where the cut LPs fail, the feasibility SOCP is finished by Newton from PDHG's cone duals (PDHG going on
+    to socp_screen_tol's accuracy if the rough screen's duals do not do), to Clarabel's value."""
+    import dualoutlier_jax.solvers.pdhg as pdhg_module
+
+    problem = with_norm(random_problem(2, m=40), "l2")
+    exact = EXACT.solve(problem, "feasibility")
+
+    def failing(A, b, c, d, delta, x0, *args, **kwargs):
+        M, k = b.shape
+        return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "cut LPs failed (test)"
+
+    monkeypatch.setattr(pdhg_module, "socp_feasibility_by_cuts", failing)
+    sol = PDHG.solve(problem, "feasibility")
+    assert sol.status == Status.OPTIMAL, sol.message
+    assert "exact KKT finish" in sol.message and "cut LPs" not in sol.message
+    assert_value_close(sol, exact)
 
 
 def test_l2_without_finish_reaches_tolerance():

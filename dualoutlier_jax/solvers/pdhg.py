@@ -27,8 +27,9 @@ satisfy ``|P - D| <= tol (1 + |P| + |D|)`` and ``||K^T y|| <= tol (1 + 1^T y + 1
 When ``n <= polish_max_n`` the PDHG point is then finished exactly by
 :mod:`dualoutlier_jax.solvers.finish` (float64 numpy): for ``linf`` an active-set simplex to a
 vertex with vertex duals (support at most ``n + 1`` rows for ``"feasibility"``); for ``l2`` without
-depth rows Newton's method on the KKT system of the identified active cones, verified afterwards.
-PDHG runs first to ``screen_tol`` (``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails
+depth rows Newton's method on the KKT system of the identified active cones, verified afterwards (for the
+feasibility SOCP after cut LPs that identify them, ``socp_cut_rounds``). PDHG runs first to ``screen_tol``
+(``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails
 it continues to ``tol`` and the finish is tried again; if that fails too the PDHG solution is returned
 with its own status and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
 
@@ -450,8 +451,10 @@ class PDHGBackend:
         tol: relative gap and dual-residual tolerance of the PDHG termination test.
         screen_tol: looser tolerance of the first PDHG phase before the exact finish of an L1 LP.
         feasibility_screen_tol: the same for the feasibility LP, whose dual exchange finish needs only a rough
-            support (0.1 measured 6.5x faster on Algorithm 1 than 1e-3, with identical results).
-        socp_screen_tol: the same for SOCPs (their Newton finish wants a closer start).
+            support (0.1 measured 6.5x faster on Algorithm 1 than 1e-3, with identical results), and for the
+            feasibility SOCP finished by cut LPs (``socp_cut_rounds``).
+        socp_screen_tol: the same for SOCPs finished by Newton from PDHG's duals (the L1 SOCP, and the
+            feasibility SOCP with ``socp_cut_rounds=0``): Newton wants a closer start.
         max_iterations: iteration cap of PDHG (over both phases).
         check_every: iterations between termination and restart checks.
         polish: run the exact finish (``linf``; ``l2`` without depth rows).
@@ -462,11 +465,13 @@ class PDHGBackend:
             when that fails. Algorithm 1 and the bisection of iterated L-infinity solve a chain of programs
             that differ by a few rows, so the previous vertex is usually a few pivots from the next one.
             ``0`` always runs PDHG first.
-        socp_cut_rounds: with a warm start, the feasibility SOCP (no depth rows) is first solved from the warm
-            start's ``x`` alone by LP outer approximations and Newton's method
-            (:func:`~dualoutlier_jax.solvers.finish.socp_feasibility_by_cuts`, at most this many cut LPs), and
-            PDHG runs only when that fails: Algorithm 1 on SOCPs solves a chain of programs that differ by a few
-            cones, whose PDHG screens took 3,000-4,000 iterations each. ``0`` always runs PDHG first.
+        socp_cut_rounds: the feasibility SOCP (no depth rows) is finished from a point alone by LP outer
+            approximations and Newton's method (:func:`~dualoutlier_jax.solvers.finish.socp_feasibility_by_cuts`,
+            at most this many cut LPs): with a warm start from its ``x``, PDHG running only when that fails
+            (Algorithm 1 on SOCPs solves a chain of programs that differ by a few cones); without one from a PDHG
+            screen at ``feasibility_screen_tol``, Newton from PDHG's cone duals being the fallback. Measured on
+            paper homographies: 5-10 ms a program, where a PDHG screen at ``socp_screen_tol`` for the Newton finish
+            alone took 1,800-4,000 iterations (50-80 ms). ``0`` uses that screen and Newton only.
         compiled_finish: finish the LPs of dense problems (homographies, triangulations, 1D) by the compiled
             vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificates), the L1 LP in
             :meth:`solve` (about 3x faster than the host method on a CPU) and both LPs in :meth:`solve_batch`
@@ -604,7 +609,7 @@ class PDHGBackend:
         finishing = self._finishes(problem, program)
         warm_x_used = warm_start is not None and np.array_equal(x0, np.asarray(warm_start.x, float))
         warm_lp = problem.norm == "linf" and self.warm_finish_pivots > 0
-        warm_socp = problem.norm == "l2" and program == "feasibility" and self.socp_cut_rounds > 0
+        warm_socp = problem.norm == "l2" and self._socp_by_cuts(program)
         if finishing and warm_x_used and (warm_lp or warm_socp):
             start_point = _StartPoint(x=x0, y=None)
             if warm_lp:
@@ -647,8 +652,13 @@ class PDHGBackend:
 
     def _screen(self, problem: Problem, program: str) -> float:
         if problem.norm != "linf":
-            return self.socp_screen_tol
+            return self.feasibility_screen_tol if self._socp_by_cuts(program) else self.socp_screen_tol
         return self.feasibility_screen_tol if program == "feasibility" else self.screen_tol
+
+    def _socp_by_cuts(self, program: str) -> bool:
+        """Whether a feasibility SOCP is finished by cut LPs (``socp_cut_rounds > 0``), which need only a rough
+        point: its PDHG screen is then ``feasibility_screen_tol``, as for the feasibility LP."""
+        return program == "feasibility" and self.socp_cut_rounds > 0
 
     def _finishes(self, problem: Problem, program: str) -> bool:
         """Whether the exact finish applies: LPs, and SOCPs without linear (depth) rows."""
@@ -754,8 +764,9 @@ class PDHGBackend:
         )
 
     def _finish_socp(self, problem: Problem, program: str, ok, weights, out, rows=None, by_cuts=False):
-        """The SOCP finish from ``out``'s ``x`` and cone ``z`` (Newton on the identified cones), or with
-        ``by_cuts`` the feasibility program from ``out.x`` alone (cut LPs, then Newton); ``(solution, "")`` or
+        """The SOCP finish from ``out``: the feasibility program by cut LPs from ``out.x`` (when
+        ``socp_cut_rounds > 0``), then, or otherwise, Newton on the cones that ``out``'s ``z`` names; with
+        ``by_cuts`` (a warm start: ``out`` has no ``z``) the cut LPs alone. ``(solution, "")`` or
         ``(None, why)``."""
         idx = np.flatnonzero(ok)
         A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
@@ -771,18 +782,19 @@ class PDHGBackend:
         x0 = np.asarray(out.x, float)
         if not np.all(np.isfinite(x0)):
             return None, "non-finite PDHG point"
-        if by_cuts:
-            x, value, z, w, good, message = socp_feasibility_by_cuts(
-                A, b, c, d, float(problem.delta), x0, self.socp_cut_rounds, max_pivots=self.max_pivots
-            )
-        elif program == "l1":
-            x, value, z, w, good, message = polish_socp_l1(
-                A, b, c, d, float(problem.delta), np.asarray(weights, float)[idx], x0, np.asarray(out.z)[idx]
-            )
-        else:
-            x, value, z, w, good, message = polish_socp_feasibility(
-                A, b, c, d, float(problem.delta), x0, np.asarray(out.z)[idx]
-            )
+        delta = float(problem.delta)
+        cuts = by_cuts or self._socp_by_cuts(program)
+        result = None
+        if cuts:
+            result = socp_feasibility_by_cuts(A, b, c, d, delta, x0, self.socp_cut_rounds, max_pivots=self.max_pivots)
+        if not by_cuts and (result is None or not result[4]):
+            cuts = False
+            z0 = np.asarray(out.z)[idx]
+            if program == "l1":
+                result = polish_socp_l1(A, b, c, d, delta, np.asarray(weights, float)[idx], x0, z0)
+            else:
+                result = polish_socp_feasibility(A, b, c, d, delta, x0, z0)
+        x, value, z, w, good, message = result
         if not good:
             return None, message
         m, k = problem.num_measurements, problem.measurement_dim
@@ -801,7 +813,7 @@ class PDHGBackend:
             status=Status.OPTIMAL,
             iterations=0,
             seconds=0.0,
-            message=("cut LPs and " if by_cuts else "") + f"exact KKT finish on {int(np.sum(z > 0))} cones",
+            message=("cut LPs and " if cuts else "") + f"exact KKT finish on {int(np.sum(z > 0))} cones",
         )
         return sol, ""
 
