@@ -14,10 +14,10 @@ them (Algorithm 2: removed or not; Algorithm 1: the final inlier set). Solvers:
 * Clarabel called directly (``reference/clarabel_direct.py``: P, q, A, b, cones from ``explicit_program``,
   same tolerances), no cvxpy canonicalisation;
 * cvxpy + SCS (first-order conic, ADMM) at ``--scs-eps`` (``eps_abs = eps_rel``, ``max_iters = 100000``);
-* the library's PDHG (``PDHGBackend``: PDHG to ``socp_screen_tol`` then the exact KKT finish; in Algorithm 1
-  every program after the first starts from the previous one's ``x`` and is solved by cut LPs and Newton,
-  ``socp_cut_rounds``, with PDHG only where that fails), per problem and batched (``solve_batch``, Algorithm 2
-  only: Algorithm 1's programs depend on the previous removals).
+* the library's PDHG (``PDHGBackend``: for Algorithm 2, PDHG to ``socp_screen_tol`` then Newton on the KKT
+  system; for Algorithm 1's feasibility SOCPs cut LPs and Newton, ``socp_cut_rounds``, from the previous
+  program's ``x`` or, for the first, from a PDHG screen at ``feasibility_screen_tol``), per problem and batched
+  (``solve_batch``, Algorithm 2 only: Algorithm 1's programs depend on the previous removals).
 
 JAX compile time is excluded from throughput (one warm-up) and reported separately.
 """

@@ -145,9 +145,9 @@ def test_polish_feasibility_matches_highs(seed):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_polish_feasibility_with_repeated_rows_an_unused_column_and_a_zero_optimum(seed):
-    """Rows that repeat (a joining row that depends on the active ones: the dual step instead of the edge),
-    a column no row touches (the row-space coordinates), and a consistent system (s = 0 reached on an edge):
-    HiGHS's value, vertex duals that prove it, and for s = 0 a point that satisfies every row."""
+    """Every row twice (degenerate vertices: a row and its copy tie at every point), a column no row touches
+    (the row-space coordinates), and a consistent system (s = 0 reached on an edge): HiGHS's value, vertex duals
+    that prove it, and for s = 0 a point that satisfies every row."""
     from dualoutlier_jax.solvers.finish import polish_feasibility
 
     rng = np.random.default_rng(100 + seed)
@@ -188,10 +188,36 @@ def test_polish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
 
 
 @pytest.mark.parametrize("seed", range(4))
+def test_polish_feasibility_with_nearly_dependent_rows_is_exact_or_says_it_failed(seed):
+    """Rows that are combinations of others up to 1e-10..1e-7 (the edge's Gram-Schmidt basis then joins a nearly
+    dependent row and its edge is checked against the least-squares one): every answer that claims success has
+    HiGHS's value and a point at that value."""
+    from dualoutlier_jax.solvers.finish import polish_feasibility
+
+    for case in range(25):
+        rng = np.random.default_rng(1000 * seed + case)
+        n = int(rng.integers(3, 9))
+        R = int(rng.integers(2 * n, 60))
+        G = rng.normal(size=(R, n))
+        eps = 10.0 ** rng.uniform(-10, -7)
+        for _ in range(R // 2):
+            j, k = rng.integers(0, R, 2)
+            G[rng.integers(0, R)] = G[j] + G[k] * rng.normal() + eps * rng.normal(size=n)
+        g = rng.normal(size=R) + (3.0 if case % 3 == 0 else 0.0)
+        pol = polish_feasibility(G, g, 3.0 * rng.normal(size=n))
+        if not pol.ok:
+            continue
+        _, reference, *_ = solve_lp_highs(sp.csr_matrix(G), g, np.ones(1), True, {})
+        assert pol.value == pytest.approx(max(reference, 0.0), rel=1e-7, abs=1e-9)
+        assert float(max(0.0, (G @ pol.x - g).max())) == pytest.approx(pol.value, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(9))
 def test_socp_feasibility_by_cuts_matches_clarabel_from_far_starts(seed):
     """The feasibility SOCP from a point alone (cut LPs, then Newton) against Clarabel on the same cones:
     the same value, and multipliers that are a certificate (z >= 0, sum 1, ||w_i|| <= z_i, at most n + 1
-    cones); on a consistent set, value 0 and a point inside every cone."""
+    cones); on a consistent set (seeds 3-8: the cut LPs reach s = 0 on the boundary of the cut region and must
+    look inside it), value 0 and a point inside every cone, within the default 8 rounds."""
     from dualoutlier_jax.problems.homography import homography_problem
     from dualoutlier_jax.reference import ExactBackend
     from dualoutlier_jax.solvers.finish import socp_feasibility_by_cuts
@@ -200,11 +226,12 @@ def test_socp_feasibility_by_cuts_matches_clarabel_from_far_starts(seed):
     scene = paper_homography_scene(seed, num_points=80)
     problem = homography_problem(scene.src, scene.dst, 5.0, "l2")
     active = np.asarray(problem.mask, bool)
-    if seed == 3:  # the measurements within 0.8 delta of the true homography: consistent
+    if seed >= 3:  # the measurements within 0.8-1.0 delta of the true homography: consistent
         from dualoutlier_jax.problems.fractional import residuals
         from dualoutlier_jax.problems.homography import x_from_homography
 
-        active = active & (np.asarray(residuals(problem, x_from_homography(problem, scene.H_true))) <= 4.0)
+        within = (4.0, 4.75, 5.0)[seed % 3]
+        active = active & (np.asarray(residuals(problem, x_from_homography(problem, scene.H_true))) <= within)
     idx = np.flatnonzero(active)
     A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
     delta = float(problem.delta)

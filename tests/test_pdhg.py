@@ -302,7 +302,7 @@ def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
     monkeypatch.setattr(pdhg_module, "socp_feasibility_by_cuts", failing)
     sol = PDHG.solve(problem, "feasibility")
     assert sol.status == Status.OPTIMAL, sol.message
-    assert "exact KKT finish" in sol.message and "cut LPs" not in sol.message
+    assert "exact KKT finish" in sol.message and "cut LPs failed (test); Newton from PDHG's duals" in sol.message
     assert_value_close(sol, exact)
 
 

@@ -1,5 +1,7 @@
 """Problem builders: residuals against direct numpy geometry, charts, stacking, input validation."""
 
+import gc
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -338,3 +340,8 @@ def test_explicit_program_host_copies_are_per_problem_and_read_only():
     assert np.any(explicit_program(first).g)
     with pytest.raises(ValueError):
         rows._numpy(first)["A"][0] = 0.0
+    key = id(second)
+    assert key in rows._HOST_ARRAYS
+    del second, b
+    gc.collect()
+    assert key not in rows._HOST_ARRAYS  # dropped with its problem

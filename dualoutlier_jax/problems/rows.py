@@ -53,8 +53,9 @@ _HOST_ARRAYS: dict[int, tuple] = {}
 def _numpy(problem: Problem) -> dict:
     """The problem's leaves as read-only host arrays, with ``delta`` and ``depth_weight`` as floats.
 
-    Remembered per problem object while it lives (problems are immutable): Algorithm 1 certifies a set of
-    the same problem at every step, and converting the device leaves costs more than a small set's rows."""
+    Remembered per problem object while it lives: Algorithm 1 certifies a set of the same problem at every step,
+    and converting the device leaves costs more than a small set's rows. Problems are immutable; a problem built
+    on numpy leaves that are then changed in place would keep its old rows here (build a new problem instead)."""
     key = id(problem)
     hit = _HOST_ARRAYS.get(key)
     if hit is not None and hit[0]() is problem:
@@ -138,6 +139,13 @@ def _blocks(problem: Problem, active) -> _Blocks:
     return _Blocks(idx, cols, delta, row_blocks, None, None, None, None)
 
 
+def _row_columns(cols: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """The columns ``(rows, q)`` of the rows ``coef (rows, q)`` of a block with the same number of rows per
+    measurement, from the measurements' columns ``cols (M, q)``."""
+    M = cols.shape[0]
+    return np.repeat(cols, coef.shape[0] // M, axis=0) if M else np.zeros((0, cols.shape[1]), int)
+
+
 def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
     """Rows and cones of the measurements in ``problem.mask & active`` (single problem)."""
     blocks = _blocks(problem, active)
@@ -147,8 +155,7 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
 
     def block_matrix(coef: np.ndarray) -> sp.csr_matrix:
         """Rows with local coefficients ``coef (rows, q)`` on columns ``cols`` repeated per row."""
-        rows_per = coef.shape[0] // max(M, 1) if M else 0
-        col_idx = np.repeat(cols, rows_per, axis=0) if M else np.zeros((0, q), int)
+        col_idx = _row_columns(cols, coef)
         # Every row has exactly q entries: build the CSR arrays directly (duplicate columns within a row, if a
         # measurement lists one twice, are summed like the COO constructor does).
         indptr = np.arange(0, coef.shape[0] * q + 1, q)
@@ -201,9 +208,8 @@ def local_program(problem: Problem, active=None) -> LocalProgram:
     local_cols = np.searchsorted(columns, cols)
 
     def dense(coef: np.ndarray) -> np.ndarray:
-        rows_per = coef.shape[0] // max(M, 1) if M else 0
         out = np.zeros((coef.shape[0], columns.size))
-        place = np.repeat(local_cols, rows_per, axis=0)
+        place = _row_columns(local_cols, coef)
         np.add.at(out, (np.repeat(np.arange(coef.shape[0]), q), place.reshape(-1)), coef.reshape(-1))
         return out
 

@@ -133,11 +133,10 @@ def certify_infeasible(
         norms = np.linalg.norm(w, axis=1)
         shrink = np.where(norms > z, z / np.where(norms > 0, norms, 1.0), 1.0)
         w *= shrink[:, None]
-        cone_A, cone_C = ep.cone_A, ep.cone_c
     else:
         z = np.zeros(0)
         w = np.zeros((0, k))
-        cone_A, cone_C = ep.cone_A, ep.cone_c
+    cone_A, cone_C = ep.cone_A, ep.cone_c
     total = y.sum() + z.sum()
     if total <= 0:
         return InfeasibilityCertificate(False, 0.0, 0.0, idx, "the duals vanish on this set")

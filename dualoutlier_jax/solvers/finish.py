@@ -421,7 +421,9 @@ class _Descent:
     at a time: a Gram-Schmidt basis ``Q`` of the active rows (indices ``rows``) is extended per row
     (orthogonalised twice), and ``dz`` moves only along the new basis vector, so each join costs a few
     ``n``-vectors instead of a least-squares solve. ``dz`` is ``None`` once a joining row depends on the others
-    (the caller then takes the dual step, and rebuilds from :meth:`reset` when a row has left)."""
+    (the caller then takes the dual step, and rebuilds from :meth:`reset` when a row has left). ``weak`` says
+    that a row joined nearly dependent (its new component below ``1e-6`` of its norm): ``dz`` may then carry
+    a rounding error above the ``1e-10`` the caller wants, and the caller checks it."""
 
     def __init__(self, n: int):
         self.n = n
@@ -432,6 +434,7 @@ class _Descent:
         self.size = 0
         self.dz = np.zeros(self.n)
         self.rows: list[int] = []
+        self.weak = False
 
     def join(self, row: np.ndarray, index: int):
         self.rows = self.rows + [index]
@@ -444,6 +447,7 @@ class _Descent:
         if self.size == self.n or rho <= 1e-9 * math.sqrt(float(row @ row)):
             self.dz = None
             return
+        self.weak = self.weak or rho <= 1e-6 * math.sqrt(float(row @ row))
         q /= rho
         self.dz = self.dz + ((-1.0 - float(row @ self.dz)) / rho) * q
         self.Q[self.size] = q
@@ -478,7 +482,7 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
     G_aug = np.hstack([Gr, -np.ones((R, 1))])  # the rows [Gr_r, -1] of the vertex systems, in (z, s)
     descent = _Descent(n)  # the growing phase's edge, updated per joining row
     descent.join(Gr[A[0]], A[0])
-    inverse = None  # inverse of the vertex system [Gr_A, -1] while A has n + 1 rows (kept across pivots)
+    inverse = None  # inverse of the vertex system [Gr_A, -1]: computed at each vertex, used for its duals and edge
     res = res.copy()
     step = np.empty(R)
     for pivots in range(1, max_pivots + 1):
@@ -489,6 +493,10 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
                 for r in A:
                     descent.join(Gr[r], r)
             dz = descent.dz
+            if dz is not None and descent.weak and np.abs(Gr[A] @ dz + 1.0).max() > 1e-10:
+                ones = np.ones(len(A))
+                dz = np.linalg.lstsq(Gr[A], -ones, rcond=None)[0]
+                dz = dz if np.abs(Gr[A] @ dz + 1.0).max() <= 1e-10 else None
         if dz is None:
             M = G_aug[A]
             y = -inverse[n] if inverse is not None else np.linalg.lstsq(M.T, -e_s, rcond=None)[0]
@@ -498,7 +506,7 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
             if y[leave] >= -1e-12:
                 y = np.clip(y, 0.0, None)
                 y = y / y.sum()
-                value = max(0.0, float(res.max()))
+                value = max(0.0, float((Gr @ z - g).max()))  # at z itself, not the residuals updated along edges
                 dual = float(-g[A] @ y)
                 if abs(value - dual) > 1e-9 * (1.0 + abs(value)):
                     return _PrimalVertex(z, None, None, value, pivots, message=f"vertex gap {value - dual:.2e}")
@@ -526,7 +534,7 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
         z = z + t * dz
         if leave is not None:
             A = A[:leave] + A[leave + 1 :]
-        elif descent.rows == A:
+        else:  # A grew by one row: so does the edge's basis (it matches A here)
             descent.join(Gr[row], row)
         A = A + [row]
         inverse = None
@@ -580,7 +588,8 @@ def polish_feasibility(
         if y_ex is None:
             return None
         if s_ex <= 0:
-            return zero_value(z_ex, pivots)
+            found = zero_value(z_ex, pivots)
+            return found if found.ok else None  # the primal simplex then tries from x0
         value = float(max(0.0, (Gr @ z_ex - g).max()))
         dual = float(-g[A_ex] @ y_ex)
         return vertex(z_ex, A_ex, y_ex, value, pivots) if abs(value - dual) <= 1e-9 * (1.0 + abs(value)) else None
@@ -776,13 +785,26 @@ def socp_feasibility_by_cuts(
     ``(v^T A_i - delta c_i) x - (delta d_i - v^T b_i) <= s`` over a set of directions per cone form an LP whose
     value ``s_LP`` is a lower bound on the SOCP's. It starts with ``v = +-e_j`` (the max-norm rows) and each
     cone's tangent at ``x0``, and is solved exactly by :func:`polish_feasibility`, each round warm from the
-    previous round's vertex duals (added rows keep them feasible); at the LP's point every cone with
-    ``h_i > s_LP`` gets the tangent cut at its ``u_i``. Once ``max_i h_i - s_LP <= newton_gap |s_LP|``,
-    :func:`polish_socp_feasibility` starts from the LP point with the LP duals summed per cone as its support
-    guess, and its verified result is returned; otherwise the cuts go on, for at most ``max_rounds`` LPs (the
-    last one tries Newton whatever the gap). Returns ``polish_socp_feasibility``'s ``(x, s, z, w, ok,
-    message)``; ``ok`` is False when no round's Newton finish was verified.
+    previous round's vertex duals (added rows keep them feasible). At the LP's point ``h_i = ||u_i|| - delta
+    (c_i^T x + d_i)``:
+
+    * ``max h <= s_LP`` (to ``1e-9 (1 + s_LP)``): the point is optimal, and the LP's duals are the SOCP's
+      (``z_i = sum y_r``, ``w_i = -sum y_r v_r`` over the cone's rows: ``||w_i|| <= z_i``, the same
+      stationarity and value);
+    * ``s_LP = 0`` with some ``h_i > 0`` (the LP stops on the boundary of the cut region): the LP with every
+      row tightened by the median cone radius ``delta |c_i^T x + d_i|`` finds the point deepest inside the cut
+      region (its largest margin, where no point has that one; measured on consistent homography sets: fewer
+      rounds than margins of 1e-3 to 1e-1 of the radius); where that point is inside every cone, the value is 0;
+    * otherwise, once ``max h - s_LP <= newton_gap s_LP``, :func:`polish_socp_feasibility` starts from the LP
+      point with the LP duals summed per cone as its support guess, and its verified result is returned.
+
+    Every cone above the LP's value then gets its tangent at the LP's (or the interior) point, for at most
+    ``max_rounds`` LPs (the last one tries Newton whatever the gap). Returns ``(x, s, z, w, ok, message)``
+    with ``w`` in the certificate's sign convention (``w_i = -z_i u_i / ||u_i||`` at Newton's point); ``ok`` is
+    False, with the reason, when no round ends verified.
     """
+    if int(max_rounds) < 1:
+        raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds!r}")
     M, k, n = A.shape
     x = np.asarray(x0, float).copy()
     A_rows = A.reshape(M * k, n)
@@ -792,20 +814,31 @@ def socp_feasibility_by_cuts(
         norm = np.sqrt(np.einsum("mk,mk->m", u, u))
         return u, norm, norm - delta * (c @ x + d)
 
+    def consistent(x):
+        return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+
+    def tangent_rows(cones, u, norm):
+        """Directions, coefficients and right-hand sides of the tangent cuts of ``cones`` at their ``u``."""
+        v = u[cones] / np.maximum(norm[cones], 1e-300)[:, None]
+        return (
+            v,
+            np.einsum("mk,mkn->mn", v, A[cones]) - delta * c[cones],
+            delta * d[cones] - np.einsum("mk,mk->m", v, b[cones]),
+        )
+
     u, norm, h = heights(x)
     if h.max() <= 0:
-        return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
-    # The max-norm rows (+-e_j) of every cone, then the cuts: coefficients, right-hand sides and owning cones.
-    # (newton_gap = 1e-2 measured fastest on paper homographies: 1e-3 and 3e-3 took more LPs, 0.1 and 0.3 more
-    # Newton steps and failed starts.)
+        return consistent(x)
+    # The max-norm rows (+-e_j) of every cone and its tangent at x0 (measured 1.3x faster than without), then the
+    # cuts: directions, coefficients, right-hand sides and owning cones of every row. (newton_gap = 1e-2 measured
+    # fastest on paper homographies: 1e-3 and 3e-3 took more LPs, 0.1 and 0.3 more Newton steps and failed starts.)
     signs = np.concatenate([np.eye(k), -np.eye(k)])
-    G = (np.einsum("pk,mkn->mpn", signs, A) - delta * c[:, None, :]).reshape(-1, n)
-    g = (delta * d[:, None] - np.einsum("pk,mk->mp", signs, b)).reshape(-1)
-    owner = np.repeat(np.arange(M), 2 * k)
-    v = u / np.maximum(norm, 1e-300)[:, None]  # and every cone's tangent at x0 (measured 1.3x faster than without)
-    G = np.vstack([G, np.einsum("mk,mkn->mn", v, A) - delta * c])
-    g = np.concatenate([g, delta * d - np.einsum("mk,mk->m", v, b)])
-    owner = np.concatenate([owner, np.arange(M)])
+    every = np.arange(M)
+    v_t, G_t, g_t = tangent_rows(every, u, norm)
+    direction = np.vstack([np.tile(signs, (M, 1)), v_t])
+    G = np.vstack([(np.einsum("pk,mkn->mpn", signs, A) - delta * c[:, None, :]).reshape(-1, n), G_t])
+    g = np.concatenate([(delta * d[:, None] - np.einsum("pk,mk->mp", signs, b)).reshape(-1), g_t])
+    owner = np.concatenate([np.repeat(every, 2 * k), every])
     y = None
     message = "no round reached the Newton finish"
     for round_ in range(1, max_rounds + 1):
@@ -815,18 +848,33 @@ def socp_feasibility_by_cuts(
             return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, f"cut LP {round_}: {lp.message}"
         x, y, s_lp = lp.x, lp.y, lp.value
         u, norm, h = heights(x)
-        if h.max() - s_lp <= newton_gap * abs(s_lp) or round_ == max_rounds:
+        tol = 1e-9 * (1.0 + abs(s_lp))
+        if h.max() <= 0:
+            return consistent(x)
+        if s_lp > 0 and h.max() <= s_lp + tol:  # the LP's point and duals are the SOCP's
+            z = np.bincount(owner, weights=y, minlength=M)
+            w = np.zeros((M, k))
+            np.add.at(w, owner, -y[:, None] * direction)
+            return x, float(h.max()), z, w, True, ""
+        if s_lp <= 0:  # on the boundary of the cut region: look for a point strictly inside it
+            margin = float(np.median(delta * np.abs(c @ x + d)))
+            inner = polish_feasibility(G, g - margin, x, max_pivots)
+            if inner.ok:
+                x = inner.x
+                u, norm, h = heights(x)
+                if h.max() <= 0:
+                    return consistent(x)
+        elif h.max() - s_lp <= newton_gap * s_lp or round_ == max_rounds:
             z0 = np.bincount(owner, weights=y, minlength=M)
             result = polish_socp_feasibility(A, b, c, d, delta, x, z0)
             if result[4]:
                 return result
             message = f"Newton finish after cut LP {round_}: {result[5]}"
-        cut = np.flatnonzero(h > s_lp)
-        if cut.size == 0:
+        cut = np.flatnonzero(h > max(s_lp, 0.0) + tol)
+        if round_ == max_rounds or cut.size == 0:
             break
-        v = u[cut] / np.maximum(norm[cut], 1e-300)[:, None]
-        G = np.vstack([G, np.einsum("mk,mkn->mn", v, A[cut]) - delta * c[cut]])
-        g = np.concatenate([g, delta * d[cut] - np.einsum("mk,mk->m", v, b[cut])])
+        v_c, G_c, g_c = tangent_rows(cut, u, norm)
+        direction, G, g = np.vstack([direction, v_c]), np.vstack([G, G_c]), np.concatenate([g, g_c])
         owner = np.concatenate([owner, cut])
     return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, message
 

@@ -784,9 +784,10 @@ class PDHGBackend:
             return None, "non-finite PDHG point"
         delta = float(problem.delta)
         cuts = by_cuts or self._socp_by_cuts(program)
-        result = None
+        result, cut_failure = None, ""
         if cuts:
             result = socp_feasibility_by_cuts(A, b, c, d, delta, x0, self.socp_cut_rounds, max_pivots=self.max_pivots)
+            cut_failure = "" if result[4] else f"cut LPs: {result[5]}"
         if not by_cuts and (result is None or not result[4]):
             cuts = False
             z0 = np.asarray(out.z)[idx]
@@ -796,7 +797,13 @@ class PDHGBackend:
                 result = polish_socp_feasibility(A, b, c, d, delta, x0, z0)
         x, value, z, w, good, message = result
         if not good:
-            return None, message
+            return None, "; ".join(part for part in (cut_failure, message if not by_cuts else "") if part)
+        if value == 0.0 and not np.any(z):
+            how = "a point inside every cone (value 0)" + (" after cut LPs" if cuts else "")
+        else:
+            how = ("cut LPs and " if cuts else "") + f"exact KKT finish on {int(np.sum(z > 0))} cones"
+        if cut_failure:
+            how += f" ({cut_failure}; Newton from PDHG's duals)"
         m, k = problem.num_measurements, problem.measurement_dim
         cone_z = np.zeros(m)
         cone_w = np.zeros((m, k))
@@ -813,7 +820,7 @@ class PDHGBackend:
             status=Status.OPTIMAL,
             iterations=0,
             seconds=0.0,
-            message=("cut LPs and " if cuts else "") + f"exact KKT finish on {int(np.sum(z > 0))} cones",
+            message=how,
         )
         return sol, ""
 
