@@ -626,11 +626,6 @@ def _newton_converged(step: np.ndarray, x: np.ndarray, previous: float, strict: 
     return size <= 1e-13 * scale or (size <= 1e-11 * scale and size > 0.5 * previous)
 
 
-def _cone_heights(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, x: np.ndarray):
-    """``h_i(x) = ||A_i x + b_i|| - delta (c_i^T x + d_i)`` of the cones given (``A (a, k, n)``)."""
-    return np.linalg.norm(np.matmul(A, x) + b, axis=1) - delta * (c @ x + d)
-
-
 def _cone_norm_gradients(A_act: np.ndarray, uhat: np.ndarray) -> np.ndarray:
     """``A_i^T uhat_i`` ``(a, n)``: the gradients of the cone norms ``||A_i x + b_i||``."""
     return np.matmul(uhat[:, None, :], A_act)[:, 0, :]
@@ -922,6 +917,10 @@ def polish_socp_l1(
         norm = np.linalg.norm(u, axis=1)
         return u, norm, norm - delta * (c @ x + d)
 
+    def boundary_values(x, B):
+        """``h_i(x)`` on the cones ``B`` only (the line search)."""
+        return np.linalg.norm(np.matmul(A[B], x) + b[B], axis=1) - delta * (c[B] @ x + d[B])
+
     u, norm, h = parts(x)
     inside = (z0 > 1e-3 * u_w) & (z0 < (1.0 - 1e-3) * u_w)
     closeness = np.abs(h) / (norm + delta * np.abs(c @ x + d) + 1e-300)
@@ -932,24 +931,17 @@ def polish_socp_l1(
     strict, done_rounds = False, 0
     while done_rounds < rounds:
         previous = np.inf
-        # The violated and boundary cones are fixed within a round: Newton's steps work on them alone.
-        act = np.concatenate([V, B])
-        A_act, b_act, c_act, d_act = A[act], b[act], c[act], d[act]
-        A_act_rows = A_act.reshape(-1, n)
-        A_B, b_B, c_B, d_B = A_act[V.size :], b_act[V.size :], c_act[V.size :], d_act[V.size :]
-
         for _ in range(newton_steps):
-            u_act = (A_act_rows @ x).reshape(-1, k) + b_act
-            norm_act = np.linalg.norm(u_act, axis=1)
-            if np.any(norm_act <= 0):
+            u, norm, h = parts(x)
+            act = np.concatenate([V, B])
+            if np.any(norm[act] <= 0):
                 return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator"
-            uhat = u_act / norm_act[:, None]
+            uhat = u[act] / norm[act][:, None]
             mult = np.concatenate([u_w[V], zb])
-            grad_u, H = _cone_newton_terms(A_act, uhat, mult, norm_act)
-            grads = grad_u - delta * c_act
+            grad_u, H = _cone_newton_terms(A[act], uhat, mult, norm[act])
+            grads = grad_u - delta * c[act]
             gB = grads[V.size :]
-            h_B = norm_act[V.size :] - delta * (c_B @ x + d_B)
-            F = np.concatenate([grads.T @ mult, h_B])
+            F = np.concatenate([grads.T @ mult, h[B]])
             J = np.zeros((n + B.size, n + B.size))
             J[:n, :n] = H
             J[:n, n:] = gB.T
@@ -958,7 +950,7 @@ def polish_socp_l1(
             size0 = np.linalg.norm(F)
             for _ in range(20):
                 if (
-                    np.linalg.norm(_cone_heights(A_B, b_B, c_B, d_B, delta, x + step[:n])) <= max(size0, 1e-300)
+                    np.linalg.norm(boundary_values(x + step[:n], B)) <= max(size0, 1e-300)
                     or np.abs(step).max() <= 1e-15
                 ):
                     break
