@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 
-from benchkit import machine_notes, markdown_table, uptime  # noqa: E402
+from benchkit import machine_notes, markdown_table, pdlp_l1, uptime  # noqa: E402
 
 from dualoutlier_jax.algorithms import iterated_dual, l1  # noqa: E402
 from dualoutlier_jax.io import load_dinosaur  # noqa: E402
@@ -51,38 +51,19 @@ def timed(fn):
 
 
 def pdlp_row(problem, reference, seconds: float) -> dict:
-    """OR-Tools PDLP (the strongest CPU PDHG; 2 threads, eps 1e-6) on the L1 LP in columns ``(x, s)``:
-    ``[G, -I] (x, s) <= g``, ``s >= 0``, with a time limit; its removed set by :func:`removed_by`'s rule."""
-    import scipy.sparse as sp
-    from ortools.pdlp import solve_log_pb2, solvers_pb2
-    from ortools.pdlp.python import pdlp
-
+    """OR-Tools PDLP (the strongest CPU PDHG; 2 threads, eps 1e-6) on the L1 LP, with a time limit; its removed
+    set by :func:`removed_by`'s rule."""
     from dualoutlier_jax.problems.rows import explicit_program
 
     ep = explicit_program(problem)
-    R, n = ep.G.shape
-    qp = pdlp.QuadraticProgram()
-    qp.objective_vector = np.concatenate([np.zeros(n), np.ones(R)])
-    qp.constraint_matrix = sp.hstack([ep.G, -sp.identity(R)], format="csc")
-    qp.constraint_lower_bounds = np.full(R, -np.inf)
-    qp.constraint_upper_bounds = np.asarray(ep.g, float)
-    qp.variable_lower_bounds = np.concatenate([np.full(n, -np.inf), np.zeros(R)])
-    qp.variable_upper_bounds = np.full(n + R, np.inf)
-    params = solvers_pb2.PrimalDualHybridGradientParams()
-    params.termination_criteria.simple_optimality_criteria.eps_optimal_absolute = 1e-6
-    params.termination_criteria.simple_optimality_criteria.eps_optimal_relative = 1e-6
-    params.termination_criteria.time_sec_limit = float(seconds)
-    params.num_threads = 2
-    params.verbosity_level = 0
-    result, elapsed = timed(lambda: pdlp.primal_dual_hybrid_gradient(qp, params))
-    x = np.asarray(result.primal_solution)[:n]
+    (x, _, iterations, reason), elapsed = timed(lambda: pdlp_l1(ep.G, ep.g, 1e-6, time_limit=seconds, threads=2))
     slack = np.maximum(0.0, ep.G @ x - ep.g)
     removed = np.zeros(problem.num_measurements, bool)
     removed[ep.row_owner[slack > SLACK_TOL * float(problem.delta)]] = True  # removed_by's rule (largest row slack)
     return {
         "seconds": elapsed,
-        "termination": solve_log_pb2.TerminationReason.Name(result.solve_log.termination_reason),
-        "iterations": int(result.solve_log.iteration_count),
+        "termination": reason,
+        "iterations": iterations,
         "value_at_x": float(slack.sum()),
         "relative_excess_over_optimum": float((slack.sum() - reference.value) / (1 + abs(reference.value))),
         "removed": int(removed.sum()),

@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from benchkit import agreement, log, machine_notes, markdown_table, now, summarise, uptime
+from benchkit import agreement, log, machine_notes, markdown_table, now, pdlp_l1, summarise, uptime
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual
@@ -78,27 +78,8 @@ def removed_from_solution(inst: Instance, sol) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------- peers
 def pdlp_solve(inst: Instance, eps: float):
     """OR-Tools PDLP called directly (no cvxpy) on columns ``(x, s)``: ``[G, -I] (x, s) <= g``, ``s >= 0``."""
-    import scipy.sparse as sp
-    from ortools.pdlp import solve_log_pb2, solvers_pb2
-    from ortools.pdlp.python import pdlp
-
-    G, g = inst.ep.G, inst.ep.g
-    R, n = G.shape
-    qp = pdlp.QuadraticProgram()
-    qp.objective_vector = np.concatenate([np.zeros(n), np.ones(R)])
-    qp.constraint_matrix = sp.hstack([G, -sp.identity(R)], format="csc")
-    qp.constraint_lower_bounds = np.full(R, -np.inf)
-    qp.constraint_upper_bounds = np.asarray(g, float)
-    qp.variable_lower_bounds = np.concatenate([np.full(n, -np.inf), np.zeros(R)])
-    qp.variable_upper_bounds = np.full(n + R, np.inf)
-    params = solvers_pb2.PrimalDualHybridGradientParams()
-    params.termination_criteria.simple_optimality_criteria.eps_optimal_absolute = eps
-    params.termination_criteria.simple_optimality_criteria.eps_optimal_relative = eps
-    params.verbosity_level = 0
-    result = pdlp.primal_dual_hybrid_gradient(qp, params)
-    col = np.asarray(result.primal_solution)
-    ok = result.solve_log.termination_reason == solve_log_pb2.TERMINATION_REASON_OPTIMAL
-    return col[:n], col[n:], float(np.sum(col[n:])), int(result.solve_log.iteration_count), bool(ok)
+    x, s, iterations, reason = pdlp_l1(inst.ep.G, inst.ep.g, eps)
+    return x, s, float(np.sum(s)), iterations, reason == "TERMINATION_REASON_OPTIMAL"
 
 
 def mpax_builder():

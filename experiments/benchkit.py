@@ -92,3 +92,33 @@ def markdown_table(rows, cols) -> list[str]:
         cells = [f"{row.get(c, ''):.4g}" if isinstance(row.get(c, ""), float) else str(row.get(c, "")) for c in cols]
         out.append("| " + " | ".join(cells) + " |")
     return out
+
+
+def pdlp_l1(G, g, eps: float, time_limit: float | None = None, threads: int | None = None):
+    """OR-Tools PDLP called directly (no cvxpy) on Algorithm 2's LP in columns ``(x, s)``: ``min 1^T s`` s.t.
+    ``[G, -I] (x, s) <= g``, ``s >= 0``, to ``eps`` (absolute and relative). Returns ``(x, s, iterations,
+    termination reason name)``."""
+    import scipy.sparse as sp
+    from ortools.pdlp import solve_log_pb2, solvers_pb2
+    from ortools.pdlp.python import pdlp
+
+    R, n = G.shape
+    qp = pdlp.QuadraticProgram()
+    qp.objective_vector = np.concatenate([np.zeros(n), np.ones(R)])
+    qp.constraint_matrix = sp.hstack([G, -sp.identity(R)], format="csc")
+    qp.constraint_lower_bounds = np.full(R, -np.inf)
+    qp.constraint_upper_bounds = np.asarray(g, float)
+    qp.variable_lower_bounds = np.concatenate([np.full(n, -np.inf), np.zeros(R)])
+    qp.variable_upper_bounds = np.full(n + R, np.inf)
+    params = solvers_pb2.PrimalDualHybridGradientParams()
+    params.termination_criteria.simple_optimality_criteria.eps_optimal_absolute = eps
+    params.termination_criteria.simple_optimality_criteria.eps_optimal_relative = eps
+    if time_limit is not None:
+        params.termination_criteria.time_sec_limit = float(time_limit)
+    if threads is not None:
+        params.num_threads = int(threads)
+    params.verbosity_level = 0
+    result = pdlp.primal_dual_hybrid_gradient(qp, params)
+    col = np.asarray(result.primal_solution)
+    reason = solve_log_pb2.TerminationReason.Name(result.solve_log.termination_reason)
+    return col[:n], col[n:], int(result.solve_log.iteration_count), reason

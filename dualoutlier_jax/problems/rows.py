@@ -17,13 +17,12 @@ same maps matrix-free.
 
 from __future__ import annotations
 
-import weakref
 from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 
-from .fractional import Problem
+from .fractional import Problem, remembered
 
 ROW_RESIDUAL = 0
 ROW_DEPTH = 1
@@ -53,20 +52,20 @@ _HOST_ARRAYS: dict[int, tuple] = {}
 def _numpy(problem: Problem) -> dict:
     """The problem's leaves as read-only host arrays, with ``delta`` and ``depth_weight`` as floats.
 
-    Remembered per problem object while it lives: Algorithm 1 certifies a set of the same problem at every step,
-    and converting the device leaves costs more than a small set's rows. Problems are immutable; a problem built
-    on numpy leaves that are then changed in place would keep its old rows here (build a new problem instead)."""
-    key = id(problem)
-    hit = _HOST_ARRAYS.get(key)
-    if hit is not None and hit[0]() is problem:
-        return hit[1]
+    Remembered per problem object while it lives (:func:`~dualoutlier_jax.problems.fractional.remembered`):
+    Algorithm 1 certifies a set of the same problem at every step, and converting the device leaves costs more
+    than a small set's rows. A problem built on numpy leaves that are then changed in place would keep its old
+    rows here (build a new problem instead)."""
+    return remembered(_HOST_ARRAYS, problem, _host_arrays)
+
+
+def _host_arrays(problem: Problem) -> dict:
     names = ("A", "b", "c", "d", "cols", "mask", "depth_lower", "depth_upper")
     arrays = {name: np.array(getattr(problem, name)) for name in names}
     for value in arrays.values():
         value.flags.writeable = False
     arrays["delta"] = float(problem.delta)
     arrays["depth_weight"] = float(problem.depth_weight)
-    _HOST_ARRAYS[key] = (weakref.ref(problem, lambda _, key=key: _HOST_ARRAYS.pop(key, None)), arrays)
     return arrays
 
 
@@ -135,7 +134,7 @@ def _blocks(problem: Problem, active) -> _Blocks:
         rhs = np.stack([weight * (d - lower), weight * (upper - d)], axis=1).reshape(M * 2)
         row_blocks.append((coef, rhs, np.repeat(idx, 2), np.full(M * 2, ROW_DEPTH, np.int8)))
     if problem.norm == "l2":
-        return _Blocks(idx, cols, delta, row_blocks, A.reshape(M * k, q), b.reshape(M * k), c, d.copy())
+        return _Blocks(idx, cols, delta, row_blocks, A.reshape(M * k, q), b.reshape(M * k), c, d)
     return _Blocks(idx, cols, delta, row_blocks, None, None, None, None)
 
 

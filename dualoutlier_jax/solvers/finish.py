@@ -363,6 +363,11 @@ def _l1_vertex(
     return _Vertex(z, A, np.zeros(R), pivots, False, f"no optimal vertex after {max_pivots} pivots")
 
 
+def _vertex_system(Gr: np.ndarray, A) -> np.ndarray:
+    """The vertex system ``[Gr_A, -1]`` of the rows ``A`` in ``(z, s)``: ``Gr_A z - s = g_A``."""
+    return np.hstack([Gr[A], -np.ones((len(A), 1))])
+
+
 def _dual_exchange(Gr: np.ndarray, g: np.ndarray, A: np.ndarray, max_pivots: int):
     """Stiefel's exchange (a dual simplex) for ``min_{z, s} s`` s.t. ``Gr z - g <= s`` from a reference
     set ``A`` of ``n + 1`` rows whose duals (``Gr_A^T y = 0``, ``1^T y = 1``) are ``>= 0``.
@@ -376,7 +381,7 @@ def _dual_exchange(Gr: np.ndarray, g: np.ndarray, A: np.ndarray, max_pivots: int
     rhs[n] = -1.0
     scale = np.abs(Gr).max() + np.abs(g).max() + 1e-300
     for pivot in range(max_pivots + 1):
-        M = np.hstack([Gr[A], -np.ones((n + 1, 1))])
+        M = _vertex_system(Gr, A)
         try:
             sol = np.linalg.solve(M, g[A])
             y = np.linalg.solve(M.T, rhs)
@@ -479,7 +484,6 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
     A = [int(np.argmax(res))]
     e_s = np.zeros(n + 1)
     e_s[n] = 1.0
-    G_aug = np.hstack([Gr, -np.ones((R, 1))])  # the rows [Gr_r, -1] of the vertex systems, in (z, s)
     descent = _Descent(n)  # the growing phase's edge, updated per joining row
     descent.join(Gr[A[0]], A[0])
     inverse = None  # inverse of the vertex system [Gr_A, -1]: computed at each vertex, used for its duals and edge
@@ -498,7 +502,7 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
                 dz = np.linalg.lstsq(Gr[A], -ones, rcond=None)[0]
                 dz = dz if np.abs(Gr[A] @ dz + 1.0).max() <= 1e-10 else None
         if dz is None:
-            M = G_aug[A]
+            M = _vertex_system(Gr, A)
             y = -inverse[n] if inverse is not None else np.linalg.lstsq(M.T, -e_s, rcond=None)[0]
             if np.abs(M.T @ y + e_s).max() > 1e-9:
                 return _PrimalVertex(z, None, None, np.nan, pivots, message="active set without a dual")
@@ -540,7 +544,7 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
         inverse = None
         if len(A) == n + 1:
             try:  # a square basis: the vertex itself (exact z), and one inverse for the next pivot's duals and edge
-                inverse = np.linalg.inv(G_aug[A])
+                inverse = np.linalg.inv(_vertex_system(Gr, A))
                 z = (inverse @ g[A])[:n]
             except np.linalg.LinAlgError:
                 inverse = None
@@ -626,6 +630,14 @@ def _newton_converged(step: np.ndarray, x: np.ndarray, previous: float, strict: 
     return size <= 1e-13 * scale or (size <= 1e-11 * scale and size > 0.5 * previous)
 
 
+def _cone_parts(A_rows: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, x: np.ndarray):
+    """``(u, ||u||, h)`` of every cone at ``x``: ``u_i = A_i x + b_i`` (``A_rows = A.reshape(M k, n)``) and
+    ``h_i = ||u_i|| - delta (c_i^T x + d_i)``."""
+    u = (A_rows @ x).reshape(b.shape) + b
+    norm = np.linalg.norm(u, axis=1)
+    return u, norm, norm - delta * (c @ x + d)
+
+
 def _cone_norm_gradients(A_act: np.ndarray, uhat: np.ndarray) -> np.ndarray:
     """``A_i^T uhat_i`` ``(a, n)``: the gradients of the cone norms ``||A_i x + b_i||``."""
     return np.matmul(uhat[:, None, :], A_act)[:, 0, :]
@@ -674,10 +686,7 @@ def polish_socp_feasibility(
     A_rows = A.reshape(M * k, n)
 
     def parts(x):
-        u = (A_rows @ x).reshape(M, k) + b
-        norm = np.linalg.norm(u, axis=1)
-        h = norm - delta * (c @ x + d)
-        return u, norm, h
+        return _cone_parts(A_rows, b, c, d, delta, x)
 
     u, norm, h = parts(x)
     if h.max() <= 0:
@@ -810,9 +819,7 @@ def socp_feasibility_by_cuts(
     A_rows = A.reshape(M * k, n)
 
     def heights(x):
-        u = (A_rows @ x).reshape(M, k) + b
-        norm = np.sqrt(np.einsum("mk,mk->m", u, u))
-        return u, norm, norm - delta * (c @ x + d)
+        return _cone_parts(A_rows, b, c, d, delta, x)
 
     def consistent(x):
         return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
@@ -913,9 +920,7 @@ def polish_socp_l1(
     A_rows = A.reshape(M * k, n)
 
     def parts(x):
-        u = (A_rows @ x).reshape(M, k) + b
-        norm = np.linalg.norm(u, axis=1)
-        return u, norm, norm - delta * (c @ x + d)
+        return _cone_parts(A_rows, b, c, d, delta, x)
 
     def boundary_values(x, B):
         """``h_i(x)`` on the cones ``B`` only (the line search)."""

@@ -53,14 +53,13 @@ import collections
 import dataclasses
 import functools
 import time
-import weakref
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..problems.fractional import Problem, pad_measurements, unstack_problems, with_dtype
+from ..problems.fractional import Problem, pad_measurements, remembered, unstack_problems, with_dtype
 from .finish import (
     polish_feasibility,
     polish_l1,
@@ -396,22 +395,22 @@ def _batched(value, name: str, B: int) -> list:
     return list(arr)
 
 
-_HOST_ROWS: dict[int, tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
+_HOST_ROWS: dict[int, tuple] = {}
 
 
 def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host (read-only).
 
-    Remembered per problem object while it lives (problems are immutable): Algorithm 1 and the bisection
-    of iterated L-infinity solve one problem dozens of times with different active sets."""
-    key = id(problem)
-    hit = _HOST_ROWS.get(key)
-    if hit is not None and hit[0]() is problem:
-        return hit[1]
+    Remembered per problem object while it lives (:func:`~dualoutlier_jax.problems.fractional.remembered`):
+    Algorithm 1 and the bisection of iterated L-infinity solve one problem dozens of times with different
+    active sets."""
+    return remembered(_HOST_ROWS, problem, _read_only_rows)
+
+
+def _read_only_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     coef, rhs = (np.array(leaf) for leaf in jax.device_get(_linear_rows(problem)))
     coef.flags.writeable = False
     rhs.flags.writeable = False
-    _HOST_ROWS[key] = (weakref.ref(problem, lambda _, key=key: _HOST_ROWS.pop(key, None)), (coef, rhs))
     return coef, rhs
 
 
