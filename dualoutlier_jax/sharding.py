@@ -132,8 +132,8 @@ def solve_batch_sharded(
         mesh=mesh,
     )
     outs = jax.tree_util.tree_map(lambda leaf: leaf[:B], _to_host(outs))
-    vertex = backend.batch_vertex_finish(problem_batch, program, inputs, outs.x)
-    return backend.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, vertex)
+    compiled = backend.batch_compiled_finish(problem_batch, program, inputs, outs.x, outs.z)
+    return backend.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, compiled)
 
 
 def measurement_specs(problem: Problem, axis: str = MEASUREMENT_AXIS) -> Problem:

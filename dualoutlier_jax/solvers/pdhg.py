@@ -60,6 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, pad_measurements, remembered, unstack_problems, with_dtype
+from .cone_newton import ConeFinish, socp_l1_finish
 from .finish import (
     polish_feasibility,
     polish_l1,
@@ -333,6 +334,18 @@ def _batched_core(problem_batch, active, weights, x0, y0, tol, max_iterations, *
             problem_batch, active, weights, x0, y0, tol, max_iterations
         )
     return jax.lax.map(lambda args: core(*args, tol, max_iterations), (problem_batch, active, weights, x0, y0))
+
+
+_socp_l1_finish = jax.jit(socp_l1_finish)
+
+
+@functools.partial(jax.jit, static_argnames=("mode",))
+def _batched_cone_finish(problem_batch, active, weights, x, z, *, mode):
+    """:func:`~dualoutlier_jax.solvers.cone_newton.socp_l1_finish` over a leading batch axis (``mode`` as in
+    :func:`_batched_core`)."""
+    if mode == "vmap":
+        return jax.vmap(socp_l1_finish)(problem_batch, active, weights, x, z)
+    return jax.lax.map(lambda args: socp_l1_finish(*args), (problem_batch, active, weights, x, z))
 
 
 @functools.partial(jax.jit, static_argnames=("program", "mode"))
@@ -673,14 +686,29 @@ class PDHGBackend:
         max_pivots = self.max_pivots if max_pivots is None else int(max_pivots)
         # One feasibility LP: the compiled finish measured no faster than the host method on a CPU (its fixed
         # cost, about 0.9 ms on a paper homography, is the host's whole finish); batches use it (solve_batch).
-        compiled = compiled and program == "l1" and self._compiled_lp(problem)
+        cone = program == "l1" and self._compiled_socp(problem) and getattr(out, "z", None) is not None
+        compiled = compiled and program == "l1" and (self._compiled_lp(problem) or cone)
         m = problem.num_measurements
         step = _finish_bucket_step(m)
         if compiled and self.compiled_finish == "auto":
-            bucket = (program, problem.n, -(-m // step) * step)
+            bucket = (program, problem.norm, problem.n, -(-m // step) * step)
             _BUCKET_SOLVES[bucket] += 1
             compiled = _BUCKET_SOLVES[bucket] >= COMPILED_FINISH_AFTER
-        if compiled and np.all(np.isfinite(np.asarray(out.x, float))):
+        if compiled and cone and np.all(np.isfinite(np.asarray(out.x, float))):
+            padded = _pad_measurements(problem, step)
+            pad = padded.num_measurements - m
+            finish = jax.device_get(
+                _socp_l1_finish(
+                    padded,
+                    np.concatenate([ok, np.zeros(pad, bool)]),
+                    np.concatenate([np.asarray(weights, np.float64), np.zeros(pad)]),
+                    np.asarray(out.x, np.float64),
+                    np.concatenate([np.asarray(out.z, np.float64), np.zeros(pad)]),
+                )
+            )
+            if bool(finish.ok):
+                return self._cone_solution(problem, ok, finish, rows), ""
+        elif compiled and np.all(np.isfinite(np.asarray(out.x, float))):
             padded = _pad_measurements(problem, step)
             size = padded.num_measurements
             finish = jax.device_get(
@@ -742,6 +770,39 @@ class PDHGBackend:
             and problem.dense
             and problem.A.dtype == jnp.float64
             and rows <= self.compiled_finish_max_rows
+        )
+
+    def _compiled_socp(self, problem: Problem) -> bool:
+        """Whether the L1 SOCP of ``problem`` goes to the compiled Newton finish first."""
+        return (
+            self.compiled_finish
+            and problem.norm == "l2"
+            and problem.dense
+            and not problem.has_depth
+            and problem.A.dtype == jnp.float64
+            and problem.num_measurements * problem.measurement_dim <= self.compiled_finish_max_rows
+        )
+
+    def _cone_solution(self, problem: Problem, ok, finish, rows=None) -> ProgramSolution:
+        """A :class:`ProgramSolution` from one problem's certified :class:`ConeFinish` (host arrays; padded
+        measurements beyond the problem's are dropped)."""
+        m = problem.num_measurements
+        x = np.asarray(finish.x, np.float64)
+        row_slack, cone_slack = _slacks(problem, ok, x, rows)
+        z = np.asarray(finish.z, np.float64)[:m]
+        return ProgramSolution(
+            x=x,
+            value=float(finish.value),
+            row_dual=np.zeros((m, 0)),
+            row_slack=row_slack,
+            cone_z=z,
+            cone_w=np.asarray(finish.w, np.float64)[:m],
+            cone_slack=cone_slack,
+            status=Status.OPTIMAL,
+            iterations=0,
+            seconds=0.0,
+            message=f"exact KKT finish (compiled) on {int(np.sum(z > 0))} cones: {int(finish.rounds)} "
+            f"reclassifications, {int(finish.steps)} Newton steps",
         )
 
     def _vertex_solution(self, problem: Problem, finish) -> ProgramSolution:
@@ -860,23 +921,41 @@ class PDHGBackend:
             check_every=self.check_every,
             mode=mode,
         )
-        vertex = self.batch_vertex_finish(problem_batch, program, inputs, core.x)
+        compiled = self.batch_compiled_finish(problem_batch, program, inputs, core.x, core.z)
         outs = _to_host(core)
-        return self.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, vertex)
+        return self.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, compiled)
 
-    def batch_vertex_finish(self, problem_batch: Problem, program: str, inputs, x):
-        """The compiled vertex finish over a batch from the core's points ``x (B, n)`` (host arrays), or
-        ``None`` where it does not apply; float64 on the original problems, weights from ``inputs`` (the
-        per-problem inputs of :meth:`batch_inputs`, not rounded to the iteration dtype)."""
-        if not (self._finishes(problem_batch, program) and self._compiled_lp(problem_batch)):
+    def batch_compiled_finish(self, problem_batch: Problem, program: str, inputs, x, z):
+        """The compiled finish over a batch from the core's points ``x (B, n)`` and cone duals ``z (B, m)``:
+        the vertex finish of the LPs (:class:`~dualoutlier_jax.solvers.vertex.VertexFinish`), Newton's of the L1
+        SOCP (:class:`~dualoutlier_jax.solvers.cone_newton.ConeFinish`), as host arrays; ``None`` where neither
+        applies. Float64 on the original problems, weights from ``inputs`` (the per-problem inputs of
+        :meth:`batch_inputs`, not rounded to the iteration dtype)."""
+        if not self._finishes(problem_batch, program):
+            return None
+        cone = program == "l1" and self._compiled_socp(problem_batch)
+        if not (cone or self._compiled_lp(problem_batch)):
             return None
         if self.compiled_finish == "auto" and len(inputs) < COMPILED_FINISH_AFTER:
             return None
+        active = np.stack([active for active, *_ in inputs])
+        weights = np.stack([np.asarray(weights, np.float64) for _, weights, *_ in inputs])
+        if cone:
+            return jax.device_get(
+                _batched_cone_finish(
+                    problem_batch,
+                    active,
+                    weights,
+                    np.asarray(x, np.float64),
+                    np.asarray(z, np.float64),
+                    mode=self.resolved_batch_mode(),
+                )
+            )
         return jax.device_get(
             _batched_vertex_finish(
                 problem_batch,
-                np.stack([active for active, *_ in inputs]),
-                np.stack([np.asarray(weights, np.float64) for _, weights, *_ in inputs]),
+                active,
+                weights,
                 np.asarray(x, np.float64),
                 self.max_pivots,
                 self.compiled_finish_rounds,
@@ -912,11 +991,11 @@ class PDHGBackend:
         return problems, inputs, stacked, tol
 
     def finish_batch(
-        self, problems, inputs, outs, program: str, batch_seconds: float, vertex=None
+        self, problems, inputs, outs, program: str, batch_seconds: float, compiled=None
     ) -> list[ProgramSolution]:
         """The exact finish per problem after a batched core (float64 ``outs`` with a leading batch axis):
-        ``vertex``, the batched compiled L1 finish (host arrays), where it succeeded, otherwise the host
-        method; a problem whose finish fails is re-solved alone by :meth:`solve`."""
+        ``compiled``, the batched compiled finish (host arrays, from :meth:`batch_compiled_finish`), where it
+        succeeded, otherwise the host method; a problem whose finish fails is re-solved alone by :meth:`solve`."""
         B = len(problems)
         finishing = bool(problems) and self._finishes(problems[0], program)
         results = []
@@ -928,13 +1007,16 @@ class PDHGBackend:
                 continue
             if finishing:
                 t0 = time.perf_counter()
-                vertex_i = None if vertex is None else jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], vertex)
-                if vertex_i is not None and not np.all(np.isfinite(out_i.x)):
-                    vertex_i = None  # as in solve: a non-finite PDHG point is not finished
-                if vertex_i is not None and bool(vertex_i.ok):
-                    sol = self._vertex_solution(problem, vertex_i)
+                compiled_i = None if compiled is None else jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], compiled)
+                if compiled_i is not None and not np.all(np.isfinite(out_i.x)):
+                    compiled_i = None  # as in solve: a non-finite PDHG point is not finished
+                if compiled_i is not None and bool(compiled_i.ok):
+                    if isinstance(compiled_i, ConeFinish):
+                        sol = self._cone_solution(problem, ok, compiled_i)
+                    else:
+                        sol = self._vertex_solution(problem, compiled_i)
                 else:
-                    sol, _ = self._finish(problem, program, ok, inputs[i][1], out_i, compiled=vertex_i is None)
+                    sol, _ = self._finish(problem, program, ok, inputs[i][1], out_i, compiled=compiled_i is None)
                 if sol is None:
                     sol = self.solve(problem, program, active=inputs[i][0], weights=inputs[i][1])
                 else:

@@ -1,0 +1,382 @@
+"""Compiled exact finish of the L1 SOCP (JAX; one problem, ``vmap`` or ``lax.map`` over a batch).
+
+The program is Algorithm 2's SOCP on the cones of a dense Euclidean problem without depth rows::
+
+    min_x f(x) = sum_i u_i max(0, h_i(x)),   h_i(x) = ||A_i x + b_i|| - delta (c_i^T x + d_i)
+
+(``u_i`` the measurement weight, ``0`` where inactive). This is the method of
+:func:`dualoutlier_jax.solvers.finish.polish_socp_l1` written with fixed shapes, so that it compiles and
+vectorises; the host method stays the fallback wherever this one gives up.
+
+Classes: the cones are violated ``V`` (dual ``z_i = u_i``), boundary ``B`` (``h_i = 0``, ``z_i`` free) or satisfied
+(``z_i = 0``). With the classes fixed, Newton's method solves the optimality conditions
+
+    sum_V u_i grad h_i(x) + sum_B z_i grad h_i(x) = 0,    h_i(x) = 0  (i in B)
+
+in ``(x, z_B)`` by Newton steps on the ``(n + P)``-square KKT system (``P = 2 n`` boundary slots, unused ones
+carrying identity rows): an LU solve where its pivots say the system is well conditioned, the least-squares step
+otherwise (more boundary cones than unknowns make it singular); each step is halved while the boundary residual
+grows. ``B`` starts as the ``n`` cones closest to their boundary, those whose approximate dual ``z0`` is strictly
+inside ``(0, u_i)`` first. After each Newton run every cone is scored and the worst offender (a boundary
+multiplier outside ``[0, u_i]``, or a residual of the wrong sign for its class) is reclassified, one per round.
+Once no cone offends, Newton runs once more to full precision (the strict stop of
+:func:`~dualoutlier_jax.solvers.finish._newton_converged`).
+
+Termination and verification: the answer is accepted (``ok``) only when a round ended with no offender after the
+strict Newton run and, on all cones, the stationarity ``||sum_i z_i grad h_i||_inf <= 1e-10 s (1 + sum z)`` (``s``
+the largest coefficient) and the primal-dual gap ``|f(x) - sum_i z_i (uhat_i^T b_i - delta d_i)| <= 1e-9 (1 + f)``
+hold: the host method's certificate. It gives up (``ok = False``, with a :data:`REASONS` entry) when a cone's
+numerator vanishes, when a cone should join ``B`` but every slot is taken, after ``max_rounds``
+reclassifications, or when the final check fails.
+
+Measured on 100 paper homographies (660 cones, ``n = 8``) after PDHG's screen at ``socp_screen_tol``, on a 2-core
+CPU under ``lax.map``: 3.2 ms per problem (9.9 rounds, 84 Newton steps) against 17-18 ms for the host method, the
+same values to 1e-15 relative and the same removed sets; both give up on the same one problem of the 100.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..problems.fractional import Problem
+
+#: Why the compiled finish gave up, indexed by :attr:`ConeFinish.reason` (0: it did not).
+REASONS = (
+    "",
+    "a cone's numerator vanished (Newton needs ||A_i x + b_i|| > 0)",
+    "more boundary cones than the boundary slots hold",
+    "the classes did not settle within the round cap",
+    "the certificate check failed (stationarity or gap)",
+)
+_ZERO_NUMERATOR, _SLOTS_FULL, _ROUNDS, _CERTIFICATE = range(1, 5)
+LINE_SEARCH_HALVINGS = 20
+OFFENDER_TOL = 1e-12
+
+
+class ConeFinish(NamedTuple):
+    """Result of :func:`l1_socp_finish` (a leading batch axis under ``vmap``).
+
+    ``x (n,)``; ``z (M,)`` the cone duals and ``w (M, k) = -z_i uhat_i`` (the certificate's sign convention);
+    ``value`` the L1 objective at ``x``; ``rounds`` the reclassifications and ``steps`` the Newton steps; ``ok``
+    whether the certificate of the module docstring holds (otherwise the other fields are not meaningful) and
+    ``reason`` why not (an index into :data:`REASONS`).
+    """
+
+    x: jax.Array
+    z: jax.Array
+    w: jax.Array
+    value: jax.Array
+    rounds: jax.Array
+    steps: jax.Array
+    ok: jax.Array
+    reason: jax.Array
+
+
+class _Classes(NamedTuple):
+    """The cone classes: ``slot (P,)`` cone indices of the boundary slots, ``in_slot (P,)`` which slots are
+    used, ``zb (P,)`` their multipliers, ``violated (M,)``."""
+
+    slot: jax.Array
+    in_slot: jax.Array
+    zb: jax.Array
+    violated: jax.Array
+
+
+class _RoundState(NamedTuple):
+    x: jax.Array
+    classes: _Classes
+    strict: jax.Array
+    rounds: jax.Array
+    steps: jax.Array
+    done: jax.Array
+    reason: jax.Array
+
+
+class _NewtonState(NamedTuple):
+    x: jax.Array
+    zb: jax.Array
+    previous: jax.Array
+    count: jax.Array
+    stop: jax.Array
+    zero_numerator: jax.Array
+
+
+def cone_heights(A, b, c, d, delta, x):
+    """``(u, ||u||, h)`` of the cones at ``x``: ``u_i = A_i x + b_i``, ``h_i = ||u_i|| - delta (c_i^T x + d_i)``."""
+    u = jnp.einsum("mkn,n->mk", A, x) + b
+    norm = jnp.linalg.norm(u, axis=1)
+    return u, norm, norm - delta * (c @ x + d)
+
+
+def _newton_converged(step, x, previous, strict):
+    """The stop of :func:`dualoutlier_jax.solvers.finish._newton_converged`: rounding level while the classes
+    may change, ``1e-15`` relative once they settled (``strict``)."""
+    size, scale = jnp.max(jnp.abs(step)), 1.0 + jnp.max(jnp.abs(x))
+    loose = (size <= 1e-13 * scale) | ((size <= 1e-11 * scale) & (size > 0.5 * previous))
+    return jnp.where(strict, size <= 1e-15 * scale, loose)
+
+
+def _norm_hessian(A, uhat, grad_u, alpha):
+    """``sum_i alpha_i A_i^T (I - uhat_i uhat_i^T) A_i`` ``(n, n)`` (``grad_u_i = A_i^T uhat_i``). For ``k = 2``
+    the projector is ``v v^T`` with ``v = (-uhat_2, uhat_1)``, so each term is one outer product (measured 1.8x
+    faster than the general form on a CPU)."""
+    k = A.shape[1]
+    if k == 2:
+        normal = uhat[:, 0:1] * A[:, 1] - uhat[:, 1:2] * A[:, 0]
+        return (normal * alpha[:, None]).T @ normal
+    projected = A - uhat[:, :, None] * grad_u[:, None, :]
+    return jnp.einsum("akn,akp->np", A * alpha[:, None, None], projected)
+
+
+def _kkt_step(J, F):
+    """``-J^{-1} F`` by LU where the pivots say ``J`` is well conditioned (``min |U_ii| > 1e-10 max |U_ii|``), else
+    the least-squares step (``lstsq``, about 12x the cost on a CPU: more boundary cones than unknowns leave ``J``
+    singular)."""
+    lu, pivots = jax.scipy.linalg.lu_factor(J)
+    diagonal = jnp.abs(jnp.diagonal(lu))
+    step = jax.scipy.linalg.lu_solve((lu, pivots), -F)
+    well = (jnp.min(diagonal) > 1e-10 * jnp.max(diagonal)) & jnp.all(jnp.isfinite(step))
+    return jax.lax.cond(well, lambda: step, lambda: jnp.linalg.lstsq(J, -F)[0])
+
+
+def _newton(A, b, c, d, delta, weights, x, classes: _Classes, strict, newton_steps):
+    """Newton's method on the optimality conditions with the classes fixed. Returns ``(x, zb, steps,
+    zero_numerator)``."""
+    M, _, n = A.shape
+    in_boundary = jnp.zeros(M, bool).at[classes.slot].max(classes.in_slot)
+    fixed = classes.violated & ~in_boundary
+    used = fixed | in_boundary
+    boundary_A, boundary_b = A[classes.slot], b[classes.slot]
+    boundary_c, boundary_d = c[classes.slot], d[classes.slot]
+
+    def boundary_heights(x):
+        heights = cone_heights(boundary_A, boundary_b, boundary_c, boundary_d, delta, x)[2]
+        return jnp.where(classes.in_slot, heights, 0.0)
+
+    def body(s: _NewtonState) -> _NewtonState:
+        u, norm, h = cone_heights(A, b, c, d, delta, s.x)
+        zero = jnp.any(used & (norm <= 0))
+        safe = jnp.where(used & (norm > 0), norm, 1.0)
+        uhat = u / safe[:, None]
+        mult = jnp.where(fixed, weights, 0.0).at[classes.slot].add(jnp.where(classes.in_slot, s.zb, 0.0))
+        grad_u = jnp.einsum("mk,mkn->mn", uhat, A)
+        H = _norm_hessian(A, uhat, grad_u, mult / safe)
+        grads = grad_u - delta * c
+        gB = jnp.where(classes.in_slot[:, None], grads[classes.slot], 0.0)
+        F = jnp.concatenate([grads.T @ mult, jnp.where(classes.in_slot, h[classes.slot], 0.0)])
+        J = jnp.block([[H, gB.T], [gB, jnp.diag(jnp.where(classes.in_slot, 0.0, 1.0))]])
+        step = _kkt_step(J, F)
+        step = jnp.concatenate([step[:n], jnp.where(classes.in_slot, step[n:], 0.0)])
+        size0 = jnp.maximum(jnp.linalg.norm(F), 1e-300)
+
+        def halve(carry):
+            step, count = carry
+            return 0.5 * step, count + 1
+
+        def keep_halving(carry):
+            step, count = carry
+            grows = jnp.linalg.norm(boundary_heights(s.x + step[:n])) > size0
+            return (count < LINE_SEARCH_HALVINGS) & grows & (jnp.max(jnp.abs(step)) > 1e-15)
+
+        step = jax.lax.while_loop(keep_halving, halve, (step, 0))[0]
+        x = s.x + step[:n]
+        converged = _newton_converged(step, x, s.previous, strict)
+        bad = zero | ~jnp.all(jnp.isfinite(step))
+        return _NewtonState(
+            x=jnp.where(bad, s.x, x),
+            zb=jnp.where(bad, s.zb, s.zb + step[n:]),
+            previous=jnp.max(jnp.abs(step)),
+            count=s.count + 1,
+            stop=converged | bad,
+            zero_numerator=bad,
+        )
+
+    start = _NewtonState(x, classes.zb, jnp.asarray(jnp.inf, x.dtype), jnp.zeros((), jnp.int32), False, False)
+    final = jax.lax.while_loop(lambda s: ~s.stop & (s.count < newton_steps), body, start)
+    return final.x, final.zb, final.count, final.zero_numerator
+
+
+def _initial_classes(A, b, c, d, delta, weights, x0, z0, P: int) -> _Classes:
+    """``B``: the ``n`` cones closest to their boundary (relative ``|h_i|``), those with ``z0_i`` strictly inside
+    ``(0, u_i)`` first; ``V``: the other cones with ``h_i > 0``."""
+    M, _, n = A.shape
+    _, norm, h = cone_heights(A, b, c, d, delta, x0)
+    active = weights > 0
+    inside = (z0 > 1e-3 * weights) & (z0 < (1.0 - 1e-3) * weights)
+    closeness = jnp.abs(h) / (norm + delta * jnp.abs(c @ x0 + d) + 1e-300)
+    key = jnp.where(active, jnp.where(inside, closeness, closeness + 1.0), jnp.inf)
+    first = min(n, M)
+    chosen = jnp.argsort(key)[:first]
+    slot = jnp.zeros(P, jnp.int32).at[:first].set(chosen.astype(jnp.int32))
+    in_slot = (jnp.arange(P) < first) & jnp.isfinite(key[slot])
+    in_boundary = jnp.zeros(M, bool).at[slot].max(in_slot)
+    zb = jnp.where(in_slot, jnp.clip(z0[slot], 0.0, weights[slot]), 0.0)
+    return _Classes(slot, in_slot, zb, (h > 0) & active & ~in_boundary)
+
+
+def _reclassify(classes: _Classes, weights, worst, offending):
+    """Move the cone ``worst`` to its right class: a boundary cone leaves its slot (to ``V`` when its multiplier
+    exceeds its weight), a violated or satisfied one takes the first free slot (multiplier ``u_i`` or ``0``).
+    Returns ``(classes, slots_full)``."""
+    at = classes.in_slot & (classes.slot == worst)
+    from_boundary = jnp.any(at)
+    leave_to_violated = jnp.any(at & (classes.zb > weights[worst]))
+    free = jnp.argmin(classes.in_slot)
+    slots_full = jnp.all(classes.in_slot)
+    joining = offending & ~from_boundary & ~slots_full
+    leaving = offending & from_boundary
+    was_violated = classes.violated[worst]
+    in_slot = jnp.where(leaving, classes.in_slot & ~at, classes.in_slot)
+    in_slot = in_slot.at[free].set(jnp.where(joining, True, in_slot[free]))
+    slot = classes.slot.at[free].set(jnp.where(joining, worst, classes.slot[free]))
+    zb = classes.zb.at[free].set(jnp.where(joining, jnp.where(was_violated, weights[worst], 0.0), classes.zb[free]))
+    zb = jnp.where(in_slot, zb, 0.0)
+    violated = classes.violated.at[worst].set(
+        jnp.where(leaving, leave_to_violated, jnp.where(joining, False, was_violated))
+    )
+    return _Classes(slot, in_slot, zb, violated), offending & ~from_boundary & slots_full
+
+
+class _Certificate(NamedTuple):
+    z: jax.Array
+    w: jax.Array
+    value: jax.Array
+    grads: jax.Array
+    certified: jax.Array
+
+
+def _certificate(A, b, c, d, delta, weights, x, classes: _Classes, scale) -> _Certificate:
+    """The duals of the classes at ``x`` (boundary multipliers clipped to ``[0, u_i]``) and whether they certify
+    the L1 value there: stationarity and the primal-dual gap (module docstring)."""
+    u, norm, h = cone_heights(A, b, c, d, delta, x)
+    boundary_z = jnp.where(classes.in_slot, jnp.clip(classes.zb, 0.0, weights[classes.slot]), 0.0)
+    z = jnp.where(classes.violated, weights, 0.0).at[classes.slot].add(boundary_z)
+    positive = z > 0
+    safe = jnp.where(positive & (norm > 0), norm, 1.0)
+    uhat = u / safe[:, None]
+    grads = jnp.einsum("mk,mkn->mn", uhat, A) - delta * c
+    stationarity = jnp.max(jnp.abs(jnp.where(positive, z, 0.0) @ grads))
+    value = jnp.sum(weights * jnp.maximum(h, 0.0))
+    dual = jnp.sum(jnp.where(positive, z * (jnp.sum(b * uhat, axis=1) - delta * d), 0.0))
+    certified = (stationarity <= 1e-10 * scale * (1.0 + jnp.sum(z))) & (jnp.abs(value - dual) <= 1e-9 * (1.0 + value))
+    certified = certified & ~jnp.any(positive & (norm <= 0))
+    w = jnp.where(positive[:, None], -z[:, None] * uhat, 0.0)
+    return _Certificate(z, w, value, grads, certified)
+
+
+def _caratheodory(classes: _Classes, weights, grads, h) -> _Classes:
+    """One boundary cone fewer, stationarity kept: more than ``n`` boundary cones over-determine ``x`` (Newton's
+    least-squares point leaves some off their boundary, hence a gap ``sum_B (u_i max(h_i, 0) - z_i h_i)``). Along a
+    null vector ``nu`` of ``sum_B nu_i grad h_i`` (the sign with ``nu^T h_B >= 0``, which does not raise the gap) the
+    multipliers move until one reaches ``0`` (that cone becomes satisfied) or ``u_i`` (violated)."""
+    gB = jnp.where(classes.in_slot[:, None], grads[classes.slot], 0.0)
+    unused = jnp.diag(jnp.where(classes.in_slot, 0.0, 1.0))
+    null = jnp.linalg.svd(jnp.concatenate([gB.T, unused]))[2][-1]
+    null = jnp.where(classes.in_slot, null, 0.0)
+    null = jnp.where(null @ jnp.where(classes.in_slot, h[classes.slot], 0.0) >= 0, null, -null)
+    upper = weights[classes.slot]
+    to_zero = jnp.where(classes.in_slot & (null < 0), classes.zb / jnp.where(null < 0, -null, 1.0), jnp.inf)
+    to_upper = jnp.where(classes.in_slot & (null > 0), (upper - classes.zb) / jnp.where(null > 0, null, 1.0), jnp.inf)
+    limits = jnp.minimum(to_zero, to_upper)
+    leaving = jnp.argmin(limits)
+    t = jnp.maximum(limits[leaving], 0.0)
+    zb = jnp.where(classes.in_slot, jnp.clip(classes.zb + t * null, 0.0, upper), 0.0)
+    violated = classes.violated.at[classes.slot[leaving]].set(to_upper[leaving] <= to_zero[leaving])
+    in_slot = classes.in_slot.at[leaving].set(False)
+    return _Classes(classes.slot, in_slot, jnp.where(in_slot, zb, 0.0), violated)
+
+
+def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_steps=30) -> ConeFinish:
+    """Exact solution of ``min_x sum_i u_i max(0, ||A_i x + b_i|| - delta (c_i^T x + d_i))`` from ``x0`` and
+    approximate cone duals ``z0`` (module docstring), for one dense problem.
+
+    ``A (M, k, n)``, ``b (M, k)``, ``c (M, n)``, ``d (M,)``, ``weights (M,)`` (``0`` for a cone that does not take
+    part); ``max_rounds`` caps the reclassifications and ``newton_steps`` the Newton steps per round (both may be
+    traced). ``ok`` in the result says whether it succeeded.
+    """
+    A = jnp.asarray(A)
+    dtype = A.dtype
+    b, c, d = (jnp.asarray(value, dtype) for value in (b, c, d))
+    M, k, n = A.shape
+    P = min(2 * n, M)
+    weights = jnp.asarray(weights, dtype)
+    active = weights > 0
+    x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, dtype), 0.0)
+    z0 = jnp.where(jnp.isfinite(z0), jnp.asarray(z0, dtype), 0.0)
+    scale = jnp.max(jnp.abs(A)) + delta * jnp.max(jnp.abs(c)) + 1e-300
+    classes = _initial_classes(A, b, c, d, delta, weights, x0, z0, P)
+
+    def body(s: _RoundState) -> _RoundState:
+        cl = s.classes
+        in_boundary = jnp.zeros(M, bool).at[cl.slot].max(cl.in_slot)
+        x, zb, count, zero = _newton(A, b, c, d, delta, weights, s.x, cl, s.strict, newton_steps)
+        cl = cl._replace(zb=jnp.where(cl.in_slot, zb, 0.0))
+        u, norm, h = cone_heights(A, b, c, d, delta, x)
+        size = norm + delta * jnp.abs(c @ x + d) + 1e-300
+        rel = h / size
+        ratio = cl.zb / jnp.where(active, weights, 1.0)[cl.slot]
+        slot_score = jnp.where(cl.in_slot, jnp.maximum(-ratio, ratio - 1.0), -jnp.inf)
+        scores = jnp.where(cl.violated, jnp.maximum(-rel, 0.0), jnp.maximum(rel, 0.0))
+        scores = jnp.where(in_boundary, -jnp.inf, scores).at[cl.slot].max(slot_score)
+        scores = jnp.where(active, scores, -jnp.inf)
+        worst = jnp.argmax(scores).astype(jnp.int32)
+        offending = scores[worst] > OFFENDER_TOL
+        new_classes, slots_full = _reclassify(cl, weights, worst, offending)
+
+        # Settled after the strict run but not certified with more than n boundary cones: one leaves by a
+        # Caratheodory step and Newton runs again.
+        def settled_classes():
+            check = _certificate(A, b, c, d, delta, weights, x, cl, scale)
+            reduce = ~check.certified & (jnp.sum(cl.in_slot) > n)
+            return jax.lax.cond(reduce, lambda: _caratheodory(cl, weights, check.grads, h), lambda: cl), reduce
+
+        new_classes, reduce = jax.lax.cond(
+            ~offending & s.strict, settled_classes, lambda: (new_classes, jnp.asarray(False))
+        )
+        changed = offending | reduce
+        failed = zero | slots_full
+        reason = jnp.where(zero, _ZERO_NUMERATOR, jnp.where(slots_full, _SLOTS_FULL, 0))
+        rounds = s.rounds + changed.astype(jnp.int32)
+        out_of_rounds = changed & (rounds >= max_rounds)
+        reason = jnp.where(failed, reason, jnp.where(out_of_rounds, _ROUNDS, 0))
+        return _RoundState(
+            x=x,
+            classes=new_classes,
+            strict=~changed,
+            rounds=rounds,
+            steps=s.steps + count,
+            done=failed | out_of_rounds | (~changed & s.strict),
+            reason=reason.astype(jnp.int32),
+        )
+
+    zero = jnp.zeros((), jnp.int32)
+    start = _RoundState(x0, classes, jnp.asarray(False), zero, zero, jnp.asarray(False), zero)
+    final = jax.lax.while_loop(lambda s: ~s.done, body, start)
+    check = _certificate(A, b, c, d, delta, weights, final.x, final.classes, scale)
+    ok = (final.reason == 0) & check.certified
+    reason = jnp.where(final.reason != 0, final.reason, jnp.where(check.certified, 0, _CERTIFICATE))
+    return ConeFinish(
+        x=final.x,
+        z=check.z,
+        w=check.w,
+        value=check.value,
+        rounds=final.rounds,
+        steps=final.steps,
+        ok=ok,
+        reason=reason.astype(jnp.int32),
+    )
+
+
+def socp_l1_finish(problem: Problem, active, weights, x0, z0, max_rounds=60, newton_steps=30) -> ConeFinish:
+    """:func:`l1_socp_finish` on the cones of one dense Euclidean problem without depth rows; ``active (m,)`` and
+    ``mask`` select the measurements, ``weights (m,)`` weight them, ``z0 (m,)`` are PDHG's cone duals."""
+    if problem.norm != "l2" or not problem.dense or problem.has_depth:
+        raise ValueError("socp_l1_finish takes a dense Euclidean (norm='l2') problem without depth rows")
+    dtype = problem.A.dtype
+    u = jnp.where(active & problem.mask, jnp.asarray(weights, dtype), 0.0)
+    return l1_socp_finish(
+        problem.A, problem.b, problem.c, problem.d, problem.delta, u, x0, z0, max_rounds, newton_steps
+    )

@@ -1,0 +1,187 @@
+"""The compiled L1 SOCP finish (``solvers/cone_newton.py``) against Clarabel (through cvxpy), the host Newton finish
+and its own certificate, alone and over batches.
+
+It must never return a wrong answer: whenever ``ok`` is True the cone duals certify the value; where it gives up it
+says why, and the backend falls back to the host method.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from dualoutlier_jax.problems.fractional import stack_problems, unstack_problems, with_norm
+from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.problems.triangulation import triangulation_problem
+from dualoutlier_jax.solvers.cone_newton import REASONS, l1_socp_finish, socp_l1_finish
+from dualoutlier_jax.solvers.finish import polish_socp_l1
+from dualoutlier_jax.solvers.pdhg import PDHGBackend, _batched_cone_finish
+from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
+
+pytest.importorskip("cvxpy")
+from dualoutlier_jax.reference import ExactBackend  # noqa: E402
+
+SCREEN = PDHGBackend()
+
+
+def homography(seed, num_points=150):
+    scene = paper_homography_scene(seed, num_points=num_points)
+    return homography_problem(scene.src, scene.dst, 5.0, norm="l2")
+
+
+def triangulation(seed):
+    scene = triangulation_scene(seed, num_cameras=30)
+    return triangulation_problem(scene.cameras, scene.points, 2.0, norm="l2")
+
+
+def screened(problem, weights=None, active=None):
+    """PDHG's point and cone duals at ``socp_screen_tol`` (the finish's start in the backend)."""
+    active, weights, x0, y0 = SCREEN._inputs(problem, active, weights, None)
+    out, _ = SCREEN._core(problem, problem, active, weights, x0, y0, SCREEN.socp_screen_tol, 20000, "l1")
+    return active, weights, np.asarray(out.x), np.asarray(out.z)
+
+
+def dense(problem):
+    return tuple(np.asarray(getattr(problem, name)) for name in ("A", "b", "c", "d"))
+
+
+def check_certified(problem, u, finish):
+    """The dual certificate, recomputed here: ``||w_i|| <= z_i <= u_i``, ``sum_i (A_i^T w_i + delta z_i c_i) = 0``
+    and a dual value ``-sum_i (w_i^T b_i + delta z_i d_i)`` equal to the primal L1 value at ``x``."""
+    A, b, c, d = dense(problem)
+    delta = float(problem.delta)
+    x, z, w = (np.asarray(v, float) for v in (finish.x, finish.z, finish.w))
+    assert np.all(z >= 0) and np.all(z <= u + 1e-12)
+    assert np.all(np.linalg.norm(w, axis=1) <= z * (1 + 1e-12) + 1e-15)
+    stationarity = np.einsum("mkn,mk->n", A, w) + delta * z @ c
+    assert np.abs(stationarity).max() <= 1e-9 * (1 + np.abs(A).max() * z.sum())
+    heights = np.linalg.norm(np.einsum("mkn,n->mk", A, x) + b, axis=1) - delta * (c @ x + d)
+    primal = float(u @ np.maximum(heights, 0.0))
+    dual = float(-np.sum(w * b) - delta * z @ d)
+    assert primal == pytest.approx(dual, rel=1e-9, abs=1e-9)
+    assert float(finish.value) == pytest.approx(primal, rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("make, seed", [(homography, 0), (homography, 1), (triangulation, 2), (triangulation, 3)])
+def test_matches_clarabel_and_the_host_finish(make, seed):
+    problem = make(seed)
+    active, weights, x0, z0 = screened(problem)
+    A, b, c, d = dense(problem)
+    finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
+    assert bool(finish.ok), REASONS[int(finish.reason)]
+    check_certified(problem, weights, finish)
+    exact = ExactBackend().solve(problem, "l1")
+    assert float(finish.value) == pytest.approx(exact.value, rel=1e-7)
+    removed = (np.asarray(finish.z) > 0) & (np.asarray(finish.z) >= weights * (1 - 1e-9))
+    host = polish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
+    assert host[4]
+    assert float(finish.value) == pytest.approx(host[1], rel=1e-12)
+    np.testing.assert_allclose(np.asarray(finish.x), host[0], rtol=1e-8, atol=1e-10)
+    np.testing.assert_array_equal(removed, host[2] >= weights * (1 - 1e-9))
+
+
+def test_weights_and_inactive_cones():
+    """Weighted slacks and cones left out: duals within their weights, zero where inactive, the host's value."""
+    problem = homography(4)
+    m = problem.num_measurements
+    rng = np.random.default_rng(3)
+    weights = rng.uniform(0.3, 3.0, m)
+    active = rng.random(m) > 0.2
+    act, w, x0, z0 = screened(problem, weights=weights, active=active)
+    u = np.where(act, w, 0.0)
+    finish = jax.device_get(socp_l1_finish(problem, act, w, x0, z0))
+    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert np.all(np.asarray(finish.z)[~act] == 0)
+    check_certified(problem, u, finish)
+    A, b, c, d = dense(problem)
+    host = polish_socp_l1(A[act], b[act], c[act], d[act], float(problem.delta), w[act], x0, z0[act])
+    assert float(finish.value) == pytest.approx(host[1], rel=1e-12)
+
+
+def test_batched_modes_equal_the_single_finish():
+    problems = [homography(seed, num_points=120) for seed in (10, 11, 12)]
+    batch = stack_problems(problems)
+    starts = [screened(member) for member in unstack_problems(batch)]
+    active, weights, x0, z0 = (np.stack(column) for column in zip(*starts))
+    results = {
+        mode: jax.device_get(_batched_cone_finish(batch, active, weights, x0, z0, mode=mode))
+        for mode in ("map", "vmap")
+    }
+    for i, member in enumerate(unstack_problems(batch)):
+        alone = jax.device_get(socp_l1_finish(member, active[i], weights[i], x0[i], z0[i]))
+        assert bool(alone.ok)
+        for result in results.values():
+            assert bool(result.ok[i]) and int(result.rounds[i]) == int(alone.rounds)
+            np.testing.assert_allclose(result.x[i], alone.x, rtol=1e-12, atol=1e-13)
+            np.testing.assert_array_equal(result.z[i] > 0, alone.z > 0)
+
+
+def test_more_boundary_cones_than_unknowns():
+    """From this screened point Newton settles on 9 boundary cones for 8 unknowns and leaves a gap (the host method
+    gives up there); a Caratheodory step on the multipliers drops one, and the result is Clarabel's optimum."""
+    problem = homography(10, num_points=120)
+    active, weights, x0, z0 = screened(problem)
+    A, b, c, d = dense(problem)
+    host = polish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
+    assert not host[4] and "gap" in host[5]
+    finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
+    assert bool(finish.ok), REASONS[int(finish.reason)]
+    check_certified(problem, weights, finish)
+    boundary = (np.asarray(finish.z) > 0) & (np.asarray(finish.z) < weights)
+    assert boundary.sum() <= problem.n
+    assert float(finish.value) == pytest.approx(ExactBackend().solve(problem, "l1").value, rel=1e-7)
+
+
+def test_gives_up_with_a_reason():
+    """No reclassification allowed from a screened point that needs some: ``ok`` is False and says why."""
+    problem = homography(5)
+    active, weights, x0, z0 = screened(problem)
+    A, b, c, d = dense(problem)
+    finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0, max_rounds=1))
+    assert not bool(finish.ok)
+    assert REASONS[int(finish.reason)] == "the classes did not settle within the round cap"
+
+
+def test_backend_uses_it_and_matches_the_host_finish():
+    problem = homography(7)
+    compiled = PDHGBackend(compiled_finish=True).solve(problem, "l1")
+    host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
+    assert "compiled" in compiled.message and "compiled" not in host.message
+    assert compiled.value == pytest.approx(host.value, rel=1e-12)
+    np.testing.assert_array_equal(compiled.measurement_slack > 1e-9, host.measurement_slack > 1e-9)
+    np.testing.assert_allclose(compiled.cone_z, host.cone_z, rtol=1e-9, atol=1e-9)
+
+
+def test_backend_solve_batch_uses_it_in_both_modes():
+    problems = [homography(seed, num_points=num) for seed, num in zip(range(20, 23), (100, 120, 140))]
+    batch = stack_problems(problems)
+    for mode in ("map", "vmap"):
+        solutions = PDHGBackend(batch_mode=mode, compiled_finish=True).solve_batch(batch, "l1")
+        assert all("compiled" in sol.message for sol in solutions), mode
+        for member, sol in zip(unstack_problems(batch), solutions):
+            alone = PDHGBackend(compiled_finish=False).solve(member, "l1")
+            assert sol.value == pytest.approx(alone.value, rel=1e-10)
+            assert sol.cone_z.shape == alone.cone_z.shape
+
+
+def test_backend_falls_back_to_the_host_method(monkeypatch):
+    """Where the compiled finish gives up, the host method finishes the same point."""
+    import dualoutlier_jax.solvers.pdhg as pdhg_module
+
+    def refuse(problem, active, weights, x0, z0):
+        finish = socp_l1_finish(problem, active, weights, x0, z0, max_rounds=1)
+        return finish._replace(ok=finish.ok & False)
+
+    monkeypatch.setattr(pdhg_module, "_socp_l1_finish", refuse)
+    problem = homography(8)
+    sol = PDHGBackend(compiled_finish=True).solve(problem, "l1")
+    assert "compiled" not in sol.message and "exact KKT finish" in sol.message
+    reference = PDHGBackend(compiled_finish=False).solve(problem, "l1")
+    assert sol.value == pytest.approx(reference.value, rel=1e-12)
+
+
+def test_rejects_what_it_cannot_finish():
+    problem = homography(9, num_points=40)
+    m = problem.num_measurements
+    args = (np.ones(m, bool), np.ones(m), np.zeros(problem.n), np.zeros(m))
+    with pytest.raises(ValueError, match="l2"):
+        socp_l1_finish(with_norm(problem, "linf"), *args)
