@@ -16,8 +16,9 @@ them (Algorithm 2: removed or not; Algorithm 1: the final inlier set). Solvers:
 * cvxpy + SCS (first-order conic, ADMM) at ``--scs-eps`` (``eps_abs = eps_rel``, ``max_iters = 100000``);
 * the library's PDHG (``PDHGBackend``: for Algorithm 2, PDHG to ``socp_screen_tol`` then Newton on the KKT
   system, compiled (``solvers/cone_newton.py``; ``compiled_finish=True``, as a throughput user sets it: the default
-  ``"auto"`` waits for 32 solves of a size bucket), the host method where it gives up; for Algorithm 1's feasibility SOCPs cut LPs and Newton, ``socp_cut_rounds``, from the previous
-  program's ``x`` or, for the first, from a PDHG screen at ``feasibility_screen_tol``), per problem and batched
+  ``"auto"`` waits for 32 solves of a size bucket), the host method where it gives up; for Algorithm 1's
+  feasibility SOCPs cut LPs and Newton, ``socp_cut_rounds``, from the previous program's ``x`` or, for the first,
+  from a PDHG screen at ``feasibility_screen_tol``), per problem and batched
   (``solve_batch``, Algorithm 2 only: Algorithm 1's programs depend on the previous removals).
 
 JAX compile time is excluded from throughput (one warm-up) and reported separately.

@@ -50,12 +50,18 @@ FOUR_DEVICES = textwrap.dedent(
         ("l1", "linf", "map", None, False),
         ("feasibility", "linf", "vmap", None, False),
         ("l1", "linf", "map", jnp.float32, True),
+        ("l1", "l2", "map", None, False),  # the compiled L1 SOCP finish after the sharded core
     ]
     for program, norm, mode, dtype, raw in cases:
         batch = homographies(norm, (30, 42, 25, 36, 40, 28))  # B = 6: two dummies pad it to 8
-        backend = PDHGBackend(batch_mode=mode, dtype=dtype, polish=not raw, max_iterations=2000)
+        compiled = True if norm == "l2" else "auto"
+        backend = PDHGBackend(
+            batch_mode=mode, dtype=dtype, polish=not raw, max_iterations=2000, compiled_finish=compiled
+        )
         one = backend.solve_batch(batch, program)
         many = sharding.solve_batch_sharded(batch, program, backend)
+        if norm == "l2":
+            report["l2 compiled finishes"] = sum("compiled" in sol.message for sol in many)
         key = f"{program}-{norm}-{mode}-{'f32' if dtype else 'f64'}-{'raw' if raw else 'finished'}"
         report[key] = {
             "diff": difference(one, many),
@@ -126,6 +132,7 @@ def test_subprocess_sees_four_devices(four_device_report):
         "l1-linf-map-f64-finished",
         "feasibility-linf-vmap-f64-finished",
         "l1-linf-map-f32-raw",
+        "l1-l2-map-f64-finished",
     ],
 )
 def test_sharded_batch_equals_one_device(four_device_report, key):
@@ -133,6 +140,10 @@ def test_sharded_batch_equals_one_device(four_device_report, key):
     assert case["count"] == 6  # the two padding dummies are dropped
     assert case["same_status"] and case["same_iterations"]
     assert case["diff"] <= 1e-12
+
+
+def test_sharded_socp_batch_uses_the_compiled_finish(four_device_report):
+    assert four_device_report["l2 compiled finishes"] == 6
 
 
 def test_known_rotation_operator_sharded_over_observations(four_device_report):
