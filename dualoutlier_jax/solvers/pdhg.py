@@ -1,4 +1,4 @@
-"""First-order backend: restarted PDHG on the saddle form, with an exact finish on the host.
+"""First-order backend: restarted PDHG on the saddle form, with an exact finish (compiled or on the host).
 
 Programs (NOTES section 1; the same as :class:`~dualoutlier_jax.reference.exact.ExactBackend`, see
 :mod:`dualoutlier_jax.solvers.results`), for the active measurements of one problem:
@@ -28,8 +28,10 @@ When ``n <= polish_max_n`` the PDHG point is then finished exactly by
 :mod:`dualoutlier_jax.solvers.finish` (float64 numpy): for ``linf`` an active-set simplex to a
 vertex with vertex duals (support at most ``n + 1`` rows for ``"feasibility"``); for ``l2`` without
 depth rows Newton's method on the KKT system of the identified active cones, verified afterwards (for the
-feasibility SOCP after cut LPs that identify them, ``socp_cut_rounds``). PDHG runs first to ``screen_tol``
-(``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails
+feasibility SOCP after cut LPs that identify them, ``socp_cut_rounds``). The L1 programs of dense problems go
+to compiled versions of these finishes first (:mod:`dualoutlier_jax.solvers.vertex` for the LP,
+:mod:`dualoutlier_jax.solvers.cone_newton` for the SOCP; ``compiled_finish``), the host methods where they give
+up. PDHG runs first to ``screen_tol`` (``feasibility_screen_tol``, ``socp_screen_tol``); if the finish fails
 it continues to ``tol`` and the finish is tried again; if that fails too the PDHG solution is returned
 with its own status and a message saying so. SOCPs with depth rows, and large ``n``, get the PDHG solution only.
 
@@ -487,17 +489,19 @@ class PDHGBackend:
         compiled_finish: finish the LPs of dense problems (homographies, triangulations, 1D) by the compiled
             vertex method of :mod:`dualoutlier_jax.solvers.vertex` first (same certificates), the L1 LP in
             :meth:`solve` (about 3x faster than the host method on a CPU) and both LPs in :meth:`solve_batch`
-            (vmapped or mapped over the batch); the host method of :mod:`dualoutlier_jax.solvers.finish` runs
-            only where it gives up. Compiling it takes 3-4 s per size bucket, the time of some 1,500 host
-            finishes, so ``"auto"`` (the default) waits until it pays: :meth:`solve` uses it for a bucket from
-            the ``COMPILED_FINISH_AFTER``-th L1 solve of that bucket in this process on, :meth:`solve_batch` for
-            batches of at least that many problems. ``True`` always uses it (benchmarks, long runs), ``False``
-            never.
+            (vmapped or mapped over the batch); the same for the L1 SOCP of dense problems without depth rows by
+            the compiled Newton method of :mod:`dualoutlier_jax.solvers.cone_newton` (5x faster than the host
+            method on paper homographies: 3.3 against 17-18 ms); the host methods of
+            :mod:`dualoutlier_jax.solvers.finish` run only where they give up. Compiling takes 3-4 s per size
+            bucket, the time of some 1,500 host LP finishes, so ``"auto"`` (the default) waits until it pays:
+            :meth:`solve` uses it for a bucket from the ``COMPILED_FINISH_AFTER``-th L1 solve of that bucket in
+            this process on, :meth:`solve_batch` for batches of at least that many problems. ``True`` always uses
+            it (benchmarks, long runs), ``False`` never.
         compiled_finish_rounds: working sets the compiled finish may use before it gives up.
-        compiled_finish_max_rows: problems with more explicit rows (measurements x rows per measurement) go to
-            the host method directly: its working set grows with the problem, the compiled one's (128 rows) does
-            not (bench_lp run 8: with it, a single L1 LP with 11,000 measurements took 0.14 s against 0.11 s, and
-            with 110,000 measurements 3.2 s against 1.3 s).
+        compiled_finish_max_rows: problems with more explicit rows (measurements x rows per measurement; for an
+            SOCP measurements x cone rows) go to the host method directly: its working set grows with the
+            problem, the compiled one's (128 rows) does not (bench_lp run 8: with it, a single L1 LP with 11,000
+            measurements took 0.14 s against 0.11 s, and with 110,000 measurements 3.2 s against 1.3 s).
         batch_mode: how :meth:`solve_batch` runs the core over the batch: ``"vmap"`` (one vectorised loop;
             every member iterates until the slowest converges, which suits accelerators), ``"map"``
             (``lax.map``, members in sequence inside one compiled call; measured 4-8x faster on a 2-core
