@@ -11,11 +11,20 @@ import pytest
 
 from dualoutlier_jax.problems.fractional import stack_problems, unstack_problems, with_norm
 from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
-from dualoutlier_jax.solvers.cone_newton import REASONS, l1_socp_finish, socp_l1_finish
+from dualoutlier_jax.solvers.cone_newton import (
+    REASONS,
+    _caratheodory,
+    _certificate,
+    _Classes,
+    cone_heights,
+    l1_socp_finish,
+    socp_l1_finish,
+)
 from dualoutlier_jax.solvers.finish import polish_socp_l1
 from dualoutlier_jax.solvers.pdhg import PDHGBackend, _batched_cone_finish
-from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
+from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
@@ -98,7 +107,7 @@ def test_weights_and_inactive_cones():
 
 
 def test_batched_modes_equal_the_single_finish():
-    problems = [homography(seed, num_points=120) for seed in (10, 11, 12)]
+    problems = [homography(seed, num_points=60) for seed in (10, 11, 12)]
     batch = stack_problems(problems)
     starts = [screened(member) for member in unstack_problems(batch)]
     active, weights, x0, z0 = (np.stack(column) for column in zip(*starts))
@@ -129,6 +138,89 @@ def test_more_boundary_cones_than_unknowns():
     boundary = (np.asarray(finish.z) > 0) & (np.asarray(finish.z) < weights)
     assert boundary.sum() <= problem.n
     assert float(finish.value) == pytest.approx(ExactBackend().solve(problem, "l1").value, rel=1e-7)
+
+
+def test_fewer_active_cones_than_unknowns():
+    """Five cones for eight unknowns: every cone can be met, the value is 0 (Clarabel's too)."""
+    problem = homography(6, num_points=60)
+    active = np.zeros(problem.num_measurements, bool)
+    active[:5] = True
+    act, w, x0, z0 = screened(problem, active=active)
+    finish = jax.device_get(socp_l1_finish(problem, act, w, x0, z0))
+    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert np.all(np.asarray(finish.z)[~act] == 0)
+    exact = ExactBackend().solve(problem, "l1", active=active)
+    assert abs(float(finish.value) - exact.value) <= 1e-7
+
+
+def optimum_classes(problem, weights, finish, extra):
+    """The classes of a certified finish (violated: ``z = u``; boundary: ``0 < z < u``), with ``extra`` more
+    satisfied cones (those closest to their boundary) put on the boundary with multiplier 0."""
+    n = problem.n
+    z = np.asarray(finish.z)
+    boundary = np.flatnonzero((z > 0) & (z < weights))
+    _, _, h = cone_heights(*dense(problem), float(problem.delta), np.asarray(finish.x))
+    satisfied = np.flatnonzero(z == 0)
+    added = satisfied[np.argsort(np.abs(np.asarray(h)[satisfied]))[:extra]]
+    P = 2 * n
+    cones = np.concatenate([boundary, added])
+    slot = np.zeros(P, np.int32)
+    slot[: cones.size] = cones
+    in_slot = np.arange(P) < cones.size
+    zb = np.zeros(P)
+    zb[: boundary.size] = z[boundary]
+    return _Classes(slot, in_slot, zb, z >= weights), np.asarray(h)
+
+
+def test_certificate_rejects_a_moved_point_and_wrong_classes():
+    problem = homography(1)
+    active, weights, x0, z0 = screened(problem)
+    A, b, c, d = dense(problem)
+    delta = float(problem.delta)
+    finish = jax.device_get(l1_socp_finish(A, b, c, d, delta, weights, x0, z0))
+    assert bool(finish.ok)
+    classes, _ = optimum_classes(problem, weights, finish, 0)
+    scale = np.abs(A).max() + delta * np.abs(c).max()
+    assert bool(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), classes, scale).certified)
+    moved = np.asarray(finish.x) + 1e-6
+    assert not bool(_certificate(A, b, c, d, delta, weights, moved, classes, scale).certified)
+    violated = classes.violated.copy()
+    violated[np.argmax(violated)] = False  # a violated cone's dual u_i dropped: stationarity fails
+    flipped = classes._replace(violated=violated)
+    assert not bool(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), flipped, scale).certified)
+
+
+def test_caratheodory_step_keeps_stationarity_and_drops_one_cone():
+    """With more boundary cones than unknowns, one step moves the multipliers along a null vector: stationarity
+    and the box are kept, the gap does not grow, one slot is freed (its cone satisfied or violated)."""
+    problem = homography(2)
+    active, weights, x0, z0 = screened(problem)
+    A, b, c, d = dense(problem)
+    delta = float(problem.delta)
+    finish = jax.device_get(l1_socp_finish(A, b, c, d, delta, weights, x0, z0))
+    assert bool(finish.ok)
+    on_boundary = int(np.sum((finish.z > 0) & (finish.z < weights)))
+    classes, h = optimum_classes(problem, weights, finish, problem.n + 1 - on_boundary + 1)
+    assert int(classes.in_slot.sum()) > problem.n
+    scale = np.abs(A).max() + delta * np.abs(c).max()
+    grads = np.asarray(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), classes, scale).grads)
+
+    def duals(cl):
+        z = np.where(np.asarray(cl.violated), weights, 0.0)
+        np.add.at(z, np.asarray(cl.slot), np.where(np.asarray(cl.in_slot), np.asarray(cl.zb), 0.0))
+        return z
+
+    def gap(cl):
+        z = duals(cl)
+        return float(weights @ np.maximum(h, 0.0) - z @ h)
+
+    reduced, moved = jax.device_get(jax.jit(_caratheodory)(classes, weights, grads, h))
+    assert bool(moved)
+    assert int(reduced.in_slot.sum()) == int(classes.in_slot.sum()) - 1
+    z_before, z_after = duals(classes), duals(reduced)
+    assert np.all(z_after >= 0) and np.all(z_after <= weights + 1e-12)
+    np.testing.assert_allclose(z_after @ grads, z_before @ grads, atol=1e-9 * (1 + np.abs(grads).max() * weights.sum()))
+    assert gap(reduced) <= gap(classes) + 1e-12 * (1 + abs(gap(classes)))
 
 
 def test_gives_up_with_a_reason():
@@ -179,9 +271,30 @@ def test_backend_falls_back_to_the_host_method(monkeypatch):
     assert sol.value == pytest.approx(reference.value, rel=1e-12)
 
 
+def test_batch_falls_back_to_the_host_method(monkeypatch):
+    """Members whose batched compiled finish gives up are finished by the host method from the same point."""
+    import dualoutlier_jax.solvers.pdhg as pdhg_module
+
+    def refuse(problem_batch, active, weights, x, z, *, mode):
+        finish = jax.vmap(socp_l1_finish)(problem_batch, active, weights, x, z)
+        return finish._replace(ok=finish.ok & False)
+
+    monkeypatch.setattr(pdhg_module, "_batched_cone_finish", refuse)
+    batch = stack_problems([homography(seed, num_points=60) for seed in (24, 25)])
+    solutions = PDHGBackend(compiled_finish=True).solve_batch(batch, "l1")
+    for member, sol in zip(unstack_problems(batch), solutions):
+        assert "compiled" not in sol.message and "exact KKT finish" in sol.message
+        assert sol.value == pytest.approx(PDHGBackend(compiled_finish=False).solve(member, "l1").value, rel=1e-12)
+
+
 def test_rejects_what_it_cannot_finish():
     problem = homography(9, num_points=40)
     m = problem.num_measurements
     args = (np.ones(m, bool), np.ones(m), np.zeros(problem.n), np.zeros(m))
-    with pytest.raises(ValueError, match="l2"):
+    with pytest.raises(ValueError, match="problem.*norm='linf'"):
         socp_l1_finish(with_norm(problem, "linf"), *args)
+    scene = known_rotation_scene(0, num_cameras=4, num_points=10)
+    sparse = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0, norm="l2")
+    m = sparse.num_measurements
+    with pytest.raises(ValueError, match="dense=False"):
+        socp_l1_finish(sparse, np.ones(m, bool), np.ones(m), np.zeros(sparse.n), np.zeros(m))

@@ -16,22 +16,28 @@ Classes: the cones are violated ``V`` (dual ``z_i = u_i``), boundary ``B`` (``h_
 in ``(x, z_B)`` by Newton steps on the ``(n + P)``-square KKT system (``P = 2 n`` boundary slots, unused ones
 carrying identity rows): an LU solve where its pivots say the system is well conditioned, the least-squares step
 otherwise (more boundary cones than unknowns make it singular); each step is halved while the boundary residual
-grows. ``B`` starts as the ``n`` cones closest to their boundary, those whose approximate dual ``z0`` is strictly
-inside ``(0, u_i)`` first. After each Newton run every cone is scored and the worst offender (a boundary
-multiplier outside ``[0, u_i]``, or a residual of the wrong sign for its class) is reclassified, one per round.
+after it exceeds the whole KKT residual before it (as in the host method). ``B`` starts as the ``n`` cones closest
+to their boundary, those whose approximate dual ``z0`` is strictly inside ``(0, u_i)`` first. After each Newton run
+every cone is scored and the worst offender (a boundary multiplier outside ``[0, u_i]``, or a residual of the wrong
+sign for its class) is reclassified, one per round.
 Once no cone offends, Newton runs once more to full precision (the strict stop of
 :func:`~dualoutlier_jax.solvers.finish._newton_converged`).
 
+Where no cone offends after the strict run but more than ``n`` cones are on the boundary and the check below fails
+(they over-determine ``x``, and Newton's least-squares point leaves a gap), a Caratheodory step on the multipliers
+moves one of them to ``0`` or ``u_i`` with stationarity kept, and the rounds go on.
+
 Termination and verification: the answer is accepted (``ok``) only when a round ended with no offender after the
-strict Newton run and, on all cones, the stationarity ``||sum_i z_i grad h_i||_inf <= 1e-10 s (1 + sum z)`` (``s``
-the largest coefficient) and the primal-dual gap ``|f(x) - sum_i z_i (uhat_i^T b_i - delta d_i)| <= 1e-9 (1 + f)``
-hold: the host method's certificate. It gives up (``ok = False``, with a :data:`REASONS` entry) when a cone's
-numerator vanishes, when a cone should join ``B`` but every slot is taken, after ``max_rounds``
-reclassifications, or when the final check fails.
+strict Newton run and, on all cones, ``0 <= z <= u``, the stationarity ``||sum_i z_i grad h_i||_inf <= 1e-10 s
+(1 + sum z)`` (``s`` the largest coefficient) and the primal-dual gap ``|f(x) - sum_i z_i (uhat_i^T b_i - delta
+d_i)| <= 1e-9 (1 + f)`` hold: the host method's certificate. It gives up (``ok = False``, with a :data:`REASONS`
+entry) when a cone's numerator vanishes or a Newton step is not finite, when a cone should join ``B`` but every
+slot is taken, after ``max_rounds`` reclassifications, or when the final check fails.
 
 Measured on 100 paper homographies (660 cones, ``n = 8``) after PDHG's screen at ``socp_screen_tol``, on a 2-core
-CPU under ``lax.map``: 3.2 ms per problem (9.9 rounds, 84 Newton steps) against 17-18 ms for the host method, the
-same values to 1e-15 relative and the same removed sets; both give up on the same one problem of the 100.
+CPU under ``lax.map``: 3.3 ms per problem (9.9 rounds, 84 Newton steps) against 17-18 ms for the host method, the
+same values to 1e-15 relative and the same removed sets; 100 of 100 certified, where the host method gives up on
+one (seed 70, nine boundary cones for eight unknowns).
 """
 
 from __future__ import annotations
@@ -47,11 +53,12 @@ from ..problems.fractional import Problem
 REASONS = (
     "",
     "a cone's numerator vanished (Newton needs ||A_i x + b_i|| > 0)",
+    "a Newton step was not finite",
     "more boundary cones than the boundary slots hold",
     "the classes did not settle within the round cap",
     "the certificate check failed (stationarity or gap)",
 )
-_ZERO_NUMERATOR, _SLOTS_FULL, _ROUNDS, _CERTIFICATE = range(1, 5)
+_ZERO_NUMERATOR, _NON_FINITE, _SLOTS_FULL, _ROUNDS, _CERTIFICATE = range(1, 6)
 LINE_SEARCH_HALVINGS = 20
 OFFENDER_TOL = 1e-12
 
@@ -101,7 +108,7 @@ class _NewtonState(NamedTuple):
     previous: jax.Array
     count: jax.Array
     stop: jax.Array
-    zero_numerator: jax.Array
+    failure: jax.Array
 
 
 def cone_heights(A, b, c, d, delta, x):
@@ -134,7 +141,8 @@ def _norm_hessian(A, uhat, grad_u, alpha):
 def _kkt_step(J, F):
     """``-J^{-1} F`` by LU where the pivots say ``J`` is well conditioned (``min |U_ii| > 1e-10 max |U_ii|``), else
     the least-squares step (``lstsq``, about 12x the cost on a CPU: more boundary cones than unknowns leave ``J``
-    singular)."""
+    singular). Under ``vmap`` the ``cond`` becomes a select and both are computed for every member (so
+    ``batch_mode="map"``, the CPU default, is the faster one there)."""
     lu, pivots = jax.scipy.linalg.lu_factor(J)
     diagonal = jnp.abs(jnp.diagonal(lu))
     step = jax.scipy.linalg.lu_solve((lu, pivots), -F)
@@ -143,8 +151,8 @@ def _kkt_step(J, F):
 
 
 def _newton(A, b, c, d, delta, weights, x, classes: _Classes, strict, newton_steps):
-    """Newton's method on the optimality conditions with the classes fixed. Returns ``(x, zb, steps,
-    zero_numerator)``."""
+    """Newton's method on the optimality conditions with the classes fixed. Returns ``(x, zb, steps, failure)``,
+    ``failure`` a :data:`REASONS` index (``0``, a vanished numerator, or a non-finite step)."""
     M, _, n = A.shape
     in_boundary = jnp.zeros(M, bool).at[classes.slot].max(classes.in_slot)
     fixed = classes.violated & ~in_boundary
@@ -184,19 +192,21 @@ def _newton(A, b, c, d, delta, weights, x, classes: _Classes, strict, newton_ste
         step = jax.lax.while_loop(keep_halving, halve, (step, 0))[0]
         x = s.x + step[:n]
         converged = _newton_converged(step, x, s.previous, strict)
-        bad = zero | ~jnp.all(jnp.isfinite(step))
+        failure = jnp.where(zero, _ZERO_NUMERATOR, jnp.where(jnp.all(jnp.isfinite(step)), 0, _NON_FINITE))
+        bad = failure != 0
         return _NewtonState(
             x=jnp.where(bad, s.x, x),
             zb=jnp.where(bad, s.zb, s.zb + step[n:]),
             previous=jnp.max(jnp.abs(step)),
             count=s.count + 1,
             stop=converged | bad,
-            zero_numerator=bad,
+            failure=failure.astype(jnp.int32),
         )
 
-    start = _NewtonState(x, classes.zb, jnp.asarray(jnp.inf, x.dtype), jnp.zeros((), jnp.int32), False, False)
+    zero = jnp.zeros((), jnp.int32)
+    start = _NewtonState(x, classes.zb, jnp.asarray(jnp.inf, x.dtype), zero, jnp.asarray(False), zero)
     final = jax.lax.while_loop(lambda s: ~s.stop & (s.count < newton_steps), body, start)
-    return final.x, final.zb, final.count, final.zero_numerator
+    return final.x, final.zb, final.count, final.failure
 
 
 def _initial_classes(A, b, c, d, delta, weights, x0, z0, P: int) -> _Classes:
@@ -249,29 +259,32 @@ class _Certificate(NamedTuple):
 
 
 def _certificate(A, b, c, d, delta, weights, x, classes: _Classes, scale) -> _Certificate:
-    """The duals of the classes at ``x`` (boundary multipliers clipped to ``[0, u_i]``) and whether they certify
-    the L1 value there: stationarity and the primal-dual gap (module docstring)."""
+    """The duals of the classes at ``x`` (boundary multipliers clipped to ``[0, u_i]``), the cone gradients there,
+    and whether the duals certify the L1 value: ``0 <= z <= u``, no cone both violated and on the boundary,
+    stationarity and the primal-dual gap (module docstring)."""
     u, norm, h = cone_heights(A, b, c, d, delta, x)
     boundary_z = jnp.where(classes.in_slot, jnp.clip(classes.zb, 0.0, weights[classes.slot]), 0.0)
     z = jnp.where(classes.violated, weights, 0.0).at[classes.slot].add(boundary_z)
     positive = z > 0
-    safe = jnp.where(positive & (norm > 0), norm, 1.0)
-    uhat = u / safe[:, None]
+    uhat = u / jnp.where(norm > 0, norm, 1.0)[:, None]
     grads = jnp.einsum("mk,mkn->mn", uhat, A) - delta * c
     stationarity = jnp.max(jnp.abs(jnp.where(positive, z, 0.0) @ grads))
     value = jnp.sum(weights * jnp.maximum(h, 0.0))
     dual = jnp.sum(jnp.where(positive, z * (jnp.sum(b * uhat, axis=1) - delta * d), 0.0))
+    in_boundary = jnp.zeros(z.shape[0], bool).at[classes.slot].max(classes.in_slot)
     certified = (stationarity <= 1e-10 * scale * (1.0 + jnp.sum(z))) & (jnp.abs(value - dual) <= 1e-9 * (1.0 + value))
-    certified = certified & ~jnp.any(positive & (norm <= 0))
+    certified = certified & ~jnp.any(positive & (norm <= 0)) & jnp.all(z <= weights)
+    certified = certified & ~jnp.any(classes.violated & in_boundary)
     w = jnp.where(positive[:, None], -z[:, None] * uhat, 0.0)
     return _Certificate(z, w, value, grads, certified)
 
 
-def _caratheodory(classes: _Classes, weights, grads, h) -> _Classes:
+def _caratheodory(classes: _Classes, weights, grads, h):
     """One boundary cone fewer, stationarity kept: more than ``n`` boundary cones over-determine ``x`` (Newton's
     least-squares point leaves some off their boundary, hence a gap ``sum_B (u_i max(h_i, 0) - z_i h_i)``). Along a
     null vector ``nu`` of ``sum_B nu_i grad h_i`` (the sign with ``nu^T h_B >= 0``, which does not raise the gap) the
-    multipliers move until one reaches ``0`` (that cone becomes satisfied) or ``u_i`` (violated)."""
+    multipliers move until one reaches ``0`` (that cone becomes satisfied) or ``u_i`` (violated). Returns
+    ``(classes, moved)``; ``moved`` is False (the classes unchanged) where no multiplier can move (``nu = 0``)."""
     gB = jnp.where(classes.in_slot[:, None], grads[classes.slot], 0.0)
     unused = jnp.diag(jnp.where(classes.in_slot, 0.0, 1.0))
     null = jnp.linalg.svd(jnp.concatenate([gB.T, unused]))[2][-1]
@@ -282,11 +295,13 @@ def _caratheodory(classes: _Classes, weights, grads, h) -> _Classes:
     to_upper = jnp.where(classes.in_slot & (null > 0), (upper - classes.zb) / jnp.where(null > 0, null, 1.0), jnp.inf)
     limits = jnp.minimum(to_zero, to_upper)
     leaving = jnp.argmin(limits)
-    t = jnp.maximum(limits[leaving], 0.0)
+    moved = jnp.isfinite(limits[leaving])
+    t = jnp.where(moved, jnp.maximum(limits[leaving], 0.0), 0.0)
     zb = jnp.where(classes.in_slot, jnp.clip(classes.zb + t * null, 0.0, upper), 0.0)
     violated = classes.violated.at[classes.slot[leaving]].set(to_upper[leaving] <= to_zero[leaving])
     in_slot = classes.in_slot.at[leaving].set(False)
-    return _Classes(classes.slot, in_slot, jnp.where(in_slot, zb, 0.0), violated)
+    reduced = _Classes(classes.slot, in_slot, jnp.where(in_slot, zb, 0.0), violated)
+    return jax.tree_util.tree_map(lambda new, old: jnp.where(moved, new, old), reduced, classes), moved
 
 
 def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_steps=30) -> ConeFinish:
@@ -312,7 +327,7 @@ def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_ste
     def body(s: _RoundState) -> _RoundState:
         cl = s.classes
         in_boundary = jnp.zeros(M, bool).at[cl.slot].max(cl.in_slot)
-        x, zb, count, zero = _newton(A, b, c, d, delta, weights, s.x, cl, s.strict, newton_steps)
+        x, zb, count, failure = _newton(A, b, c, d, delta, weights, s.x, cl, s.strict, newton_steps)
         cl = cl._replace(zb=jnp.where(cl.in_slot, zb, 0.0))
         u, norm, h = cone_heights(A, b, c, d, delta, x)
         size = norm + delta * jnp.abs(c @ x + d) + 1e-300
@@ -330,15 +345,17 @@ def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_ste
         # Caratheodory step and Newton runs again.
         def settled_classes():
             check = _certificate(A, b, c, d, delta, weights, x, cl, scale)
-            reduce = ~check.certified & (jnp.sum(cl.in_slot) > n)
-            return jax.lax.cond(reduce, lambda: _caratheodory(cl, weights, check.grads, h), lambda: cl), reduce
+            over = ~check.certified & (jnp.sum(cl.in_slot) > n)
+            return jax.lax.cond(
+                over, lambda: _caratheodory(cl, weights, check.grads, h), lambda: (cl, jnp.asarray(False))
+            )
 
         new_classes, reduce = jax.lax.cond(
             ~offending & s.strict, settled_classes, lambda: (new_classes, jnp.asarray(False))
         )
         changed = offending | reduce
-        failed = zero | slots_full
-        reason = jnp.where(zero, _ZERO_NUMERATOR, jnp.where(slots_full, _SLOTS_FULL, 0))
+        failed = (failure != 0) | slots_full
+        reason = jnp.where(failure != 0, failure, jnp.where(slots_full, _SLOTS_FULL, 0))
         rounds = s.rounds + changed.astype(jnp.int32)
         out_of_rounds = changed & (rounds >= max_rounds)
         reason = jnp.where(failed, reason, jnp.where(out_of_rounds, _ROUNDS, 0))
@@ -374,7 +391,10 @@ def socp_l1_finish(problem: Problem, active, weights, x0, z0, max_rounds=60, new
     """:func:`l1_socp_finish` on the cones of one dense Euclidean problem without depth rows; ``active (m,)`` and
     ``mask`` select the measurements, ``weights (m,)`` weight them, ``z0 (m,)`` are PDHG's cone duals."""
     if problem.norm != "l2" or not problem.dense or problem.has_depth:
-        raise ValueError("socp_l1_finish takes a dense Euclidean (norm='l2') problem without depth rows")
+        raise ValueError(
+            "problem: socp_l1_finish takes a dense Euclidean problem without depth rows, got "
+            f"norm={problem.norm!r}, dense={problem.dense}, has_depth={problem.has_depth}"
+        )
     dtype = problem.A.dtype
     u = jnp.where(active & problem.mask, jnp.asarray(weights, dtype), 0.0)
     return l1_socp_finish(

@@ -89,7 +89,7 @@ FLOAT32_TOL_FLOOR = 1e-5
 _DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 _linear_rows = jax.jit(linear_rows)
 COMPILED_FINISH_AFTER = 32
-_BUCKET_SOLVES: collections.Counter = collections.Counter()  # (program, n, bucket m) -> single solves so far
+_BUCKET_SOLVES: collections.Counter = collections.Counter()  # (program, norm, n, bucket m) -> single solves so far
 _pad_measurements = jax.jit(pad_measurements, static_argnums=1)
 
 
@@ -492,8 +492,9 @@ class PDHGBackend:
             (vmapped or mapped over the batch); the same for the L1 SOCP of dense problems without depth rows by
             the compiled Newton method of :mod:`dualoutlier_jax.solvers.cone_newton` (5x faster than the host
             method on paper homographies: 3.3 against 17-18 ms); the host methods of
-            :mod:`dualoutlier_jax.solvers.finish` run only where they give up. Compiling takes 3-4 s per size
-            bucket, the time of some 1,500 host LP finishes, so ``"auto"`` (the default) waits until it pays:
+            :mod:`dualoutlier_jax.solvers.finish` run only where they give up. Compiling takes 3-6 s per size
+            bucket, the time of some 1,500 host LP finishes or 300 host SOCP finishes, so ``"auto"`` (the
+            default) waits until a long run is likely:
             :meth:`solve` uses it for a bucket from the ``COMPILED_FINISH_AFTER``-th L1 solve of that bucket in
             this process on, :meth:`solve_batch` for batches of at least that many problems. ``True`` always uses
             it (benchmarks, long runs), ``False`` never.
