@@ -149,8 +149,33 @@ def forward(problem: Problem, op: Operator, x: jax.Array) -> tuple[jax.Array, ja
     return gx - op.rhs, ax + op.cone_b, problem.delta * (cx + op.cone_d)
 
 
-def adjoint(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w: jax.Array) -> jax.Array:
-    """``G^T y + A^T w - delta C^T z`` (scaled coordinates), the x-gradient of the saddle function."""
+class TransposedBlocks(NamedTuple):
+    """The blocks of a dense problem's operator transposed, ``(q, m r)``, ``(q, m k)`` and ``(q, m)``, so that the
+    adjoint is three plain matrix-vector products (see :func:`transposed_blocks`)."""
+
+    coef: jax.Array
+    cone_A: jax.Array
+    cone_c: jax.Array
+
+
+def transposed_blocks(op: Operator) -> TransposedBlocks:
+    """:class:`TransposedBlocks` of a dense problem's ``op``. Computed once before a loop of adjoints (PDHG), they
+    save the transposes XLA otherwise makes of the ``(m, k, q)`` blocks in every product: on a CPU the PDHG iteration
+    of a paper homography (660 cones) went from 19.8 to about 13 us."""
+    q = op.coef.shape[-1]
+    return TransposedBlocks(op.coef.reshape(-1, q).T, op.cone_A.reshape(-1, q).T, op.cone_c.T)
+
+
+def adjoint(
+    problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w: jax.Array, transposed: TransposedBlocks | None = None
+) -> jax.Array:
+    """``G^T y + A^T w - delta C^T z`` (scaled coordinates), the x-gradient of the saddle function; ``transposed``
+    (dense problems, from :func:`transposed_blocks`) gives the same values by plain matrix-vector products."""
+    if transposed is not None:
+        out = transposed.coef @ y.reshape(-1)
+        if problem.norm == "linf":
+            return out
+        return out + transposed.cone_A @ w.reshape(-1) - problem.delta * (transposed.cone_c @ z)
     if problem.norm == "linf":  # no cones: skip their (zero) blocks
         return _scatter(problem, jnp.einsum("mrq,mr->mq", op.coef, y))
     local = (

@@ -79,6 +79,7 @@ from .operators import (
     linear_rows,
     operator_norm,
     rows_per_measurement,
+    transposed_blocks,
 )
 from .results import PROGRAMS, ProgramSolution, Status, lp_solution
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
@@ -177,10 +178,10 @@ def _primal_value(problem: Problem, op: Operator, program: str, x):
     return jnp.maximum(0.0, jnp.maximum(rows, cones))
 
 
-def _score(problem, op, program, omega, x, y, z, w):
+def _score(problem, op, program, omega, x, y, z, w, transposed=None):
     primal = _primal_value(problem, op, program, x)
     dual = dual_constant(problem, op, y, z, w)
-    dres = jnp.linalg.norm(adjoint(problem, op, y, z, w))
+    dres = jnp.linalg.norm(adjoint(problem, op, y, z, w, transposed))
     gap = primal - dual
     mass = jnp.sum(jnp.abs(y)) + jnp.sum(jnp.abs(z))
     rel_gap = jnp.abs(gap) / (1.0 + jnp.abs(primal) + jnp.abs(dual))
@@ -208,6 +209,7 @@ def pdhg_core(
     module docstring for the program, the iteration and the termination test.
     """
     op = build_operator(problem, active, weights)
+    transposed = transposed_blocks(op) if problem.dense else None
     dtype = op.coef.dtype
     eta = 0.95 / operator_norm(problem, op)
     m, k = problem.b.shape
@@ -217,7 +219,7 @@ def pdhg_core(
         problem, op, program, jnp.where(op.row_ok, y0, 0.0), jnp.zeros(m, dtype), jnp.zeros((m, k_cone), dtype)
     )
     omega = jnp.ones((), dtype)
-    kkt0 = _score(problem, op, program, omega, x, y, z, w)[0]
+    kkt0 = _score(problem, op, program, omega, x, y, z, w, transposed)[0]
     zero = jnp.zeros((), dtype)
     state = PDHGState(
         x=x,
@@ -244,7 +246,7 @@ def pdhg_core(
 
     def step(tau, sigma, carry):
         x, y, z, w, sx, sy, sz, sw = carry
-        x_new = x - tau * adjoint(problem, op, y, z, w)
+        x_new = x - tau * adjoint(problem, op, y, z, w, transposed)
         gx, ax, tx = forward(problem, op, 2.0 * x_new - x)
         y_new, z_new, w_new = _project(problem, op, program, y + sigma * gx, z - sigma * tx, w + sigma * ax)
         return x_new, y_new, z_new, w_new, sx + x_new, sy + y_new, sz + z_new, sw + w_new
@@ -257,8 +259,8 @@ def pdhg_core(
         count = s.count + check_every
         iteration = s.iteration + check_every
         ax_, ay, az, aw = sx / count, sy / count, sz / count, sw / count
-        cur = _score(problem, op, program, s.omega, x, y, z, w)
-        avg = _score(problem, op, program, s.omega, ax_, ay, az, aw)
+        cur = _score(problem, op, program, s.omega, x, y, z, w, transposed)
+        avg = _score(problem, op, program, s.omega, ax_, ay, az, aw, transposed)
         use_avg = avg[0] < cur[0]
         pick = lambda a, b: jnp.where(use_avg, a, b)
         cx, cy, cz, cw = pick(ax_, x), pick(ay, y), pick(az, z), pick(aw, w)
@@ -306,7 +308,9 @@ def pdhg_core(
         return jax.tree_util.tree_map(lambda old, upd: jnp.where(s.done, old, upd), s, new)
 
     final = jax.lax.while_loop(lambda s: ~s.done, outer, state)
-    kkt, primal, dual, rel_gap, rel_dual = _score(problem, op, program, final.omega, final.x, final.y, final.z, final.w)
+    kkt, primal, dual, rel_gap, rel_dual = _score(
+        problem, op, program, final.omega, final.x, final.y, final.z, final.w, transposed
+    )
     feasible = primal <= 0.0
     y_out = jnp.where(feasible, 0.0, final.y)
     z_out = jnp.where(feasible, 0.0, final.z)
