@@ -172,13 +172,19 @@ def optimum_classes(problem, weights, finish, extra):
     return _Classes(slot, in_slot, zb, z >= weights), np.asarray(h)
 
 
-def test_certificate_rejects_a_moved_point_and_wrong_classes():
-    problem = homography(1)
-    active, weights, x0, z0 = screened(problem)
+def certified_finish(problem):
+    """The screened start, the dense blocks and a certified compiled finish of ``problem``'s L1 SOCP."""
+    _, weights, x0, z0 = screened(problem)
     A, b, c, d = dense(problem)
     delta = float(problem.delta)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, delta, weights, x0, z0))
-    assert bool(finish.ok)
+    assert bool(finish.ok), REASONS[int(finish.reason)]
+    return weights, (A, b, c, d), delta, finish
+
+
+def test_certificate_rejects_a_moved_point_and_wrong_classes():
+    problem = homography(1)
+    weights, (A, b, c, d), delta, finish = certified_finish(problem)
     classes, _ = optimum_classes(problem, weights, finish, 0)
     scale = np.abs(A).max() + delta * np.abs(c).max()
     assert bool(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), classes, scale).certified)
@@ -194,11 +200,7 @@ def test_caratheodory_step_keeps_stationarity_and_drops_one_cone():
     """With more boundary cones than unknowns, one step moves the multipliers along a null vector: stationarity
     and the box are kept, the gap does not grow, one slot is freed (its cone satisfied or violated)."""
     problem = homography(2)
-    active, weights, x0, z0 = screened(problem)
-    A, b, c, d = dense(problem)
-    delta = float(problem.delta)
-    finish = jax.device_get(l1_socp_finish(A, b, c, d, delta, weights, x0, z0))
-    assert bool(finish.ok)
+    weights, (A, b, c, d), delta, finish = certified_finish(problem)
     on_boundary = int(np.sum((finish.z > 0) & (finish.z < weights)))
     classes, h = optimum_classes(problem, weights, finish, problem.n + 1 - on_boundary + 1)
     assert int(classes.in_slot.sum()) > problem.n
