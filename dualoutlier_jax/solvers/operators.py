@@ -160,8 +160,9 @@ class TransposedBlocks(NamedTuple):
 
 def transposed_blocks(op: Operator) -> TransposedBlocks:
     """:class:`TransposedBlocks` of a dense problem's ``op``. Computed once before a loop of adjoints (PDHG), they
-    save the transposes XLA otherwise makes of the ``(m, k, q)`` blocks in every product: on a CPU the PDHG iteration
-    of a paper homography (660 cones) went from 19.8 to about 13 us."""
+    save the transposes XLA otherwise makes of the ``(m, k, q)`` blocks in every product: on a CPU the whole PDHG
+    iteration of a paper homography's L1 SOCP (660 cones) went from 19.8 to 15.0 us, its L1 LP's from 12.0 to 10.1
+    us per problem in a batch."""
     q = op.coef.shape[-1]
     return TransposedBlocks(op.coef.reshape(-1, q).T, op.cone_A.reshape(-1, q).T, op.cone_c.T)
 
