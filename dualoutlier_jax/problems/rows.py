@@ -110,7 +110,7 @@ def _blocks(problem: Problem, active) -> _Blocks:
     """The rows and cones of the measurements in ``problem.mask & active`` in local coordinates (module
     docstring for the formulas)."""
     if problem.batch_shape:
-        raise ValueError("explicit_program takes a single problem; index the batch first")
+        raise ValueError("explicit_program and local_program take a single problem; index the batch first")
     arr = _numpy(problem)
     mask = arr["mask"] if active is None else arr["mask"] & np.asarray(active, bool)
     idx = np.flatnonzero(mask)
@@ -145,11 +145,28 @@ def _row_columns(cols: np.ndarray, coef: np.ndarray) -> np.ndarray:
     return np.repeat(cols, coef.shape[0] // M, axis=0) if M else np.zeros((0, cols.shape[1]), int)
 
 
+def _assembled(blocks: _Blocks, matrix, empty) -> tuple:
+    """``(G, g, cone_A, cone_b, cone_c, cone_d, cone_owner)`` from ``blocks``, every coefficient block turned into a
+    matrix by ``matrix(coef)`` (sparse or dense, see the two callers); ``empty()`` is a matrix with no rows."""
+    if blocks.row_blocks:
+        parts = [matrix(coef) for coef, *_ in blocks.row_blocks]
+        if len(parts) == 1:
+            G = parts[0]
+        else:
+            G = sp.vstack(parts, format="csr") if sp.issparse(parts[0]) else np.vstack(parts)
+        g = np.concatenate([rhs for _, rhs, *_ in blocks.row_blocks])
+    else:
+        G, g = empty(), np.zeros(0)
+    if blocks.cone_A is None:
+        return G, g, empty(), np.zeros(0), empty(), np.zeros(0), np.zeros(0, int)
+    return G, g, matrix(blocks.cone_A), blocks.cone_b, matrix(blocks.cone_c), blocks.cone_d, blocks.idx
+
+
 def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
     """Rows and cones of the measurements in ``problem.mask & active`` (single problem)."""
     blocks = _blocks(problem, active)
-    idx, cols = blocks.idx, blocks.cols
-    M, q = cols.shape
+    cols = blocks.cols
+    q = cols.shape[1]
     n = problem.n
 
     def block_matrix(coef: np.ndarray) -> sp.csr_matrix:
@@ -162,25 +179,12 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
         matrix.sum_duplicates()
         return matrix
 
+    G, g, cone_A, cone_b, cone_c, cone_d, cone_owner = _assembled(blocks, block_matrix, lambda: sp.csr_matrix((0, n)))
     if blocks.row_blocks:
-        matrices = [block_matrix(coef) for coef, *_ in blocks.row_blocks]
-        G = matrices[0] if len(matrices) == 1 else sp.vstack(matrices, format="csr")
-        g, row_owner, row_kind = (np.concatenate(part) for part in list(zip(*blocks.row_blocks))[1:])
+        row_owner = np.concatenate([owner for _, _, owner, _ in blocks.row_blocks])
+        row_kind = np.concatenate([kind for *_, kind in blocks.row_blocks])
     else:
-        G = sp.csr_matrix((0, n))
-        g = np.zeros(0)
-        row_owner = np.zeros(0, int)
-        row_kind = np.zeros(0, np.int8)
-
-    if blocks.cone_A is not None:
-        cone_A, cone_b = block_matrix(blocks.cone_A), blocks.cone_b
-        cone_c, cone_d, cone_owner = block_matrix(blocks.cone_c), blocks.cone_d, idx
-    else:
-        cone_A = sp.csr_matrix((0, n))
-        cone_b = np.zeros(0)
-        cone_c = sp.csr_matrix((0, n))
-        cone_d = np.zeros(0)
-        cone_owner = np.zeros(0, int)
+        row_owner, row_kind = np.zeros(0, int), np.zeros(0, np.int8)
     return ExplicitProgram(
         G=G,
         g=g,
@@ -191,7 +195,7 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
         cone_c=cone_c,
         cone_d=cone_d,
         cone_owner=cone_owner,
-        measurements=idx,
+        measurements=blocks.idx,
         delta=blocks.delta,
         n=n,
         k=problem.measurement_dim,
@@ -201,10 +205,9 @@ def explicit_program(problem: Problem, active=None) -> ExplicitProgram:
 def local_program(problem: Problem, active=None) -> LocalProgram:
     """:func:`explicit_program` on the columns the measurements in ``problem.mask & active`` touch, dense."""
     blocks = _blocks(problem, active)
-    idx, cols = blocks.idx, blocks.cols
-    M, q = cols.shape
-    columns = np.unique(cols)
-    local_cols = np.searchsorted(columns, cols)
+    q = blocks.cols.shape[1]
+    columns = np.unique(blocks.cols)
+    local_cols = np.searchsorted(columns, blocks.cols)
 
     def dense(coef: np.ndarray) -> np.ndarray:
         out = np.zeros((coef.shape[0], columns.size))
@@ -212,17 +215,7 @@ def local_program(problem: Problem, active=None) -> LocalProgram:
         np.add.at(out, (np.repeat(np.arange(coef.shape[0]), q), place.reshape(-1)), coef.reshape(-1))
         return out
 
-    if blocks.row_blocks:
-        G = np.vstack([dense(coef) for coef, *_ in blocks.row_blocks])
-        g = np.concatenate([rhs for _, rhs, *_ in blocks.row_blocks])
-    else:
-        G, g = np.zeros((0, columns.size)), np.zeros(0)
-    if blocks.cone_A is not None:
-        cone_A, cone_b, cone_c, cone_d = dense(blocks.cone_A), blocks.cone_b, dense(blocks.cone_c), blocks.cone_d
-        cone_owner = idx
-    else:
-        cone_A, cone_b = np.zeros((0, columns.size)), np.zeros(0)
-        cone_c, cone_d, cone_owner = np.zeros((0, columns.size)), np.zeros(0), np.zeros(0, int)
+    G, g, cone_A, cone_b, cone_c, cone_d, cone_owner = _assembled(blocks, dense, lambda: np.zeros((0, columns.size)))
     return LocalProgram(
         G=G,
         g=g,
@@ -231,7 +224,7 @@ def local_program(problem: Problem, active=None) -> LocalProgram:
         cone_c=cone_c,
         cone_d=cone_d,
         cone_owner=cone_owner,
-        measurements=idx,
+        measurements=blocks.idx,
         columns=columns,
         delta=blocks.delta,
         n=problem.n,

@@ -111,6 +111,11 @@ class _NewtonState(NamedTuple):
     failure: jax.Array
 
 
+def _in_boundary(classes: _Classes, M: int) -> jax.Array:
+    """``(M,)``: which cones hold a boundary slot."""
+    return jnp.zeros(M, bool).at[classes.slot].max(classes.in_slot)
+
+
 def cone_heights(A, b, c, d, delta, x):
     """``(u, ||u||, h)`` of the cones at ``x``: ``u_i = A_i x + b_i``, ``h_i = ||u_i|| - delta (c_i^T x + d_i)``."""
     u = jnp.einsum("mkn,n->mk", A, x) + b
@@ -150,11 +155,11 @@ def _kkt_step(J, F):
     return jax.lax.cond(well, lambda: step, lambda: jnp.linalg.lstsq(J, -F)[0])
 
 
-def _newton(A, b, c, d, delta, weights, x, classes: _Classes, strict, newton_steps):
-    """Newton's method on the optimality conditions with the classes fixed. Returns ``(x, zb, steps, failure)``,
-    ``failure`` a :data:`REASONS` index (``0``, a vanished numerator, or a non-finite step)."""
-    M, _, n = A.shape
-    in_boundary = jnp.zeros(M, bool).at[classes.slot].max(classes.in_slot)
+def _newton(A, b, c, d, delta, weights, x, classes: _Classes, in_boundary, strict, newton_steps):
+    """Newton's method on the optimality conditions with the classes fixed (``in_boundary`` from
+    :func:`_in_boundary`). Returns ``(x, zb, steps, failure)``, ``failure`` a :data:`REASONS` index (``0``, a
+    vanished numerator, or a non-finite step)."""
+    n = A.shape[2]
     fixed = classes.violated & ~in_boundary
     used = fixed | in_boundary
     boundary_A, boundary_b = A[classes.slot], b[classes.slot]
@@ -271,7 +276,7 @@ def _certificate(A, b, c, d, delta, weights, x, classes: _Classes, scale) -> _Ce
     stationarity = jnp.max(jnp.abs(jnp.where(positive, z, 0.0) @ grads))
     value = jnp.sum(weights * jnp.maximum(h, 0.0))
     dual = jnp.sum(jnp.where(positive, z * (jnp.sum(b * uhat, axis=1) - delta * d), 0.0))
-    in_boundary = jnp.zeros(z.shape[0], bool).at[classes.slot].max(classes.in_slot)
+    in_boundary = _in_boundary(classes, z.shape[0])
     certified = (stationarity <= 1e-10 * scale * (1.0 + jnp.sum(z))) & (jnp.abs(value - dual) <= 1e-9 * (1.0 + value))
     certified = certified & ~jnp.any(positive & (norm <= 0)) & jnp.all(z <= weights)
     certified = certified & ~jnp.any(classes.violated & in_boundary)
@@ -326,8 +331,8 @@ def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_ste
 
     def body(s: _RoundState) -> _RoundState:
         cl = s.classes
-        in_boundary = jnp.zeros(M, bool).at[cl.slot].max(cl.in_slot)
-        x, zb, count, failure = _newton(A, b, c, d, delta, weights, s.x, cl, s.strict, newton_steps)
+        in_boundary = _in_boundary(cl, M)
+        x, zb, count, failure = _newton(A, b, c, d, delta, weights, s.x, cl, in_boundary, s.strict, newton_steps)
         cl = cl._replace(zb=jnp.where(cl.in_slot, zb, 0.0))
         u, norm, h = cone_heights(A, b, c, d, delta, x)
         size = norm + delta * jnp.abs(c @ x + d) + 1e-300

@@ -630,6 +630,16 @@ def _newton_converged(step: np.ndarray, x: np.ndarray, previous: float, strict: 
     return size <= 1e-13 * scale or (size <= 1e-11 * scale and size > 0.5 * previous)
 
 
+def _socp_failed(x0: np.ndarray, M: int, k: int, message: str):
+    """The ``(x, s, z, w, ok, message)`` result of an SOCP finish that gave up (the start point, no duals)."""
+    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, message
+
+
+def _socp_consistent(x: np.ndarray, M: int, k: int):
+    """The ``(x, s, z, w, ok, message)`` result of a point inside every cone: value 0, zero duals."""
+    return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+
+
 def _cone_parts(A_rows: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, delta: float, x: np.ndarray):
     """``(u, ||u||, h)`` of every cone at ``x``: ``u_i = A_i x + b_i`` (``A_rows = A.reshape(M k, n)``) and
     ``h_i = ||u_i|| - delta (c_i^T x + d_i)``."""
@@ -690,7 +700,7 @@ def polish_socp_feasibility(
 
     u, norm, h = parts(x)
     if h.max() <= 0:
-        return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+        return _socp_consistent(x, M, k)
     total = z0.sum()
     S = np.flatnonzero(z0 > 1e-3 * total) if total > 0 else np.array([int(np.argmax(h))])
     scale = np.abs(A).max() + delta * np.abs(c).max() + 1e-300
@@ -705,7 +715,7 @@ def polish_socp_feasibility(
         for _ in range(newton_steps):
             u, norm, h = parts(x)
             if np.any(norm[S] <= 0):
-                return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator on the support"
+                return _socp_failed(x0, M, k, "zero numerator on the support")
             uhat = u[S] / norm[S][:, None]
             grad_u, H = _cone_newton_terms(A[S], uhat, zs, norm[S])
             grads = grad_u - delta * c[S]
@@ -729,7 +739,7 @@ def polish_socp_feasibility(
         negative = zs < -1e-12
         violated = h > s + 1e-12 * (1.0 + abs(s))
         if s <= 0 and h.max() <= 0:
-            return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
+            return _socp_consistent(x, M, k)
         if negative.any():
             S = S[~negative]
             strict, done_rounds = False, done_rounds + 1
@@ -770,11 +780,11 @@ def polish_socp_feasibility(
             strict, done_rounds = False, done_rounds + 1
             continue
         if stationarity > 1e-10 * scale or abs(value - dual) > 1e-9 * (1.0 + value):
-            return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "Newton did not converge"
+            return _socp_failed(x0, M, k, "Newton did not converge")
         w = np.zeros((M, k))
         w[S] = -z[S][:, None] * uhat
         return x, value, z, w, True, ""
-    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "support did not settle"
+    return _socp_failed(x0, M, k, "support did not settle")
 
 
 def socp_feasibility_by_cuts(
@@ -821,9 +831,6 @@ def socp_feasibility_by_cuts(
     def heights(x):
         return _cone_parts(A_rows, b, c, d, delta, x)
 
-    def consistent(x):
-        return x, 0.0, np.zeros(M), np.zeros((M, k)), True, ""
-
     def tangent_rows(cones, u, norm):
         """Directions, coefficients and right-hand sides of the tangent cuts of ``cones`` at their ``u``."""
         v = u[cones] / np.maximum(norm[cones], 1e-300)[:, None]
@@ -835,7 +842,7 @@ def socp_feasibility_by_cuts(
 
     u, norm, h = heights(x)
     if h.max() <= 0:
-        return consistent(x)
+        return _socp_consistent(x, M, k)
     # The max-norm rows (+-e_j) of every cone and its tangent at x0 (measured 1.3x faster than without), then the
     # cuts: directions, coefficients, right-hand sides and owning cones of every row. (newton_gap = 1e-2 measured
     # fastest on paper homographies: 1e-3 and 3e-3 took more LPs, 0.1 and 0.3 more Newton steps and failed starts.)
@@ -852,12 +859,12 @@ def socp_feasibility_by_cuts(
         y0 = None if y is None else np.concatenate([y, np.zeros(G.shape[0] - y.size)])
         lp = polish_feasibility(G, g, x, max_pivots, y0=y0)
         if not lp.ok:
-            return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, f"cut LP {round_}: {lp.message}"
+            return _socp_failed(x0, M, k, f"cut LP {round_}: {lp.message}")
         x, y, s_lp = lp.x, lp.y, lp.value
         u, norm, h = heights(x)
         tol = 1e-9 * (1.0 + abs(s_lp))
         if h.max() <= 0:
-            return consistent(x)
+            return _socp_consistent(x, M, k)
         if s_lp > 0 and h.max() <= s_lp + tol:  # the LP's point and duals are the SOCP's
             z = np.bincount(owner, weights=y, minlength=M)
             w = np.zeros((M, k))
@@ -870,7 +877,7 @@ def socp_feasibility_by_cuts(
                 x = inner.x
                 u, norm, h = heights(x)
                 if h.max() <= 0:
-                    return consistent(x)
+                    return _socp_consistent(x, M, k)
         elif h.max() - s_lp <= newton_gap * s_lp or round_ == max_rounds:
             z0 = np.bincount(owner, weights=y, minlength=M)
             result = polish_socp_feasibility(A, b, c, d, delta, x, z0)
@@ -883,7 +890,7 @@ def socp_feasibility_by_cuts(
         v_c, G_c, g_c = tangent_rows(cut, u, norm)
         direction, G, g = np.vstack([direction, v_c]), np.vstack([G, G_c]), np.concatenate([g, g_c])
         owner = np.concatenate([owner, cut])
-    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, message
+    return _socp_failed(x0, M, k, message)
 
 
 def polish_socp_l1(
@@ -940,7 +947,7 @@ def polish_socp_l1(
             u, norm, h = parts(x)
             act = np.concatenate([V, B])
             if np.any(norm[act] <= 0):
-                return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "zero numerator"
+                return _socp_failed(x0, M, k, "zero numerator")
             uhat = u[act] / norm[act][:, None]
             mult = np.concatenate([u_w[V], zb])
             grad_u, H = _cone_newton_terms(A[act], uhat, mult, norm[act])
@@ -1004,8 +1011,8 @@ def polish_socp_l1(
         dual = float(z[act] @ (np.sum(b[act] * uhat, axis=1) - delta * d[act]))
         if stationarity > 1e-10 * scale * (1.0 + z.sum()) or abs(value - dual) > 1e-9 * (1.0 + value):
             message = f"Newton did not converge: stationarity {stationarity:.1e}, gap {value - dual:.1e}"
-            return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, message
+            return _socp_failed(x0, M, k, message)
         w = np.zeros((M, k))
         w[act] = -z[act][:, None] * uhat
         return x, value, z, w, True, ""
-    return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "active sets did not settle"
+    return _socp_failed(x0, M, k, "active sets did not settle")

@@ -62,6 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, pad_measurements, remembered, unstack_problems, with_dtype
+from ..problems.rows import explicit_program
 from .cone_newton import ConeFinish, socp_l1_finish
 from .finish import (
     polish_feasibility,
@@ -448,6 +449,26 @@ def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
     return row, cone
 
 
+def _socp_solution(problem: Problem, ok, x, value, cone_z, cone_w, message: str, rows=None) -> ProgramSolution:
+    """The :class:`ProgramSolution` of an exactly finished SOCP: ``x``, its value and cone duals ``(m,)``,
+    ``(m, k)``, the slacks at ``x`` (``rows`` from :func:`_host_rows`, fetched when ``None``)."""
+    m = problem.num_measurements
+    row_slack, cone_slack = _slacks(problem, ok, x, rows)
+    return ProgramSolution(
+        x=x,
+        value=float(value),
+        row_dual=np.zeros((m, 0)),
+        row_slack=row_slack,
+        cone_z=cone_z,
+        cone_w=cone_w,
+        cone_slack=cone_slack,
+        status=Status.OPTIMAL,
+        iterations=0,
+        seconds=0.0,
+        message=message,
+    )
+
+
 def _dense_rows(problem: Problem, rows=None):
     """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, for the host finish."""
     coef, rhs = _host_rows(problem) if rows is None else rows
@@ -690,8 +711,9 @@ class PDHGBackend:
     def _finish(self, problem: Problem, program: str, ok, weights, out, rows=None, max_pivots=None, compiled=True):
         """The exact finish of a PDHG point ``out`` (its ``x``, ``y``; ``z`` for SOCPs): ``(solution, "")``
         or ``(None, why)``; ``rows`` from :func:`_host_rows` (computed when ``None``); ``max_pivots``
-        defaults to the backend's. An LP of a dense problem goes to the compiled finish first (unless
-        ``compiled`` is False: it already gave up on this point) and to the host method where that gives up."""
+        defaults to the backend's. The L1 LP and the L1 SOCP of a dense problem go to the compiled finish first
+        (unless ``compiled`` is False: it already gave up on this point), padded to the size bucket, and to the
+        host method where that gives up."""
         max_pivots = self.max_pivots if max_pivots is None else int(max_pivots)
         # One feasibility LP: the compiled finish measured no faster than the host method on a CPU (its fixed
         # cost, about 0.9 ms on a paper homography, is the host's whole finish); batches use it (solve_batch).
@@ -703,36 +725,26 @@ class PDHGBackend:
             bucket = (program, problem.norm, problem.n, -(-m // step) * step)
             _BUCKET_SOLVES[bucket] += 1
             compiled = _BUCKET_SOLVES[bucket] >= COMPILED_FINISH_AFTER
-        if compiled and cone and np.all(np.isfinite(np.asarray(out.x, float))):
+        if compiled and np.all(np.isfinite(np.asarray(out.x, float))):
             padded = _pad_measurements(problem, step)
-            pad = padded.num_measurements - m
-            finish = jax.device_get(
-                _socp_l1_finish(
-                    padded,
-                    np.concatenate([ok, np.zeros(pad, bool)]),
-                    np.concatenate([np.asarray(weights, np.float64), np.zeros(pad)]),
-                    np.asarray(out.x, np.float64),
-                    np.concatenate([np.asarray(out.z, np.float64), np.zeros(pad)]),
+            extra = padded.num_measurements - m
+            active_padded = np.concatenate([ok, np.zeros(extra, bool)])
+            weights_padded = np.concatenate([np.asarray(weights, np.float64), np.zeros(extra)])
+            x0 = np.asarray(out.x, np.float64)
+            if cone:
+                z0 = np.concatenate([np.asarray(out.z, np.float64), np.zeros(extra)])
+                finish = jax.device_get(_socp_l1_finish(padded, active_padded, weights_padded, x0, z0))
+            else:
+                finish = jax.device_get(
+                    vertex_finish(
+                        padded, program, active_padded, weights_padded, x0, max_pivots, self.compiled_finish_rounds
+                    )
                 )
-            )
             if bool(finish.ok):
-                return self._cone_solution(problem, ok, finish, rows), ""
-        elif compiled and np.all(np.isfinite(np.asarray(out.x, float))):
-            padded = _pad_measurements(problem, step)
-            size = padded.num_measurements
-            finish = jax.device_get(
-                vertex_finish(
-                    padded,
-                    program,
-                    np.concatenate([ok, np.zeros(size - m, bool)]),
-                    np.concatenate([np.asarray(weights, np.float64), np.zeros(size - m)]),
-                    np.asarray(out.x, np.float64),
-                    max_pivots,
-                    self.compiled_finish_rounds,
+                solution = (
+                    self._cone_solution(problem, ok, finish, rows) if cone else self._vertex_solution(problem, finish)
                 )
-            )
-            if bool(finish.ok):
-                return self._vertex_solution(problem, finish), ""
+                return solution, ""
         rows = _host_rows(problem) if rows is None else rows
         if problem.norm == "l2":
             return self._finish_socp(problem, program, ok, weights, out, rows)
@@ -796,23 +808,13 @@ class PDHGBackend:
         """A :class:`ProgramSolution` from one problem's certified :class:`ConeFinish` (host arrays; padded
         measurements beyond the problem's are dropped)."""
         m = problem.num_measurements
-        x = np.asarray(finish.x, np.float64)
-        row_slack, cone_slack = _slacks(problem, ok, x, rows)
         z = np.asarray(finish.z, np.float64)[:m]
-        return ProgramSolution(
-            x=x,
-            value=float(finish.value),
-            row_dual=np.zeros((m, 0)),
-            row_slack=row_slack,
-            cone_z=z,
-            cone_w=np.asarray(finish.w, np.float64)[:m],
-            cone_slack=cone_slack,
-            status=Status.OPTIMAL,
-            iterations=0,
-            seconds=0.0,
-            message=f"exact KKT finish (compiled) on {int(np.sum(z > 0))} cones: {int(finish.rounds)} "
-            f"reclassifications, {int(finish.steps)} Newton steps",
+        message = (
+            f"exact KKT finish (compiled) on {int(np.sum(z > 0))} cones: {int(finish.rounds)} "
+            f"reclassifications, {int(finish.steps)} Newton steps"
         )
+        x, w = np.asarray(finish.x, np.float64), np.asarray(finish.w, np.float64)[:m]
+        return _socp_solution(problem, ok, x, float(finish.value), z, w, message, rows)
 
     def _vertex_solution(self, problem: Problem, finish) -> ProgramSolution:
         """A :class:`ProgramSolution` from one problem's certified :class:`VertexFinish` (host arrays; padded
@@ -838,16 +840,13 @@ class PDHGBackend:
         ``by_cuts`` (a warm start: ``out`` has no ``z``) the cut LPs alone. ``(solution, "")`` or
         ``(None, why)``."""
         idx = np.flatnonzero(ok)
-        A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
-        if not problem.dense:
-            cols = np.asarray(problem.cols)[idx]
-            A_dense = np.zeros((idx.size, A.shape[1], problem.n))
-            c_dense = np.zeros((idx.size, problem.n))
-            local = np.arange(idx.size)
-            for j in range(cols.shape[1]):
-                np.add.at(A_dense, (local, slice(None), cols[:, j]), A[:, :, j])
-                np.add.at(c_dense, (local, cols[:, j]), c[:, j])
-            A, c = A_dense, c_dense
+        if problem.dense:
+            A, b, c, d = (np.asarray(getattr(problem, name))[idx] for name in ("A", "b", "c", "d"))
+        else:  # the cones on all n columns, from the explicit program's sparse blocks
+            ep = explicit_program(problem, ok)
+            k = problem.measurement_dim
+            A = ep.cone_A.toarray().reshape(idx.size, k, problem.n)
+            b, c, d = ep.cone_b.reshape(idx.size, k), ep.cone_c.toarray(), ep.cone_d
         x0 = np.asarray(out.x, float)
         if not np.all(np.isfinite(x0)):
             return None, "non-finite PDHG point"
@@ -873,25 +872,10 @@ class PDHGBackend:
             how = ("cut LPs and " if cuts else "") + f"exact KKT finish on {int(np.sum(z > 0))} cones"
         if cut_failure:
             how += f" ({cut_failure}; Newton from PDHG's duals)"
-        m, k = problem.num_measurements, problem.measurement_dim
-        cone_z = np.zeros(m)
-        cone_w = np.zeros((m, k))
+        cone_z = np.zeros(problem.num_measurements)
+        cone_w = np.zeros((problem.num_measurements, problem.measurement_dim))
         cone_z[idx], cone_w[idx] = z, w
-        row_slack, cone_slack = _slacks(problem, ok, x, rows)
-        sol = ProgramSolution(
-            x=x,
-            value=float(value),
-            row_dual=np.zeros((m, 0)),
-            row_slack=row_slack,
-            cone_z=cone_z,
-            cone_w=cone_w,
-            cone_slack=cone_slack,
-            status=Status.OPTIMAL,
-            iterations=0,
-            seconds=0.0,
-            message=how,
-        )
-        return sol, ""
+        return _socp_solution(problem, ok, x, value, cone_z, cone_w, how, rows), ""
 
     def _from_output(self, problem: Problem, ok, out, iterations: int, seconds: float, message: str, rows=None):
         x = np.asarray(out.x, float)
@@ -949,28 +933,11 @@ class PDHGBackend:
             return None
         active = np.stack([active for active, *_ in inputs])
         weights = np.stack([np.asarray(weights, np.float64) for _, weights, *_ in inputs])
+        args, mode = (problem_batch, active, weights, np.asarray(x, np.float64)), self.resolved_batch_mode()
         if cone:
-            return jax.device_get(
-                _batched_cone_finish(
-                    problem_batch,
-                    active,
-                    weights,
-                    np.asarray(x, np.float64),
-                    np.asarray(z, np.float64),
-                    mode=self.resolved_batch_mode(),
-                )
-            )
+            return jax.device_get(_batched_cone_finish(*args, np.asarray(z, np.float64), mode=mode))
         return jax.device_get(
-            _batched_vertex_finish(
-                problem_batch,
-                active,
-                weights,
-                np.asarray(x, np.float64),
-                self.max_pivots,
-                self.compiled_finish_rounds,
-                program=program,
-                mode=self.resolved_batch_mode(),
-            )
+            _batched_vertex_finish(*args, self.max_pivots, self.compiled_finish_rounds, program=program, mode=mode)
         )
 
     def resolved_batch_mode(self) -> str:
