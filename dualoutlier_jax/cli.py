@@ -449,12 +449,10 @@ def _exit_code(results) -> int:
 
 
 def _run_method(args, method: str, problem, backend: str, progress=None):
-    from .algorithms import iterated_dual, l1
+    from .algorithms.entry import remove_outliers
 
     with _solver_output_to_stderr(args.quiet):
-        if method == "iterated-dual":
-            return iterated_dual(problem, backend, progress=progress)
-        return l1(problem, backend)
+        return remove_outliers(problem, method, backend, progress=progress)
 
 
 def _fmt(value, digits: int = 4) -> str:
@@ -1737,7 +1735,10 @@ def main(argv=None) -> int:
             "sfm": _run_sfm,
             "accuracy": _run_accuracy,
         }[args.command]
-        code = runner(args)
+        import jax
+
+        with jax.enable_x64(True):  # the command line is an application: float64 for its own run only
+            code = runner(args)
         if not getattr(args, "quiet", False):
             print(f"done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
         return code

@@ -14,8 +14,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .algorithms import iterated_dual, iterated_linf, l1
+from .algorithms import iterated_linf
 from .algorithms.backends import resolve_backend
+from .algorithms.entry import remove_outliers
 from .algorithms.result import OutlierRemovalResult
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
 from .reference.exact import _empty_solution
@@ -93,12 +94,11 @@ def _stopped_solution(problem, message: str) -> ProgramSolution:
     )
 
 
-def remove_outliers(problem, method: str, backend):
-    """Run one of :data:`METHODS` on a problem."""
-    if method == "l1":
-        return l1(problem, backend)
-    if method == "iterated-dual":
-        return iterated_dual(problem, backend)
+def run_method(problem, method: str, backend):
+    """Run one of :data:`METHODS` on a problem (the paper's algorithms through
+    :func:`~dualoutlier_jax.algorithms.entry.remove_outliers`)."""
+    if method in ("l1", "iterated-dual"):
+        return remove_outliers(problem, method, backend)
     if method == "linf-bisection":
         return iterated_linf(problem, backend, inner="bisection")
     if method == "linf-gugat":
@@ -126,14 +126,15 @@ def structure_and_motion(
     delta: float = 5.0,
     method: str = "l1",
     norm: str = "linf",
-    backend="exact",
+    backend=None,
     depth_bounds=(0.1, 100.0),
     depth_weight: float = 1.0,
     bundle_adjust: bool = True,
     ba_max_steps: int = 200,
 ) -> SfmResult:
     """Outlier removal on the known-rotation problem, then bundle adjustment on the inliers, started from
-    the known-rotation cameras ``[Q_i | t_i]`` and the points re-triangulated linearly in them."""
+    the known-rotation cameras ``[Q_i | t_i]`` and the points re-triangulated linearly in them. ``backend``
+    defaults to ``"ipm"`` for ``norm="linf"`` and ``"pdhg"`` for ``"l2"`` (the interior point solves LPs only)."""
     cameras = np.asarray(cameras, dtype=np.float64)
     cam_idx = np.asarray(cam_idx)
     point_idx = np.asarray(point_idx)
@@ -141,7 +142,9 @@ def structure_and_motion(
     problem = known_rotation_problem(
         cameras, cam_idx, point_idx, uv, delta, norm=norm, depth_bounds=depth_bounds, depth_weight=depth_weight
     )
-    removal = remove_outliers(problem, method, backend)
+    if backend is None:
+        backend = "ipm" if norm == "linf" else "pdhg"
+    removal = run_method(problem, method, backend)
     points, translations = (np.asarray(a) for a in decode_known_rotation(problem, removal.x))
     start_cameras = np.concatenate([cameras[:, :, :3], translations[:, :, None]], axis=2)
     inliers = np.asarray(removal.inliers, bool)

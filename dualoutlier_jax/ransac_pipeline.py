@@ -40,7 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .algorithms import iterated_dual, l1
+from .algorithms import iterated_dual_host, l1_host
 from .algorithms.result import OutlierRemovalResult
 from .problems._normalise import as_finite_array, check_delta
 from .problems.fractional import residuals, with_mask
@@ -249,7 +249,7 @@ def ransac_homography_pipeline(
     ransac_delta: float | None = None,
     method: str = "l1",
     norm: str = "linf",
-    backend="exact",
+    backend="pdhg",
     scope: str = "consensus",
     front_end: str = "jax",
     key=None,
@@ -309,7 +309,7 @@ def ransac_homography_pipeline(
         )
     problem = _dual_problem(src, dst, delta, norm, full, consensus) if scope == "consensus" else full
     start = time.perf_counter()
-    removal = iterated_dual(problem, backend) if method == "iterated-dual" else l1(problem, backend)
+    removal = iterated_dual_host(problem, backend) if method == "iterated-dual" else l1_host(problem, backend)
     seconds["dual"] = time.perf_counter() - start
     inliers = np.asarray(removal.inliers, bool)
     stage[np.asarray(problem.mask, bool) & ~inliers] = "dual"

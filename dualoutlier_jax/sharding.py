@@ -2,21 +2,20 @@
 
 Two kinds of parallelism, both on a 1-D :class:`jax.sharding.Mesh`:
 
-* **A batch of problems** (:func:`solve_batch_sharded`): the batch axis is split over the devices. The batch
-  is padded to a multiple of the device count with dummy problems (copies of the first problem with every
-  measurement inactive, which PDHG finishes at its first check: ``P(x) = 0``), and
-  :func:`~dualoutlier_jax.solvers.pdhg.pdhg_core` runs inside :func:`jax.shard_map` on each device's block
-  (``lax.map`` or ``vmap`` as :attr:`PDHGBackend.batch_mode` says). The blocks never communicate, so every
-  problem sees exactly the arithmetic of the one-device batch. The exact finish then runs per problem on the
-  host, as in :meth:`PDHGBackend.solve_batch`.
+* **A batch of problems**: :func:`shard_batch` pads the batch to a multiple of the device count (copies of its
+  first problem, whose results the caller drops) and places every leaf with ``NamedSharding(mesh, P("batch"))``.
+  The traced algorithms then run on it unchanged, ``jax.jit(jax.vmap(dualoutlier_jax.l1))(batch)``: XLA
+  partitions the vectorised loops over the devices, the members never communicate (the loops' ``while``
+  conditions, an ``any`` over the batch, are the only all-reduce), and every problem sees the arithmetic of the
+  one-device batch.
 * **One problem with many measurements** (known-rotation structure and motion): the measurement
   (observation) axis is split. :func:`shard_measurements` pads it to a multiple of the device count with
   masked measurements and places each per-measurement leaf with ``NamedSharding(mesh, P("obs"))``; ``x``
   and the scalars are replicated. :func:`sharded_forward` and :func:`sharded_adjoint` apply ``K`` and
   ``K^T`` with :func:`jax.shard_map`: the forward map is local (a gather of ``x[cols]``), the transpose is
   a local segment sum followed by ``lax.psum`` over the devices. Handing a sharded problem to
-  :meth:`PDHGBackend.solve` runs the whole PDHG loop partitioned by XLA (the same segment sums become
-  all-reduces), with ``x`` replicated.
+  :meth:`~dualoutlier_jax.solvers.pdhg.PDHGBackend.solve` runs the whole PDHG loop partitioned by XLA (the same
+  segment sums become all-reduces), with ``x`` replicated.
 
 Multi-host (several processes, each with its local devices): call, in every process and before any other JAX
 call, ``jax.distributed.initialize(coordinator_address="host0:1234", num_processes=N, process_id=i)`` (on
@@ -28,7 +27,6 @@ program on the same batch (built from the same seed or file); the outputs come b
 from __future__ import annotations
 
 import functools
-import time
 
 import equinox as eqx
 import jax
@@ -39,8 +37,6 @@ from jax.sharding import PartitionSpec as P
 
 from .problems.fractional import MEASUREMENT_FIELDS, Problem, pad_measurements  # noqa: F401 (re-exported)
 from .solvers.operators import Operator, adjoint, forward
-from .solvers.pdhg import PDHGBackend, _batched_core, _to_host
-from .solvers.results import ProgramSolution
 
 BATCH_AXIS = "batch"
 MEASUREMENT_AXIS = "obs"
@@ -60,80 +56,19 @@ def _axis(mesh: Mesh) -> str:
     return mesh.axis_names[0]
 
 
-def _pad_leading(tree, extra: int):
-    """Append ``extra`` copies of entry 0 along the leading axis of every leaf."""
-    if extra == 0:
-        return tree
-    return jax.tree_util.tree_map(
-        lambda leaf: jnp.concatenate([leaf, jnp.repeat(leaf[:1], extra, axis=0)], axis=0), tree
-    )
-
-
-@functools.partial(jax.jit, static_argnames=("program", "check_every", "mode", "mesh"))
-def sharded_batched_core(
-    problem_batch, active, weights, x0, y0, tol, max_iterations, *, program, check_every, mode, mesh
-):
-    """:func:`~dualoutlier_jax.solvers.pdhg.pdhg_core` over a batch whose leading axis (a multiple of the mesh
-    size) is split over ``mesh``; each device runs its block in sequence (``mode="map"``) or vectorised
-    (``"vmap"``) and the outputs keep the batch sharding."""
-    spec = P(_axis(mesh))
-
-    def local(problem, active, weights, x0, y0, tol, max_iterations):
-        return _batched_core(
-            problem, active, weights, x0, y0, tol, max_iterations, program=program, check_every=check_every, mode=mode
-        )
-
-    return jax.shard_map(
-        local,
-        mesh=mesh,
-        in_specs=(spec, spec, spec, spec, spec, P(), P()),
-        out_specs=spec,
-        check_vma=False,
-    )(problem_batch, active, weights, x0, y0, jnp.asarray(tol), jnp.asarray(max_iterations))
-
-
-def solve_batch_sharded(
-    problem_batch: Problem,
-    program: str,
-    backend: PDHGBackend | None = None,
-    *,
-    active=None,
-    weights=None,
-    mesh: Mesh | None = None,
-) -> list[ProgramSolution]:
-    """:meth:`PDHGBackend.solve_batch` with the batch sharded over ``mesh`` (default: all devices).
-
-    The batch (one leading axis, ``B`` problems) is padded to a multiple of the mesh size with inactive
-    dummies, the PDHG core runs on every device's block, and the results of the ``B`` real problems are
-    finished on the host exactly as :meth:`PDHGBackend.solve_batch` finishes them (same statuses, same
-    fallbacks). With the same ``backend`` the results equal the one-device ``solve_batch`` ones.
-    """
-    backend = PDHGBackend() if backend is None else backend
-    if not isinstance(backend, PDHGBackend):
-        raise TypeError(f"backend must be a PDHGBackend, got {type(backend).__name__}")
+def shard_batch(problem_batch: Problem, mesh: Mesh | None = None) -> tuple[Problem, int]:
+    """``(placed, count)``: the batch (one leading axis of ``count`` problems) padded to a multiple of the mesh size
+    with copies of its first problem and placed on ``mesh`` (default: every device, axis ``"batch"``) with the
+    batch axis split; the results of members ``count`` and beyond are the copies' (drop them)."""
+    if len(problem_batch.batch_shape) != 1:
+        raise ValueError(f"problem_batch: expected one batch axis, got batch shape {problem_batch.batch_shape}")
     mesh = device_mesh(BATCH_AXIS) if mesh is None else mesh
-    axis = _axis(mesh)
-    start = time.perf_counter()
-    problems, inputs, (act, wts, x0, y0), tol = backend.batch_inputs(problem_batch, program, active, weights)
-    B = len(problems)
-    extra = (-B) % mesh.size
-    core_problem = _pad_leading(backend._core_problem(problem_batch), extra)
-    act = np.concatenate([act, np.zeros((extra,) + act.shape[1:], bool)])
-    wts, x0, y0 = (np.concatenate([v, np.repeat(v[:1], extra, axis=0)]) for v in (wts, x0, y0))
-    sharding = NamedSharding(mesh, P(axis))
-    placed = jax.device_put((core_problem, act, wts, x0, y0), sharding)
-    outs = sharded_batched_core(
-        *placed,
-        tol,
-        backend.max_iterations,
-        program=program,
-        check_every=backend.check_every,
-        mode=backend.resolved_batch_mode(),
-        mesh=mesh,
+    count = problem_batch.batch_shape[0]
+    extra = (-count) % mesh.size
+    padded = jax.tree_util.tree_map(
+        lambda leaf: jnp.concatenate([leaf, jnp.repeat(leaf[:1], extra, axis=0)]) if extra else leaf, problem_batch
     )
-    outs = jax.tree_util.tree_map(lambda leaf: leaf[:B], _to_host(outs))
-    compiled = backend.batch_compiled_finish(problem_batch, program, inputs, outs.x, outs.z)
-    return backend.finish_batch(problems, inputs, outs, program, time.perf_counter() - start, compiled)
+    return jax.device_put(padded, NamedSharding(mesh, P(_axis(mesh)))), count
 
 
 def measurement_specs(problem: Problem, axis: str = MEASUREMENT_AXIS) -> Problem:

@@ -8,6 +8,8 @@ See :mod:`dualoutlier_jax.accuracy` for the options, the metrics and the outputs
 import argparse
 import sys
 
+import jax
+
 from dualoutlier_jax import accuracy
 
 
@@ -18,4 +20,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     sys.exit(main())

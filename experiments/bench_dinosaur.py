@@ -3,11 +3,11 @@
 
 Run: ``python experiments/bench_dinosaur.py --out experiments/results/bench_dinosaur``.
 
-* Algorithm 2: ``l1(problem, "ipm")`` end to end (the L1 LP, the removal rule, the inlier check), then the same
+* Algorithm 2: ``l1_host(problem, "ipm")`` end to end (the L1 LP, the removal rule, the inlier check), then the same
   L1 LP by HiGHS interior point (``ExactBackend(lp_options=(("solver", "ipm"),))``, highspy, no cvxpy) and,
   unless ``--no-simplex``, by HiGHS dual simplex (capped at ``--highs-time-limit``). Reported: time, value,
   removed count, agreement of the removed sets (fraction of observations classified alike).
-* Algorithm 1: ``iterated_dual(problem, "ipm")`` end to end (every LP, the certificates, the inlier check); then
+* Algorithm 1: ``iterated_dual_host(problem, "ipm")`` end to end (every LP, the certificates, the inlier check); then
   every feasibility LP of that run (the same active sets) by HiGHS interior point, timed and compared by value.
   HiGHS's own Algorithm 1 would follow its own (vertex) duals, so only the per-LP times compare; the exact
   run of ``experiments/results/table2`` (dual simplex, 643.7 s) is cited apart, not re-run.
@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +33,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 from benchkit import machine_notes, markdown_table, pdlp_l1, uptime  # noqa: E402
 
-from dualoutlier_jax.algorithms import iterated_dual, l1  # noqa: E402
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host  # noqa: E402
 from dualoutlier_jax.io import load_dinosaur  # noqa: E402
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem  # noqa: E402
 from dualoutlier_jax.solvers.ipm import IPMBackend  # noqa: E402
@@ -97,7 +98,7 @@ def main(argv=None) -> int:
 
     highs_ipm = ExactBackend(lp_options=(("solver", "ipm"),))
     # Algorithm 2.
-    alg2, alg2_seconds = timed(lambda: l1(problem, "ipm"))
+    alg2, alg2_seconds = timed(lambda: l1_host(problem, "ipm"))
     ours_lp, ours_lp_seconds = timed(lambda: IPMBackend().solve(problem, "l1"))
     ref_ipm, ref_ipm_seconds = timed(lambda: highs_ipm.solve(problem, "l1"))
     ours_removed = removed_by(problem, ours_lp)
@@ -148,7 +149,7 @@ def main(argv=None) -> int:
     report["algorithm2"] = alg2_rows
 
     if not args.skip_alg1:
-        alg1, alg1_seconds = timed(lambda: iterated_dual(problem, "ipm"))
+        alg1, alg1_seconds = timed(lambda: iterated_dual_host(problem, "ipm"))
         print(
             f"Algorithm 1 (ipm): {alg1.status.value}, removed {alg1.n_removed} in {alg1.n_solves} LPs "
             f"(+{alg1.certification_solves} certification LPs), {alg1_seconds:.1f} s",
@@ -245,4 +246,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     raise SystemExit(main())

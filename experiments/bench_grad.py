@@ -23,8 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dualoutlier_jax.diff import homography_problem_jax, l1_solution, program_data
+from dualoutlier_jax.diff import l1_solution, program_data
 from dualoutlier_jax.diff.programs import lp_rows
+from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 DELTA = 5.0
@@ -51,12 +52,12 @@ def main(argv=None):
     probe = jnp.asarray(np.random.default_rng(0).normal(size=8))
 
     def ours_one(s, d):
-        return l1_solution(homography_problem_jax(s, d, DELTA)).x @ probe
+        return l1_solution(homography_problem(s, d, DELTA)).x @ probe
 
     ours = jax.jit(jax.vmap(jax.grad(ours_one, argnums=1)))
     g_ours, t_ours_first = timed(ours, src, dst)
     g_ours, t_ours = timed(ours, src, dst)
-    regular = jax.jit(jax.vmap(lambda s, d: l1_solution(homography_problem_jax(s, d, DELTA)).regular))(src, dst)
+    regular = jax.jit(jax.vmap(lambda s, d: l1_solution(homography_problem(s, d, DELTA)).regular))(src, dst)
     result = {
         "batch": args.batch,
         "points": args.points,
@@ -70,7 +71,7 @@ def main(argv=None):
         import cvxpy as cp
         from cvxpylayers.jax import CvxpyLayer
 
-        G0, _ = lp_rows(program_data(homography_problem_jax(src[0], dst[0], DELTA)))
+        G0, _ = lp_rows(program_data(homography_problem(src[0], dst[0], DELTA)))
         rows, n = G0.shape
         G_par, g_par, w_par = cp.Parameter((rows, n)), cp.Parameter(rows), cp.Parameter(rows, nonneg=True)
         x_var, s_var = cp.Variable(n), cp.Variable(rows)
@@ -80,7 +81,7 @@ def main(argv=None):
         t_layer_build = time.perf_counter() - start
 
         def theirs_total(d):
-            G, g = jax.vmap(lambda s_, d_: lp_rows(program_data(homography_problem_jax(s_, d_, DELTA))))(src, d)
+            G, g = jax.vmap(lambda s_, d_: lp_rows(program_data(homography_problem(s_, d_, DELTA))))(src, d)
             (x,) = layer(G, g, jnp.ones((args.batch, rows)), solver_args={"eps": 1e-9, "max_iters": 100000})
             return jnp.sum(x @ probe)
 
@@ -134,4 +135,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     main()

@@ -27,7 +27,7 @@ import numpy as np
 from benchkit import agreement, log, machine_notes, markdown_table, now, pdlp_l1, summarise, uptime
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
-from dualoutlier_jax.algorithms import iterated_dual
+from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
@@ -298,11 +298,11 @@ def bench_alg1(instances, args):
     log(f"Algorithm 1 on {n1} instances")
     pd = PDHGBackend(compiled_finish=True)
     t = now()
-    iterated_dual(subset[0].problem, pd)
+    iterated_dual_host(subset[0].problem, pd)
     warm = now() - t
     results = {}
     pd_loose = PDHGBackend(screen_tol=args.alg1_screen_tol, compiled_finish=True)
-    iterated_dual(subset[0].problem, pd_loose)
+    iterated_dual_host(subset[0].problem, pd_loose)
     for name, backend in (
         ("exact", ExactBackend()),
         ("pdhg", pd),
@@ -313,7 +313,7 @@ def bench_alg1(instances, args):
         out = []
         for inst in subset:
             t = now()
-            res = iterated_dual(inst.problem, backend)
+            res = iterated_dual_host(inst.problem, backend)
             out.append((now() - t, res))
         results[name] = out
     labels = {
@@ -851,4 +851,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     main()

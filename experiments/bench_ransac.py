@@ -185,4 +185,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     raise SystemExit(main())

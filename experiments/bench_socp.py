@@ -31,11 +31,12 @@ import json
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 from benchkit import agreement, log, machine_notes, markdown_table, now, summarise, uptime
 
 import dualoutlier_jax  # noqa: F401  (enables float64)
-from dualoutlier_jax.algorithms import iterated_dual
+from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.reference.clarabel_direct import ClarabelDirectBackend
@@ -198,7 +199,7 @@ def bench_alg1(instances, args):
     log(f"Algorithm 1 on {n1} instances (SCS on {n_scs})")
     pd = PDHGBackend()
     t = now()
-    iterated_dual(subset[0].problem, pd)
+    iterated_dual_host(subset[0].problem, pd)
     warm = now() - t
     backends = [
         ("cvxpy + Clarabel (ExactBackend, tol 1e-9)", ExactBackend(), n1),
@@ -209,11 +210,11 @@ def bench_alg1(instances, args):
     for label, backend, count in backends:
         log(f"  Algorithm 1: {label} on {count}")
         if backend is not pd:  # first-call overhead (imports, canonicalisation caches) out of the timing
-            iterated_dual(subset[0].problem, backend)
+            iterated_dual_host(subset[0].problem, backend)
         out = []
         for inst in subset[:count]:
             t = now()
-            res = iterated_dual(inst.problem, backend)
+            res = iterated_dual_host(inst.problem, backend)
             out.append((now() - t, res))
         results[label] = out
     reference = results[backends[0][0]]
@@ -431,4 +432,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     main()

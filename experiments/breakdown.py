@@ -37,7 +37,7 @@ import jax
 import numpy as np
 
 import dualoutlier_jax  # noqa: F401  (float64)
-from dualoutlier_jax.algorithms import iterated_dual, l1
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.io.datasets import load_homogr_model, load_homogr_pair
 from dualoutlier_jax.problems.fractional import residuals
 from dualoutlier_jax.problems.homography import homography_problem, transfer
@@ -60,7 +60,7 @@ def run_method(name, src, dst, args, seed) -> tuple[np.ndarray, str, float]:
     start = time.perf_counter()
     if name in ("alg1", "alg2"):
         problem = homography_problem(src, dst, args.delta, norm=args.norm)
-        result = (iterated_dual if name == "alg1" else l1)(problem, args.backend)
+        result = (iterated_dual_host if name == "alg1" else l1_host)(problem, args.backend)
         return np.asarray(result.inliers, bool), result.status.value, time.perf_counter() - start
     if name == "ransac":
         result, problem = ransac_homography(src, dst, args.delta, norm=args.norm, seed=seed)
@@ -370,4 +370,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     raise SystemExit(main())

@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dualoutlier_jax.diff import homography_problem_jax, l1_solution
-from dualoutlier_jax.problems.homography import homography_from_x
+from dualoutlier_jax.diff import l1_solution
+from dualoutlier_jax.problems.homography import homography_from_x, homography_problem
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 
@@ -51,7 +51,7 @@ def transfer(H, points):
 
 def scene_loss(params, src, dst, inlier, score, H_true, *, delta, smoothing):
     weights = jax.nn.softplus(params["a"] * score + params["b"])
-    problem = homography_problem_jax(src, dst, delta, "linf")
+    problem = homography_problem(src, dst, delta, "linf")
     sol = l1_solution(problem, weights, smoothing=smoothing)
     H = homography_from_x(problem, sol.x)
     err = jnp.sum((transfer(H, src) - transfer(H_true, src)) ** 2, axis=-1)
@@ -181,4 +181,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     main()

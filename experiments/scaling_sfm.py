@@ -14,9 +14,9 @@ depth bounds [0.1, 100]. Backends: ``exact`` = HiGHS interior point through high
 (``ExactBackend(lp_options=(("solver", "ipm"),))``); ``ipm`` = this library's sparse interior point method
 (``IPMBackend()``, the ``sfm`` default for LPs); ``pdhg`` = ``PDHGBackend(max_iterations=--pdhg-iterations)``
 (no exact finish at these sizes: n > 400), whose status says whether it converged. The time is Algorithm 2 end
-to end for ``exact`` and ``ipm`` (``l1``: the LP, its removal rule and the inlier check); for ``pdhg`` the L1
+to end for ``exact`` and ``ipm`` (``l1_host``: the LP, its removal rule and the inlier check); for ``pdhg`` the L1
 program alone (``PDHGBackend.solve``) with Algorithm 2's removal rule (slack > 1e-6 delta) applied to its point,
-since an unconverged PDHG makes ``l1`` stop with ``solver_failed``; JAX compilation is excluded (a 64-iteration
+since an unconverged PDHG makes ``l1_host`` stop with ``solver_failed``; JAX compilation is excluded (a 64-iteration
 warm-up on the same problem, reported apart). The problem build is timed apart.
 The exponent is the least-squares slope of log(time) against log(observations) over the sizes reached.
 """
@@ -33,6 +33,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +52,7 @@ def worker(args) -> int:
     baseline = {}
     t = time.perf_counter()
     import dualoutlier_jax  # noqa: F401  (float64)
-    from dualoutlier_jax.algorithms import l1
+    from dualoutlier_jax.algorithms import l1_host
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.reference.exact import ExactBackend
     from dualoutlier_jax.solvers.ipm import IPMBackend
@@ -75,7 +76,7 @@ def worker(args) -> int:
         backend = PDHGBackend(max_iterations=args.pdhg_iterations)
     if args.backend in ("exact", "ipm"):
         t = time.perf_counter()
-        result = l1(problem, backend)
+        result = l1_host(problem, backend)
         seconds = time.perf_counter() - t
         inliers = np.asarray(result.inliers, bool)
         run = {
@@ -270,4 +271,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     raise SystemExit(main())

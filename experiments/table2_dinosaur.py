@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import dualoutlier_jax
@@ -184,4 +185,5 @@ def write_outputs(args, argv, rows, inlier_sets, tag: str) -> None:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
     raise SystemExit(main())

@@ -1,7 +1,15 @@
+import tempfile
+
 import jax
 import pytest
 
+# The tests are the library's caller: they enable float64 for themselves (the library changes no JAX setting).
 jax.config.update("jax_enable_x64", True)
+# Compiled programs are kept on disk for the session, so a module that compiles what an earlier one did (after the
+# cache is dropped below) loads it in a fraction of the compile time. A fresh directory per run: no state is kept.
+_CACHE = tempfile.TemporaryDirectory(prefix="dualoutlier-jax-cache-")
+jax.config.update("jax_compilation_cache_dir", _CACHE.name)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -11,7 +19,7 @@ def _release_compiled_programs():
     XLA's CPU JIT maps a few hundred memory regions per compiled program (about 300 for a PDHG core, 850 for
     the compiled vertex finish), and the suite compiles programs for many problem sizes: kept all session they
     exceed the kernel's per-process limit (vm.max_map_count, 65530 here) and XLA aborts in the middle of a
-    compile. Modules rarely share sizes, so this costs few recompiles.
+    compile. Modules rarely share sizes, so this costs few recompiles (and the disk cache above serves those).
     """
     yield
     jax.clear_caches()

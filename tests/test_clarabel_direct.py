@@ -4,7 +4,7 @@ Clarabel) on the same explicit rows and cones: values, removed sets, dual layout
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import iterated_dual, l1
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
@@ -56,6 +56,6 @@ def test_lp_rows_and_slack_lower():
 
 def test_algorithms_run_on_it():
     problem = _socp_homography(seed=5, num_points=80)
-    for result in (l1(problem, ClarabelDirectBackend()), iterated_dual(problem, ClarabelDirectBackend())):
+    for result in (l1_host(problem, ClarabelDirectBackend()), iterated_dual_host(problem, ClarabelDirectBackend())):
         assert result.certified, result.message
-    assert l1(problem, ClarabelDirectBackend()).n_removed == l1(problem, ExactBackend()).n_removed
+    assert l1_host(problem, ClarabelDirectBackend()).n_removed == l1_host(problem, ExactBackend()).n_removed

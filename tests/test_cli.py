@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.io
 
+import dualoutlier_jax
 from dualoutlier_jax import cli, synthetic
 
 pytest.importorskip("cvxpy")
@@ -304,7 +305,7 @@ def test_help_and_version(capsys):
     assert cli.main(["sfm", "--help"]) == 0
     assert "--observations" in capsys.readouterr().out
     assert cli.main(["--version"]) == 0
-    assert "0.1.0" in capsys.readouterr().out
+    assert dualoutlier_jax.__version__ in capsys.readouterr().out
 
 
 def test_console_entry_point_has_no_traceback(tmp_path):

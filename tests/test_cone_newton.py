@@ -187,13 +187,17 @@ def test_certificate_rejects_a_moved_point_and_wrong_classes():
     weights, (A, b, c, d), delta, finish = certified_finish(problem)
     classes, _ = optimum_classes(problem, weights, finish, 0)
     scale = np.abs(A).max() + delta * np.abs(c).max()
-    assert bool(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), classes, scale).certified)
+    assert bool(
+        _certificate(A, b, c, d, delta, weights, np.zeros(A.shape[2]), np.asarray(finish.x), classes, scale).certified
+    )
     moved = np.asarray(finish.x) + 1e-6
-    assert not bool(_certificate(A, b, c, d, delta, weights, moved, classes, scale).certified)
+    assert not bool(_certificate(A, b, c, d, delta, weights, np.zeros(A.shape[2]), moved, classes, scale).certified)
     violated = classes.violated.copy()
     violated[np.argmax(violated)] = False  # a violated cone's dual u_i dropped: stationarity fails
     flipped = classes._replace(violated=violated)
-    assert not bool(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), flipped, scale).certified)
+    assert not bool(
+        _certificate(A, b, c, d, delta, weights, np.zeros(A.shape[2]), np.asarray(finish.x), flipped, scale).certified
+    )
 
 
 def test_caratheodory_step_keeps_stationarity_and_drops_one_cone():
@@ -205,7 +209,9 @@ def test_caratheodory_step_keeps_stationarity_and_drops_one_cone():
     classes, h = optimum_classes(problem, weights, finish, problem.n + 1 - on_boundary + 1)
     assert int(classes.in_slot.sum()) > problem.n
     scale = np.abs(A).max() + delta * np.abs(c).max()
-    grads = np.asarray(_certificate(A, b, c, d, delta, weights, np.asarray(finish.x), classes, scale).grads)
+    grads = np.asarray(
+        _certificate(A, b, c, d, delta, weights, np.zeros(A.shape[2]), np.asarray(finish.x), classes, scale).grads
+    )
 
     def duals(cl):
         z = np.where(np.asarray(cl.violated), weights, 0.0)

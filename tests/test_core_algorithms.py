@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import make_problem, residuals, stack_problems
 from dualoutlier_jax.solvers.certificates import certify_feasible, certify_infeasible
 
@@ -30,7 +30,7 @@ def random_problem(seed, m=60, n=3, outliers=6, norm="linf", delta=0.03, noise=0
 @pytest.mark.parametrize("seed", range(4))
 def test_iterated_dual_certified_and_lemma1(norm, seed):
     problem, is_outlier = random_problem(seed, norm=norm)
-    result = iterated_dual(problem, "exact")
+    result = iterated_dual_host(problem, "exact")
     assert result.status == RemovalStatus.CERTIFIED, result.message
     n = problem.n
     assert all(1 <= len(r) <= n + 1 for r in result.removed_per_iteration)
@@ -50,8 +50,8 @@ def test_iterated_dual_certified_and_lemma1(norm, seed):
 @pytest.mark.parametrize("seed", range(4))
 def test_l1_keeps_consistent_set_and_hits_every_alg1_set(norm, seed):
     problem, is_outlier = random_problem(seed, norm=norm)
-    res1 = iterated_dual(problem, "exact")
-    res2 = l1(problem, "exact")
+    res1 = iterated_dual_host(problem, "exact")
+    res2 = l1_host(problem, "exact")
     assert res2.status == RemovalStatus.CERTIFIED, res2.message
     assert res2.n_solves in (1, 2)
     assert res2.max_inlier_residual <= res2.delta * (1 + 1e-6)
@@ -63,7 +63,7 @@ def test_l1_keeps_consistent_set_and_hits_every_alg1_set(norm, seed):
 
 def test_feasible_problem_removes_nothing():
     problem, _ = random_problem(0, outliers=0, noise=0.001)
-    for run in (iterated_dual, l1):
+    for run in (iterated_dual_host, l1_host):
         result = run(problem, "exact")
         assert result.status == RemovalStatus.CERTIFIED
         assert result.n_removed == 0
@@ -86,7 +86,7 @@ def test_certificate_rejects_a_feasible_set_and_a_wrong_dual():
 
 def test_certify_feasible_detects_violations():
     problem, is_outlier = random_problem(2)
-    result = l1(problem, "exact")
+    result = l1_host(problem, "exact")
     assert certify_feasible(problem, result.inliers, result.x).valid
     assert not certify_feasible(problem, np.ones(problem.num_measurements, bool), result.x).valid
     worst = np.asarray(residuals(problem, result.x))
@@ -99,23 +99,23 @@ def test_weighted_l1_heavy_weight_keeps_that_measurement():
     problem, is_outlier = random_problem(3)
     weights = np.ones(problem.num_measurements)
     weights[0] = 1e3  # make removing outlier 0 expensive: L1 then keeps it and fits around it
-    result = l1(problem, "exact", weights=weights)
+    result = l1_host(problem, "exact", weights=weights)
     assert result.status == RemovalStatus.CERTIFIED
-    assert not l1(problem, "exact").inliers[0]
+    assert not l1_host(problem, "exact").inliers[0]
     assert result.inliers[0]
     with pytest.raises(ValueError, match="weights"):
-        l1(problem, "exact", weights=np.ones(3))
+        l1_host(problem, "exact", weights=np.ones(3))
     with pytest.raises(ValueError, match="nonnegative"):
-        l1(problem, "exact", weights=-weights)
+        l1_host(problem, "exact", weights=-weights)
 
 
 def test_batched_problem_gives_per_problem_results():
     problems = [random_problem(s, m=40 + 10 * s)[0] for s in range(3)]
     batch = stack_problems(problems)
-    results = iterated_dual(batch, "exact")
+    results = iterated_dual_host(batch, "exact")
     assert len(results) == 3
     for problem, result in zip(problems, results):
-        alone = iterated_dual(problem, "exact")
+        alone = iterated_dual_host(problem, "exact")
         m = problem.num_measurements
         np.testing.assert_array_equal(result.inliers[:m], alone.inliers)
         assert not result.inliers[m:].any()
@@ -134,7 +134,7 @@ def test_bad_input_errors():
     with pytest.raises(ValueError, match="non-empty"):
         stack_problems([])
     with pytest.raises(ValueError, match="backend"):
-        iterated_dual(random_problem(0)[0], "simplex")
+        iterated_dual_host(random_problem(0)[0], "simplex")
 
 
 @pytest.mark.parametrize("program", ["feasibility", "l1"])

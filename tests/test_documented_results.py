@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import residuals
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
@@ -22,7 +22,7 @@ def test_camera_seeing_the_point_behind_it_is_an_outlier():
     problem = triangulation_problem(cameras, scene.points, 2.0)
     r = np.asarray(residuals(problem, scene.X_true))
     assert np.isinf(r[0]) and np.all(np.isfinite(r[1:]))
-    for run in (iterated_dual, l1):
+    for run in (iterated_dual_host, l1_host):
         result = run(problem, "exact")
         assert result.status == RemovalStatus.CERTIFIED
         assert not result.inliers[0]
@@ -32,7 +32,7 @@ def test_camera_seeing_the_point_behind_it_is_an_outlier():
 def test_known_rotation_planted_outliers_found():
     scene = known_rotation_scene(0, num_cameras=6, num_points=40, outlier_fraction=0.05)
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 2.0)
-    for run in (l1, iterated_dual):
+    for run in (l1_host, iterated_dual_host):
         result = run(problem, "exact")
         assert result.status == RemovalStatus.CERTIFIED, result.message
         recall = np.mean(~result.inliers[scene.is_outlier])

@@ -10,14 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import l1
+from dualoutlier_jax.algorithms import l1_host
 from dualoutlier_jax.diff import (
     feasibility_solution,
-    homography_problem_jax,
     l1_solution,
     program_data,
     solve_data,
-    triangulation_problem_jax,
 )
 from dualoutlier_jax.diff.programs import lp_rows
 from dualoutlier_jax.problems.homography import homography_problem
@@ -41,24 +39,32 @@ def _scene(seed: int = 1, num_points: int = 30):
 
 
 def _solve(src, dst, weights, delta_px, norm, program, smoothing=0.0):
-    problem = homography_problem_jax(src, dst, delta_px, norm)
+    problem = homography_problem(src, dst, delta_px, norm)
     if program == "l1":
         return l1_solution(problem, weights, smoothing=smoothing)
     return feasibility_solution(problem, smoothing=smoothing)
 
 
-@functools.partial(jax.jit, static_argnames=("norm", "program", "smoothing"))
+# Every compiled function below is shared by the tests (one compile per norm and program): the traced solver takes
+# seconds to compile, a solve milliseconds.
+_solution = jax.jit(_solve, static_argnames=("norm", "program", "smoothing"))
+
+
 def _scalar(src, dst, weights, delta_px, probe, *, norm, program, smoothing=0.0):
     """``(value, probe . x*)``: the two scalar outputs whose derivatives the tests check."""
-    sol = _solve(src, dst, weights, delta_px, norm, program, smoothing)
+    sol = _solution(src, dst, weights, delta_px, norm=norm, program=program, smoothing=smoothing)
     return jnp.stack([sol.value, sol.x @ probe])
 
 
 @functools.partial(jax.jit, static_argnames=("norm", "program", "smoothing"))
 def _scalar_jacobian(src, dst, weights, delta_px, probe, *, norm, program, smoothing=0.0):
     """Reverse-mode derivatives of :func:`_scalar` w.r.t. ``dst``, ``weights`` and ``delta_px``."""
-    f = functools.partial(_scalar, norm=norm, program=program, smoothing=smoothing)
-    return jax.jacrev(f, argnums=(1, 2, 3))(src, dst, weights, delta_px, probe)
+
+    def scalar(src, dst, weights, delta_px, probe):
+        sol = _solve(src, dst, weights, delta_px, norm, program, smoothing)
+        return jnp.stack([sol.value, sol.x @ probe])
+
+    return jax.jacrev(scalar, argnums=(1, 2, 3))(src, dst, weights, delta_px, probe)
 
 
 def _probe(seed: int = 0) -> jax.Array:
@@ -77,19 +83,20 @@ def _central_differences(f, x, coords, h):
     return np.stack(out, axis=-1)
 
 
-def test_traceable_homography_builder_matches_library_builder():
+def test_homography_builder_traced_matches_concrete():
+    """One builder: traced under jit (differentiable inputs) it gives the concrete call's problem."""
     src, dst = _scene()
-    ours = homography_problem_jax(src, dst, DELTA, "l2")
+    traced = jax.jit(lambda s, d: homography_problem(s, d, DELTA, "l2"))(src, dst)
     lib = homography_problem(np.asarray(src), np.asarray(dst), DELTA, "l2")
     for name in ("A", "b", "c", "d", "delta", "residual_scale"):
-        np.testing.assert_allclose(getattr(ours, name), getattr(lib, name), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(ours.aux["T_dst"], lib.aux["T_dst"], rtol=1e-12)
+        np.testing.assert_allclose(getattr(traced, name), getattr(lib, name), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(traced.aux["T_dst"], lib.aux["T_dst"], rtol=1e-12)
 
 
 def test_exact_l1_solution_matches_algorithm_2():
     src, dst = _scene()
-    sol = jax.jit(lambda d: _solve(src, d, None, DELTA, "linf", "l1"))(dst)
-    res = l1(homography_problem(np.asarray(src), np.asarray(dst), DELTA), "pdhg")
+    sol = _solution(src, dst, jnp.ones(dst.shape[0]), jnp.asarray(DELTA), norm="linf", program="l1")
+    res = l1_host(homography_problem(np.asarray(src), np.asarray(dst), DELTA), "pdhg")
     np.testing.assert_array_equal(np.asarray(sol.removed), ~res.inliers)
     assert bool(sol.regular) and int(sol.status) == 0
 
@@ -101,7 +108,7 @@ def test_gradients_match_central_differences(norm, program):
     probe = _probe()
     weights = jnp.ones(dst.shape[0])
     delta = jnp.asarray(DELTA)
-    sol = _solve(src, dst, weights, DELTA, norm, program)
+    sol = _solution(src, dst, weights, delta, norm=norm, program=program)
     assert bool(sol.regular), "the test instance must be nondegenerate"
     jac_dst = np.asarray(_scalar_jacobian(src, dst, weights, delta, probe, norm=norm, program=program)[0])
     coords = np.random.default_rng(3).choice(dst.size, 3, replace=False)
@@ -122,7 +129,7 @@ def test_l1_gradients_in_weights_and_delta(norm):
     probe = _probe()
     weights = jnp.asarray(np.random.default_rng(4).uniform(0.5, 1.5, size=m))
     delta = jnp.asarray(DELTA)
-    sol = _solve(src, dst, weights, DELTA, norm, "l1")
+    sol = _solution(src, dst, weights, delta, norm=norm, program="l1")
     assert bool(sol.regular)
     _, jac_w, jac_delta = _scalar_jacobian(src, dst, weights, delta, probe, norm=norm, program="l1")
     f = functools.partial(_scalar, norm=norm, program="l1")
@@ -159,8 +166,7 @@ def test_jvp_agrees_with_vjp(norm, program):
         return jnp.concatenate([sol.x, sol.slack])
 
     _, jv = jax.jit(lambda d, t: jax.jvp(outputs, (d,), (t,)))(dst, v)
-    _, pullback = jax.vjp(outputs, dst)
-    (vu,) = pullback(u)
+    vu = jax.jit(lambda d, w: jax.vjp(outputs, d)[1](w)[0])(dst, u)
     np.testing.assert_allclose(float(jv @ u), float(jnp.sum(v * vu)), rtol=1e-10)
 
 
@@ -172,7 +178,7 @@ def test_jit_vmap_grad_equals_per_problem_gradients(norm):
     weights = jnp.ones(dst.shape[:2])
     delta = jnp.asarray(DELTA)
     probe = _probe()
-    f = functools.partial(_scalar, norm=norm, program="l1")
+    f = functools.partial(_unjitted_scalar, norm=norm)
     batched = jax.jit(jax.vmap(jax.jacrev(f, argnums=(1, 2, 3)), in_axes=(0, 0, 0, None, None)))(
         src, dst, weights, delta, probe
     )
@@ -182,18 +188,21 @@ def test_jit_vmap_grad_equals_per_problem_gradients(norm):
             np.testing.assert_allclose(b[i], s, rtol=1e-9, atol=1e-12)
 
 
+def _unjitted_scalar(src, dst, weights, delta_px, probe, *, norm):
+    sol = _solve(src, dst, weights, delta_px, norm, "l1")
+    return jnp.stack([sol.value, sol.x @ probe])
+
+
 def test_smoothed_gradient_converges_to_exact_gradient():
     """Entropic smoothing: at a nondegenerate LP vertex, d x_eps / d dst -> d x* / d dst, error O(eps)."""
     src, dst = _scene()
     probe = _probe()
-    grad = jax.jit(
-        jax.grad(lambda d, eps: _solve(src, d, None, DELTA, "linf", "l1", smoothing=eps).x @ probe),
-        static_argnums=1,
-    )
-    exact = grad(dst, 0.0)
+    grad = jax.jit(jax.grad(lambda d, eps: _solve(src, d, None, DELTA, "linf", "l1", smoothing=eps).x @ probe))
+    weights, delta = jnp.ones(dst.shape[0]), jnp.asarray(DELTA)
+    exact = _scalar_jacobian(src, dst, weights, delta, probe, norm="linf", program="l1")[0][1]
     errors = []
-    for eps in (1e-3, 1e-4, 1e-5):
-        errors.append(float(jnp.max(jnp.abs(grad(dst, eps) - exact)) / jnp.max(jnp.abs(exact))))
+    for eps in (1e-3, 1e-4, 1e-5):  # eps traced: one compile for the three
+        errors.append(float(jnp.max(jnp.abs(grad(dst, jnp.asarray(eps)) - exact)) / jnp.max(jnp.abs(exact))))
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 1e-3
 
@@ -226,11 +235,12 @@ def test_feasible_program_is_flagged_and_has_zero_value_gradient():
     """A consistent problem (no outliers, large delta): s* = 0, the minimiser is not unique."""
     scene = paper_homography_scene(0, num_points=20, outlier_fraction=0.0)
     src, dst = jnp.asarray(scene.src), jnp.asarray(scene.dst)
-    f = jax.jit(lambda d: _solve(src, d, None, 50.0, "linf", "feasibility"))
-    sol = f(dst)
+    sol = _solution(src, dst, jnp.ones(dst.shape[0]), jnp.asarray(50.0), norm="linf", program="feasibility")
     assert float(sol.value) == 0.0 and not bool(sol.regular)
-    grad_value = jax.grad(lambda d: f(d).value)(dst)
-    grad_x = jax.grad(lambda d: f(d).x @ _probe())(dst)
+    jac = _scalar_jacobian(
+        src, dst, jnp.ones(dst.shape[0]), jnp.asarray(50.0), _probe(), norm="linf", program="feasibility"
+    )
+    grad_value, grad_x = jac[0][0], jac[0][1]
     assert float(jnp.max(jnp.abs(grad_value))) == 0.0
     assert bool(jnp.all(jnp.isfinite(grad_x)))
 
@@ -243,7 +253,7 @@ def test_exact_gradient_matches_cvxpylayers():
     probe = _probe()
     m = dst.shape[0]
     weights = jnp.asarray(np.random.default_rng(6).uniform(0.5, 1.5, size=m))
-    G0, _ = lp_rows(program_data(homography_problem_jax(src, dst, DELTA)))
+    G0, _ = lp_rows(program_data(homography_problem(src, dst, DELTA)))
     rows, n = G0.shape
     G_par, g_par, w_par = cp.Parameter((rows, n)), cp.Parameter(rows), cp.Parameter(rows, nonneg=True)
     x_var, s_var = cp.Variable(n), cp.Variable(rows)
@@ -251,23 +261,22 @@ def test_exact_gradient_matches_cvxpylayers():
     layer = layers.CvxpyLayer(program, parameters=[G_par, g_par, w_par], variables=[x_var])
 
     def theirs(d, w):
-        G, g = lp_rows(program_data(homography_problem_jax(src, d, DELTA)))
+        G, g = lp_rows(program_data(homography_problem(src, d, DELTA)))
         (x,) = layer(G, g, jnp.repeat(w, 4), solver_args={"eps": 1e-10, "max_iters": 100000})
         return x @ probe
 
-    def ours(d, w):
-        return _solve(src, d, w, DELTA, "linf", "l1").x @ probe
-
-    np.testing.assert_allclose(float(theirs(dst, weights)), float(ours(dst, weights)), rtol=1e-6)
+    delta = jnp.asarray(DELTA)
+    ours = _scalar(src, dst, weights, delta, probe, norm="linf", program="l1")[1]
+    np.testing.assert_allclose(float(theirs(dst, weights)), float(ours), rtol=1e-6)
     g_theirs = jax.grad(theirs)(dst, weights)
-    g_ours = jax.grad(ours)(dst, weights)
+    g_ours = _scalar_jacobian(src, dst, weights, delta, probe, norm="linf", program="l1")[0][1]
     scale = float(jnp.max(jnp.abs(g_ours)))
     assert float(jnp.max(jnp.abs(g_theirs - g_ours))) <= 1e-4 * scale
 
 
 def test_bad_inputs_raise_value_error():
     src, dst = _scene()
-    problem = homography_problem_jax(src, dst, DELTA)
+    problem = homography_problem(src, dst, DELTA)
     with pytest.raises(ValueError, match="smoothing"):
         l1_solution(problem, smoothing=-1.0)
     with pytest.raises(ValueError, match="weights"):
@@ -275,7 +284,9 @@ def test_bad_inputs_raise_value_error():
     with pytest.raises(ValueError, match="program"):
         solve_data(program_data(problem), problem.mask, "linf", "lp")
     with pytest.raises(ValueError, match="src and dst"):
-        homography_problem_jax(src, dst[:5], DELTA)
+        homography_problem(src, dst[:5], DELTA)
+    with pytest.raises(ValueError, match="src and dst"):
+        jax.jit(lambda d: homography_problem(src, d, DELTA))(dst[:5])
 
 
 def test_gradients_reach_the_cameras_of_a_triangulation():
@@ -283,20 +294,21 @@ def test_gradients_reach_the_cameras_of_a_triangulation():
     d(v . X*)/d(camera entries) match central differences (gradients w.r.t. camera parameters)."""
     scene = triangulation_scene(2, num_cameras=12, outlier_fraction=0.25)
     cameras, points = jnp.asarray(scene.cameras), jnp.asarray(scene.points)
-    ours = triangulation_problem_jax(cameras, points, DELTA, "linf")
+    ours = jax.jit(lambda c: triangulation_problem(c, points, DELTA, "linf"))(cameras)
     lib = triangulation_problem(scene.cameras, scene.points, DELTA, "linf")
     for name in ("A", "b", "c", "d", "delta", "residual_scale"):
         np.testing.assert_allclose(getattr(ours, name), getattr(lib, name), rtol=1e-12, atol=1e-12)
     probe = jnp.asarray([0.3, -0.5, 0.8])
 
-    @jax.jit
+    solve = jax.jit(lambda cams: l1_solution(triangulation_problem(cams, points, DELTA, "linf")))
+
     def scalars(cams):
-        sol = l1_solution(triangulation_problem_jax(cams, points, DELTA, "linf"))
+        sol = solve(cams)
         return jnp.stack([sol.value, sol.x @ probe])
 
-    sol = l1_solution(ours)
+    sol = solve(cameras)
     assert bool(sol.regular) and int(sol.status) == 0
-    np.testing.assert_array_equal(np.asarray(sol.removed), ~l1(lib, "exact").inliers)
+    np.testing.assert_array_equal(np.asarray(sol.removed), ~l1_host(lib, "exact").inliers)
     jac = np.asarray(jax.jit(jax.jacrev(scalars))(cameras)).reshape(2, -1)
     coords = np.random.default_rng(5).choice(cameras.size, 4, replace=False)
     fd = _central_differences(scalars, cameras, coords, 1e-6)

@@ -8,7 +8,7 @@ import pytest
 import scipy.optimize
 import scipy.sparse as sp
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1, resolve_backend
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host, resolve_backend
 from dualoutlier_jax.algorithms.support import certified_support
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
@@ -117,7 +117,7 @@ def test_unused_columns_are_left_at_zero(sfm_problem):
 @pytest.mark.parametrize("case", ["sfm_problem", "homography"])
 def test_algorithms_certified_like_exact(case, request):
     problem = request.getfixturevalue(case)
-    for run in (l1, iterated_dual):
+    for run in (l1_host, iterated_dual_host):
         ours = run(problem, "ipm")
         ref = run(problem, "exact")
         assert ours.status == RemovalStatus.CERTIFIED, ours.message
@@ -125,7 +125,7 @@ def test_algorithms_certified_like_exact(case, request):
         assert all(c.valid for c in ours.certificates)
         assert ours.max_inlier_residual <= ours.delta * (1 + 1e-6)
         assert abs(int(ours.inliers.sum()) - int(ref.inliers.sum())) <= max(1, 0.01 * ref.inliers.sum())
-        if run is iterated_dual:
+        if run is iterated_dual_host:
             assert all(1 <= len(r) <= problem.n + 1 for r in ours.removed_per_iteration)
 
 
@@ -170,7 +170,7 @@ def test_iteration_limit_is_reported(homography):
     solution = IPMBackend(max_iterations=2).solve(homography, "l1")
     assert solution.status == Status.ITERATION_LIMIT
     assert "2 interior-point iterations" in solution.message
-    result = l1(homography, IPMBackend(max_iterations=2))
+    result = l1_host(homography, IPMBackend(max_iterations=2))
     assert result.status == RemovalStatus.SOLVER_FAILED
     assert "ITERATION_LIMIT" in result.message
 
@@ -217,10 +217,10 @@ def test_dinosaur_both_algorithms_certified():
 
     data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
-    alg2 = l1(problem, "ipm")
+    alg2 = l1_host(problem, "ipm")
     assert alg2.status == RemovalStatus.CERTIFIED, alg2.message
     assert 100 <= alg2.n_removed <= 120  # the exact optimum removes 108 (experiments/results/table2)
-    alg1 = iterated_dual(problem, "ipm")
+    alg1 = iterated_dual_host(problem, "ipm")
     assert alg1.status == RemovalStatus.CERTIFIED, alg1.message
     assert all(c.valid for c in alg1.certificates)
     assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
@@ -267,7 +267,7 @@ def test_degenerate_program_near_gamma_star_takes_the_cautious_pass(sfm_problem)
 
 
 def test_certification_solves_in_the_json(sfm_problem):
-    result = iterated_dual(sfm_problem, "ipm")
+    result = iterated_dual_host(sfm_problem, "ipm")
     assert result.to_dict()["certification_solves"] == result.certification_solves >= 0
 
 

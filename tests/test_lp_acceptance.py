@@ -5,7 +5,7 @@ batch whose members differ in size, and Algorithm 1's removal path."""
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
@@ -79,12 +79,12 @@ def test_algorithm1_with_pdhg_follows_the_exact_run(family):
     """Algorithm 1 never removes more than n + 1 per step, certifies every step and ends with an inlier set
     of the exact run's size within 1%; Algorithm 2's removed set agrees on at least 99.9% of measurements."""
     for problem in PROBLEMS[family]:
-        ours, exact = iterated_dual(problem, PDHG), iterated_dual(problem, EXACT)
+        ours, exact = iterated_dual_host(problem, PDHG), iterated_dual_host(problem, EXACT)
         assert ours.status == RemovalStatus.CERTIFIED, ours.message
         assert all(1 <= len(r) <= problem.n + 1 for r in ours.removed_per_iteration)
         assert all(c.valid for c in ours.certificates)
         assert abs(int(ours.inliers.sum()) - int(exact.inliers.sum())) <= 0.01 * problem.num_measurements
-        ours2, exact2 = l1(problem, PDHG), l1(problem, EXACT)
+        ours2, exact2 = l1_host(problem, PDHG), l1_host(problem, EXACT)
         assert ours2.certified
         assert np.mean(ours2.inliers == exact2.inliers) >= 0.999
 
@@ -93,7 +93,7 @@ def test_algorithm1_with_pdhg_on_homographies_ends_within_one_percent_of_exact()
     for seed in range(3):
         scene = paper_homography_scene(seed, num_points=200)
         problem = homography_problem(scene.src, scene.dst, 5.0)
-        ours, exact = iterated_dual(problem, PDHG), iterated_dual(problem, EXACT)
+        ours, exact = iterated_dual_host(problem, PDHG), iterated_dual_host(problem, EXACT)
         assert ours.status == RemovalStatus.CERTIFIED, ours.message
         assert max(len(r) for r in ours.removed_per_iteration) <= problem.n + 1
         assert abs(int(ours.inliers.sum()) - int(exact.inliers.sum())) <= 0.01 * problem.num_measurements
@@ -102,7 +102,7 @@ def test_algorithm1_with_pdhg_on_homographies_ends_within_one_percent_of_exact()
 @pytest.mark.parametrize("program", ["feasibility", "l1"])
 def test_a_200_problem_batch_of_different_sizes_solves_as_each_alone(program):
     """200 triangulations with 8, 13, 21 and 34 cameras (padded to 34 in the batch): solve_batch gives every
-    member the value, the removed set (l1) and the dual support (feasibility) of its own solve, and the
+    member the value, the removed set (l1_host) and the dual support (feasibility) of its own solve, and the
     exact value."""
     sizes = (8, 13, 21, 34)
     problems = [triangulation(100 + i, num_cameras=sizes[i % len(sizes)]) for i in range(200)]

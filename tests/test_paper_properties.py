@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
 from dualoutlier_jax.synthetic import figure1_scene, paper_homography_scene, triangulation_scene
@@ -26,13 +26,13 @@ def triangulation(seed, norm):
 
 def check_alg1_alg2(problem, is_outlier):
     """Lemma 1 (<= n + 1 per step), certificates, Section 2.2 (Algorithm 2 hits every Algorithm 1 set)."""
-    res1 = iterated_dual(problem, "exact")
+    res1 = iterated_dual_host(problem, "exact")
     assert res1.status == RemovalStatus.CERTIFIED, res1.message
     sizes = [len(r) for r in res1.removed_per_iteration]
     assert all(1 <= size <= problem.n + 1 for size in sizes), sizes
     assert all(c.valid for c in res1.certificates)
     assert res1.max_inlier_residual <= res1.delta * (1 + 1e-6)
-    res2 = l1(problem, "exact")
+    res2 = l1_host(problem, "exact")
     assert res2.status == RemovalStatus.CERTIFIED, res2.message
     assert res2.max_inlier_residual <= res2.delta * (1 + 1e-6)
     removed2 = set(res2.removed.tolist())
@@ -72,7 +72,7 @@ def test_triangulation_lemma1_and_recall(norm):
 
 def test_removed_sets_are_infeasible_alone():
     problem, _ = homography(0, "linf")
-    result = iterated_dual(problem, "exact")
+    result = iterated_dual_host(problem, "exact")
     for removed in result.removed_per_iteration:
         subset = np.zeros(problem.num_measurements, bool)
         subset[removed] = True
@@ -83,10 +83,10 @@ def test_figure1_l1_keeps_outlier_alg1_removes_it():
     scene = figure1_scene()
     problem = triangulation_1d_problem(scene.centers, scene.bearings_deg, scene.delta_deg)
     outlier = int(np.flatnonzero(scene.is_outlier)[0])
-    res2 = l1(problem, "exact")
+    res2 = l1_host(problem, "exact")
     assert res2.inliers[outlier], "L1 should keep the outlier (the paper's Figure 1)"
     assert (~res2.inliers & ~scene.is_outlier).sum() == 4, "L1 should remove four inliers"
-    res1 = iterated_dual(problem, "exact")
+    res1 = iterated_dual_host(problem, "exact")
     assert not res1.inliers[outlier]
     assert res1.n_removed == 3 and res1.n_solves == 2  # the outlier and two inliers, in one step (n + 1 = 3)
     assert res1.certified and res2.certified

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, with_norm
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.solvers.certificates import certify_infeasible
@@ -206,11 +206,11 @@ def test_homography_matches_exact(program):
 
 def test_iterated_dual_with_pdhg_is_certified_and_respects_lemma1():
     problem = homography(1, num_points=100)
-    result = iterated_dual(problem, PDHG)
+    result = iterated_dual_host(problem, PDHG)
     assert result.status == RemovalStatus.CERTIFIED, result.message
     assert all(1 <= len(r) <= problem.n + 1 for r in result.removed_per_iteration)
     assert all(c.valid for c in result.certificates)
-    reference = iterated_dual(problem, EXACT)
+    reference = iterated_dual_host(problem, EXACT)
     assert result.n_solves == reference.n_solves
     assert np.mean(result.inliers == reference.inliers) >= 0.99
 
@@ -316,7 +316,7 @@ def test_l2_without_finish_reaches_tolerance():
 
 def test_iterated_dual_l2_with_pdhg():
     problem = homography(2, num_points=60, norm="l2")
-    result = iterated_dual(problem, PDHG)
+    result = iterated_dual_host(problem, PDHG)
     assert result.status == RemovalStatus.CERTIFIED, result.message
     assert all(1 <= len(r) <= problem.n + 1 for r in result.removed_per_iteration)
     assert all(c.valid for c in result.certificates)
@@ -329,8 +329,8 @@ def test_iterated_dual_l2_with_pdhg_matches_exact_on_paper_scenes(seed, cut_roun
     run stopped uncertified. Now the whole removal path is the exact one, with the warm programs solved by
     cut LPs (the default) or by PDHG and its Newton finish (``socp_cut_rounds=0``)."""
     problem = homography(seed, num_points=600, norm="l2")
-    pdhg = iterated_dual(problem, dataclasses.replace(PDHG, socp_cut_rounds=cut_rounds))
-    exact = iterated_dual(problem, EXACT)
+    pdhg = iterated_dual_host(problem, dataclasses.replace(PDHG, socp_cut_rounds=cut_rounds))
+    exact = iterated_dual_host(problem, EXACT)
     assert pdhg.status == RemovalStatus.CERTIFIED, pdhg.message
     assert pdhg.n_solves == exact.n_solves
     np.testing.assert_array_equal(pdhg.inliers, exact.inliers)

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import iterated_dual, l1
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import stack_problems, with_dtype
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.solvers.certificates import certify_feasible
@@ -21,7 +21,7 @@ def test_float32_algorithm2_agrees_with_float64_and_is_certified_in_float64(norm
     for seed in range(3):
         scene = paper_homography_scene(seed, num_points=150)
         problem = homography_problem(scene.src, scene.dst, 5.0, norm)
-        r32, r64 = l1(problem, F32), l1(problem, F64)
+        r32, r64 = l1_host(problem, F32), l1_host(problem, F64)
         agree += int(np.sum(r32.inliers == r64.inliers))
         total += problem.num_measurements
         assert r32.certified, r32.message
@@ -35,7 +35,7 @@ def test_float32_algorithm2_agrees_with_float64_and_is_certified_in_float64(norm
 def test_float32_algorithm1_is_certified():
     scene = paper_homography_scene(5, num_points=60)
     problem = homography_problem(scene.src, scene.dst, 5.0)
-    result = iterated_dual(problem, F32)
+    result = iterated_dual_host(problem, F32)
     assert result.certified
     assert all(c.valid for c in result.certificates)
     assert max(len(r) for r in result.removed_per_iteration) <= problem.n + 1

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import with_norm
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
@@ -94,7 +94,7 @@ KINDS = st.sampled_from(["homography", "triangulation", "triangulation_1d"])
 @given(kind=KINDS, seed=seeds, size=st.integers(0, 30), share=outlier_shares, noise=noises)
 def test_algorithm2_lp_is_certified(kind, seed, size, share, noise):
     problem = build(kind, seed, size, share, noise)
-    result = l1(problem, EXACT)
+    result = l1_host(problem, EXACT)
     assert_certified(problem, result)
     assert result.n_removed + int(result.inliers.sum()) == int(np.sum(problem.mask))
 
@@ -103,7 +103,7 @@ def test_algorithm2_lp_is_certified(kind, seed, size, share, noise):
 @given(kind=KINDS, seed=seeds, size=st.integers(0, 20), share=outlier_shares, noise=noises)
 def test_algorithm1_lp_every_removal_certified(kind, seed, size, share, noise):
     problem = build(kind, seed, size, share, noise)
-    result = iterated_dual(problem, EXACT)
+    result = iterated_dual_host(problem, EXACT)
     assert_certified(problem, result)
     for removed, certificate in zip(result.removed_per_iteration, result.certificates, strict=True):
         assert certificate.valid, certificate.message
@@ -116,7 +116,7 @@ def test_algorithm1_lp_every_removal_certified(kind, seed, size, share, noise):
 def test_socp_inliers_are_lp_feasible_and_lp_value_is_smaller(kind, seed, size, share, noise):
     socp = build(kind, seed, size, share, noise, norm="l2")
     lp = with_norm(socp, "linf")
-    result = l1(socp, EXACT)
+    result = l1_host(socp, EXACT)
     assert_certified(socp, result)
     if result.certified and result.inliers.any():
         assert certify_feasible(lp, result.inliers, result.x).valid

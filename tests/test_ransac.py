@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dualoutlier_jax import cli
-from dualoutlier_jax.algorithms import l1
+from dualoutlier_jax.algorithms import l1_host
 from dualoutlier_jax.problems.fractional import residuals, stack_problems, unstack_problems
 from dualoutlier_jax.problems.homography import homography_problem, x_from_homography
 from dualoutlier_jax.ransac import (
@@ -150,7 +150,7 @@ def test_pipeline_scope_all_and_advice_beyond_breakdown():
     np.testing.assert_array_equal(run.inliers, run.removal.inliers)
     assert run.removal.n_removed > M / 2
     assert any("more than half" in a and "consensus" in a for a in run.advice)
-    direct = l1(homography_problem(scene.src, scene.dst, DELTA), "exact")
+    direct = l1_host(homography_problem(scene.src, scene.dst, DELTA), "exact")
     assert any("more than half" in a and "--ransac" in a for a in direct.advice)
     assert "advice" in direct.to_dict()
 

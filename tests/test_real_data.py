@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
 from dualoutlier_jax.io import load_dinosaur, load_homogr_model, load_homogr_pair
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
@@ -26,7 +26,7 @@ def test_dinosaur_l1_exact():
     data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
     backend = ExactBackend(lp_options=(("solver", "ipm"),))  # L1 needs no vertex duals; IPM is faster here
-    result = l1(problem, backend)
+    result = l1_host(problem, backend)
     assert result.status == RemovalStatus.CERTIFIED, result.message
     assert 50 <= result.n_removed <= 300
     assert result.max_inlier_residual <= 5.0 * (1 + 1e-6)
@@ -41,11 +41,11 @@ def test_homogr_pairs_certified(scene):
     problem = homography_problem(src, dst, 5.0)
     proj = np.c_[src, np.ones(len(src))] @ H.T
     truth = np.max(np.abs(proj[:, :2] / proj[:, 2:] - dst), axis=1) <= 5.0
-    for run in (l1, iterated_dual):
+    for run in (l1_host, iterated_dual_host):
         result = run(problem, "exact")
         assert result.status == RemovalStatus.CERTIFIED, result.message
         assert result.max_inlier_residual <= 5.0 * (1 + 1e-6)
-        if run is iterated_dual:
+        if run is iterated_dual_host:
             assert all(len(r) <= 9 for r in result.removed_per_iteration)
         # On these pairs the majority is correct: what is kept agrees with the ground-truth H.
         kept_correct = np.mean(truth[result.inliers]) if result.inliers.any() else 0.0

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from dualoutlier_jax import sharding
-from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.solvers.pdhg import PDHGBackend
 from dualoutlier_jax.synthetic import paper_homography_scene
@@ -23,9 +22,11 @@ FOUR_DEVICES = textwrap.dedent(
     """
     import json
     import jax, jax.numpy as jnp, numpy as np
-    import dualoutlier_jax
+    jax.config.update("jax_enable_x64", True)  # the caller enables float64; the library does not
     from jax.sharding import NamedSharding, PartitionSpec as P
+    import dualoutlier_jax
     from dualoutlier_jax import sharding
+    from dualoutlier_jax.algorithms.status import status_names
     from dualoutlier_jax.problems.fractional import stack_problems
     from dualoutlier_jax.problems.homography import homography_problem
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
@@ -39,35 +40,24 @@ FOUR_DEVICES = textwrap.dedent(
         scenes = [paper_homography_scene(i, num_points=n) for i, n in enumerate(sizes)]
         return stack_problems([homography_problem(s.src, s.dst, 5.0, norm) for s in scenes])
 
-    def difference(one, many):
-        return max(
-            max(float(np.max(np.abs(a.x - b.x))), abs(a.value - b.value), float(np.max(np.abs(a.row_dual - b.row_dual),
-                initial=0.0)), float(np.max(np.abs(a.cone_z - b.cone_z), initial=0.0)))
-            for a, b in zip(one, many, strict=True)
-        )
-
-    cases = [
-        ("l1", "linf", "map", None, False),
-        ("feasibility", "linf", "vmap", None, False),
-        ("l1", "linf", "map", jnp.float32, True),
-        ("l1", "l2", "map", None, False),  # the compiled L1 SOCP finish after the sharded core
-    ]
-    for program, norm, mode, dtype, raw in cases:
-        batch = homographies(norm, (30, 42, 25, 36, 40, 28))  # B = 6: two dummies pad it to 8
-        compiled = True if norm == "l2" else "auto"
-        backend = PDHGBackend(
-            batch_mode=mode, dtype=dtype, polish=not raw, max_iterations=2000, compiled_finish=compiled
-        )
-        one = backend.solve_batch(batch, program)
-        many = sharding.solve_batch_sharded(batch, program, backend)
-        if norm == "l2":
-            report["l2 compiled finishes"] = sum("compiled" in sol.message for sol in many)
-        key = f"{program}-{norm}-{mode}-{'f32' if dtype else 'f64'}-{'raw' if raw else 'finished'}"
-        report[key] = {
-            "diff": difference(one, many),
-            "same_status": [a.status == b.status for a, b in zip(one, many)] == [True] * len(one),
-            "same_iterations": [a.iterations for a in one] == [b.iterations for b in many],
-            "count": len(many),
+    # A batch on the mesh through the traced algorithms: jit(vmap(f)) partitioned by XLA, against one device.
+    batch = homographies("linf", (30, 42, 25, 36, 40, 28))  # B = 6: two copies pad it to 8
+    placed, count = sharding.shard_batch(batch, sharding.device_mesh())
+    local = jax.device_put(placed, jax.devices()[0])  # the same padded batch on one device
+    for name in ("l1", "iterated_dual"):
+        f = jax.jit(jax.vmap(getattr(dualoutlier_jax, name)))
+        one, many = jax.device_get(f(local)), f(placed)
+        shards = len(many.x.sharding.device_set)
+        many = jax.device_get(many)
+        report[name] = {
+            "count": count,
+            "padded": int(many.x.shape[0]),
+            "shards": shards,
+            "x_diff": float(np.max(np.abs(one.x - many.x))),
+            "same_inliers": bool(np.array_equal(one.inliers, many.inliers)),
+            "same_removed_at": bool(np.array_equal(one.removed_at, many.removed_at)),
+            "same_status": bool(np.array_equal(one.status._value, many.status._value)),
+            "certified": status_names(many.status)[:count],
         }
 
     scene = known_rotation_scene(0, num_cameras=5, num_points=30)
@@ -126,24 +116,13 @@ def test_subprocess_sees_four_devices(four_device_report):
     assert four_device_report["devices"] == 4
 
 
-@pytest.mark.parametrize(
-    "key",
-    [
-        "l1-linf-map-f64-finished",
-        "feasibility-linf-vmap-f64-finished",
-        "l1-linf-map-f32-raw",
-        "l1-l2-map-f64-finished",
-    ],
-)
-def test_sharded_batch_equals_one_device(four_device_report, key):
-    case = four_device_report[key]
-    assert case["count"] == 6  # the two padding dummies are dropped
-    assert case["same_status"] and case["same_iterations"]
-    assert case["diff"] <= 1e-12
-
-
-def test_sharded_socp_batch_uses_the_compiled_finish(four_device_report):
-    assert four_device_report["l2 compiled finishes"] == 6
+@pytest.mark.parametrize("name", ["l1", "iterated_dual"])
+def test_traced_batch_on_a_mesh_equals_one_device(four_device_report, name):
+    case = four_device_report[name]
+    assert case["count"] == 6 and case["padded"] == 8 and case["shards"] == 4
+    assert case["same_inliers"] and case["same_removed_at"] and case["same_status"]
+    assert case["x_diff"] <= 1e-12
+    assert case["certified"] == ["certified"] * 6
 
 
 def test_known_rotation_operator_sharded_over_observations(four_device_report):
@@ -177,12 +156,7 @@ def test_pad_measurements_keeps_the_solution():
 
 def test_bad_arguments():
     scene = paper_homography_scene(0, num_points=20)
-    batch = stack_problems([homography_problem(scene.src, scene.dst, 5.0)])
-    with pytest.raises(TypeError, match="PDHGBackend"):
-        sharding.solve_batch_sharded(batch, "l1", backend="exact")
-    with pytest.raises(ValueError, match="program must be one of"):
-        sharding.solve_batch_sharded(batch, "lp")
     with pytest.raises(ValueError, match="one batch axis"):
-        sharding.solve_batch_sharded(homography_problem(scene.src, scene.dst, 5.0), "l1")
+        sharding.shard_batch(homography_problem(scene.src, scene.dst, 5.0))
     with pytest.raises(ValueError, match="at least one device"):
         sharding.device_mesh(devices=[])

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual, iterated_linf, l1
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, iterated_linf, l1_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, with_dtype, with_mask
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
@@ -148,10 +148,10 @@ def test_duplicated_correspondences_share_one_certified_decision(scene):
     dst = np.concatenate([scene.dst, scene.dst[:10]])
     problem = homography_problem(src, dst, 5.0)
     m = len(scene.src)
-    res2 = l1(problem, EXACT)
+    res2 = l1_host(problem, EXACT)
     assert res2.certified
     np.testing.assert_array_equal(res2.inliers[:10], res2.inliers[m:])
-    res1 = iterated_dual(problem, EXACT)
+    res1 = iterated_dual_host(problem, EXACT)
     assert res1.certified and all(c.valid for c in res1.certificates)
 
 
@@ -160,8 +160,8 @@ def test_coincident_sources_with_distant_destinations(scene):
     src[1] = src[0]
     dst[1] = dst[0] + np.array([40.0, 0.0])  # both cannot be within 5 px of H src[0]
     for result in (
-        l1(homography_problem(src, dst, 5.0), EXACT),
-        iterated_dual(homography_problem(src, dst, 5.0), EXACT),
+        l1_host(homography_problem(src, dst, 5.0), EXACT),
+        iterated_dual_host(homography_problem(src, dst, 5.0), EXACT),
     ):
         assert result.certified
         assert not (result.inliers[0] and result.inliers[1])
@@ -174,7 +174,7 @@ def test_camera_centre_at_the_point_is_never_certified_with_zero_depth():
     M = cameras[0, :, :3]
     cameras[0, :, 3] = -M @ sc.X_true
     problem = triangulation_problem(cameras, sc.points, 2.0)
-    for result in (l1(problem, EXACT), iterated_dual(problem, EXACT)):
+    for result in (l1_host(problem, EXACT), iterated_dual_host(problem, EXACT)):
         if result.certified:
             assert result.feasibility.min_denominator > 0
             assert np.all(np.isfinite(result.max_inlier_residual))
@@ -187,7 +187,7 @@ def test_mask_below_n_plus_one_on_a_built_problem_is_certified(scene):
     problem = homography_problem(scene.src, scene.dst, 5.0)
     keep = np.zeros(problem.num_measurements, bool)
     keep[[0, 3, 5, 9, 12]] = True  # 5 < n + 1 = 9 measurements
-    for result in (l1(with_mask(problem, keep), EXACT), iterated_dual(with_mask(problem, keep), EXACT)):
+    for result in (l1_host(with_mask(problem, keep), EXACT), iterated_dual_host(with_mask(problem, keep), EXACT)):
         assert result.certified
         assert not np.any(result.inliers[~keep])
 
@@ -246,7 +246,7 @@ def test_nan_inside_the_pdhg_loop_stops_with_numerical_error(scene):
     assert int(out.iterations) == 64  # stopped at the first check, not at the cap
     solution = PDHGBackend().solve(problem, "l1")
     assert solution.status == Status.NUMERICAL_ERROR
-    result = l1(problem, PDHGBackend())
+    result = l1_host(problem, PDHGBackend())
     assert result.status == RemovalStatus.SOLVER_FAILED
     assert "NUMERICAL_ERROR" in result.message and not result.inliers.any()
 
@@ -269,10 +269,10 @@ def test_float32_overflow_is_rerun_in_float64():
 def test_iteration_limit_reaches_the_algorithms(scene):
     problem = homography_problem(scene.src, scene.dst, 5.0)
     backend = PDHGBackend(polish=False, max_iterations=64, tol=1e-12)
-    result = l1(problem, backend)
+    result = l1_host(problem, backend)
     assert result.status == RemovalStatus.SOLVER_FAILED
     assert "ITERATION_LIMIT" in result.message
-    first = iterated_dual(problem, backend)
+    first = iterated_dual_host(problem, backend)
     assert first.status == RemovalStatus.SOLVER_FAILED and "ITERATION_LIMIT" in first.message
 
 
@@ -300,10 +300,10 @@ class PermutedDuals:
 
 def test_failed_certificates_are_reported(scene):
     problem = homography_problem(scene.src, scene.dst, 5.0)
-    result = l1(problem, ShiftedX())
+    result = l1_host(problem, ShiftedX())
     assert result.status == RemovalStatus.NOT_CERTIFIED
     assert "exceeds delta" in result.message
-    result = iterated_dual(problem, PermutedDuals(), max_iterations=3)
+    result = iterated_dual_host(problem, PermutedDuals(), max_iterations=3)
     assert result.status != RemovalStatus.CERTIFIED and result.message
     assert result.certificates and not any(c.valid for c in result.certificates)
 
@@ -346,8 +346,8 @@ def test_inputs_are_not_modified(scene):
     assert_unchanged((actives, weights2), args)
 
     for run in (
-        lambda: l1(problem, EXACT, weights=weights),
-        lambda: iterated_dual(problem, EXACT),
+        lambda: l1_host(problem, EXACT, weights=weights),
+        lambda: iterated_dual_host(problem, EXACT),
         lambda: iterated_linf(problem, EXACT, inner="gugat"),
     ):
         args = frozen(weights)
@@ -358,7 +358,7 @@ def test_inputs_are_not_modified(scene):
     sc = small_triangulation()
     cameras, points = sc.cameras.copy(), sc.points.copy()
     before = frozen(cameras, points)
-    l1(triangulation_problem(cameras, points, 2.0), EXACT)
+    l1_host(triangulation_problem(cameras, points, 2.0), EXACT)
     assert_unchanged((cameras, points), before)
 
     kr = known_rotation_scene(0, num_cameras=4, num_points=10)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dualoutlier_jax.algorithms import iterated_dual
+from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, unstack_problems, with_norm
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
@@ -345,7 +345,7 @@ def test_solve_batch_feasibility_uses_the_vmapped_finish_and_algorithm_1_is_unch
         alone = PDHGBackend(compiled_finish=False).solve(member, "feasibility")
         assert sol.value == pytest.approx(alone.value, rel=1e-9)
         assert "compiled" in sol.message
-    compiled, host = (iterated_dual(problems[0], PDHGBackend(compiled_finish=flag)) for flag in (True, False))
+    compiled, host = (iterated_dual_host(problems[0], PDHGBackend(compiled_finish=flag)) for flag in (True, False))
     assert compiled.certified and host.certified
     np.testing.assert_array_equal(compiled.inliers, host.inliers)
 

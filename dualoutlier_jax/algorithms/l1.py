@@ -1,120 +1,128 @@
-"""Algorithm 2 of Olsson, Eriksson and Hartley (2010): one L1 program.
+"""Algorithm 2 of Olsson, Eriksson and Hartley (2010) as a JAX function: one weighted L1 program.
 
-Solve ``min_{x, s >= 0} sum_i w_i sum_{r in i} s_r`` s.t. every residual row of measurement i is
-``<= s_r`` (one slack per linear row and per cone), and remove every measurement with a positive slack.
-The kept measurements have zero slack at the returned x, so they are consistent: the final set is
-certified by its residuals at x. When rounding leaves a kept residual above ``delta (1 + rtol)``, one
-feasibility program on the kept set finds its deepest point (``s >= -delta``, see
-:mod:`~dualoutlier_jax.algorithms.interior`; counted in ``n_solves``).
+Solve ``min_{x, s >= 0} sum_i w_i sum_{r in i} s_r`` s.t. every residual row of measurement ``i`` is ``<= s_r`` (one
+slack per linear row and per cone), and remove every measurement whose largest slack exceeds
+``slack_tol * delta``. The kept measurements have zero slack at the returned ``x``, so they are consistent: the
+kept set is certified by its residuals at ``x``, checked in the trace. Where they exceed ``delta (1 + rtol)`` (a
+point on the boundary of the consistent set, where a denominator vanishes) the status says so, and the host entry
+point :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` finds the kept set's deepest point.
+
+:func:`l1` is pure: ``jax.jit(l1)``, ``jax.vmap(l1)`` over a batch built by
+:func:`~dualoutlier_jax.problems.fractional.stack_problems`, and ``jax.grad`` of ``x`` and ``value`` with respect to
+the problem's float leaves (hence, through the builders, the point coordinates and ``delta``) and the weights all
+work, with no host callback. Derivatives: implicit differentiation of the optimality conditions at the finish's
+active set (:mod:`dualoutlier_jax.diff`); the removal itself is piecewise constant.
 """
 
 from __future__ import annotations
 
-import time
+import functools
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from ..diff.derivatives import l1_derivatives
+from ..problems._normalise import is_concrete
 from ..problems.fractional import Problem
-from ..solvers.certificates import certify_feasible
-from ..solvers.results import Status
-from .backends import resolve_backend
-from .interior import deepest_point
-from .result import OutlierRemovalResult, RemovalStatus
+from ..solvers.precision import require_float64
+from ..solvers.settings import PDHG
+from ..solvers.traced import finish_kind, l1_program
+from .batch import over_batch
+from .checks import inlier_check, measurement_slack, valid_input
+from .removal import Removal
+from .status import RESULTS
+
+
+def _weights(problem: Problem, weights) -> jax.Array:
+    """``weights`` (default ones) as an array of the problem's shape ``batch + (m,)``; ValueError naming them for a
+    wrong shape and, when concrete, for a negative or non-finite entry."""
+    shape = problem.batch_shape + (problem.num_measurements,)
+    if weights is None:
+        return jnp.ones(shape, problem.A.dtype)
+    if is_concrete(weights):
+        values = np.asarray(weights, np.float64)
+        bad = ~np.isfinite(values) | (values < 0)
+        if values.shape == shape and bad.any():
+            index = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(f"weights{list(index)} = {values[index]!r} must be finite and nonnegative")
+    weights = jnp.asarray(weights, problem.A.dtype)
+    if weights.shape != shape:
+        raise ValueError(f"weights must have shape {shape}, got {weights.shape}")
+    return weights
 
 
 def l1(
     problem: Problem,
-    backend="exact",
+    solver: PDHG | None = None,
     *,
     weights=None,
     slack_tol: float = 1e-6,
     rtol: float = 1e-6,
-) -> OutlierRemovalResult:
-    """Run Algorithm 2 on one problem.
+    smoothing: float = 0.0,
+) -> Removal:
+    """Run Algorithm 2 on ``problem`` (module docstring); a batched problem is solved member by member (``lax.map``
+    or ``vmap``, as ``solver.batch_mode`` says) and gives a batched :class:`Removal`.
 
     Args:
-        problem: a single problem (``linf`` or ``l2``); a batch gives a list of results.
-        backend: ``"exact"``, ``"pdhg"`` or a backend object.
-        weights: optional ``(m,)`` nonnegative weight of each measurement's slacks.
-        slack_tol: a measurement is removed when its largest slack exceeds ``slack_tol * delta``
-            (internal units).
-        rtol: relative tolerance of the final residual check.
-    """
-    if problem.batch_shape:
-        from ..problems.fractional import device_problems
+        problem: a :class:`~dualoutlier_jax.problems.fractional.Problem` (``linf`` or ``l2``), built with 64-bit
+            floats enabled (:mod:`~dualoutlier_jax.solvers.precision`).
+        solver: the :class:`~dualoutlier_jax.solvers.settings.PDHG` settings (default ``PDHG()``).
+        weights: optional ``(m,)`` nonnegative weights of the measurements' slacks (``(B, m)`` for a batch); may be
+            traced (differentiable: ``value`` has their derivative).
+        slack_tol: a measurement is removed when its largest slack exceeds ``slack_tol * delta`` (internal units).
+        rtol: relative tolerance of the kept set's residual check.
+        smoothing: ``0`` for the exact program's derivatives; ``eps > 0`` (internal units, compare with ``delta``)
+            for those of the entropically smoothed program (:mod:`dualoutlier_jax.diff.smooth`), which vary with
+            the weights where the LP's ``x`` is piecewise constant. The values stay the exact program's.
 
-        weights_list = [None] * problem.batch_shape[0] if weights is None else list(np.asarray(weights))
-        return [
-            l1(p, backend, weights=w, slack_tol=slack_tol, rtol=rtol)
-            for p, w in zip(device_problems(problem), weights_list)
-        ]
-    solver = resolve_backend(backend)
-    if weights is not None:
-        weights = np.asarray(weights, dtype=np.float64)
-        if weights.shape != (problem.num_measurements,):
-            raise ValueError(f"weights must have shape ({problem.num_measurements},), got {weights.shape}")
-        if not np.all(np.isfinite(weights)) or np.any(weights < 0):
-            raise ValueError("weights must be finite and nonnegative")
-    start = time.perf_counter()
-    mask = np.asarray(problem.mask, bool)
-    solution = solver.solve(problem, "l1", weights=weights)
-    n_solves = 1
-    iterations = [int(solution.iterations)]
-    name = getattr(solver, "name", type(solver).__name__)
-    if solution.status != Status.OPTIMAL:
-        feasibility = certify_feasible(problem, np.zeros_like(mask), np.full(problem.n, np.nan))
-        return OutlierRemovalResult(
-            method="l1",
-            norm=problem.norm,
-            backend=name,
-            inliers=np.zeros_like(mask),
-            x=np.asarray(solution.x),
-            removed_per_iteration=[],
-            n_solves=n_solves,
-            max_inlier_residual=float("nan"),
-            delta=feasibility.delta,
-            status=RemovalStatus.SOLVER_FAILED,
-            certificates=[],
-            feasibility=feasibility,
-            seconds=time.perf_counter() - start,
-            message=f"{solution.status.name}: {solution.status.message} {solution.message}",
-            solver_iterations=iterations,
-        )
-    slack = solution.measurement_slack
-    removed_mask = mask & (slack > slack_tol * float(problem.delta))
-    inliers = mask & ~removed_mask
-    x = np.asarray(solution.x)
-    feasibility = certify_feasible(problem, inliers, x, rtol=rtol)
-    if not feasibility.valid and inliers.any():
-        found = deepest_point(solver, problem, inliers, solution, rtol)
-        if found is None:
-            polish = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
-            found = (
-                (np.asarray(polish.x), certify_feasible(problem, inliers, polish.x, rtol=rtol), polish.iterations)
-                if polish.status == Status.OPTIMAL
-                else None
-            )
-        n_solves += 1
-        if found is not None:
-            iterations.append(int(found[2]))
-            if found[1].valid or found[1].max_residual < feasibility.max_residual:
-                x, feasibility = found[0], found[1]
-    status = RemovalStatus.CERTIFIED if feasibility.valid or not inliers.any() else RemovalStatus.NOT_CERTIFIED
-    message = "" if status == RemovalStatus.CERTIFIED else feasibility.explanation
-    return OutlierRemovalResult(
-        method="l1",
-        norm=problem.norm,
-        backend=name,
+    Returns:
+        A :class:`~dualoutlier_jax.algorithms.removal.Removal` with ``method="l1"``.
+    """
+    if not smoothing >= 0:
+        raise ValueError(f"smoothing must be >= 0, got {smoothing!r}")
+    weights = _weights(problem, weights)
+    solver = PDHG() if solver is None else solver
+    return _l1(problem, solver, weights, slack_tol=float(slack_tol), rtol=float(rtol), smoothing=float(smoothing))
+
+
+@functools.partial(jax.jit, static_argnames=("slack_tol", "rtol", "smoothing"))
+def _l1(problem: Problem, solver: PDHG, weights, *, slack_tol: float, rtol: float, smoothing: float) -> Removal:
+    if problem.batch_shape:
+        run = functools.partial(_l1, solver=solver, slack_tol=slack_tol, rtol=rtol, smoothing=smoothing)
+        return over_batch(run, problem, solver, weights=weights)
+    require_float64(problem, "dualoutlier_jax.l1")
+    frozen = jax.lax.stop_gradient(problem)
+    sol = l1_program(frozen, jax.lax.stop_gradient(weights), solver)
+    slack = measurement_slack(frozen, sol.x)
+    removed = frozen.mask & (slack > slack_tol * frozen.delta)
+    inliers = frozen.mask & ~removed
+    ok, max_res = inlier_check(frozen, inliers, sol.x, rtol)
+    x, value, regular = l1_derivatives(problem, weights, sol, smoothing)
+    return Removal(
         inliers=inliers,
         x=x,
-        removed_per_iteration=[np.flatnonzero(removed_mask)],
-        n_solves=n_solves,
-        max_inlier_residual=feasibility.max_residual,
-        delta=feasibility.delta,
-        status=status,
-        certificates=[],
-        feasibility=feasibility,
-        seconds=time.perf_counter() - start,
-        message=message,
-        solver_iterations=iterations,
+        removed_at=jnp.where(removed, 1, -1).astype(jnp.int32),
+        value=value,
+        n_programs=jnp.ones((), jnp.int32),
+        status=_status(frozen, sol.exact, ok),
+        max_inlier_residual=max_res,
+        lower_bound=jnp.full(inliers.shape, jnp.nan, frozen.A.dtype),
+        row_dual=sol.row_dual,
+        cone_z=sol.cone_z,
+        cone_w=sol.cone_w,
+        slack=slack,
+        regular=regular,
+        iterations=sol.iterations,
+        method="l1",
     )
+
+
+def _status(problem: Problem, exact, inliers_ok):
+    exactly = finish_kind(problem) is not None
+    status = RESULTS.where(inliers_ok, RESULTS.certified, RESULTS.inliers_not_certified)
+    if not exactly:
+        status = RESULTS.where(inliers_ok, RESULTS.approximate, status)
+    else:
+        status = RESULTS.where(exact, status, RESULTS.finish_failed)
+    return RESULTS.where(valid_input(problem), status, RESULTS.invalid_input)

@@ -162,7 +162,7 @@ def _gugat(solver, problem, active, x, lam, rel_tol, counter, max_steps=100):
 
 def iterated_linf(
     problem: Problem,
-    backend="exact",
+    backend="pdhg",
     *,
     inner: str = "bisection",
     rel_tol: float = 1e-6,
@@ -175,8 +175,9 @@ def iterated_linf(
 
     Args:
         problem: a single problem (``linf`` or ``l2``); a batch gives a list of results.
-        backend: ``"exact"`` or a backend object; ``inner="gugat"`` needs a backend whose ``solve``
-            accepts ``slack_lower``. With ``"ipm"`` the programs near ``gamma*`` are degenerate: where its
+        backend: ``"pdhg"`` (default), ``"ipm"``, ``"exact"`` or a backend object; ``inner="gugat"`` needs a
+            backend whose ``solve`` accepts ``slack_lower`` (``"ipm"``, ``"exact"``). With ``"ipm"`` the programs
+            near ``gamma*`` are degenerate: where its
             interior duals there do not certify the support, the support is certified at delta on its own
             (counted in ``certification_solves``).
         inner: ``"bisection"`` or ``"gugat"`` (see the module docstring).

@@ -1,4 +1,4 @@
-"""Exact derivatives of the LP programs (``norm == "linf"``) at the vertex found by the host solver.
+"""Exact derivatives of the LP programs (``norm == "linf"``) at the vertex found by the traced solver.
 
 Rows ``rho_r(x) = G_r x - g_r`` (:func:`~dualoutlier_jax.diff.programs.lp_rows`), ``R = 2 k m`` of them.
 
@@ -26,10 +26,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .host import HostSolution
+from ..solvers.traced import Solved
 from .implicit import guarded, implicit_root, newton_refine, well_posed
 from .programs import ProgramData, lp_rows, measurement_scores, per_measurement
-from .result import DiffSolution
+from .result import DiffSolution, forward_status
 
 TIE_TOL = 1e-9
 DUAL_TOL = 1e-9
@@ -54,14 +54,14 @@ def _vertex_l1(z, theta, aux):
     return G[active] @ z - g[active]
 
 
-def lp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolution:
-    """The differentiable Algorithm 2 LP solution at the host's vertex (see module docstring)."""
+def lp_l1(data: ProgramData, mask: jax.Array, solution: Solved) -> DiffSolution:
+    """The differentiable Algorithm 2 LP solution at the solver's vertex (see module docstring)."""
     G, g = lp_rows(data)
     m, n = data.A.shape[0], data.A.shape[2]
     r = G.shape[0] // m
     row_mask = jnp.repeat(mask, r)
     row_weight = jnp.repeat(jnp.where(mask, data.weights, 0.0), r)
-    x0 = jax.lax.stop_gradient(host.x)
+    x0 = jax.lax.stop_gradient(solution.x)
     G0, g0 = jax.lax.stop_gradient((G, g))
     rho0 = G0 @ x0 - g0
     scale = _row_norms(G0)
@@ -75,9 +75,9 @@ def lp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolutio
     pushed = jnp.where(violated, row_weight, 0.0)
     y_active = jnp.linalg.solve(G[active].T, -(G.T @ pushed))
     y = pushed.at[active].set(jnp.where(usable, y_active, 0.0))
-    y_host = jax.lax.stop_gradient(host.row_dual.reshape(-1))
+    y_solved = jax.lax.stop_gradient(solution.row_dual.reshape(-1))
     w0 = jax.lax.stop_gradient(row_weight)
-    fraction = jnp.where(w0 > 0, y_host / jnp.where(w0 > 0, w0, 1.0), 0.0)
+    fraction = jnp.where(w0 > 0, y_solved / jnp.where(w0 > 0, w0, 1.0), 0.0)
     value = jnp.sum(fraction * row_weight * (G @ x_vertex - g))
     rho = G @ x - g
     w_active = w0[active]
@@ -94,7 +94,7 @@ def lp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolutio
         slack=slack,
         dual=per_measurement(y, m, jnp.sum),
         removed=per_measurement(violated, m, jnp.any),
-        status=host.status,
+        status=forward_status(solution),
         regular=regular,
     )
 
@@ -106,13 +106,13 @@ def _vertex_feasibility(z, theta, aux):
     return G[active] @ x - g[active] - s
 
 
-def lp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolution:
-    """The differentiable feasibility-LP solution at the host's vertex (see module docstring)."""
+def lp_feasibility(data: ProgramData, mask: jax.Array, solution: Solved) -> DiffSolution:
+    """The differentiable feasibility-LP solution at the solver's vertex (see module docstring)."""
     G, g = lp_rows(data)
     m, n = data.A.shape[0], data.A.shape[2]
     r = G.shape[0] // m
     row_mask = jnp.repeat(mask, r)
-    x0 = jax.lax.stop_gradient(host.x)
+    x0 = jax.lax.stop_gradient(solution.x)
     G0, g0 = jax.lax.stop_gradient((G, g))
     rho0 = G0 @ x0 - g0
     s0 = jnp.maximum(0.0, jnp.max(jnp.where(row_mask, rho0, -jnp.inf)))
@@ -128,8 +128,8 @@ def lp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> Di
     rhs = jnp.zeros(n + 1, G.dtype).at[-1].set(-1.0)
     y_active = jnp.where(usable, jnp.linalg.solve(system.T, rhs), 0.0)
     y = jnp.zeros(G.shape[0], G.dtype).at[active].set(y_active)
-    y_host = jax.lax.stop_gradient(host.row_dual.reshape(-1))
-    value = jnp.sum(y_host * (G @ z_vertex[:-1] - g))
+    y_solved = jax.lax.stop_gradient(solution.row_dual.reshape(-1))
+    value = jnp.sum(y_solved * (G @ z_vertex[:-1] - g))
     rho = G @ x - g
     y0_active = jax.lax.stop_gradient(y_active)
     rho_v = G0 @ z_vertex[:-1] - g0
@@ -143,6 +143,6 @@ def lp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> Di
         slack=slack,
         dual=per_measurement(y, m, jnp.sum),
         removed=per_measurement(jax.lax.stop_gradient(y) > DUAL_TOL, m, jnp.any),
-        status=host.status,
+        status=forward_status(solution),
         regular=regular,
     )

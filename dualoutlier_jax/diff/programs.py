@@ -20,8 +20,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..problems.fractional import Problem
-from ..solvers.sets import safe_norm
+from ..problems.fractional import Problem, assemble_problem
+from ..problems.rows import max_norm_rows
+from ..solvers.cone_newton import cone_heights
 
 
 class ProgramData(NamedTuple):
@@ -71,20 +72,16 @@ def program_data(problem: Problem, weights=None, delta=None) -> ProgramData:
 
 
 def lp_rows(data: ProgramData) -> tuple[jax.Array, jax.Array]:
-    """``G (m * 2k, n)`` and ``g (m * 2k,)`` of the max-norm rows (see module docstring)."""
-    A, b, c, d, delta = data.A, data.b, data.c, data.d, data.delta
-    m, k, n = A.shape
-    plus = A - delta * c[:, None, :]
-    minus = -A - delta * c[:, None, :]
-    G = jnp.stack([plus, minus], axis=2).reshape(m * 2 * k, n)
-    g = jnp.stack([delta * d[:, None] - b, delta * d[:, None] + b], axis=2).reshape(m * 2 * k)
-    return G, g
+    """``G (m * 2k, n)`` and ``g (m * 2k,)`` of the max-norm rows (see module docstring;
+    :func:`~dualoutlier_jax.problems.rows.max_norm_rows`)."""
+    coef, rhs = max_norm_rows(data.A, data.b, data.c, data.d, data.delta)
+    return coef.reshape(-1, coef.shape[-1]), rhs.reshape(-1)
 
 
 def cone_residuals(data: ProgramData, x: jax.Array) -> jax.Array:
-    """``||A_i x + b_i||_2 - delta (c_i^T x + d_i)`` for every measurement, ``(m,)``."""
-    num = jnp.einsum("mkn,n->mk", data.A, x) + data.b
-    return safe_norm(num) - data.delta * (data.c @ x + data.d)
+    """``||A_i x + b_i||_2 - delta (c_i^T x + d_i)`` for every measurement, ``(m,)``
+    (:func:`~dualoutlier_jax.solvers.cone_newton.cone_heights`)."""
+    return cone_heights(data.A, data.b, data.c, data.d, data.delta, x)[2]
 
 
 def program_residuals(data: ProgramData, x: jax.Array, norm: str) -> jax.Array:
@@ -110,115 +107,6 @@ def measurement_scores(rho: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.
     return margin, slack
 
 
-def hartley_transform_jax(points: jax.Array) -> jax.Array:
-    """The Hartley similarity of ``(m, 2)`` points (centroid 0, mean distance sqrt(2)), differentiable."""
-    centroid = jnp.mean(points, axis=0)
-    spread = jnp.mean(safe_norm(points - centroid))
-    scale = jnp.sqrt(2.0) / spread
-    zero, one = jnp.zeros((), points.dtype), jnp.ones((), points.dtype)
-    return jnp.stack(
-        [
-            jnp.stack([scale, zero, -scale * centroid[0]]),
-            jnp.stack([zero, scale, -scale * centroid[1]]),
-            jnp.stack([zero, zero, one]),
-        ]
-    )
-
-
-def _dense_problem(A, b, c, d, *, delta_px, scale, dtype, aux: dict, norm: str, kind: str) -> Problem:
-    """The dense, depth-free :class:`Problem` of the traceable builders; ``scale`` maps pixels to
-    internal units (the Hartley scale of the observations), ``dtype`` is that of the observations."""
-    m, _, n = A.shape
-    zero = jnp.zeros(m, dtype)
-    return Problem(
-        A=A,
-        b=b,
-        c=c,
-        d=d,
-        cols=jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (m, n)),
-        mask=jnp.ones(m, bool),
-        delta=jnp.asarray(delta_px, dtype) * scale,
-        residual_scale=jnp.full(m, 1.0, dtype) / scale,
-        depth_lower=zero,
-        depth_upper=zero,
-        depth_weight=jnp.ones((), dtype),
-        aux=aux,
-        n=n,
-        norm=norm,
-        dense=True,
-        has_depth=False,
-        kind=kind,
-    )
-
-
-def homography_problem_jax(src, dst, delta_px, norm: str = "linf") -> Problem:
-    """A traceable twin of :func:`dualoutlier_jax.problems.homography.homography_problem`.
-
-    Same normalisation, chart (``h'_33 = 1``), row layout and units, but written in ``jnp`` without
-    input checks or numpy, so the problem's coefficients are differentiable functions of the point
-    coordinates ``src, dst (m, 2)`` (pixels) and of ``delta_px`` (destination pixels), and the builder
-    works under ``jit`` and ``vmap``. The Hartley transforms are differentiated too. Validate real
-    inputs with the library builder first (collinear or coincident points give non-finite data here).
-    """
-    if norm not in ("linf", "l2"):
-        raise ValueError(f"norm must be 'linf' or 'l2', got {norm!r}")
-    src = jnp.asarray(src)
-    dst = jnp.asarray(dst)
-    if src.ndim != 2 or src.shape[1] != 2 or dst.shape != src.shape:
-        raise ValueError(f"src and dst must both have shape (m, 2), got {src.shape} and {dst.shape}")
-    m = src.shape[0]
-    T_src = hartley_transform_jax(src)
-    T_dst = hartley_transform_jax(dst)
-    p = src @ T_src[:2, :2].T + T_src[:2, 2]
-    q = dst @ T_dst[:2, :2].T + T_dst[:2, 2]
-    px, py, u, v = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
-    one, zero = jnp.ones(m, src.dtype), jnp.zeros(m, src.dtype)
-    row_u = jnp.stack([px, py, one, zero, zero, zero, -u * px, -u * py], axis=1)
-    row_v = jnp.stack([zero, zero, zero, px, py, one, -v * px, -v * py], axis=1)
-    return _dense_problem(
-        A=jnp.stack([row_u, row_v], axis=1),
-        b=jnp.stack([-u, -v], axis=1),
-        c=jnp.stack([zero, zero, zero, zero, zero, zero, px, py], axis=1),
-        d=one,
-        delta_px=delta_px,
-        scale=T_dst[0, 0],
-        dtype=src.dtype,
-        aux={"T_src": T_src, "T_dst": T_dst},
-        norm=norm,
-        kind="homography",
-    )
-
-
-def triangulation_problem_jax(cameras, points, delta_px, norm: str = "linf") -> Problem:
-    """A traceable twin of :func:`dualoutlier_jax.problems.triangulation.triangulation_problem`.
-
-    Same camera scaling (each ``P_i`` times ``sign(det M_i) / ||P_i^3_{1:3}||``, so the denominator is the
-    depth), Hartley normalisation of the observations, row layout and units, in ``jnp`` without input
-    checks, so the coefficients are differentiable functions of the cameras ``(m, 3, 4)`` (e.g. their
-    calibration or pose), the observations ``points (m, 2)`` (pixels) and ``delta_px``. The sign of
-    ``det M_i`` is piecewise constant (derivative zero). Validate real inputs with the library builder
-    first: singular cameras give non-finite data here.
-    """
-    if norm not in ("linf", "l2"):
-        raise ValueError(f"norm must be 'linf' or 'l2', got {norm!r}")
-    cameras = jnp.asarray(cameras)
-    points = jnp.asarray(points)
-    if cameras.ndim != 3 or cameras.shape[1:] != (3, 4) or points.shape != (cameras.shape[0], 2):
-        raise ValueError(f"cameras must be (m, 3, 4) and points (m, 2), got {cameras.shape} and {points.shape}")
-    M = cameras[:, :, :3]
-    scale = jnp.sign(jax.lax.stop_gradient(jnp.linalg.det(M))) / safe_norm(M[:, 2, :])
-    T = hartley_transform_jax(points)
-    P = jnp.einsum("ab,mbc->mac", T, cameras * scale[:, None, None])
-    uv = points @ T[:2, :2].T + T[:2, 2]
-    return _dense_problem(
-        A=P[:, :2, :3] - uv[:, :, None] * P[:, 2:3, :3],
-        b=P[:, :2, 3] - uv * P[:, 2:3, 3],
-        c=P[:, 2, :3],
-        d=P[:, 2, 3],
-        delta_px=delta_px,
-        scale=T[0, 0],
-        dtype=points.dtype,
-        aux={"T": T},
-        norm=norm,
-        kind="triangulation",
-    )
+def data_problem(data: ProgramData, mask, norm: str) -> Problem:
+    """The dense :class:`~dualoutlier_jax.problems.fractional.Problem` of ``data`` (internal units throughout)."""
+    return assemble_problem(data.A, data.b, data.c, data.d, delta=data.delta, norm=norm, kind="diff", mask=mask)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 
 class DiffSolution(NamedTuple):
@@ -27,8 +28,9 @@ class DiffSolution(NamedTuple):
         removed: ``(m,)`` bool, the discrete decision (``"l1"``: positive slack; ``"feasibility"``: positive
             dual). Piecewise constant in the data, so it has no useful derivative: differentiate
             ``slack``, ``margin`` or ``dual`` instead.
-        status: int, the host solver's :class:`~dualoutlier_jax.solvers.results.Status` (0 optimal) for the
-            exact path; 0 / 1 (converged / iteration limit) for the smoothed path's Newton iteration.
+        status: int, a :class:`~dualoutlier_jax.solvers.results.Status` for the exact path: 0 when the compiled
+            finish certified the forward solution, else PDHG's (1 iteration limit, 2 non-finite) or 3 (the finish
+            gave up); 0 / 1 (converged / iteration limit) for the smoothed path's Newton iteration.
         regular: bool, True when the derivatives are the true (classical) derivatives: exact path, unique
             solution, strict complementarity, nonsingular active system. False at degenerate
             points (ties, a dual at a bound, a feasible ``"feasibility"`` program, a failed exact finish),
@@ -46,3 +48,9 @@ class DiffSolution(NamedTuple):
     removed: jax.Array
     status: jax.Array
     regular: jax.Array
+
+
+def forward_status(solution) -> jax.Array:
+    """The ``status`` of :class:`DiffSolution` from a :class:`~dualoutlier_jax.solvers.traced.Solved`."""
+    failed = jnp.where(solution.status != 0, solution.status, 3)
+    return jnp.where(solution.exact, 0, failed).astype(jnp.int32)

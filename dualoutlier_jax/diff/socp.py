@@ -1,4 +1,4 @@
-"""Exact derivatives of the SOCP programs (``norm == "l2"``) at the host solver's KKT point.
+"""Exact derivatives of the SOCP programs (``norm == "l2"``) at the traced solver's KKT point.
 
 Cone residuals ``rho_i(x) = ||A_i x + b_i||_2 - delta (c_i^T x + d_i)``
 (:func:`~dualoutlier_jax.diff.programs.cone_residuals`), smooth wherever ``A_i x + b_i != 0``.
@@ -27,11 +27,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .host import HostSolution
+from ..solvers.traced import Solved
 from .implicit import guarded, implicit_root, newton_refine, well_posed
 from .lp import COND_MAX, DUAL_TOL
 from .programs import ProgramData, cone_residuals, measurement_scores
-from .result import DiffSolution
+from .result import DiffSolution, forward_status
 
 ACTIVE_TOL = 1e-7
 KKT_TOL = 1e-10
@@ -78,18 +78,18 @@ def _usable(residual, z0, theta, aux) -> jax.Array:
     return well_posed(jax.jacfwd(residual)(z0, jax.lax.stop_gradient(theta), aux), COND_MAX)
 
 
-def socp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolution:
-    """The differentiable Algorithm 2 SOCP solution at the host's KKT point (see module docstring)."""
+def socp_l1(data: ProgramData, mask: jax.Array, solution: Solved) -> DiffSolution:
+    """The differentiable Algorithm 2 SOCP solution at the solver's KKT point (see module docstring)."""
     n = data.A.shape[2]
-    x0 = jax.lax.stop_gradient(host.x)
+    x0 = jax.lax.stop_gradient(solution.x)
     theta0 = jax.lax.stop_gradient(data)
     w0 = jnp.where(mask, theta0.weights, 0.0)
-    z_host = jax.lax.stop_gradient(host.cone_z)
+    z_solved = jax.lax.stop_gradient(solution.cone_z)
     rho0 = cone_residuals(theta0, x0)
-    interior = mask & (z_host > DUAL_TOL * w0) & (z_host < (1.0 - DUAL_TOL) * w0)
+    interior = mask & (z_solved > DUAL_TOL * w0) & (z_solved < (1.0 - DUAL_TOL) * w0)
     violated = mask & (rho0 > 0) & ~interior
     slots, valid = _slots(interior, jnp.abs(rho0), n)
-    z_start = jnp.concatenate([x0, jnp.where(valid, z_host[slots], 0.0)])
+    z_start = jnp.concatenate([x0, jnp.where(valid, z_solved[slots], 0.0)])
     usable = _usable(_kkt_l1, z_start, data, (slots, valid, violated, mask, True))
     aux = (slots, valid, violated, mask, usable)
     residual = guarded(_kkt_l1)
@@ -120,29 +120,29 @@ def socp_l1(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolut
         slack=slack,
         dual=dual,
         removed=violated,
-        status=host.status,
+        status=forward_status(solution),
         regular=regular,
     )
 
 
-def socp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> DiffSolution:
-    """The differentiable feasibility-SOCP solution at the host's KKT point (see module docstring)."""
+def socp_feasibility(data: ProgramData, mask: jax.Array, solution: Solved) -> DiffSolution:
+    """The differentiable feasibility-SOCP solution at the solver's KKT point (see module docstring)."""
     n = data.A.shape[2]
-    x0 = jax.lax.stop_gradient(host.x)
+    x0 = jax.lax.stop_gradient(solution.x)
     theta0 = jax.lax.stop_gradient(data)
-    z_host = jax.lax.stop_gradient(host.cone_z)
+    z_solved = jax.lax.stop_gradient(solution.cone_z)
     rho0 = cone_residuals(theta0, x0)
     s0 = jnp.maximum(0.0, jnp.max(jnp.where(mask, rho0, -jnp.inf)))
-    support = mask & (z_host > DUAL_TOL)
+    support = mask & (z_solved > DUAL_TOL)
     slots, valid = _slots(support, jnp.abs(rho0 - s0), n + 1)
-    z_start = jnp.concatenate([x0, s0[None], jnp.where(valid, z_host[slots], 0.0)])
+    z_start = jnp.concatenate([x0, s0[None], jnp.where(valid, z_solved[slots], 0.0)])
     usable = _usable(_kkt_feasibility, z_start, data, (slots, valid, True)) & (s0 > 0)
     aux = (slots, valid, usable)
     residual = guarded(_kkt_feasibility)
     z_kkt = newton_refine(residual, z_start, data, aux)
     z = implicit_root(residual, z_kkt, data, aux)
     x, lam = z[:n], z[n + 1 :]
-    dual = jnp.zeros_like(z_host).at[slots].add(jnp.where(valid, lam, 0.0))
+    dual = jnp.zeros_like(z_solved).at[slots].add(jnp.where(valid, lam, 0.0))
     value = jnp.sum(jax.lax.stop_gradient(dual) * cone_residuals(data, z_kkt[:n]))
     rho = cone_residuals(data, x)
     near = mask & (jnp.abs(rho0 - s0) <= ACTIVE_TOL) & ~support
@@ -159,6 +159,6 @@ def socp_feasibility(data: ProgramData, mask: jax.Array, host: HostSolution) -> 
         slack=slack,
         dual=dual,
         removed=support,
-        status=host.status,
+        status=forward_status(solution),
         regular=regular,
     )

@@ -1,11 +1,11 @@
 """Differentiable solves of Algorithm 2's weighted L1 program and Algorithm 1's feasibility program.
 
-One problem at a time (``jax.vmap`` over a batched problem, or over data built by
-:func:`~dualoutlier_jax.diff.programs.homography_problem_jax`); ``jax.jit``, ``jax.grad``, ``jax.jvp`` and
-``jax.vmap`` all apply. The forward pass is the library's exact solver on the host (a ``jax.pure_callback``
-into :class:`~dualoutlier_jax.solvers.pdhg.PDHGBackend`, batched under vmap); the backward pass is pure
-JAX: the envelope theorem for the values, implicit differentiation of the active KKT system for ``x``
-and the duals (:mod:`dualoutlier_jax.diff.lp`, :mod:`dualoutlier_jax.diff.socp`), or, with
+One problem at a time (``jax.vmap`` over a batched problem, or over data built by the traceable builders, e.g.
+:func:`~dualoutlier_jax.problems.homography.homography_problem` of traced points); ``jax.jit``, ``jax.grad``,
+``jax.jvp`` and ``jax.vmap`` all apply, and the jaxpr holds no host callback. The forward pass is the traced solver
+(:mod:`dualoutlier_jax.solvers.traced`: PDHG, then the compiled exact finish), on the data with its derivatives
+stopped; the backward pass is the envelope theorem for the values, implicit differentiation of the active KKT
+system for ``x`` and the duals (:mod:`dualoutlier_jax.diff.lp`, :mod:`dualoutlier_jax.diff.socp`), or, with
 ``smoothing > 0``, of the entropically smoothed program (:mod:`dualoutlier_jax.diff.smooth`).
 
 The discrete outlier decision (``removed``) is piecewise constant and is not differentiable; the
@@ -14,45 +14,67 @@ continuous scores ``slack``, ``margin`` and ``dual`` are.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
-from .host import host_solve
+from ..solvers.settings import PDHG
+from ..solvers.traced import Solved, feasibility_program, l1_program
 from .lp import lp_feasibility, lp_l1
-from .programs import ProgramData, program_data
+from .programs import ProgramData, data_problem, program_data
 from .result import DiffSolution
 from .smooth import smoothed_solution
 from .socp import socp_feasibility, socp_l1
 
+PROGRAMS = ("l1", "feasibility")
 
-def _check_smoothing(smoothing) -> float:
+
+def _smoothing(smoothing):
+    """``None`` for the exact program (a Python ``0``), else ``eps`` as given (a positive number or a traced
+    scalar, so that changing it does not recompile)."""
+    if isinstance(smoothing, jax.core.Tracer):
+        return smoothing
     try:
         value = float(smoothing)
     except TypeError as err:
-        raise ValueError(f"smoothing must be a Python float >= 0 (static), got {smoothing!r}") from err
+        raise ValueError(f"smoothing must be a number >= 0, got {smoothing!r}") from err
     if not value >= 0:
         raise ValueError(f"smoothing must be >= 0, got {smoothing!r}")
-    return value
+    return None if value == 0 else value
 
 
-def solve_data(data: ProgramData, mask, norm: str, program: str, smoothing: float = 0.0) -> DiffSolution:
+def forward(data: ProgramData, mask, norm: str, program: str, solver: PDHG | None = None) -> Solved:
+    """The exact solution of ``program`` for ``data`` (a constant for differentiation): the traced solver on the
+    data with its derivatives stopped."""
+    solver = PDHG() if solver is None else solver
+    data = jax.lax.stop_gradient(data)
+    problem = data_problem(data, mask, norm)
+    if program == "l1":
+        return l1_program(problem, jnp.where(mask, data.weights, 0.0), solver)
+    start = jnp.zeros(data.A.shape[2], data.A.dtype)
+    return feasibility_program(problem, problem.mask, start, True, solver)
+
+
+def solve_data(
+    data: ProgramData, mask, norm: str, program: str, smoothing: float = 0.0, solver: PDHG | None = None
+) -> DiffSolution:
     """:class:`DiffSolution` of ``program`` (``"l1"`` or ``"feasibility"``) for explicit ``data``.
 
-    ``smoothing = 0`` gives the exact program's solution and derivatives; ``smoothing = eps > 0`` the
-    entropically smoothed program's (``eps`` in internal units; ``eps`` is static, a Python float).
+    ``smoothing = 0`` (a Python number) gives the exact program's solution and derivatives; ``smoothing = eps > 0``
+    the entropically smoothed program's (``eps`` in internal units; a number, or a traced scalar under ``jit``).
     """
     if norm not in ("linf", "l2"):
         raise ValueError(f"norm must be 'linf' or 'l2', got {norm!r}")
-    if program not in ("l1", "feasibility"):
-        raise ValueError(f"program must be 'l1' or 'feasibility', got {program!r}")
-    eps = _check_smoothing(smoothing)
+    if program not in PROGRAMS:
+        raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
+    eps = _smoothing(smoothing)
     mask = jnp.asarray(mask, bool)
-    host = host_solve(program, norm, data, mask)
-    if eps > 0:
-        return smoothed_solution(data, mask, norm, program, eps, host.x)
+    exact = forward(data, mask, norm, program, solver)
+    if eps is not None:
+        return smoothed_solution(data, mask, norm, program, eps, exact.x)
     if norm == "linf":
-        return (lp_l1 if program == "l1" else lp_feasibility)(data, mask, host)
-    return (socp_l1 if program == "l1" else socp_feasibility)(data, mask, host)
+        return (lp_l1 if program == "l1" else lp_feasibility)(data, mask, exact)
+    return (socp_l1 if program == "l1" else socp_feasibility)(data, mask, exact)
 
 
 def l1_solution(problem: Problem, weights=None, delta=None, *, smoothing: float = 0.0) -> DiffSolution:

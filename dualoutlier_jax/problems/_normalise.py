@@ -1,15 +1,22 @@
-"""Shared input validation and Hartley normalisation for the problem builders.
+"""Shared input validation and the normalisations of the problem builders.
 
 Hartley normalisation of image points ``u_i`` (pixels) is the similarity
 
     T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]],   s = sqrt(2) / mean_i ||u_i - c||,
 
 with ``c`` the centroid, so that the normalised points have centroid 0 and mean distance sqrt(2).
-A residual measured in normalised units is ``s`` times the residual in pixels.
+A residual measured in normalised units is ``s`` times the residual in pixels. A camera ``P_i`` with left block
+``M_i`` is normalised by the factor ``sign(det M_i) / ||m3_i||``, after which ``m3_i^T X + p34`` is the depth.
+
+The formulas (:func:`similarity`, :func:`camera_scale`) are written once in ``jnp`` and are differentiable and
+traceable; the host checks (:func:`hartley_transform`, :func:`normalised_camera_scale`) call them on concrete
+inputs and raise ValueError naming the field where the normalisation is undefined.
 """
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -94,26 +101,50 @@ def check_delta(delta, name: str = "delta") -> float:
     return value
 
 
+def _safe_norm(w):
+    squared = jnp.sum(w * w, axis=-1)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
+def similarity(points, mask=None, allow_degenerate: bool = False):
+    """The Hartley similarity ``T (3, 3)`` of the ``(m, 2)`` points where ``mask`` (default all) holds (module
+    docstring), in ``jnp``; where they all coincide the scale is 1 with ``allow_degenerate`` (only the centroid is
+    removed), and not finite otherwise."""
+    points = jnp.asarray(points)
+    weight = jnp.ones(points.shape[0], points.dtype) if mask is None else jnp.asarray(mask, points.dtype)
+    total = jnp.maximum(jnp.sum(weight), 1.0)
+    centroid = weight @ points / total
+    spread = weight @ _safe_norm(points - centroid) / total
+    size = jnp.maximum(1.0, jnp.max(jnp.abs(points) * weight[:, None], initial=0.0))
+    degenerate = spread <= 1e-12 * size
+    fallback = 1.0 if allow_degenerate else jnp.inf
+    scale = jnp.where(degenerate, fallback, jnp.sqrt(2.0) / jnp.where(degenerate, 1.0, spread))
+    zero, one = jnp.zeros((), points.dtype), jnp.ones((), points.dtype)
+    return jnp.stack(
+        [
+            jnp.stack([scale, zero, -scale * centroid[0]]),
+            jnp.stack([zero, scale, -scale * centroid[1]]),
+            jnp.stack([zero, zero, one]),
+        ]
+    )
+
+
+_similarity = jax.jit(similarity, static_argnames="allow_degenerate")
+
+
 def hartley_transform(points: np.ndarray, name: str, *, allow_degenerate: bool = False) -> np.ndarray:
-    """The 3x3 Hartley similarity ``T`` of the ``(m, 2)`` points (see module docstring).
-
-    Raises ValueError when all points coincide (mean distance 0) unless ``allow_degenerate``, in
-    which case only the centroid is removed (``s = 1``).
-    """
-    centroid = points.mean(axis=0)
-    spread = float(np.mean(np.linalg.norm(points - centroid, axis=1)))
-    size = max(1.0, float(np.max(np.abs(points))))
-    if spread <= 1e-12 * size:
-        if not allow_degenerate:
-            raise ValueError(f"{name}: all points coincide; the Hartley normalisation is undefined")
-        scale = 1.0
-    else:
-        scale = np.sqrt(2.0) / spread
-    return np.array([[scale, 0.0, -scale * centroid[0]], [0.0, scale, -scale * centroid[1]], [0.0, 0.0, 1.0]])
+    """:func:`similarity` of concrete ``(m, 2)`` points as a numpy array; ValueError naming ``name`` when all
+    points coincide (mean distance 0), unless ``allow_degenerate``."""
+    with jax.ensure_compile_time_eval():  # concrete values even when a builder is called inside a trace
+        T = np.asarray(_similarity(np.asarray(points, np.float64), allow_degenerate=allow_degenerate))
+    if not np.isfinite(T).all():
+        raise ValueError(f"{name}: all points coincide; the Hartley normalisation is undefined")
+    return T
 
 
-def apply_similarity(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``T`` (a Hartley similarity) applied to ``(m, 2)`` inhomogeneous points."""
+def apply_similarity(T, points):
+    """``T`` (a Hartley similarity) applied to ``(m, 2)`` inhomogeneous points (numpy or jnp)."""
     return points @ T[:2, :2].T + T[:2, 2]
 
 
@@ -124,14 +155,31 @@ def check_collinear(normalised: np.ndarray, name: str) -> None:
         raise ValueError(f"{name}: all points are collinear; a homography is not determined by them")
 
 
+def camera_scale(M):
+    """Per camera factor ``sign(det M_i) / ||m3_i||`` for ``M (C, 3, 3)``, in ``jnp`` (module docstring); the sign
+    is piecewise constant (no derivative)."""
+    M = jnp.asarray(M)
+    return jnp.sign(jax.lax.stop_gradient(jnp.linalg.det(M))) / _safe_norm(M[:, 2, :])
+
+
+_camera_scale = jax.jit(camera_scale)
+
+
 def normalised_camera_scale(M: np.ndarray, name: str) -> np.ndarray:
-    """Per camera factor ``sign(det M_i) / ||m3_i||`` for ``M (C, 3, 3)``: after multiplying camera
-    ``i`` by it, ``m3_i`` has unit norm and ``m3_i^T X + p34`` is the depth of ``X`` (positive in
-    front). ValueError naming the camera when ``M_i`` is singular."""
+    """:func:`camera_scale` of concrete cameras' blocks ``M (C, 3, 3)`` as a numpy array; ValueError naming the
+    camera when ``M_i`` is singular (not a finite projective camera)."""
+    M = np.asarray(M, np.float64)
     det = np.linalg.det(M)
     size = np.linalg.norm(M.reshape(M.shape[0], -1), axis=1)
     bad = np.abs(det) <= 1e-12 * np.maximum(size, 1e-300) ** 3
     if bad.any():
         index = int(np.flatnonzero(bad)[0])
         raise ValueError(f"{name}[{index}] has a singular left 3x3 block (not a finite projective camera)")
-    return np.sign(det) / np.linalg.norm(M[:, 2, :], axis=1)
+    with jax.ensure_compile_time_eval():
+        return np.asarray(_camera_scale(M))
+
+
+def is_concrete(*values) -> bool:
+    """Whether none of ``values`` is a JAX tracer (so the host checks can read them)."""
+    leaves = jax.tree_util.tree_leaves(values)
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)

@@ -121,7 +121,8 @@ def make_problem(
     aux: dict | None = None,
     angular: bool = False,
 ) -> Problem:
-    """Assemble and validate a single (unbatched) :class:`Problem` from numpy arrays."""
+    """Validate a single (unbatched) problem's arrays (ValueError naming the field) and :func:`assemble_problem`
+    it."""
     if norm not in NORMS:
         raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
     A = as_real_array(A, "A")
@@ -162,18 +163,70 @@ def make_problem(
     delta = check_delta(delta)
     if depth_weight <= 0 or not np.isfinite(depth_weight):
         raise ValueError(f"depth_weight must be positive, got {depth_weight}")
+    return assemble_problem(
+        A,
+        b,
+        c,
+        d,
+        delta=delta,
+        norm=norm,
+        kind=kind,
+        cols=None if dense else cols,
+        n=n,
+        mask=mask,
+        residual_scale=np.array(residual_scale),
+        depth_lower=lower if has_depth else None,
+        depth_upper=upper if has_depth else None,
+        depth_weight=float(depth_weight),
+        aux=aux,
+        angular=angular,
+    )
+
+
+def assemble_problem(
+    A,
+    b,
+    c,
+    d,
+    *,
+    delta,
+    norm: str,
+    kind: str,
+    cols=None,
+    n: int | None = None,
+    mask=None,
+    residual_scale=None,
+    depth_lower=None,
+    depth_upper=None,
+    depth_weight=1.0,
+    aux: dict | None = None,
+    angular: bool = False,
+) -> Problem:
+    """A single :class:`Problem` from arrays of the right shapes (numpy or ``jnp``, possibly traced), with no
+    checks: the builders validate concrete inputs first (:func:`make_problem`), and every float leaf stays a
+    differentiable function of the caller's inputs. ``cols=None`` is a dense problem on ``n = q`` unknowns;
+    ``depth_lower``/``depth_upper`` (both or neither) add the depth rows."""
+    A = jnp.asarray(A)
+    m, _, q = A.shape
+    dtype = A.dtype
+    dense = cols is None
+    if dense:
+        n = q
+        cols = jnp.broadcast_to(jnp.arange(q, dtype=jnp.int32), (m, q))
+    has_depth = depth_lower is not None
+    full = lambda value, fill: jnp.broadcast_to(jnp.asarray(fill if value is None else value, dtype), (m,))  # noqa: E731
     return Problem(
-        A=jnp.asarray(A),
-        b=jnp.asarray(b),
-        c=jnp.asarray(c),
-        d=jnp.asarray(d),
-        cols=jnp.asarray(cols),
-        mask=jnp.asarray(mask),
-        delta=jnp.asarray(delta),
-        residual_scale=jnp.asarray(np.array(residual_scale)),
-        depth_lower=jnp.asarray(np.where(np.isfinite(lower), lower, 0.0)),
-        depth_upper=jnp.asarray(np.where(np.isfinite(upper), upper, 0.0)),
-        depth_weight=jnp.asarray(float(depth_weight)),
+        A=A,
+        b=jnp.asarray(b, dtype),
+        c=jnp.asarray(c, dtype),
+        d=jnp.asarray(d, dtype),
+        cols=jnp.asarray(cols, jnp.int32),
+        mask=jnp.ones(m, bool) if mask is None else jnp.asarray(mask, bool),
+        delta=jnp.asarray(delta, dtype),
+        residual_scale=full(residual_scale, 1.0),
+        depth_lower=full(depth_lower, 0.0),
+        depth_upper=full(depth_upper, 0.0),
+        depth_weight=jnp.asarray(depth_weight, dtype),
         aux={key: jnp.asarray(value) for key, value in (aux or {}).items()},
         n=int(n),
         norm=norm,

@@ -15,6 +15,9 @@ so ``residual_scale = 1 / s_dst`` and the internal threshold is ``delta_px * s_d
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -25,14 +28,19 @@ from ._normalise import (
     check_collinear,
     check_delta,
     hartley_transform,
+    is_concrete,
+    similarity,
 )
-from .fractional import Problem, make_problem
+from .fractional import NORMS, Problem, assemble_problem
 
 NUM_UNKNOWNS = 8
 
 
 def homography_problem(src, dst, delta, norm: str = "linf", mask=None) -> Problem:
     """The :class:`Problem` for ``dst ~ H src`` with the residual ``||dst_i - H src_i||`` in pixels.
+
+    Traceable in its float inputs: under ``jit``, ``vmap`` or ``grad`` the coefficients, ``delta`` and the Hartley
+    transforms are differentiable functions of ``src``, ``dst`` and ``delta``. Concrete inputs are checked first.
 
     Args:
         src: ``(m, 2)`` points in the source image (pixels).
@@ -44,9 +52,23 @@ def homography_problem(src, dst, delta, norm: str = "linf", mask=None) -> Proble
             masked-in points only.
 
     Raises:
-        ValueError: on non-finite or mis-shaped points, different lengths, fewer than ``n + 1 = 9``
-            (masked-in) correspondences, or coincident / collinear point sets.
+        ValueError: (concrete inputs) on non-finite or mis-shaped points, different lengths, fewer than
+            ``n + 1 = 9`` (masked-in) correspondences, or coincident / collinear point sets; (always) on a bad
+            ``norm`` or mismatched shapes.
     """
+    if norm not in NORMS:
+        raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
+    if is_concrete(src, dst, delta, mask):
+        mask = _check_homography(src, dst, delta, mask)
+    elif jnp.shape(src) != jnp.shape(dst) or len(jnp.shape(src)) != 2 or jnp.shape(src)[1] != 2:
+        raise ValueError(f"src and dst must both have shape (m, 2), got {jnp.shape(src)} and {jnp.shape(dst)}")
+    m = jnp.shape(src)[0]
+    mask = jnp.ones(m, bool) if mask is None else mask
+    return _homography(src, dst, delta, mask, norm=norm)
+
+
+def _check_homography(src, dst, delta, mask) -> np.ndarray:
+    """The checks of :func:`homography_problem` on concrete inputs; returns the mask."""
     src = as_finite_array(src, "src", (None, 2))
     dst = as_finite_array(dst, "dst", (None, 2))
     if src.shape[0] != dst.shape[0]:
@@ -59,34 +81,36 @@ def homography_problem(src, dst, delta, norm: str = "linf", mask=None) -> Proble
             f"src/dst: need at least n + 1 = {NUM_UNKNOWNS + 1} correspondences for a homography "
             f"(8 unknowns), got {active}"
         )
-    delta = check_delta(delta)
-    T_src = hartley_transform(src[mask], "src")
-    T_dst = hartley_transform(dst[mask], "dst")
-    p = apply_similarity(T_src, src)
-    q = apply_similarity(T_dst, dst)
-    check_collinear(p[mask], "src")
-    check_collinear(q[mask], "dst")
-    px, py = p[:, 0], p[:, 1]
-    u, v = q[:, 0], q[:, 1]
-    one, zero = np.ones(m), np.zeros(m)
-    row_u = np.stack([px, py, one, zero, zero, zero, -u * px, -u * py], axis=1)
-    row_v = np.stack([zero, zero, zero, px, py, one, -v * px, -v * py], axis=1)
-    A = np.stack([row_u, row_v], axis=1)
-    b = np.stack([-u, -v], axis=1)
-    c = np.stack([zero, zero, zero, zero, zero, zero, px, py], axis=1)
-    d = np.ones(m)
-    # Padding keeps its (finite) coefficients; the mask excludes it.
+    check_delta(delta)
+    for name, points in (("src", src), ("dst", dst)):
+        T = hartley_transform(points[mask], name)
+        check_collinear(apply_similarity(T, points[mask]), name)
+    return mask
+
+
+@functools.partial(jax.jit, static_argnames="norm")
+def _homography(src, dst, delta, mask, *, norm: str) -> Problem:
+    """The formula of the module docstring (``jnp``; padding keeps its finite coefficients, the mask excludes it)."""
+    src, dst = jnp.asarray(src), jnp.asarray(dst)
+    dtype = jnp.result_type(src.dtype, dst.dtype, float)
+    src, dst = src.astype(dtype), dst.astype(dtype)
+    T_src, T_dst = similarity(src, mask), similarity(dst, mask)
+    p, q = apply_similarity(T_src, src), apply_similarity(T_dst, dst)
+    px, py, u, v = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
+    one, zero = jnp.ones_like(px), jnp.zeros_like(px)
+    row_u = jnp.stack([px, py, one, zero, zero, zero, -u * px, -u * py], axis=1)
+    row_v = jnp.stack([zero, zero, zero, px, py, one, -v * px, -v * py], axis=1)
     s_dst = T_dst[0, 0]
-    return make_problem(
-        A,
-        b,
-        c,
-        d,
-        delta=delta * s_dst,
+    return assemble_problem(
+        jnp.stack([row_u, row_v], axis=1),
+        jnp.stack([-u, -v], axis=1),
+        jnp.stack([zero, zero, zero, zero, zero, zero, px, py], axis=1),
+        one,
+        delta=jnp.asarray(delta, dtype) * s_dst,
         norm=norm,
         kind="homography",
         mask=mask,
-        residual_scale=np.full(m, 1.0 / s_dst),
+        residual_scale=one / s_dst,
         aux={"T_src": T_src, "T_dst": T_dst},
     )
 

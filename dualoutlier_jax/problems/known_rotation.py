@@ -22,6 +22,7 @@ normalisation ``T`` of all image points is applied (``Q_i <- T Q_i``, ``uv <- T 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -29,11 +30,14 @@ from ._normalise import (
     apply_similarity,
     as_finite_array,
     as_index_array,
+    camera_scale,
     check_delta,
     hartley_transform,
+    is_concrete,
     normalised_camera_scale,
+    similarity,
 )
-from .fractional import Problem, make_problem
+from .fractional import NORMS, Problem, assemble_problem
 
 
 def known_rotation_problem(
@@ -48,6 +52,9 @@ def known_rotation_problem(
     num_points: int | None = None,
 ) -> Problem:
     """The block-sparse :class:`Problem` for known-rotation structure and motion.
+
+    Traceable in its float inputs (``cameras``, ``uv``, ``delta_px``); the indices fix the structure and must be
+    concrete. Concrete float inputs are checked first.
 
     Args:
         cameras: ``(C, 3, 4)`` cameras; only ``cameras[:, :, :3]`` (the known ``Q_i``) is used.
@@ -65,12 +72,52 @@ def known_rotation_problem(
         ValueError: on non-finite input, mismatched lengths, indices out of range, a point or a camera
             without observations, a camera with a singular ``Q_i``, or bad depth bounds.
     """
-    cameras = as_finite_array(cameras, "cameras", (None, 3, 4))
-    num_cameras = cameras.shape[0]
+    if norm not in NORMS:
+        raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
+    num_cameras, N = jnp.shape(cameras)[0], jnp.shape(uv)[0]
+    if is_concrete(cameras, uv, delta_px):
+        cameras = as_finite_array(cameras, "cameras", (None, 3, 4))
+        uv = as_finite_array(uv, "uv", (None, 2))
+        check_delta(delta_px, "delta_px")
+        normalised_camera_scale(cameras[:, :, :3], "cameras")
+        hartley_transform(uv, "uv", allow_degenerate=True)
+    cam_idx, point_idx, P = _checked_indices(num_cameras, N, cam_idx, point_idx, num_points)
+    lower, upper = (float(v) for v in depth_bounds)
+    if not (np.isfinite(lower) and np.isfinite(upper) and 0 <= lower < upper):
+        raise ValueError(f"depth_bounds must be finite with 0 <= lower < upper, got {depth_bounds!r}")
+    if not (np.isfinite(depth_weight) and depth_weight > 0):
+        raise ValueError(f"depth_weight must be positive, got {depth_weight}")
+    t_base = 3 * P + 3 * (cam_idx - 1)
+    t_cols = np.where(cam_idx[:, None] > 0, t_base[:, None] + np.arange(3), 0)
+    cols = np.concatenate([3 * point_idx[:, None] + np.arange(3), t_cols], axis=1)
+    n = 3 * P + 3 * (num_cameras - 1)
+    if n >= np.iinfo(np.int32).max:
+        raise ValueError(f"too many unknowns for int32 column indices: {n}")
+    arrays = _known_rotation(cameras, jnp.asarray(cam_idx), uv, delta_px)
+    A, c, delta, scale, T, cam_scale = arrays
+    return assemble_problem(
+        A,
+        jnp.zeros((N, 2), A.dtype),
+        c,
+        jnp.zeros(N, A.dtype),
+        delta=delta,
+        norm=norm,
+        kind="known_rotation",
+        cols=cols,
+        n=n,
+        residual_scale=jnp.full(N, 1.0, A.dtype) / scale,
+        depth_lower=jnp.full(N, lower, A.dtype),
+        depth_upper=jnp.full(N, upper, A.dtype),
+        depth_weight=depth_weight,
+        aux={"T": T, "Q": jnp.asarray(cameras)[:, :, :3], "camera_scale": cam_scale, "num_points": np.int64(P)},
+    )
+
+
+def _checked_indices(num_cameras: int, N: int, cam_idx, point_idx, num_points):
+    """``(cam_idx, point_idx, P)`` as int arrays; ValueError for out-of-range indices and points or cameras without
+    observations."""
     if num_cameras < 1:
         raise ValueError("cameras must hold at least one camera")
-    uv = as_finite_array(uv, "uv", (None, 2))
-    N = uv.shape[0]
     if N < 1:
         raise ValueError("uv must hold at least one observation")
     cam_idx = as_index_array(cam_idx, "cam_idx", N, num_cameras)
@@ -84,50 +131,30 @@ def known_rotation_problem(
     seen_cameras = np.bincount(cam_idx, minlength=num_cameras)
     if np.any(seen_cameras == 0):
         raise ValueError(f"cam_idx: camera {int(np.flatnonzero(seen_cameras == 0)[0])} observes no point")
-    delta_px = check_delta(delta_px, "delta_px")
-    lower, upper = (float(v) for v in depth_bounds)
-    if not (np.isfinite(lower) and np.isfinite(upper) and 0 <= lower < upper):
-        raise ValueError(f"depth_bounds must be finite with 0 <= lower < upper, got {depth_bounds!r}")
+    return cam_idx, point_idx, P
 
+
+@jax.jit
+def _known_rotation(cameras, cam_idx, uv, delta_px):
+    """``(A, c, delta, s, T, camera_scale)`` of the module docstring's rows (``jnp``)."""
+    cameras, uv = jnp.asarray(cameras), jnp.asarray(uv)
+    dtype = jnp.result_type(cameras.dtype, uv.dtype, float)
+    cameras, uv = cameras.astype(dtype), uv.astype(dtype)
     Q = cameras[:, :, :3]
-    cam_scale = normalised_camera_scale(Q, "cameras")
-    T = hartley_transform(uv, "uv", allow_degenerate=True)
-    s = T[0, 0]
-    Qn = np.einsum("ab,cbd->cad", T, Q * cam_scale[:, None, None])
+    cam_scale = camera_scale(Q)
+    T = similarity(uv, allow_degenerate=True)
+    Qo = jnp.einsum("ab,cbd->cad", T, Q * cam_scale[:, None, None])[cam_idx]
     uvn = apply_similarity(T, uv)
-
-    Qo = Qn[cam_idx]
     u, v = uvn[:, 0], uvn[:, 1]
-    has_t = (cam_idx > 0).astype(np.float64)
-    zero = np.zeros(N)
-    e1 = np.stack([has_t, zero, -u * has_t], axis=1)
-    e2 = np.stack([zero, has_t, -v * has_t], axis=1)
-    row_u = np.concatenate([Qo[:, 0] - u[:, None] * Qo[:, 2], e1], axis=1)
-    row_v = np.concatenate([Qo[:, 1] - v[:, None] * Qo[:, 2], e2], axis=1)
-    A = np.stack([row_u, row_v], axis=1)
-    c = np.concatenate([Qo[:, 2], np.stack([zero, zero, has_t], axis=1)], axis=1)
-    t_base = 3 * P + 3 * (cam_idx - 1)
-    t_cols = np.where(cam_idx[:, None] > 0, t_base[:, None] + np.arange(3), 0)
-    cols = np.concatenate([3 * point_idx[:, None] + np.arange(3), t_cols], axis=1)
-    n = 3 * P + 3 * (num_cameras - 1)
-    if n >= np.iinfo(np.int32).max:
-        raise ValueError(f"too many unknowns for int32 column indices: {n}")
-    return make_problem(
-        A,
-        np.zeros((N, 2)),
-        c,
-        np.zeros(N),
-        delta=delta_px * s,
-        norm=norm,
-        kind="known_rotation",
-        cols=cols,
-        n=n,
-        residual_scale=np.full(N, 1.0 / s),
-        depth_lower=np.full(N, lower),
-        depth_upper=np.full(N, upper),
-        depth_weight=depth_weight,
-        aux={"T": T, "Q": Q, "camera_scale": cam_scale, "num_points": np.int64(P)},
-    )
+    has_t = (cam_idx > 0).astype(dtype)
+    zero = jnp.zeros_like(u)
+    e1 = jnp.stack([has_t, zero, -u * has_t], axis=1)
+    e2 = jnp.stack([zero, has_t, -v * has_t], axis=1)
+    row_u = jnp.concatenate([Qo[:, 0] - u[:, None] * Qo[:, 2], e1], axis=1)
+    row_v = jnp.concatenate([Qo[:, 1] - v[:, None] * Qo[:, 2], e2], axis=1)
+    c = jnp.concatenate([Qo[:, 2], jnp.stack([zero, zero, has_t], axis=1)], axis=1)
+    s = T[0, 0]
+    return jnp.stack([row_u, row_v], axis=1), c, jnp.asarray(delta_px, dtype) * s, s, T, cam_scale
 
 
 def _sizes(problem: Problem) -> tuple[int, int]:

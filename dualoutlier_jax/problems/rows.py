@@ -1,4 +1,5 @@
-"""Explicit (numpy / scipy.sparse) rows and cones of a :class:`Problem`.
+"""The rows of a :class:`Problem`: written once in ``jnp`` (:func:`linear_rows`), and explicit (numpy /
+scipy.sparse) rows and cones taken from them for the host.
 
 For a single problem and a set of active measurements, the constraint ``r_i(x) <= delta + slack``
 is written as
@@ -11,18 +12,58 @@ is written as
 * second-order cones (``norm == "l2"``), one per measurement,
   ``||A_i x + b_i||_2 <= delta (c_i^T x + d_i) + s``.
 
-This is what the exact reference solvers and the certificates consume; the JAX solvers apply the
-same maps matrix-free.
+:func:`linear_rows` is the one source of the rows' coefficients: the JAX solvers apply it matrix-free, and the
+explicit programs the exact references and the certificates consume are built from a host copy of its output.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
 from .fractional import Problem, remembered
+
+
+def rows_per_measurement(problem: Problem) -> int:
+    """Linear rows per measurement: ``2k`` max-norm rows (``linf``) then 2 depth rows (``has_depth``)."""
+    return (2 * problem.measurement_dim if problem.norm == "linf" else 0) + (2 if problem.has_depth else 0)
+
+
+def max_norm_rows(A, b, c, d, delta) -> tuple[jax.Array, jax.Array]:
+    """The ``2k`` rows of each measurement's max-norm residual: coefficients ``(m, 2k, q)`` ``+-A_ij - delta c_i``
+    and right-hand sides ``(m, 2k)`` ``delta d_i -+ b_ij``, in the order ``+e_0, -e_0, +e_1, -e_1, ...``: every row
+    ``<= 0`` iff the residual is at most ``delta``. (The one source of these rows: the host's explicit rows in
+    :mod:`dualoutlier_jax.problems.rows` are taken from :func:`linear_rows`.)"""
+    m, k, q = A.shape
+    plus = A - delta * c[:, None, :]
+    minus = -A - delta * c[:, None, :]
+    coef = jnp.stack([plus, minus], axis=2).reshape(m, 2 * k, q)
+    rhs = jnp.stack([delta * d[:, None] - b, delta * d[:, None] + b], axis=2).reshape(m, 2 * k)
+    return coef, rhs
+
+
+def linear_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """Local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)``, ordered as
+    :mod:`dualoutlier_jax.problems.rows` (``+e_0, -e_0, +e_1, -e_1, ...``, then depth ``lower, upper``)."""
+    A, b, c, d = problem.A, problem.b, problem.c, problem.d
+    m, k, q = A.shape
+    coefs, rhss = [], []
+    if problem.norm == "linf":
+        coef, rhs = max_norm_rows(A, b, c, d, problem.delta)
+        coefs.append(coef)
+        rhss.append(rhs)
+    if problem.has_depth:
+        weight = problem.depth_weight
+        coefs.append(jnp.stack([-weight * c, weight * c], axis=1))
+        rhss.append(jnp.stack([weight * (d - problem.depth_lower), weight * (problem.depth_upper - d)], axis=1))
+    if not coefs:
+        return jnp.zeros((m, 0, q), A.dtype), jnp.zeros((m, 0), A.dtype)
+    return jnp.concatenate(coefs, axis=1), jnp.concatenate(rhss, axis=1)
+
 
 ROW_RESIDUAL = 0
 ROW_DEPTH = 1
@@ -59,14 +100,25 @@ def _numpy(problem: Problem) -> dict:
     return remembered(_HOST_ARRAYS, problem, _host_arrays)
 
 
+_linear_rows = jax.jit(linear_rows)
+
+
 def _host_arrays(problem: Problem) -> dict:
     names = ("A", "b", "c", "d", "cols", "mask", "depth_lower", "depth_upper")
     arrays = {name: np.array(getattr(problem, name)) for name in names}
+    arrays["coef"], arrays["rhs"] = (np.array(leaf) for leaf in jax.device_get(_linear_rows(problem)))
     for value in arrays.values():
         value.flags.writeable = False
     arrays["delta"] = float(problem.delta)
     arrays["depth_weight"] = float(problem.depth_weight)
     return arrays
+
+
+def host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linear_rows` of a single problem on the host, read-only ``(m, r, q)`` and ``(m, r)`` (remembered per
+    problem, see :func:`_numpy`)."""
+    arrays = _numpy(problem)
+    return arrays["coef"], arrays["rhs"]
 
 
 class LocalProgram(NamedTuple):
@@ -116,26 +168,17 @@ def _blocks(problem: Problem, active) -> _Blocks:
     idx = np.flatnonzero(mask)
     A, b, c, d, cols = arr["A"][idx], arr["b"][idx], arr["c"][idx], arr["d"][idx], arr["cols"][idx]
     M, k, q = A.shape
-    delta = arr["delta"]
-    weight = arr["depth_weight"]
+    coef, rhs = arr["coef"][idx], arr["rhs"][idx]
+    residual_rows = 2 * k if problem.norm == "linf" else 0
     row_blocks = []
-    if problem.norm == "linf":
-        # For each measurement: rows (+A_j - delta c), (-A_j - delta c) for j = 0..k-1.
-        plus = A - delta * c[:, None, :]
-        minus = -A - delta * c[:, None, :]
-        coef = np.stack([plus, minus], axis=2).reshape(M * 2 * k, q)
-        g_plus = delta * d[:, None] - b
-        g_minus = delta * d[:, None] + b
-        rhs = np.stack([g_plus, g_minus], axis=2).reshape(M * 2 * k)
-        row_blocks.append((coef, rhs, np.repeat(idx, 2 * k), np.full(M * 2 * k, ROW_RESIDUAL, np.int8)))
-    if problem.has_depth:
-        lower, upper = arr["depth_lower"][idx], arr["depth_upper"][idx]
-        coef = np.stack([-weight * c, weight * c], axis=1).reshape(M * 2, q)
-        rhs = np.stack([weight * (d - lower), weight * (upper - d)], axis=1).reshape(M * 2)
-        row_blocks.append((coef, rhs, np.repeat(idx, 2), np.full(M * 2, ROW_DEPTH, np.int8)))
+    for kind, part in ((ROW_RESIDUAL, slice(0, residual_rows)), (ROW_DEPTH, slice(residual_rows, coef.shape[1]))):
+        count = part.stop - part.start
+        if count:  # measurement-major: every measurement's rows of this kind, in the order of linear_rows
+            block = coef[:, part].reshape(M * count, q), rhs[:, part].reshape(M * count)
+            row_blocks.append((*block, np.repeat(idx, count), np.full(M * count, kind, np.int8)))
     if problem.norm == "l2":
-        return _Blocks(idx, cols, delta, row_blocks, A.reshape(M * k, q), b.reshape(M * k), c, d)
-    return _Blocks(idx, cols, delta, row_blocks, None, None, None, None)
+        return _Blocks(idx, cols, arr["delta"], row_blocks, A.reshape(M * k, q), b.reshape(M * k), c, d)
+    return _Blocks(idx, cols, arr["delta"], row_blocks, None, None, None, None)
 
 
 def _row_columns(cols: np.ndarray, coef: np.ndarray) -> np.ndarray:

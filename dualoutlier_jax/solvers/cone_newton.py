@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
+from .sets import safe_norm
 
 #: Why the compiled finish gave up, indexed by :attr:`ConeFinish.reason` (0: it did not).
 REASONS = (
@@ -117,9 +118,10 @@ def _in_boundary(classes: _Classes, M: int) -> jax.Array:
 
 
 def cone_heights(A, b, c, d, delta, x):
-    """``(u, ||u||, h)`` of the cones at ``x``: ``u_i = A_i x + b_i``, ``h_i = ||u_i|| - delta (c_i^T x + d_i)``."""
+    """``(u, ||u||, h)`` of the cones at ``x``: ``u_i = A_i x + b_i``, ``h_i = ||u_i|| - delta (c_i^T x + d_i)``
+    (the norm with a finite derivative at ``u_i = 0``; the one source of the cone heights of dense problems)."""
     u = jnp.einsum("mkn,n->mk", A, x) + b
-    norm = jnp.linalg.norm(u, axis=1)
+    norm = safe_norm(u)
     return u, norm, norm - delta * (c @ x + d)
 
 
@@ -155,10 +157,16 @@ def _kkt_step(J, F):
     return jax.lax.cond(well, lambda: step, lambda: jnp.linalg.lstsq(J, -F)[0])
 
 
-def _newton(A, b, c, d, delta, weights, x, classes: _Classes, in_boundary, strict, newton_steps):
+def _objective(A, b, c, d, delta, weights, linear, x):
+    """``l^T x + sum_i u_i max(0, h_i(x))``: the program's objective."""
+    return linear @ x + jnp.sum(weights * jnp.maximum(cone_heights(A, b, c, d, delta, x)[2], 0.0))
+
+
+def _newton(A, b, c, d, delta, weights, linear, x, classes: _Classes, in_boundary, strict, newton_steps, merit=False):
     """Newton's method on the optimality conditions with the classes fixed (``in_boundary`` from
-    :func:`_in_boundary`). Returns ``(x, zb, steps, failure)``, ``failure`` a :data:`REASONS` index (``0``, a
-    vanished numerator, or a non-finite step)."""
+    :func:`_in_boundary`; ``linear`` the gradient of the objective's linear term). With ``merit`` the step in ``x``
+    is also halved while it raises the program's objective (the multipliers take the full step). Returns ``(x, zb,
+    steps, failure)``, ``failure`` a :data:`REASONS` index (``0``, a vanished numerator, or a non-finite step)."""
     n = A.shape[2]
     fixed = classes.violated & ~in_boundary
     used = fixed | in_boundary
@@ -179,7 +187,7 @@ def _newton(A, b, c, d, delta, weights, x, classes: _Classes, in_boundary, stric
         H = _norm_hessian(A, uhat, grad_u, mult / safe)
         grads = grad_u - delta * c
         gB = jnp.where(classes.in_slot[:, None], grads[classes.slot], 0.0)
-        F = jnp.concatenate([grads.T @ mult, jnp.where(classes.in_slot, h[classes.slot], 0.0)])
+        F = jnp.concatenate([grads.T @ mult + linear, jnp.where(classes.in_slot, h[classes.slot], 0.0)])
         J = jnp.block([[H, gB.T], [gB, jnp.diag(jnp.where(classes.in_slot, 0.0, 1.0))]])
         step = _kkt_step(J, F)
         step = jnp.concatenate([step[:n], jnp.where(classes.in_slot, step[n:], 0.0)])
@@ -192,9 +200,18 @@ def _newton(A, b, c, d, delta, weights, x, classes: _Classes, in_boundary, stric
         def keep_halving(carry):
             step, count = carry
             grows = jnp.linalg.norm(boundary_heights(s.x + step[:n])) > size0
+            if merit:
+                rises = _objective(A, b, c, d, delta, weights, linear, s.x + step[:n]) > f0 + 1e-13 * (
+                    1.0 + jnp.abs(f0)
+                )
+                grows = grows | rises
             return (count < LINE_SEARCH_HALVINGS) & grows & (jnp.max(jnp.abs(step)) > 1e-15)
 
+        f0 = _objective(A, b, c, d, delta, weights, linear, s.x) if merit else None
+        full = step
         step = jax.lax.while_loop(keep_halving, halve, (step, 0))[0]
+        if merit:
+            step = jnp.concatenate([step[:n], full[n:]])
         x = s.x + step[:n]
         converged = _newton_converged(step, x, s.previous, strict)
         failure = jnp.where(zero, _ZERO_NUMERATOR, jnp.where(jnp.all(jnp.isfinite(step)), 0, _NON_FINITE))
@@ -214,19 +231,19 @@ def _newton(A, b, c, d, delta, weights, x, classes: _Classes, in_boundary, stric
     return final.x, final.zb, final.count, final.failure
 
 
-def _initial_classes(A, b, c, d, delta, weights, x0, z0, P: int) -> _Classes:
-    """``B``: the ``n`` cones closest to their boundary (relative ``|h_i|``), those with ``z0_i`` strictly inside
-    ``(0, u_i)`` first; ``V``: the other cones with ``h_i > 0``."""
+def _initial_classes(A, b, c, d, delta, weights, x0, z0, P: int, first=None) -> _Classes:
+    """``B``: the ``first`` (default ``n``; may be traced) cones closest to their boundary (relative ``|h_i|``), those
+    with ``z0_i`` strictly inside ``(0, u_i)`` first; ``V``: the other cones with ``h_i > 0``."""
     M, _, n = A.shape
     _, norm, h = cone_heights(A, b, c, d, delta, x0)
     active = weights > 0
     inside = (z0 > 1e-3 * weights) & (z0 < (1.0 - 1e-3) * weights)
     closeness = jnp.abs(h) / (norm + delta * jnp.abs(c @ x0 + d) + 1e-300)
     key = jnp.where(active, jnp.where(inside, closeness, closeness + 1.0), jnp.inf)
-    first = min(n, M)
-    chosen = jnp.argsort(key)[:first]
-    slot = jnp.zeros(P, jnp.int32).at[:first].set(chosen.astype(jnp.int32))
-    in_slot = (jnp.arange(P) < first) & jnp.isfinite(key[slot])
+    first = min(n, M) if first is None else jnp.clip(first, 1, min(n, M))
+    taken = jnp.arange(P) < first
+    slot = jnp.where(taken, jnp.argsort(key)[:P], 0).astype(jnp.int32)
+    in_slot = taken & jnp.isfinite(key[slot])
     in_boundary = jnp.zeros(M, bool).at[slot].max(in_slot)
     zb = jnp.where(in_slot, jnp.clip(z0[slot], 0.0, weights[slot]), 0.0)
     return _Classes(slot, in_slot, zb, (h > 0) & active & ~in_boundary)
@@ -263,7 +280,7 @@ class _Certificate(NamedTuple):
     certified: jax.Array
 
 
-def _certificate(A, b, c, d, delta, weights, x, classes: _Classes, scale) -> _Certificate:
+def _certificate(A, b, c, d, delta, weights, linear, x, classes: _Classes, scale) -> _Certificate:
     """The duals of the classes at ``x`` (boundary multipliers clipped to ``[0, u_i]``), the cone gradients there,
     and whether the duals certify the L1 value: ``0 <= z <= u``, no cone both violated and on the boundary,
     stationarity and the primal-dual gap (module docstring)."""
@@ -273,8 +290,8 @@ def _certificate(A, b, c, d, delta, weights, x, classes: _Classes, scale) -> _Ce
     positive = z > 0
     uhat = u / jnp.where(norm > 0, norm, 1.0)[:, None]
     grads = jnp.einsum("mk,mkn->mn", uhat, A) - delta * c
-    stationarity = jnp.max(jnp.abs(jnp.where(positive, z, 0.0) @ grads))
-    value = jnp.sum(weights * jnp.maximum(h, 0.0))
+    stationarity = jnp.max(jnp.abs(jnp.where(positive, z, 0.0) @ grads + linear))
+    value = linear @ x + jnp.sum(weights * jnp.maximum(h, 0.0))
     dual = jnp.sum(jnp.where(positive, z * (jnp.sum(b * uhat, axis=1) - delta * d), 0.0))
     in_boundary = _in_boundary(classes, z.shape[0])
     certified = (stationarity <= 1e-10 * scale * (1.0 + jnp.sum(z))) & (jnp.abs(value - dual) <= 1e-9 * (1.0 + value))
@@ -309,13 +326,18 @@ def _caratheodory(classes: _Classes, weights, grads, h):
     return jax.tree_util.tree_map(lambda new, old: jnp.where(moved, new, old), reduced, classes), moved
 
 
-def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_steps=30) -> ConeFinish:
-    """Exact solution of ``min_x sum_i u_i max(0, ||A_i x + b_i|| - delta (c_i^T x + d_i))`` from ``x0`` and
-    approximate cone duals ``z0`` (module docstring), for one dense problem.
+def l1_socp_finish(
+    A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_steps=30, linear=None, first_boundary=None, merit=False
+) -> ConeFinish:
+    """Exact solution of ``min_x l^T x + sum_i u_i max(0, ||A_i x + b_i|| - delta (c_i^T x + d_i))`` from ``x0``
+    and approximate cone duals ``z0`` (module docstring), for one dense problem.
 
     ``A (M, k, n)``, ``b (M, k)``, ``c (M, n)``, ``d (M,)``, ``weights (M,)`` (``0`` for a cone that does not take
-    part); ``max_rounds`` caps the reclassifications and ``newton_steps`` the Newton steps per round (both may be
-    traced). ``ok`` in the result says whether it succeeded.
+    part); ``linear (n,)`` the linear term ``l`` (default 0: Algorithm 2's program; the dual constraint becomes
+    ``sum_i z_i grad h_i + l = 0``, the dual value is unchanged); ``max_rounds`` caps the reclassifications and
+    ``newton_steps`` the Newton steps per round (both may be traced); ``first_boundary`` how many cones start on the
+    boundary (default ``n``; may be traced); ``merit`` (static) damps Newton's steps by the objective (see
+    :func:`_newton`). ``ok`` in the result says whether it succeeded.
     """
     A = jnp.asarray(A)
     dtype = A.dtype
@@ -326,13 +348,16 @@ def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_ste
     active = weights > 0
     x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, dtype), 0.0)
     z0 = jnp.where(jnp.isfinite(z0), jnp.asarray(z0, dtype), 0.0)
-    scale = jnp.max(jnp.abs(A)) + delta * jnp.max(jnp.abs(c)) + 1e-300
-    classes = _initial_classes(A, b, c, d, delta, weights, x0, z0, P)
+    linear = jnp.zeros(n, dtype) if linear is None else jnp.asarray(linear, dtype)
+    scale = jnp.max(jnp.abs(A)) + delta * jnp.max(jnp.abs(c)) + jnp.max(jnp.abs(linear)) + 1e-300
+    classes = _initial_classes(A, b, c, d, delta, weights, x0, z0, P, first_boundary)
 
     def body(s: _RoundState) -> _RoundState:
         cl = s.classes
         in_boundary = _in_boundary(cl, M)
-        x, zb, count, failure = _newton(A, b, c, d, delta, weights, s.x, cl, in_boundary, s.strict, newton_steps)
+        x, zb, count, failure = _newton(
+            A, b, c, d, delta, weights, linear, s.x, cl, in_boundary, s.strict, newton_steps, merit
+        )
         cl = cl._replace(zb=jnp.where(cl.in_slot, zb, 0.0))
         u, norm, h = cone_heights(A, b, c, d, delta, x)
         size = norm + delta * jnp.abs(c @ x + d) + 1e-300
@@ -349,7 +374,7 @@ def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_ste
         # Settled after the strict run but not certified with more than n boundary cones: one leaves by a
         # Caratheodory step and Newton runs again.
         def settled_classes():
-            check = _certificate(A, b, c, d, delta, weights, x, cl, scale)
+            check = _certificate(A, b, c, d, delta, weights, linear, x, cl, scale)
             over = ~check.certified & (jnp.sum(cl.in_slot) > n)
             return jax.lax.cond(
                 over, lambda: _caratheodory(cl, weights, check.grads, h), lambda: (cl, jnp.asarray(False))
@@ -377,7 +402,7 @@ def l1_socp_finish(A, b, c, d, delta, weights, x0, z0, max_rounds=60, newton_ste
     zero = jnp.zeros((), jnp.int32)
     start = _RoundState(x0, classes, jnp.asarray(False), zero, zero, jnp.asarray(False), zero)
     final = jax.lax.while_loop(lambda s: ~s.done, body, start)
-    check = _certificate(A, b, c, d, delta, weights, final.x, final.classes, scale)
+    check = _certificate(A, b, c, d, delta, weights, linear, final.x, final.classes, scale)
     ok = (final.reason == 0) & check.certified
     reason = jnp.where(final.reason != 0, final.reason, jnp.where(check.certified, 0, _CERTIFICATE))
     return ConeFinish(
@@ -404,4 +429,79 @@ def socp_l1_finish(problem: Problem, active, weights, x0, z0, max_rounds=60, new
     u = jnp.where(active & problem.mask, jnp.asarray(weights, dtype), 0.0)
     return l1_socp_finish(
         problem.A, problem.b, problem.c, problem.d, problem.delta, u, x0, z0, max_rounds, newton_steps
+    )
+
+
+FEASIBILITY_PENALTY = 2.0
+
+
+def socp_feasibility_finish(problem: Problem, active, x0, z0, max_rounds=60, newton_steps=30) -> ConeFinish:
+    """Exact solution of Algorithm 1's feasibility SOCP ``min_{x, s >= 0} s`` s.t. ``h_i(x) <= s`` on the active
+    cones of one dense Euclidean problem without depth rows, from ``x0`` and approximate cone duals ``z0 (m,)``.
+
+    Solved as the exact penalty ``min_{x, s} s + 2 sum_i max(0, h_i(x) - s)`` by :func:`l1_socp_finish` on the
+    unknowns ``(x, s)``: ``h_i(x) - s`` is the cone ``||A_i x + b_i|| - delta (c_i^T x + d_i) - s``, i.e. the
+    coefficients ``[A_i, 0]``, ``[c_i, 1 / delta]`` and the linear term ``s``. The program's duals satisfy
+    ``1^T z = 1``, each below the penalty weight 2, so both programs have the same minimisers when ``s* > 0``.
+    The boundary set starts as the cones whose ``z0`` lies inside ``(0, 2)`` (the ``n + 1`` closest to their
+    boundary where none does), and Newton's steps are damped by the penalty objective (``merit``): without duals to
+    start from, a wrong boundary set can send the undamped iteration off to infinity (``s -> -inf`` along points
+    pushed to infinity).
+
+    The result's ``x`` is ``(n,)``, ``value`` the program's optimum and ``z (m,)``, ``w (m, k)`` its cone duals
+    (``1^T z = 1``). Where ``x0`` already has every active ``h_i <= 0`` the set is consistent: value 0, zero duals,
+    ``x = x0`` (the penalty program is then unbounded below in ``s``); the same when the finish reaches such a
+    point. Accepted (``ok``) when the set is consistent so, or the penalty finish is certified with ``s > 0`` and
+    ``max_i h_i(x)`` equal to ``s`` within ``1e-9 (1 + s)``.
+    """
+    if problem.norm != "l2" or not problem.dense or problem.has_depth:
+        raise ValueError(
+            "problem: socp_feasibility_finish takes a dense Euclidean problem without depth rows, got "
+            f"norm={problem.norm!r}, dense={problem.dense}, has_depth={problem.has_depth}"
+        )
+    dtype = problem.A.dtype
+    ok_cones = active & problem.mask
+    A, b, c, d, delta = problem.A, problem.b, problem.c, problem.d, problem.delta
+    m, k, n = A.shape
+    x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, dtype), 0.0)
+    heights0 = jnp.where(ok_cones, cone_heights(A, b, c, d, delta, x0)[2], -jnp.inf)
+    s0 = jnp.max(heights0)
+    A_aug = jnp.concatenate([A, jnp.zeros((m, k, 1), dtype)], axis=2)
+    c_aug = jnp.concatenate([c, jnp.full((m, 1), 1.0, dtype) / delta], axis=1)
+    linear = jnp.zeros(n + 1, dtype).at[n].set(1.0)
+    weights = jnp.where(ok_cones, FEASIBILITY_PENALTY, 0.0).astype(dtype)
+    z0 = jnp.where(jnp.isfinite(z0), jnp.asarray(z0, dtype), 0.0)
+    inside = jnp.sum(ok_cones & (z0 > 1e-3 * FEASIBILITY_PENALTY) & (z0 < (1.0 - 1e-3) * FEASIBILITY_PENALTY))
+    finish = l1_socp_finish(
+        A_aug,
+        b,
+        c_aug,
+        d,
+        delta,
+        weights,
+        jnp.append(x0, s0),
+        z0,
+        max_rounds,
+        newton_steps,
+        linear=linear,
+        first_boundary=jnp.where(inside > 0, inside, n + 1),
+        merit=True,
+    )
+    x, s = finish.x[:n], finish.x[n]
+    value = jnp.max(jnp.where(ok_cones, cone_heights(A, b, c, d, delta, x)[2], -jnp.inf))
+    exact = jnp.abs(value - s) <= 1e-9 * (1.0 + jnp.abs(s))
+    # A point inside every cone, given or found on the way: the set is consistent (value 0, y = 0 optimal).
+    consistent = (s0 <= 0.0) | (jnp.isfinite(value) & (value <= 0.0))
+    solved = finish.ok & exact & (s > 0.0)
+    reason = jnp.where(consistent | solved, 0, jnp.where(finish.ok, _CERTIFICATE, finish.reason))
+    keep = lambda solved_value, zero: jnp.where(consistent, zero, solved_value)  # noqa: E731
+    return ConeFinish(
+        x=jnp.where(s0 <= 0.0, x0, x),
+        z=keep(finish.z, jnp.zeros(m, dtype)),
+        w=keep(finish.w, jnp.zeros((m, k), dtype)),
+        value=keep(value, jnp.zeros((), dtype)),
+        rounds=keep(finish.rounds, 0),
+        steps=keep(finish.steps, 0),
+        ok=consistent | solved,
+        reason=reason.astype(jnp.int32),
     )

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
+from ..problems.rows import linear_rows, max_norm_rows, rows_per_measurement  # noqa: F401 (re-exported)
 
 
 class Operator(NamedTuple):
@@ -41,32 +42,6 @@ class Operator(NamedTuple):
     cone_upper: jax.Array
     cols: jax.Array
     scale: jax.Array
-
-
-def rows_per_measurement(problem: Problem) -> int:
-    """Linear rows per measurement: ``2k`` max-norm rows (``linf``) then 2 depth rows (``has_depth``)."""
-    return (2 * problem.measurement_dim if problem.norm == "linf" else 0) + (2 if problem.has_depth else 0)
-
-
-def linear_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
-    """Local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)``, ordered as
-    :mod:`dualoutlier_jax.problems.rows` (``+e_0, -e_0, +e_1, -e_1, ...``, then depth ``lower, upper``)."""
-    A, b, c, d = problem.A, problem.b, problem.c, problem.d
-    m, k, q = A.shape
-    delta = problem.delta
-    coefs, rhss = [], []
-    if problem.norm == "linf":
-        plus = A - delta * c[:, None, :]
-        minus = -A - delta * c[:, None, :]
-        coefs.append(jnp.stack([plus, minus], axis=2).reshape(m, 2 * k, q))
-        rhss.append(jnp.stack([delta * d[:, None] - b, delta * d[:, None] + b], axis=2).reshape(m, 2 * k))
-    if problem.has_depth:
-        weight = problem.depth_weight
-        coefs.append(jnp.stack([-weight * c, weight * c], axis=1))
-        rhss.append(jnp.stack([weight * (d - problem.depth_lower), weight * (problem.depth_upper - d)], axis=1))
-    if not coefs:
-        return jnp.zeros((m, 0, q), A.dtype), jnp.zeros((m, 0), A.dtype)
-    return jnp.concatenate(coefs, axis=1), jnp.concatenate(rhss, axis=1)
 
 
 def _gather(problem: Problem, x: jax.Array) -> jax.Array:

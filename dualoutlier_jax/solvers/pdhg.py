@@ -61,8 +61,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..problems.fractional import Problem, pad_measurements, remembered, unstack_problems, with_dtype
-from ..problems.rows import explicit_program
+from ..problems.fractional import Problem, pad_measurements, unstack_problems, with_dtype
+from ..problems.rows import explicit_program, host_rows
 from .cone_newton import ConeFinish, socp_l1_finish
 from .finish import (
     polish_feasibility,
@@ -77,7 +77,6 @@ from .operators import (
     build_operator,
     dual_constant,
     forward,
-    linear_rows,
     operator_norm,
     rows_per_measurement,
     transposed_blocks,
@@ -89,7 +88,6 @@ from .vertex import vertex_finish
 _OPTIMAL, _LIMIT, _NAN = 0, 1, 2
 FLOAT32_TOL_FLOOR = 1e-5
 _DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
-_linear_rows = jax.jit(linear_rows)
 COMPILED_FINISH_AFTER = 32
 _BUCKET_SOLVES: collections.Counter = collections.Counter()  # (program, norm, n, bucket m) -> single solves so far
 _pad_measurements = jax.jit(pad_measurements, static_argnums=1)
@@ -207,7 +205,8 @@ def pdhg_core(
     """Restarted PDHG for one problem (pure, jitted; ``jax.vmap`` it over a batched problem).
 
     ``x0 (n,)`` (unscaled) and ``y0 (m, r)`` start the iteration; inactive rows are ignored. See the
-    module docstring for the program, the iteration and the termination test.
+    module docstring for the program, the iteration and the termination test. ``max_iterations <= 0`` runs no
+    iteration (the output is the scored start, status ``ITERATION_LIMIT``).
     """
     op = build_operator(problem, active, weights)
     transposed = transposed_blocks(op) if problem.dense else None
@@ -240,7 +239,7 @@ def pdhg_core(
         kkt_prev=kkt0,
         omega=omega,
         iteration=jnp.zeros((), jnp.int32),
-        done=jnp.zeros((), bool),
+        done=jnp.asarray(max_iterations) <= 0,
         status=jnp.asarray(_LIMIT, jnp.int32),
         restarts=jnp.zeros((), jnp.int32),
     )
@@ -415,23 +414,11 @@ def _batched(value, name: str, B: int) -> list:
     return list(arr)
 
 
-_HOST_ROWS: dict[int, tuple] = {}
-
-
 def _host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host (read-only).
-
-    Remembered per problem object while it lives (:func:`~dualoutlier_jax.problems.fractional.remembered`):
-    Algorithm 1 and the bisection of iterated L-infinity solve one problem dozens of times with different
-    active sets."""
-    return remembered(_HOST_ROWS, problem, _read_only_rows)
-
-
-def _read_only_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    coef, rhs = (np.array(leaf) for leaf in jax.device_get(_linear_rows(problem)))
-    coef.flags.writeable = False
-    rhs.flags.writeable = False
-    return coef, rhs
+    """The local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)`` on the host (read-only), remembered
+    per problem object (:func:`~dualoutlier_jax.problems.rows.host_rows`): Algorithm 1 and the bisection of
+    iterated L-infinity solve one problem dozens of times with different active sets."""
+    return host_rows(problem)
 
 
 def _slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):

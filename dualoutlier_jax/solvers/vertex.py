@@ -515,18 +515,19 @@ FEASIBILITY_PENALTY = 2.0
 
 @jax.jit
 def feasibility_vertex_finish(
-    problem: Problem, active: jax.Array, x0: jax.Array, max_pivots=200, max_rounds=8
+    problem: Problem, active: jax.Array, x0: jax.Array, max_pivots=200, max_rounds=8, slack_lower=0.0
 ) -> VertexFinish:
-    """Exact vertex of Algorithm 1's LP ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (one dense
-    max-norm problem; ``active (m,)`` and ``mask`` select the measurements).
+    """Exact vertex of Algorithm 1's LP ``min_{x, s >= L} s`` s.t. ``G x - g <= s`` from ``x0`` (one dense
+    max-norm problem; ``active (m,)`` and ``mask`` select the measurements; ``L = slack_lower``, 0 for Algorithm
+    1, ``-delta`` for the deepest point of a consistent set, see :mod:`dualoutlier_jax.algorithms.interior`).
 
-    Solved as the exact penalty ``min_{x, s} s + 2 sum_r max(0, G_r x - g_r - s) + 2 max(0, -s)`` by the method
-    of the module docstring on the rows ``[G, -1]`` and ``[0, -1]``: the LP's duals satisfy ``y >= 0``,
+    Solved as the exact penalty ``min_{x, s} s + 2 sum_r max(0, G_r x - g_r - s) + 2 max(0, L - s)`` by the
+    method of the module docstring on the rows ``[G, -1]`` and ``[0, -1]``: the LP's duals satisfy ``y >= 0``,
     ``1^T y + y_s = 1``, so every one is below the penalty weight 2 and the two programs have the same
     minimisers. Accepted (``ok``) with the penalty problem's certificate and, on the LP itself, a primal
-    value ``max(0, max_r (G_r x - g_r))`` within ``1e-9 (1 + value)`` of both ``s`` and ``-g^T y``. A value
-    below ``1e-12 (1 + |g| + |G| |x|)`` is rounding and reported as 0 with zero duals (then ``y = 0`` is
-    optimal), as the host finish does; otherwise the row duals are normalised to ``1^T y = 1``.
+    value ``max(L, max_r (G_r x - g_r))`` within ``1e-9 (1 + |value|)`` of both ``s`` and ``-g^T y + L y_s``. A
+    value below ``1e-12 (1 + |g| + |G| |x|)`` is rounding and reported as ``min(value, 0)`` with zero duals (then
+    ``y = 0`` is optimal), as the host finish does; otherwise the row duals are normalised to ``1^T y = 1``.
     """
     if problem.norm != "linf" or not problem.dense:
         raise ValueError("feasibility_vertex_finish takes a dense max-norm (norm='linf') problem")
@@ -540,21 +541,21 @@ def feasibility_vertex_finish(
     )
     u = jnp.concatenate([jnp.where(row_ok, FEASIBILITY_PENALTY, 0.0), jnp.full(1, FEASIBILITY_PENALTY)]).astype(G.dtype)
     x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, G.dtype), 0.0)
-    s0 = jnp.maximum(jnp.max(jnp.where(row_ok, G @ x0 - g, 0.0)), 0.0)
+    lower = jnp.asarray(slack_lower, G.dtype)
+    s0 = jnp.maximum(jnp.max(jnp.where(row_ok, G @ x0 - g, lower)), lower)
     c0 = jnp.zeros(n + 1, G.dtype).at[n].set(1.0)
-    vertex = _vertex_rows(
-        augmented, jnp.concatenate([g, jnp.zeros(1, G.dtype)]), u, c0, jnp.append(x0, s0), max_pivots, max_rounds
-    )
+    rhs = jnp.concatenate([g, -lower[None]])
+    vertex = _vertex_rows(augmented, rhs, u, c0, jnp.append(x0, s0), max_pivots, max_rounds)
     x, s = vertex.x[:n], vertex.x[n]
     residual = G @ x - g
-    value = jnp.maximum(jnp.max(jnp.where(row_ok, residual, -jnp.inf)), 0.0)
+    value = jnp.maximum(jnp.max(jnp.where(row_ok, residual, -jnp.inf)), lower)
     y = vertex.y[:R]
     close = lambda a, b: jnp.abs(a - b) <= GAP_TOL * (1.0 + jnp.abs(value))  # noqa: E731
-    exact = close(value, s) & close(value, -g @ y)
-    # s = 0 to rounding (as the host finish decides it): the value is 0 and y = 0 is optimal.
+    exact = close(value, s) & close(value, -rhs @ vertex.y)
+    # s <= 0 to rounding (as the host finish decides it): the value is min(s, 0) and y = 0 is optimal.
     rounding = CLASSIFY_TOL * (1.0 + jnp.max(jnp.abs(g)) + jnp.max(jnp.abs(G)) * jnp.sum(jnp.abs(x)))
     positive = value > rounding
-    value = jnp.where(positive, value, 0.0)
+    value = jnp.where(positive, value, jnp.minimum(value, 0.0))
     total = jnp.sum(y)
     y = jnp.where(positive, y / jnp.where(total > 0, total, 1.0), 0.0)
     ok = vertex.ok & exact & (~positive | (total > 0))

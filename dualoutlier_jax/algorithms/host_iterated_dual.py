@@ -1,0 +1,138 @@
+"""Algorithm 1 of Olsson, Eriksson and Hartley (2010): iterated dual removal.
+
+Repeat: solve the feasibility program ``min_{x, s >= 0} s`` s.t. every active residual row
+``<= s`` (rows ``G x - g <= s``, cones ``||A_i x + b_i|| <= delta (c_i^T x + d_i) + s``). If its optimum
+is ``s* = 0`` the active set is outlier-free: stop. Otherwise remove every measurement whose dual mass
+``sum_r y_r + z_i`` is nonzero; at a vertex dual at most ``n + 1`` are (Lemma 1), and their set alone is
+infeasible, so it holds at least one outlier. Each removed set is certified infeasible by its own duals
+(:func:`~dualoutlier_jax.solvers.certificates.certify_infeasible`); the final set is certified by its
+residuals at the returned x (when the last program stops on the boundary of the consistent set, one
+more program finds its deepest point, see :mod:`~dualoutlier_jax.algorithms.interior`).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..problems.fractional import Problem, map_over_batch
+from ..solvers.certificates import certify_feasible
+from ..solvers.results import Status
+from .backends import resolve_backend
+from .interior import deepest_point
+from .result import OutlierRemovalResult, RemovalStatus, checked_status
+from .support import CountedResolve, certified_support
+
+
+def iterated_dual_host(
+    problem: Problem,
+    backend="pdhg",
+    *,
+    max_iterations: int | None = None,
+    dual_tol: float = 1e-6,
+    feasible_tol: float = 1e-9,
+    rtol: float = 1e-6,
+    progress=None,
+) -> OutlierRemovalResult:
+    """Run Algorithm 1 on one problem.
+
+    Args:
+        problem: a single :class:`~dualoutlier_jax.problems.fractional.Problem` (``linf`` or ``l2``).
+        backend: ``"pdhg"`` (default; JAX), ``"ipm"`` (LPs), ``"exact"`` (needs the test extra) or a backend object.
+        max_iterations: cap on the number of programs (default: number of measurements). Each step is
+            warm-started from the previous one; a program that fails from the warm start is solved once
+            more from a cold start (both count as programs).
+        dual_tol: a measurement counts as dual-supported when its mass exceeds ``dual_tol`` times the
+            total dual mass; when that set is not certified infeasible, the smaller thresholds 1e-9 and
+            1e-12 are tried (wrong-sign noise is always discarded).
+        feasible_tol: the active set is taken as feasible when ``s* <= feasible_tol * delta``.
+        rtol: relative tolerance of the final residual check.
+        progress: optional callable ``progress(iteration, n_removed_total)`` called after each step.
+
+    Returns:
+        An :class:`OutlierRemovalResult`; for a batched problem, a list of them.
+    """
+    if problem.batch_shape:
+        return map_over_batch(
+            iterated_dual_host,
+            problem,
+            backend=backend,
+            max_iterations=max_iterations,
+            dual_tol=dual_tol,
+            feasible_tol=feasible_tol,
+            rtol=rtol,
+            progress=progress,
+        )
+    solver = resolve_backend(backend)
+    start = time.perf_counter()
+    mask = np.asarray(problem.mask, bool)
+    active = mask.copy()
+    max_iterations = int(mask.sum()) + 1 if max_iterations is None else int(max_iterations)
+    delta_internal = float(problem.delta)
+    removed, certificates, iterations = [], [], []
+    status, message = RemovalStatus.ITERATION_LIMIT, ""
+    x = np.zeros(problem.n)
+    warm = None
+    n_solves = 0
+    own_program = CountedResolve(solver, problem)  # a removed set alone, when the whole program's duals fall short
+
+    while n_solves < max_iterations:
+        if not active.any():
+            status, message = RemovalStatus.CERTIFIED, "every measurement was removed"
+            break
+        solution = solver.solve(problem, "feasibility", active=active, warm_start=warm)
+        n_solves += 1
+        iterations.append(int(solution.iterations))
+        if solution.status != Status.OPTIMAL and warm is not None:
+            # A warm start from the previous step's point can stall a first-order method; start cold once.
+            solution = solver.solve(problem, "feasibility", active=active)
+            n_solves += 1
+            iterations.append(int(solution.iterations))
+        if solution.status != Status.OPTIMAL:
+            status = RemovalStatus.SOLVER_FAILED
+            message = f"program {n_solves}: {solution.status.name}: {solution.status.message} {solution.message}"
+            break
+        x = np.asarray(solution.x)
+        warm = solution
+        if solution.value <= feasible_tol * delta_internal:
+            status = RemovalStatus.CERTIFIED
+            break
+        support, certificate = certified_support(problem, solution, active, dual_tol, resolve=own_program)
+        if not support.any():
+            status = RemovalStatus.SOLVER_FAILED
+            message = f"program {n_solves}: s* = {solution.value:.3e} > 0 but no dual is positive"
+            break
+        certificates.append(certificate)
+        removed.append(np.flatnonzero(support))
+        active &= ~support
+        if progress is not None:
+            progress(n_solves, int(sum(len(r) for r in removed)))
+    feasibility = certify_feasible(problem, active, x, rtol=rtol)
+    if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
+        # s* = 0 on the boundary of the consistent set (e.g. a denominator at 0): take its deepest point.
+        found = deepest_point(solver, problem, active, warm, rtol)
+        if found is not None:
+            n_solves += 1
+            iterations.append(found[2])
+            if found[1].valid:
+                x, feasibility = found[0], found[1]
+    status, message = checked_status(status, message, active, feasibility, certificates)
+    return OutlierRemovalResult(
+        method="iterated-dual",
+        norm=problem.norm,
+        backend=getattr(solver, "name", type(solver).__name__),
+        inliers=active,
+        x=x,
+        removed_per_iteration=removed,
+        n_solves=n_solves,
+        max_inlier_residual=feasibility.max_residual,
+        delta=feasibility.delta,
+        status=status,
+        certificates=certificates,
+        feasibility=feasibility,
+        seconds=time.perf_counter() - start,
+        message=message,
+        solver_iterations=iterations,
+        certification_solves=own_program.count,
+    )

@@ -1,0 +1,160 @@
+"""The traced algorithms on a batch of paper homographies, side by side with the exact peers (issue 19's benchmark).
+
+    python experiments/bench_traced.py --reps 100 --alg1-reps 20 --out experiments/results/bench_traced
+
+Instances: ``paper_homography_scene(seed)`` for ``seed < reps`` (600 points, 10% outliers, 2 px noise; 660
+measurements), delta 5 px. For each norm (LP ``linf``, SOCP ``l2``) and algorithm:
+
+* ours: ``jax.jit(jax.vmap(f))`` on the stacked batch (``f = dualoutlier_jax.l1`` / ``iterated_dual``), and
+  ``jax.jit(f)`` on the batch, which solves it member by member with ``lax.map`` (the CPU default); compile time
+  is measured apart (the first call), the timed call is the second. Every result is re-checked by
+  ``dualoutlier_jax.certify`` (not timed) and compared with the exact reference's kept set.
+* peers, one problem at a time on the same problems: cvxpy + HiGHS (LP) / cvxpy + Clarabel (SOCP) through the
+  library's host loops (``l1_host`` / ``iterated_dual_host`` with ``ExactBackend(lp_interface="cvxpy")``), and HiGHS
+  called directly (``ExactBackend()``, highspy on the explicit rows; LP) / Clarabel called directly (SOCP).
+
+Ratios are per instance (peer ms / ours ms), ours being the faster of the two batched forms. Results go to
+``bench_traced.json`` and ``bench_traced.md`` in ``--out``. ``experiments/bench_gpu.py`` runs the same path on an
+accelerator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+from benchkit import log, machine_notes, markdown_table, now, uptime  # noqa: E402
+
+import dualoutlier_jax as dj  # noqa: E402
+from dualoutlier_jax.algorithms.status import status_names  # noqa: E402
+from dualoutlier_jax.synthetic import paper_homography_scene  # noqa: E402
+
+DELTA_PX = 5.0
+METHODS = {"alg2": ("l1", dj.l1, dj.l1_host), "alg1": ("iterated-dual", dj.iterated_dual, dj.iterated_dual_host)}
+
+
+def problems(reps: int, norm: str) -> list:
+    scenes = [paper_homography_scene(seed) for seed in range(reps)]
+    return [dj.homography_problem(s.src, s.dst, DELTA_PX, norm) for s in scenes]
+
+
+def timed(call):
+    start = now()
+    out = jax.block_until_ready(call())
+    return out, now() - start
+
+
+def ours(batch, f, count: int) -> list[dict]:
+    """The two batched forms: compile (first call) and run (second call) times, statuses and host checks."""
+    rows = []
+    for form, fn in (("jit(vmap(f))", jax.jit(jax.vmap(f))), ("jit(f) (lax.map)", jax.jit(f))):
+        _, first = timed(lambda fn=fn: fn(batch))
+        out, seconds = timed(lambda fn=fn: fn(batch))
+        host = jax.device_get(out)
+        checks = dj.certify(batch, out)
+        rows.append(
+            {
+                "solver": f"ours: {form}",
+                "form": form,
+                "compile_s": first - seconds,
+                "total_s": seconds,
+                "ms_per_instance": 1e3 * seconds / count,
+                "statuses": dict(zip(*np.unique(status_names(host.status), return_counts=True), strict=True)),
+                "certified_on_host": int(sum(c.valid for c in checks)),
+                "inliers": np.asarray(host.inliers),
+                "programs": float(np.mean(host.n_programs)),
+            }
+        )
+    return rows
+
+
+def peer(name: str, instances, run) -> dict:
+    run(instances[0])  # imports and first-call overheads out of the timing
+    times, kept = [], []
+    for problem in instances:
+        result, seconds = timed(lambda problem=problem: run(problem))
+        times.append(seconds)
+        kept.append(np.asarray(result.inliers))
+    return {"solver": name, "total_s": float(sum(times)), "ms_per_instance": 1e3 * float(np.mean(times)), "kept": kept}
+
+
+def peers(norm: str, method: str, host, instances) -> tuple[list[dict], list]:
+    from dualoutlier_jax.reference.exact import ExactBackend
+
+    solver = "HiGHS" if norm == "linf" else "Clarabel"
+    rows = [peer(f"cvxpy + {solver}", instances, lambda p: host(p, ExactBackend(lp_interface="cvxpy")))]
+    if norm == "linf":
+        rows.append(peer("HiGHS direct", instances, lambda p: host(p, ExactBackend())))
+    else:
+        from dualoutlier_jax.reference.clarabel_direct import ClarabelDirectBackend
+
+        rows.append(peer("Clarabel direct", instances, lambda p: host(p, ClarabelDirectBackend())))
+    return rows, rows[0]["kept"]
+
+
+def section(norm: str, key: str, reps: int) -> dict:
+    method, f, host = METHODS[key]
+    instances = problems(reps, norm)
+    batch = dj.stack_problems(instances)
+    log(f"{key} {norm}: ours on B = {reps}")
+    mine = ours(batch, f, reps)
+    log(f"{key} {norm}: peers on {reps} problems, one at a time")
+    theirs, reference = peers(norm, method, host, instances)
+    best = min(mine, key=lambda row: row["ms_per_instance"])
+    for row in mine:
+        same = [np.array_equal(a, b) for a, b in zip(row.pop("inliers"), reference, strict=True)]
+        row["identical_sets"] = int(sum(same))
+    for row in theirs:
+        row.pop("kept")
+        row["ours_speedup"] = row["ms_per_instance"] / best["ms_per_instance"]
+    return {"norm": norm, "method": key, "instances": reps, "ours": mine, "peers": theirs, "best": best["form"]}
+
+
+def markdown(result) -> str:
+    lines = ["# bench_traced", "", f"Command: `{result['command']}`", "", f"Load: {result['uptime_start']} ->", ""]
+    lines[-2] += f" {result['uptime_end']}"
+    for sec in result["sections"]:
+        lines += [f"## {sec['method']} {sec['norm']} ({sec['instances']} instances)", ""]
+        cols = ["solver", "ms_per_instance", "compile_s", "statuses", "certified_on_host", "identical_sets"]
+        lines += markdown_table(sec["ours"], cols) + [""]
+        lines += markdown_table(sec["peers"], ["solver", "ms_per_instance", "ours_speedup"]) + [""]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
+    parser.add_argument("--reps", type=int, default=100, help="instances for Algorithm 2")
+    parser.add_argument("--alg1-reps", type=int, default=20, help="instances for Algorithm 1")
+    parser.add_argument("--norms", nargs="+", default=["linf", "l2"], choices=["linf", "l2"])
+    parser.add_argument("--methods", nargs="+", default=["alg2", "alg1"], choices=list(METHODS))
+    parser.add_argument("--out", default=None, help="folder for bench_traced.json and bench_traced.md")
+    args = parser.parse_args(argv)
+    result = {"command": " ".join(["python", "experiments/bench_traced.py", *(argv or sys.argv[1:])])}
+    result.update(machine_notes(("cvxpy", "highspy", "clarabel")))
+    started = time.time()
+    reps = {"alg2": args.reps, "alg1": args.alg1_reps}
+    result["sections"] = [section(norm, key, reps[key]) for norm in args.norms for key in args.methods]
+    result["uptime_end"] = uptime()
+    result["wall_s"] = time.time() - started
+    text = markdown(result)
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_traced.json").write_text(json.dumps(result, indent=1, default=str))
+        (out / "bench_traced.md").write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)  # a benchmark is an application: it runs in float64
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""The certificates reject what they must: duals whose lower bound is not positive (LP and SOCP), tampered removals,
+and the in-trace check agrees with the host's on both."""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import dualoutlier_jax as dj
+from dualoutlier_jax.algorithms.checks import set_bound
+from dualoutlier_jax.problems.homography import x_from_homography
+from dualoutlier_jax.solvers.certificates import certify_infeasible
+from dualoutlier_jax.solvers.cone_newton import cone_heights
+from dualoutlier_jax.synthetic import paper_homography_scene
+
+
+class _Duals(eqx.Module):
+    row_dual: np.ndarray
+    cone_z: np.ndarray
+    cone_w: np.ndarray
+
+
+@functools.cache
+def _scene(seed: int = 0):
+    return paper_homography_scene(seed, num_points=40, outlier_fraction=0.0)
+
+
+def _consistent_set(problem, scene, size: int = 20) -> np.ndarray:
+    """``size`` inliers whose residuals at the true homography are within delta: a consistent set."""
+    x = np.asarray(x_from_homography(problem, scene.H_true))
+    res = np.asarray(dj.problems.fractional.residuals(problem, x))
+    subset = np.zeros(problem.num_measurements, bool)
+    subset[np.flatnonzero(res <= 4.0)[:size]] = True
+    assert subset.sum() == size, "the scene has fewer consistent measurements than the test needs"
+    return subset
+
+
+def test_lp_duals_of_a_consistent_set_fail_on_their_bound():
+    """Positive duals on a consistent set: the least-squares correction makes their equality hold, and then weak
+    duality leaves a bound <= 0 (the branch "the dual bound is not positive")."""
+    scene = _scene()
+    problem = dj.homography_problem(scene.src, scene.dst, 5.0)
+    subset = _consistent_set(problem, scene)
+    m = problem.num_measurements
+    duals = _Duals(np.where(subset[:, None], 1.0, 0.0) * np.ones((m, 4)), np.zeros(m), np.zeros((m, 2)))
+    cert = certify_infeasible(problem, subset, duals)
+    assert not cert.valid
+    assert cert.equality_residual <= 1e-9 and cert.lower_bound <= 0
+    assert cert.message == "the dual bound is not positive"
+
+
+def test_socp_duals_of_a_consistent_set_are_rejected():
+    """An SOCP set that is consistent, with cone duals ``z = 1``, ``w = -uhat`` at the true homography: the
+    certificate must reject it (its bound is not positive once the equality holds)."""
+    scene = _scene()
+    problem = dj.homography_problem(scene.src, scene.dst, 5.0, "l2")
+    subset = _consistent_set(problem, scene)
+    x = np.asarray(x_from_homography(problem, scene.H_true))
+    u = np.asarray(cone_heights(problem.A, problem.b, problem.c, problem.d, problem.delta, jnp.asarray(x))[0])
+    uhat = u / np.linalg.norm(u, axis=1, keepdims=True)
+    z = subset.astype(float)
+    duals = _Duals(np.zeros((problem.num_measurements, 0)), z, -z[:, None] * uhat)
+    cert = certify_infeasible(problem, subset, duals)
+    assert not cert.valid and cert.lower_bound <= 0
+    bound = set_bound(problem, jnp.asarray(subset), *(jnp.asarray(a) for a in (duals.row_dual, z, duals.cone_w)))
+    assert not bool(bound.valid)
+
+
+def test_certify_rejects_a_removal_whose_duals_were_tampered_with():
+    scene = paper_homography_scene(0, num_points=60)
+    problem = dj.homography_problem(scene.src, scene.dst, 5.0)
+    removal = jax.device_get(dj.iterated_dual(problem))
+    assert dj.certify(problem, removal).valid
+    first = removal.removed_at == 1
+    flipped = eqx.tree_at(lambda r: r.row_dual, removal, np.where(first[:, None], -removal.row_dual, removal.row_dual))
+    check = dj.certify(problem, flipped)
+    assert not check.valid and "removed sets [0]" in check.message
+    assert not check.certificates[0].valid and all(c.valid for c in check.certificates[1:])
+    moved = eqx.tree_at(lambda r: r.x, removal, removal.x + 0.05)
+    check = dj.certify(problem, moved)
+    assert not check.valid and "exceeds delta" in check.message
+
+
+def test_in_trace_bound_agrees_with_the_host_certificate():
+    scene = paper_homography_scene(1, num_points=60)
+    problem = dj.homography_problem(scene.src, scene.dst, 5.0)
+    removal = jax.device_get(dj.iterated_dual(problem))
+    for step in np.unique(removal.removed_at[removal.removed_at >= 0]):
+        subset = removal.removed_at == step
+        duals = _Duals(removal.row_dual, removal.cone_z, removal.cone_w)
+        host = certify_infeasible(problem, subset, duals)
+        trace = set_bound(problem, jnp.asarray(subset), removal.row_dual, removal.cone_z, removal.cone_w)
+        assert host.valid and bool(trace.valid)
+        np.testing.assert_allclose(float(trace.lower), host.lower_bound, rtol=1e-9)
+        np.testing.assert_allclose(float(trace.lower), removal.lower_bound[subset][0], rtol=1e-12)

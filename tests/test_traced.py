@@ -1,0 +1,189 @@
+"""The algorithms as JAX functions (dualoutlier_jax.l1, dualoutlier_jax.iterated_dual): against the exact backend,
+under jit / vmap / lax.map, their statuses, certify, and the host entry point's fallback."""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import dualoutlier_jax as dj
+import dualoutlier_jax.problems.fractional
+from dualoutlier_jax.algorithms.status import status_names
+from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
+
+pytest.importorskip("cvxpy")
+
+SEEDS = (0, 1, 2)
+
+
+@functools.cache
+def _problem(seed: int, norm: str = "linf", num_points: int = 100):
+    scene = paper_homography_scene(seed, num_points=num_points)
+    return dj.homography_problem(scene.src, scene.dst, 5.0, norm)
+
+
+@functools.cache
+def _exact(seed: int, norm: str, method: str, num_points: int = 100):
+    run = dj.l1_host if method == "l1" else dj.iterated_dual_host
+    return run(_problem(seed, norm, num_points), "exact")
+
+
+def _names(removal) -> list[str]:
+    return status_names(jax.device_get(removal.status))
+
+
+@pytest.mark.parametrize("norm", ["linf", "l2"])
+def test_l1_matches_the_exact_backend(norm):
+    for seed in SEEDS:
+        removal = jax.device_get(dj.l1(_problem(seed, norm)))
+        exact = _exact(seed, norm, "l1")
+        assert _names(removal) == ["certified"]
+        np.testing.assert_array_equal(removal.inliers, exact.inliers)
+        assert float(removal.max_inlier_residual) <= 5.0 * (1 + 1e-6)
+        np.testing.assert_allclose(float(removal.value), _exact_value(seed, norm), rtol=1e-7)
+        check = dj.certify(_problem(seed, norm), removal)
+        assert check.valid and check.certificates == [] and len(check.removed_sets) == 1
+
+
+def _exact_value(seed: int, norm: str) -> float:
+    from dualoutlier_jax.reference.exact import ExactBackend
+
+    return ExactBackend().solve(_problem(seed, norm), "l1").value
+
+
+def test_iterated_dual_matches_the_exact_backend_lp():
+    """Same final sets as the exact backend; every removed set at most n + 1 and certified on the host."""
+    for seed in SEEDS:
+        problem = _problem(seed)
+        removal = jax.device_get(dj.iterated_dual(problem))
+        exact = _exact(seed, "linf", "iterated-dual")
+        assert _names(removal) == ["certified"]
+        np.testing.assert_array_equal(removal.inliers, exact.inliers)
+        check = dj.certify(problem, removal)
+        assert check.valid, check.message
+        assert [list(s) for s in check.removed_sets] == [list(r) for r in exact.removed_per_iteration]
+        assert all(c.valid and c.lower_bound > 0 for c in check.certificates)
+        assert all(1 <= len(s) <= problem.n + 1 for s in check.removed_sets)
+        removed = removal.removed_at >= 0
+        assert np.all(removal.lower_bound[removed] > 0) and np.all(np.isnan(removal.lower_bound[~removed]))
+
+
+def test_iterated_dual_matches_the_exact_backend_socp():
+    problem = _problem(1, "l2", num_points=60)
+    removal = jax.device_get(dj.iterated_dual(problem))
+    exact = dj.iterated_dual_host(problem, "exact")
+    assert _names(removal) == ["certified"]
+    np.testing.assert_array_equal(removal.inliers, exact.inliers)
+    check = dj.certify(problem, removal)
+    assert check.valid, check.message
+    assert len(check.certificates) == len(exact.certificates)
+
+
+@pytest.mark.parametrize("method", ["l1", "iterated_dual"])
+def test_jit_vmap_map_and_one_by_one_agree(method):
+    """A padded batch of three sizes: jit(vmap(f)), f on the batch (lax.map on a CPU) and f on each padded member
+    give the same removals, the padding is never an inlier, and each member equals the unpadded problem's."""
+    f = getattr(dj, method)
+    sizes = (100, 80, 90)
+    problems = [_problem(seed, num_points=size) for seed, size in enumerate(sizes)]
+    batch = dj.stack_problems(problems)
+    vmapped = jax.device_get(jax.jit(jax.vmap(f))(batch))
+    mapped = jax.device_get(f(batch))
+    for i, (member, problem) in enumerate(zip(dj.problems.fractional.unstack_problems(batch), problems, strict=True)):
+        alone = jax.device_get(f(jax.device_put(member)))
+        m = problem.num_measurements
+        for run in (vmapped, mapped):
+            np.testing.assert_array_equal(run.inliers[i], alone.inliers)
+            np.testing.assert_array_equal(run.removed_at[i], alone.removed_at)
+        assert not alone.inliers[m:].any() and np.all(alone.removed_at[m:] == -1)
+        exact = _exact(i, "linf", method.replace("_", "-"), sizes[i])
+        np.testing.assert_array_equal(alone.inliers[:m], exact.inliers)
+        np.testing.assert_allclose(vmapped.x[i], alone.x, rtol=1e-9, atol=1e-12)
+    assert status_names(vmapped.status) == ["certified"] * 3 == status_names(mapped.status)
+    assert all(check.valid for check in dj.certify(batch, mapped))
+
+
+def test_no_host_callback_in_the_jaxprs():
+    problem = _problem(0)
+    scene = paper_homography_scene(0, num_points=100)
+    value = lambda dst: dj.l1(dj.homography_problem(scene.src, dst, 5.0)).value  # noqa: E731
+    for jaxpr in (
+        jax.make_jaxpr(dj.l1)(problem),
+        jax.make_jaxpr(dj.iterated_dual)(problem),
+        jax.make_jaxpr(jax.grad(value))(jnp.asarray(scene.dst)),
+        jax.make_jaxpr(jax.vmap(jax.grad(value)))(jnp.stack([jnp.asarray(scene.dst)] * 2)),
+    ):
+        assert "callback" not in str(jaxpr)
+
+
+def test_a_finish_that_gives_up_says_so_and_the_host_entry_point_recovers():
+    """One pivot, one working set and 64 PDHG iterations are not enough for the compiled vertex finish: the trace
+    reports ``finish_failed`` (x is PDHG's), and remove_outliers re-solves that problem with the host finish,
+    certified and equal to the exact backend."""
+    problem = _problem(0)
+    starved = dj.PDHG(max_pivots=1, finish_rounds=1, max_iterations=64)
+    assert _names(dj.l1(problem, starved)) == ["finish_failed"]
+    result = dj.remove_outliers(problem, "l1", solver=starved)
+    assert result.certified and "re-solved on the host" in result.message
+    np.testing.assert_array_equal(result.inliers, _exact(0, "linf", "l1").inliers)
+
+
+def test_program_limit_keeps_the_certified_removals():
+    problem = _problem(0)
+    removal = jax.device_get(dj.iterated_dual(problem, max_programs=3))
+    assert _names(removal) == ["program_limit"] and int(removal.n_programs) == 3
+    check = dj.certify(problem, removal)
+    assert check.certificates and all(c.valid for c in check.certificates)
+    result = dj.remove_outliers(problem, "iterated-dual", max_programs=3)
+    assert result.status == dj.RemovalStatus.ITERATION_LIMIT
+
+
+def test_invalid_input_is_a_status_under_a_trace():
+    problem = _problem(0)
+    bad = eqx.tree_at(lambda p: p.A, problem, problem.A.at[3, 0, 0].set(jnp.nan))
+    assert _names(dj.l1(bad)) == ["invalid_input"]  # dj.l1 is jitted: the check runs inside the trace
+
+
+def test_a_block_sparse_problem_is_approximate_and_the_entry_point_goes_to_the_host():
+    scene = known_rotation_scene(0, num_cameras=4, num_points=30)
+    problem = dj.known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    removal = dj.l1(problem, dj.PDHG(max_iterations=256))
+    assert _names(removal)[0] in ("approximate", "inliers_not_certified")
+    result = dj.remove_outliers(problem, "l1", backend="ipm")
+    assert result.certified and result.backend == "ipm"
+
+
+def test_remove_outliers_checks_its_arguments():
+    problem = _problem(0)
+    with pytest.raises(ValueError, match="method"):
+        dj.remove_outliers(problem, "l2")
+    with pytest.raises(ValueError, match="dual_tol"):
+        dj.remove_outliers(problem, "l1", dual_tol=1e-3)
+    with pytest.raises(ValueError, match="weights"):
+        dj.l1(problem, weights=jnp.ones(3))
+    with pytest.raises(ValueError, match=r"weights\[7\]"):
+        dj.l1(problem, weights=np.where(np.arange(problem.num_measurements) == 7, -1.0, 1.0))
+    with pytest.raises(ValueError, match="max_programs"):
+        dj.iterated_dual(problem, max_programs=0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        dj.PDHG(max_iterations=0)
+    with pytest.raises(ValueError, match="removal"):
+        dj.certify(problem, dj.l1_host(problem))
+
+
+def test_weighted_l1_matches_the_exact_backend():
+    """Algorithm 2's weights change the program (here: five removed measurements made free); the traced run keeps
+    what the exact backend's weighted run keeps."""
+    problem = _problem(0)
+    base = jax.device_get(dj.l1(problem))
+    weights = np.ones(problem.num_measurements)
+    weights[np.flatnonzero(~base.inliers)[:5]] = 0.0
+    weighted = jax.device_get(dj.l1(problem, weights=weights))
+    exact = dj.l1_host(problem, "exact", weights=weights)
+    np.testing.assert_array_equal(weighted.inliers, exact.inliers)
+    assert _names(weighted) == ["certified"]
