@@ -11,7 +11,8 @@ holds at least one outlier. Each removed set is checked infeasible by its own du
 ``min s >= -delta``, dense LPs; see :mod:`~dualoutlier_jax.algorithms.interior`).
 
 :func:`iterated_dual` is pure: a ``lax.while_loop`` over the programs, each warm-started from the previous ``x``.
-Under ``jax.vmap`` the batch runs in lockstep; a problem that is done stops changing.
+Under ``jax.vmap`` the members run one after another (``lax.map``, the CPU default) or vectorised in lockstep, a
+problem that is done no longer changing (``PDHG.batch_mode``, :mod:`~dualoutlier_jax.solvers.batching`).
 """
 
 from __future__ import annotations
@@ -23,11 +24,11 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
+from ..solvers.batching import batched_by
 from ..solvers.operators import rows_per_measurement
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import feasibility_program, finish_kind
-from .batch import over_batch
 from .checks import certified_support, inlier_check, measurement_slack, valid_input
 from .removal import Removal
 from .status import RESULTS
@@ -149,8 +150,9 @@ def iterated_dual(
     feasible_tol: float = 1e-9,
     rtol: float = 1e-6,
 ) -> Removal:
-    """Run Algorithm 1 on ``problem`` (module docstring); a batched problem is solved member by member (``lax.map``
-    or ``vmap``, as ``solver.batch_mode`` says) and gives a batched :class:`Removal`.
+    """Run Algorithm 1 on ``problem`` (module docstring). A batched problem (one leading axis) gives a batched
+    :class:`Removal`, as ``jax.vmap(iterated_dual)`` does; either way the members are solved one after another
+    (``lax.map``) or vectorised in lockstep, as ``solver.batch_mode`` says (:mod:`~dualoutlier_jax.solvers.batching`).
 
     Args:
         problem: a :class:`~dualoutlier_jax.problems.fractional.Problem` (``linf`` or ``l2``), built with 64-bit
@@ -182,17 +184,20 @@ def iterated_dual(
 @functools.partial(jax.jit, static_argnames=("dual_tol", "feasible_tol", "rtol"))
 def _iterated_dual(problem: Problem, solver: PDHG, max_programs, *, dual_tol, feasible_tol, rtol) -> Removal:
     if problem.batch_shape:
-        run = functools.partial(
-            _iterated_dual,
-            solver=solver,
-            max_programs=max_programs,
-            dual_tol=dual_tol,
-            feasible_tol=feasible_tol,
-            rtol=rtol,
-        )
-        return over_batch(run, problem, solver)
+        if len(problem.batch_shape) != 1:
+            raise ValueError(f"problem: expected at most one batch axis, got batch shape {problem.batch_shape}")
+
+        def member(one, cap):
+            return _iterated_dual(one, solver, cap, dual_tol=dual_tol, feasible_tol=feasible_tol, rtol=rtol)
+
+        return jax.vmap(member, in_axes=(0, None))(problem, max_programs)  # map or vmap: solvers.batching
     require_float64(problem, "dualoutlier_jax.iterated_dual")
-    problem = jax.lax.stop_gradient(problem)
+    run = functools.partial(_run, solver=solver, dual_tol=dual_tol, feasible_tol=feasible_tol, rtol=rtol)
+    return batched_by(solver.batch_mode, run)(jax.lax.stop_gradient(problem), max_programs)
+
+
+def _run(problem: Problem, max_programs, *, solver: PDHG, dual_tol, feasible_tol, rtol) -> Removal:
+    """Algorithm 1 on one problem (no derivatives)."""
     step = functools.partial(_step, problem, solver, max_programs, dual_tol, feasible_tol, rtol)
     final = jax.lax.while_loop(lambda s: ~s.done, step, _init(problem))
     x = final.x

@@ -25,10 +25,10 @@ import numpy as np
 from ..diff.derivatives import l1_derivatives
 from ..problems._normalise import is_concrete
 from ..problems.fractional import Problem
+from ..solvers.batching import batched_by
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import finish_kind, l1_program
-from .batch import over_batch
 from .checks import inlier_check, measurement_slack, valid_input
 from .removal import Removal
 from .status import RESULTS
@@ -61,8 +61,9 @@ def l1(
     rtol: float = 1e-6,
     smoothing: float = 0.0,
 ) -> Removal:
-    """Run Algorithm 2 on ``problem`` (module docstring); a batched problem is solved member by member (``lax.map``
-    or ``vmap``, as ``solver.batch_mode`` says) and gives a batched :class:`Removal`.
+    """Run Algorithm 2 on ``problem`` (module docstring). A batched problem (one leading axis) gives a batched
+    :class:`Removal`, as ``jax.vmap(l1)`` does; either way the members are solved one after another (``lax.map``) or
+    vectorised, as ``solver.batch_mode`` says (:mod:`~dualoutlier_jax.solvers.batching`).
 
     Args:
         problem: a :class:`~dualoutlier_jax.problems.fractional.Problem` (``linf`` or ``l2``), built with 64-bit
@@ -89,15 +90,17 @@ def l1(
 @functools.partial(jax.jit, static_argnames=("slack_tol", "rtol", "smoothing"))
 def _l1(problem: Problem, solver: PDHG, weights, *, slack_tol: float, rtol: float, smoothing: float) -> Removal:
     if problem.batch_shape:
-        run = functools.partial(_l1, solver=solver, slack_tol=slack_tol, rtol=rtol, smoothing=smoothing)
-        return over_batch(run, problem, solver, weights=weights)
+        if len(problem.batch_shape) != 1:
+            raise ValueError(f"problem: expected at most one batch axis, got batch shape {problem.batch_shape}")
+
+        def run(member, member_weights):
+            return _l1(member, solver, member_weights, slack_tol=slack_tol, rtol=rtol, smoothing=smoothing)
+
+        return jax.vmap(run)(problem, weights)  # map or vmap, as solver.batch_mode says (solvers.batching)
     require_float64(problem, "dualoutlier_jax.l1")
     frozen = jax.lax.stop_gradient(problem)
-    sol = l1_program(frozen, jax.lax.stop_gradient(weights), solver)
-    slack = measurement_slack(frozen, sol.x)
-    removed = frozen.mask & (slack > slack_tol * frozen.delta)
-    inliers = frozen.mask & ~removed
-    ok, max_res = inlier_check(frozen, inliers, sol.x, rtol)
+    forward = batched_by(solver.batch_mode, functools.partial(_forward, solver=solver, slack_tol=slack_tol, rtol=rtol))
+    sol, slack, removed, inliers, ok, max_res = forward(frozen, jax.lax.stop_gradient(weights))
     x, value, regular = l1_derivatives(problem, weights, sol, smoothing)
     return Removal(
         inliers=inliers,
@@ -116,6 +119,16 @@ def _l1(problem: Problem, solver: PDHG, weights, *, slack_tol: float, rtol: floa
         iterations=sol.iterations,
         method="l1",
     )
+
+
+def _forward(problem: Problem, weights, *, solver: PDHG, slack_tol: float, rtol: float):
+    """The program, the removal rule and the kept set's check (no derivatives)."""
+    sol = l1_program(problem, weights, solver)
+    slack = measurement_slack(problem, sol.x)
+    removed = problem.mask & (slack > slack_tol * problem.delta)
+    inliers = problem.mask & ~removed
+    ok, max_res = inlier_check(problem, inliers, sol.x, rtol)
+    return sol, slack, removed, inliers, ok, max_res
 
 
 def _status(problem: Problem, exact, inliers_ok):

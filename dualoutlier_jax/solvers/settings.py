@@ -35,10 +35,11 @@ class PDHG(eqx.Module):
         finish_rounds: working-set rounds of the compiled LP finish.
         cone_rounds: reclassification rounds of the compiled SOCP finish.
         newton_steps: Newton steps per round of the compiled SOCP finish.
-        batch_mode: how a batched problem handed to the algorithms directly is solved: ``"vmap"`` (one
+        batch_mode: how the algorithms run under ``jax.vmap`` (or on a batched problem): ``"vmap"`` (one
             vectorised loop; every member iterates until the slowest is done, which suits accelerators),
             ``"map"`` (``lax.map``, one member after another inside one compiled call; faster on a CPU), or
-            ``"auto"`` (``map`` on CPU, ``vmap`` elsewhere). Both give the same results.
+            ``"auto"`` (``map`` on CPU, ``vmap`` elsewhere). Both give the same results
+            (:mod:`~dualoutlier_jax.solvers.batching`).
     """
 
     tol: float = eqx.field(static=True, default=1e-8)
