@@ -34,9 +34,9 @@ from .problems.fractional import Problem, stack_problems, with_dtype
 from .problems.homography import homography_from_x, homography_problem
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
 from .problems.triangulation import triangulation_1d_problem, triangulation_problem
+from .solvers.backend import PDHGBackend
 from .solvers.certificates import FeasibilityCertificate, InfeasibilityCertificate
 from .solvers.ipm import IPMBackend
-from .solvers.pdhg import PDHGBackend
 from .solvers.precision import Float64Required
 from .solvers.results import ProgramSolution, Status
 from .solvers.settings import PDHG

@@ -276,7 +276,7 @@ def _build_problems(args, family: str) -> list[tuple[int, object]]:
 def _settings(args, family: str) -> list[dict]:
     """Every solver setting of a family: ``{"curve", "label", "backend", "kind", "reference", ...}``."""
     from .reference.exact import ExactBackend
-    from .solvers.pdhg import PDHGBackend
+    from .solvers.backend import PDHGBackend
 
     cap = max(args.budgets)
     out = []
@@ -589,7 +589,7 @@ def _failure_record(family, seed, rep, program, setting, problem, error) -> dict
 
 def _warm_up(problem, programs, settings, quiet) -> None:
     """Compile every jitted path on ``problem`` and run each exact solver once (untimed)."""
-    from .solvers.pdhg import PDHGBackend
+    from .solvers.backend import PDHGBackend
 
     check = PDHGBackend().check_every
     warm = [PDHGBackend(max_iterations=check, polish=False), PDHGBackend(max_iterations=check)]

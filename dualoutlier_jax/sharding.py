@@ -14,7 +14,7 @@ Two kinds of parallelism, both on a 1-D :class:`jax.sharding.Mesh`:
   and the scalars are replicated. :func:`sharded_forward` and :func:`sharded_adjoint` apply ``K`` and
   ``K^T`` with :func:`jax.shard_map`: the forward map is local (a gather of ``x[cols]``), the transpose is
   a local segment sum followed by ``lax.psum`` over the devices. Handing a sharded problem to
-  :meth:`~dualoutlier_jax.solvers.pdhg.PDHGBackend.solve` runs the whole PDHG loop partitioned by XLA (the same
+  :meth:`~dualoutlier_jax.solvers.backend.PDHGBackend.solve` runs the whole PDHG loop partitioned by XLA (the same
   segment sums become all-reduces), with ``x`` replicated.
 
 Multi-host (several processes, each with its local devices): call, in every process and before any other JAX

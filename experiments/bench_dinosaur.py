@@ -196,7 +196,7 @@ def main(argv=None) -> int:
         }
 
     if args.pdhg_iterations:
-        from dualoutlier_jax.solvers.pdhg import PDHGBackend
+        from dualoutlier_jax.solvers.backend import PDHGBackend
 
         PDHGBackend(max_iterations=64).solve(problem, "l1")
         pdhg, pdhg_seconds = timed(lambda: PDHGBackend(max_iterations=args.pdhg_iterations).solve(problem, "l1"))

@@ -8,9 +8,9 @@ Every solver gets the same ``G, g`` (``explicit_program`` of the Hartley-normali
 ``1e-7 delta`` (internal units), the rule of :func:`dualoutlier_jax.algorithms.l1`; agreement is the
 fraction of measurements classified as the exact HiGHS solve classifies them. JAX compile time is
 excluded from throughput (one warm-up) and reported separately. Slow peers (OR-Tools PDLP, MPAX,
-Algorithm 1) run on the first ``--slow-cap`` / ``--alg1-cap`` instances. PDHG runs with
-``compiled_finish=True`` (the compiled finish from the first solve on, as a throughput user sets it; the
-default ``"auto"`` switches to it only after 32 solves of one size, when its compile has paid).
+Algorithm 1) run on the first ``--slow-cap`` / ``--alg1-cap`` instances. The PDHG rows are the host backend
+(``PDHGBackend``: PDHG and the host finish); the runs recorded in ``experiments/results/bench_lp`` had the compiled
+finish inside that backend, which now lives in the traced path only (``experiments/bench_traced.py`` measures it).
 """
 
 from __future__ import annotations
@@ -26,16 +26,17 @@ import jax.numpy as jnp
 import numpy as np
 from benchkit import agreement, log, machine_notes, markdown_table, now, pdlp_l1, summarise, uptime
 
-import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.reference.exact import ExactBackend
 from dualoutlier_jax.reference.highs_direct import solve_lp_highs
-from dualoutlier_jax.solvers import pdhg as pdhg_module
+from dualoutlier_jax.solvers import host_finish
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.finish import _has_duplicate_rows, polish_l1
-from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.pdhg import pdhg_core
+from dualoutlier_jax.solvers.settings import PDHG
 from dualoutlier_jax.solvers.vertex import l1_vertex_finish
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -148,7 +149,7 @@ def bench_alg2(instances, args):
     rows.append(summarise("cvxpy + HiGHS (ExactBackend(lp_interface='cvxpy'))", times, agree, vals, ref_values[:n_cvx]))
 
     log("Algorithm 2: PDHG per problem (PDHGBackend.solve)")
-    backend = PDHGBackend(compiled_finish=True)
+    backend = PDHGBackend()
     t = now()
     backend.solve(instances[0].problem, "l1")
     compile_single = now() - t
@@ -296,12 +297,12 @@ def bench_alg1(instances, args):
     n1 = min(len(instances), args.alg1_cap)
     subset = instances[:n1]
     log(f"Algorithm 1 on {n1} instances")
-    pd = PDHGBackend(compiled_finish=True)
+    pd = PDHGBackend()
     t = now()
     iterated_dual_host(subset[0].problem, pd)
     warm = now() - t
     results = {}
-    pd_loose = PDHGBackend(screen_tol=args.alg1_screen_tol, compiled_finish=True)
+    pd_loose = PDHGBackend(screen_tol=args.alg1_screen_tol)
     iterated_dual_host(subset[0].problem, pd_loose)
     for name, backend in (
         ("exact", ExactBackend()),
@@ -351,7 +352,7 @@ def bench_batch_scaling(instances, args):
     vmapped ``pdhg_core`` (the first phase of solve_batch, screen tol, no finish), and ``lax.map``."""
     rows = []
     uniq = [inst.problem for inst in instances]
-    be = PDHGBackend(compiled_finish=True)
+    be = PDHGBackend()
     m, n = instances[0].m, instances[0].problem.n
     r = 4
     tol = be.screen_tol
@@ -414,7 +415,7 @@ def bench_batch_scaling(instances, args):
 
 def bench_size_scaling(args):
     rows = []
-    be = PDHGBackend(compiled_finish=True)
+    be = PDHGBackend()
     for num_points in args.sizes:
         log(f"  size scaling: num_points = {num_points}")
         inst = Instance(0, num_points=num_points)
@@ -463,7 +464,7 @@ def bench_size_scaling(args):
 
 def profile_pdhg(instances, args):
     """Where one Algorithm-2 PDHG solve spends its time (single problem, warm)."""
-    be = PDHGBackend(compiled_finish=True)
+    be = PDHGBackend()
     k = min(len(instances), 20)
     subset = instances[:k]
     for inst in subset[:1]:
@@ -474,7 +475,7 @@ def profile_pdhg(instances, args):
         jax.block_until_ready(pdhg_core(subset[0].problem, act, w, x0, y0, be.screen_tol, max_it, program="l1"))
     ones = np.ones(m, bool)
     jax.block_until_ready(
-        l1_vertex_finish(subset[0].problem, ones, np.ones(m), x0, be.max_pivots, be.compiled_finish_rounds)
+        l1_vertex_finish(subset[0].problem, ones, np.ones(m), x0, be.max_pivots, PDHG().finish_rounds)
     )
     t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_polish, t_slacks = ([] for _ in range(9))
     t_compiled = []
@@ -492,10 +493,10 @@ def profile_pdhg(instances, args):
         be._finish(p, "l1", ok, np.ones(m), out)
         t_finish.append(now() - t)
         t = now()
-        jax.device_get(l1_vertex_finish(p, ok, np.ones(m), out.x, be.max_pivots, be.compiled_finish_rounds))
+        jax.device_get(l1_vertex_finish(p, ok, np.ones(m), out.x, be.max_pivots, PDHG().finish_rounds))
         t_compiled.append(now() - t)
         t = now()
-        G, g = pdhg_module._dense_rows(p)
+        G, g = host_finish.dense_rows(p)
         t_dense.append(now() - t)
         t = now()
         _has_duplicate_rows(np.column_stack([G, g]))
@@ -504,7 +505,7 @@ def profile_pdhg(instances, args):
         pol = polish_l1(G, g, np.ones(G.shape[0]), np.asarray(out.x), be.max_pivots)
         t_polish.append(now() - t)
         t = now()
-        pdhg_module._slacks(p, ok, pol.x)
+        host_finish.slacks(p, ok, pol.x)
         t_slacks.append(now() - t)
         t = now()
         be.solve(p, "l1")

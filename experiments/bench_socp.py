@@ -14,9 +14,9 @@ them (Algorithm 2: removed or not; Algorithm 1: the final inlier set). Solvers:
 * Clarabel called directly (``reference/clarabel_direct.py``: P, q, A, b, cones from ``explicit_program``,
   same tolerances), no cvxpy canonicalisation;
 * cvxpy + SCS (first-order conic, ADMM) at ``--scs-eps`` (``eps_abs = eps_rel``, ``max_iters = 100000``);
-* the library's PDHG (``PDHGBackend``: for Algorithm 2, PDHG to ``socp_screen_tol`` then Newton on the KKT
-  system, compiled (``solvers/cone_newton.py``; ``compiled_finish=True``, as a throughput user sets it: the default
-  ``"auto"`` waits for 32 solves of a size bucket), the host method where it gives up; for Algorithm 1's
+* the library's host PDHG backend (``PDHGBackend``: for Algorithm 2, PDHG to ``socp_screen_tol`` then Newton on
+  the KKT system on the host; the runs recorded in ``experiments/results/bench_socp`` had the compiled finish inside
+  that backend, which now lives in the traced path only, ``experiments/bench_traced.py``; for Algorithm 1's
   feasibility SOCPs cut LPs and Newton, ``socp_cut_rounds``, from the previous program's ``x`` or, for the first,
   from a PDHG screen at ``feasibility_screen_tol``), per problem and batched
   (``solve_batch``, Algorithm 2 only: Algorithm 1's programs depend on the previous removals).
@@ -35,13 +35,12 @@ import jax
 import numpy as np
 from benchkit import agreement, log, machine_notes, markdown_table, now, summarise, uptime
 
-import dualoutlier_jax  # noqa: F401  (enables float64)
 from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.reference.clarabel_direct import ClarabelDirectBackend
 from dualoutlier_jax.reference.exact import ExactBackend
-from dualoutlier_jax.solvers.pdhg import PDHGBackend
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -142,7 +141,7 @@ def bench_alg2(instances, args):
         )
 
     log("Algorithm 2: PDHG per problem")
-    pd = PDHGBackend(compiled_finish=True)
+    pd = PDHGBackend()
     t = now()
     pd.solve(instances[0].problem, "l1")
     compile_single = now() - t

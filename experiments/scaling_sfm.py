@@ -55,8 +55,8 @@ def worker(args) -> int:
     from dualoutlier_jax.algorithms import l1_host
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.reference.exact import ExactBackend
+    from dualoutlier_jax.solvers.backend import PDHGBackend
     from dualoutlier_jax.solvers.ipm import IPMBackend
-    from dualoutlier_jax.solvers.pdhg import PDHGBackend
     from dualoutlier_jax.synthetic import known_rotation_scene
 
     baseline["import_s"] = time.perf_counter() - t

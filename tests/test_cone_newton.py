@@ -6,6 +6,7 @@ says why, and the backend falls back to the host method.
 """
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -13,6 +14,7 @@ from dualoutlier_jax.problems.fractional import stack_problems, unstack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.cone_newton import (
     REASONS,
     _caratheodory,
@@ -23,7 +25,8 @@ from dualoutlier_jax.solvers.cone_newton import (
     socp_l1_finish,
 )
 from dualoutlier_jax.solvers.finish import polish_socp_l1
-from dualoutlier_jax.solvers.pdhg import PDHGBackend, _batched_cone_finish
+from dualoutlier_jax.solvers.settings import PDHG
+from dualoutlier_jax.solvers.traced import feasibility_program, l1_program
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -45,7 +48,7 @@ def triangulation(seed):
 def screened(problem, weights=None, active=None):
     """PDHG's point and cone duals at ``socp_screen_tol`` (the finish's start in the backend)."""
     active, weights, x0, y0 = SCREEN._inputs(problem, active, weights, None)
-    out, _ = SCREEN._core(problem, problem, active, weights, x0, y0, SCREEN.socp_screen_tol, 20000, "l1")
+    out, _ = SCREEN._core(problem, problem, (active, weights, x0, y0), SCREEN.socp_screen_tol, 20000, "l1")
     return active, weights, np.asarray(out.x), np.asarray(out.z)
 
 
@@ -112,8 +115,8 @@ def test_batched_modes_equal_the_single_finish():
     starts = [screened(member) for member in unstack_problems(batch)]
     active, weights, x0, z0 = (np.stack(column) for column in zip(*starts))
     results = {
-        mode: jax.device_get(_batched_cone_finish(batch, active, weights, x0, z0, mode=mode))
-        for mode in ("map", "vmap")
+        "vmap": jax.device_get(jax.vmap(socp_l1_finish)(batch, active, weights, x0, z0)),
+        "map": jax.device_get(jax.lax.map(lambda a: socp_l1_finish(*a), (batch, active, weights, x0, z0))),
     }
     for i, member in enumerate(unstack_problems(batch)):
         alone = jax.device_get(socp_l1_finish(member, active[i], weights[i], x0[i], z0[i]))
@@ -241,58 +244,27 @@ def test_gives_up_with_a_reason():
     assert REASONS[int(finish.reason)] == "the classes did not settle within the round cap"
 
 
-def test_backend_uses_it_and_matches_the_host_finish():
+def test_traced_l1_program_matches_the_host_finish():
+    """The traced L1 program (PDHG screen and this finish, solvers/traced.py) reaches the host backend's optimum
+    (PDHG and the host Newton finish), with the same cone duals."""
     problem = homography(7)
-    compiled = PDHGBackend(compiled_finish=True).solve(problem, "l1")
-    host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
-    assert "compiled" in compiled.message and "compiled" not in host.message
-    assert compiled.value == pytest.approx(host.value, rel=1e-12)
-    np.testing.assert_array_equal(compiled.measurement_slack > 1e-9, host.measurement_slack > 1e-9)
-    np.testing.assert_allclose(compiled.cone_z, host.cone_z, rtol=1e-9, atol=1e-9)
+    traced = jax.device_get(l1_program(problem, jnp.ones(problem.num_measurements), PDHG()))
+    host = PDHGBackend().solve(problem, "l1")
+    assert bool(traced.exact) and host.finish == "host"
+    assert float(traced.value) == pytest.approx(host.value, rel=1e-12)
+    np.testing.assert_allclose(traced.cone_z, host.cone_z, rtol=1e-9, atol=1e-9)
 
 
-def test_backend_solve_batch_uses_it_in_both_modes():
-    problems = [homography(seed, num_points=num) for seed, num in zip(range(20, 23), (100, 120, 140))]
-    batch = stack_problems(problems)
-    for mode in ("map", "vmap"):
-        solutions = PDHGBackend(batch_mode=mode, compiled_finish=True).solve_batch(batch, "l1")
-        assert all("compiled" in sol.message for sol in solutions), mode
-        for member, sol in zip(unstack_problems(batch), solutions):
-            alone = PDHGBackend(compiled_finish=False).solve(member, "l1")
-            assert sol.value == pytest.approx(alone.value, rel=1e-10)
-            assert sol.cone_z.shape == alone.cone_z.shape
-
-
-def test_backend_falls_back_to_the_host_method(monkeypatch):
-    """Where the compiled finish gives up, the host method finishes the same point."""
-    import dualoutlier_jax.solvers.pdhg as pdhg_module
-
-    def refuse(problem, active, weights, x0, z0):
-        finish = socp_l1_finish(problem, active, weights, x0, z0, max_rounds=1)
-        return finish._replace(ok=finish.ok & False)
-
-    monkeypatch.setattr(pdhg_module, "_socp_l1_finish", refuse)
-    problem = homography(8)
-    sol = PDHGBackend(compiled_finish=True).solve(problem, "l1")
-    assert "compiled" not in sol.message and "exact KKT finish" in sol.message
-    reference = PDHGBackend(compiled_finish=False).solve(problem, "l1")
-    assert sol.value == pytest.approx(reference.value, rel=1e-12)
-
-
-def test_batch_falls_back_to_the_host_method(monkeypatch):
-    """Members whose batched compiled finish gives up are finished by the host method from the same point."""
-    import dualoutlier_jax.solvers.pdhg as pdhg_module
-
-    def refuse(problem_batch, active, weights, x, z, *, mode):
-        finish = jax.vmap(socp_l1_finish)(problem_batch, active, weights, x, z)
-        return finish._replace(ok=finish.ok & False)
-
-    monkeypatch.setattr(pdhg_module, "_batched_cone_finish", refuse)
-    batch = stack_problems([homography(seed, num_points=60) for seed in (24, 25)])
-    solutions = PDHGBackend(compiled_finish=True).solve_batch(batch, "l1")
-    for member, sol in zip(unstack_problems(batch), solutions):
-        assert "compiled" not in sol.message and "exact KKT finish" in sol.message
-        assert sol.value == pytest.approx(PDHGBackend(compiled_finish=False).solve(member, "l1").value, rel=1e-12)
+def test_traced_feasibility_program_matches_clarabel():
+    """The feasibility SOCP finish (exact penalty on (x, s)) from a cold PDHG screen and from a warm x alone."""
+    problem = homography(8, num_points=60)
+    mask = np.asarray(problem.mask)
+    exact = ExactBackend().solve(problem, "feasibility")
+    cold = jax.device_get(feasibility_program(problem, mask, jnp.zeros(problem.n), True, PDHG()))
+    assert bool(cold.exact)
+    assert float(cold.value) == pytest.approx(exact.value, rel=1e-8)
+    np.testing.assert_array_equal(cold.cone_z > 1e-9, exact.cone_z > 1e-7)
+    assert float(np.sum(cold.cone_z)) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_rejects_what_it_cannot_finish():

@@ -9,7 +9,7 @@ from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_hos
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
-from dualoutlier_jax.solvers.pdhg import PDHGBackend
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.synthetic import figure1_scene, paper_homography_scene, triangulation_scene
 

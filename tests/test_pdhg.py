@@ -10,9 +10,10 @@ import pytest
 from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, with_norm
 from dualoutlier_jax.problems.rows import explicit_program
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.certificates import certify_infeasible
 from dualoutlier_jax.solvers.operators import adjoint, build_operator, forward, operator_norm
-from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.pdhg import pdhg_core
 from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.solvers.sets import project_capped_simplex, project_coupled_simplex_soc
 
@@ -290,7 +291,7 @@ def test_l2_warm_feasibility_by_cuts_skips_pdhg_and_matches_exact(seed):
 def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
     """Where the cut LPs fail, the feasibility SOCP is finished by Newton from PDHG's cone duals (PDHG going on
     to socp_screen_tol's accuracy if the rough screen's duals do not do), to Clarabel's value."""
-    import dualoutlier_jax.solvers.pdhg as pdhg_module
+    import dualoutlier_jax.solvers.host_finish as finish_module
 
     problem = with_norm(random_problem(2, m=40), "l2")
     exact = EXACT.solve(problem, "feasibility")
@@ -299,7 +300,7 @@ def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
         M, k = b.shape
         return x0, np.nan, np.zeros(M), np.zeros((M, k)), False, "cut LPs failed (test)"
 
-    monkeypatch.setattr(pdhg_module, "socp_feasibility_by_cuts", failing)
+    monkeypatch.setattr(finish_module, "socp_feasibility_by_cuts", failing)
     sol = PDHG.solve(problem, "feasibility")
     assert sol.status == Status.OPTIMAL, sol.message
     assert "exact KKT finish" in sol.message and "cut LPs failed (test); Newton from PDHG's duals" in sol.message

@@ -7,8 +7,8 @@ import pytest
 from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import stack_problems, with_dtype
 from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.solvers.backend import FLOAT32_TOL_FLOOR, PDHGBackend
 from dualoutlier_jax.solvers.certificates import certify_feasible
-from dualoutlier_jax.solvers.pdhg import FLOAT32_TOL_FLOOR, PDHGBackend
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 F32 = PDHGBackend(dtype=jnp.float32)

@@ -7,8 +7,8 @@ import numpy as np
 from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.algorithms.support import certified_support, purify_vertex
 from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.certificates import certify_infeasible
-from dualoutlier_jax.solvers.pdhg import PDHGBackend
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 

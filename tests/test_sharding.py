@@ -15,7 +15,7 @@ import pytest
 
 from dualoutlier_jax import sharding
 from dualoutlier_jax.problems.homography import homography_problem
-from dualoutlier_jax.solvers.pdhg import PDHGBackend
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 FOUR_DEVICES = textwrap.dedent(
@@ -31,7 +31,7 @@ FOUR_DEVICES = textwrap.dedent(
     from dualoutlier_jax.problems.homography import homography_problem
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.solvers.operators import adjoint, build_operator, forward
-    from dualoutlier_jax.solvers.pdhg import PDHGBackend
+    from dualoutlier_jax.solvers.backend import PDHGBackend
     from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
 
     report = {"devices": len(jax.devices())}

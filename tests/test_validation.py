@@ -35,7 +35,8 @@ from dualoutlier_jax.problems.fractional import make_problem, stack_problems, wi
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
-from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.backend import PDHGBackend
+from dualoutlier_jax.solvers.pdhg import pdhg_core
 from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
 

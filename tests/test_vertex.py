@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, unstack_problems, with_norm
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
+from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.operators import rows_per_measurement
-from dualoutlier_jax.solvers.pdhg import PDHGBackend, pdhg_core
+from dualoutlier_jax.solvers.pdhg import pdhg_core
+from dualoutlier_jax.solvers.settings import PDHG
+from dualoutlier_jax.solvers.traced import feasibility_program, l1_program
 from dualoutlier_jax.solvers.vertex import REASONS, feasibility_vertex_finish, l1_vertex_finish, vertex_finish
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -206,25 +208,19 @@ def test_vmap_lanes_that_give_up_do_not_disturb_the_others():
             check_certified(member, active[i], weights[i], alone)
 
 
-def test_backend_uses_it_and_matches_the_host_finish():
+def test_traced_programs_finish_as_the_host_does():
+    """The traced program (PDHG screen and this finish, solvers/traced.py) and the host backend (PDHG and the host
+    simplex) reach the same optimum of both LPs."""
     problem = homography(7)
-    compiled = PDHGBackend(compiled_finish=True).solve(problem, "l1")
-    host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
-    assert "compiled" in compiled.message and "compiled" not in host.message
-    assert compiled.value == pytest.approx(host.value, rel=1e-9)
-    np.testing.assert_array_equal(compiled.measurement_slack > 1e-7, host.measurement_slack > 1e-7)
-
-
-def test_backend_solve_batch_uses_the_vmapped_finish():
-    problems = [homography(seed, num_points=num) for seed, num in zip(range(10, 13), (80, 100, 120))]
-    batch = stack_problems(problems)
-    for mode in ("map", "vmap"):
-        solutions = PDHGBackend(batch_mode=mode, compiled_finish=True).solve_batch(batch, "l1")
-        for member, sol in zip(unstack_problems(batch), solutions):
-            alone = PDHGBackend(compiled_finish=False).solve(member, "l1")
-            assert sol.value == pytest.approx(alone.value, rel=1e-9)
-            assert sol.row_dual.shape == alone.row_dual.shape
-        assert any("compiled" in sol.message for sol in solutions), mode
+    m = problem.num_measurements
+    traced = jax.device_get(l1_program(problem, jnp.ones(m), PDHG()))
+    host = PDHGBackend().solve(problem, "l1")
+    assert bool(traced.exact) and host.finish == "host"
+    assert float(traced.value) == pytest.approx(host.value, rel=1e-9)
+    mask = np.asarray(problem.mask)
+    feasibility = jax.device_get(feasibility_program(problem, mask, jnp.zeros(problem.n), True, PDHG()))
+    assert bool(feasibility.exact)
+    assert float(feasibility.value) == pytest.approx(PDHGBackend().solve(problem, "feasibility").value, rel=1e-9)
 
 
 def test_float32_batch_finish_uses_the_float64_weights():
@@ -234,25 +230,12 @@ def test_float32_batch_finish_uses_the_float64_weights():
     batch = stack_problems(problems)
     m = batch.num_measurements
     weights = np.random.default_rng(5).uniform(0.3, 3.0, (2, m))
-    solutions = PDHGBackend(dtype=jnp.float32, compiled_finish=True).solve_batch(batch, "l1", weights=weights)
+    solutions = PDHGBackend(dtype=jnp.float32).solve_batch(batch, "l1", weights=weights)
     for member, w, sol in zip(unstack_problems(batch), weights, solutions):
-        assert "compiled" in sol.message
+        assert sol.finish == "host"
         assert np.all(sol.row_dual <= w[:, None])
-        reference = PDHGBackend(compiled_finish=False).solve(member, "l1", weights=w)
+        reference = PDHGBackend().solve(member, "l1", weights=w)
         assert sol.value == pytest.approx(reference.value, rel=1e-10)
-
-
-def test_single_solves_pad_to_size_buckets():
-    """One compile serves every m of a bucket (padded measurements are masked and dropped again)."""
-    from dualoutlier_jax.solvers.pdhg import _finish_bucket_step
-
-    assert [_finish_bucket_step(m) for m in (5, 100, 127, 128, 660, 1000)] == [8, 16, 16, 32, 128, 128]
-    for num in (97, 103):  # 107 and 113 measurements: one bucket of 112
-        problem = homography(40, num_points=num)
-        sol = PDHGBackend(compiled_finish=True).solve(problem, "l1")
-        assert "compiled" in sol.message and sol.row_dual.shape[0] == problem.num_measurements
-        host = PDHGBackend(compiled_finish=False).solve(problem, "l1")
-        assert sol.value == pytest.approx(host.value, rel=1e-9)
 
 
 def test_rejects_what_it_cannot_finish():
@@ -262,10 +245,6 @@ def test_rejects_what_it_cannot_finish():
         l1_vertex_finish(with_norm(problem, "l2"), np.ones(m, bool), np.ones(m), np.zeros(problem.n))
     with pytest.raises(ValueError, match="feasibility"):
         vertex_finish(problem, "linf", np.ones(m, bool), np.ones(m), np.zeros(problem.n))
-    with pytest.raises(ValueError, match="compiled_finish must be"):
-        PDHGBackend(compiled_finish="yes")
-    with pytest.raises(ValueError, match="compiled_finish_rounds"):
-        PDHGBackend(compiled_finish_rounds=0)
 
 
 def test_degenerate_integer_data_stream_is_never_wrong():
@@ -322,7 +301,7 @@ def test_feasibility_finish_matches_highs(seed, start):
     active = np.random.default_rng(70 + seed).uniform(size=m) > 0.2
     x0 = np.zeros(problem.n)
     if start == "rough":
-        x0 = PDHGBackend(compiled_finish=False).solve(problem, "feasibility", active=active).x
+        x0 = PDHGBackend().solve(problem, "feasibility", active=active).x
         x0 = x0 + 1e-3 * np.random.default_rng(seed).normal(size=problem.n)
     finish = feasibility_vertex_finish(problem, active, x0)
     assert bool(finish.ok), REASONS[int(finish.reason)]
@@ -337,43 +316,14 @@ def test_feasibility_finish_of_a_feasible_set_has_value_zero_and_no_duals():
     check_feasibility_certified(problem, np.ones(m, bool), finish)
 
 
-def test_solve_batch_feasibility_uses_the_vmapped_finish_and_algorithm_1_is_unchanged():
+def test_vmapped_feasibility_finish_equals_the_single_one():
     problems = [homography(seed, num_points=num) for seed, num in zip(range(20, 23), (80, 100, 120))]
     batch = stack_problems(problems)
-    solutions = PDHGBackend(batch_mode="vmap", compiled_finish=True).solve_batch(batch, "feasibility")
-    for member, sol in zip(unstack_problems(batch), solutions):
-        alone = PDHGBackend(compiled_finish=False).solve(member, "feasibility")
-        assert sol.value == pytest.approx(alone.value, rel=1e-9)
-        assert "compiled" in sol.message
-    compiled, host = (iterated_dual_host(problems[0], PDHGBackend(compiled_finish=flag)) for flag in (True, False))
-    assert compiled.certified and host.certified
-    np.testing.assert_array_equal(compiled.inliers, host.inliers)
-
-
-def test_problems_above_the_row_limit_go_to_the_host_finish():
-    problem = homography(8)  # 165 measurements, 660 rows
-    above = PDHGBackend(compiled_finish=True, compiled_finish_max_rows=659).solve(problem, "l1")
-    at = PDHGBackend(compiled_finish=True, compiled_finish_max_rows=660).solve(problem, "l1")
-    assert "compiled" not in above.message and "compiled" in at.message
-    assert above.value == pytest.approx(at.value, rel=1e-9)
-
-
-def test_auto_waits_until_the_compile_pays(monkeypatch):
-    """compiled_finish="auto" (the default): single solves of a size bucket use the host method until the
-    COMPILED_FINISH_AFTER-th, batches below that size too; the answers are the same either way."""
-    import collections
-
-    import dualoutlier_jax.solvers.pdhg as pdhg_module
-
-    monkeypatch.setattr(pdhg_module, "COMPILED_FINISH_AFTER", 3)
-    monkeypatch.setattr(pdhg_module, "_BUCKET_SOLVES", collections.Counter())
-    problem = homography(50)
-    messages = [PDHGBackend().solve(problem, "l1").message for _ in range(4)]
-    assert ["compiled" in text for text in messages] == [False, False, True, True]
-    batch = stack_problems([homography(seed, num_points=80) for seed in (51, 52)])
-    small = PDHGBackend().solve_batch(batch, "l1")
-    assert not any("compiled" in sol.message for sol in small)
-    forced = PDHGBackend(compiled_finish=True).solve_batch(batch, "l1")
-    assert all("compiled" in sol.message for sol in forced)
-    for a, b in zip(small, forced):
-        assert a.value == pytest.approx(b.value, rel=1e-9)
+    active = np.stack([np.asarray(p.mask) for p in unstack_problems(batch)])
+    x0 = np.zeros((3, batch.n))
+    vmapped = jax.vmap(feasibility_vertex_finish)(batch, active, x0)
+    for i, member in enumerate(unstack_problems(batch)):
+        alone = feasibility_vertex_finish(member, active[i], x0[i])
+        assert bool(vmapped.ok[i]) and bool(alone.ok)
+        assert float(vmapped.value[i]) == pytest.approx(float(alone.value), rel=1e-12)
+        assert float(alone.value) == pytest.approx(PDHGBackend().solve(member, "feasibility").value, rel=1e-9)

@@ -31,7 +31,7 @@ def resolve_backend(backend) -> Backend:
 
         return ExactBackend()
     if backend == "pdhg":
-        from ..solvers.pdhg import PDHGBackend
+        from ..solvers.backend import PDHGBackend
 
         return PDHGBackend()
     if backend == "ipm":

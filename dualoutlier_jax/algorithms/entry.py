@@ -5,7 +5,7 @@ finish applies to, it runs the traced algorithm (:func:`~dualoutlier_jax.algorit
 :func:`~dualoutlier_jax.algorithms.iterated_dual.iterated_dual`) over the whole batch in one compiled call, re-checks
 each result with :func:`~dualoutlier_jax.algorithms.certify.certify`, and solves again with the host loop
 (:mod:`~dualoutlier_jax.algorithms.host_l1`, :mod:`~dualoutlier_jax.algorithms.host_iterated_dual` over
-:class:`~dualoutlier_jax.solvers.pdhg.PDHGBackend`, whose host finishes handle what the compiled ones give up on)
+:class:`~dualoutlier_jax.solvers.backend.PDHGBackend`, whose host finishes handle what the compiled ones give up on)
 every problem whose trace did not finish, prove or pass its checks. Other backends (``"exact"``, ``"ipm"``, or a
 backend object) and block-sparse problems go to the host loop directly.
 """
@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from ..problems.fractional import Problem, unstack_problems
+from ..solvers.backend import PDHGBackend
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import finish_kind
@@ -94,7 +95,7 @@ def remove_outliers(
         problem: a single problem or a batch (one leading axis), built with 64-bit floats enabled.
         method: ``"l1"`` or ``"iterated-dual"``.
         backend: ``"pdhg"`` (default: the traced algorithms where a compiled finish applies, the host loop over
-            :class:`~dualoutlier_jax.solvers.pdhg.PDHGBackend` elsewhere and for what the trace leaves), ``"ipm"``
+            :class:`~dualoutlier_jax.solvers.backend.PDHGBackend` elsewhere and for what the trace leaves), ``"ipm"``
             (LPs), ``"exact"`` (needs the test extra) or a backend object.
         solver: the :class:`~dualoutlier_jax.solvers.settings.PDHG` settings of the traced path.
         progress: optional ``progress(programs, n_removed)``, called by Algorithm 1 after each program on the host
@@ -121,22 +122,22 @@ def remove_outliers(
             progress(int(programs), int(removed))
     seconds = (time.perf_counter() - start) / (problem.batch_shape[0] if problem.batch_shape else 1)
     if not problem.batch_shape:
-        return _result_or_host(problem, method, run, checks, seconds, options)
+        return _result_or_host(problem, method, run, checks, seconds, options, solver)
     weights = options.get("weights")
     out = []
     for i, (member, check) in enumerate(zip(unstack_problems(problem), checks, strict=True)):
         member_run = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], run)
         member_options = options if weights is None else dict(options, weights=np.asarray(weights)[i])
-        out.append(_result_or_host(jax.device_put(member), method, member_run, check, seconds, member_options))
+        out.append(_result_or_host(jax.device_put(member), method, member_run, check, seconds, member_options, solver))
     return out
 
 
-def _result_or_host(problem, method, run: Removal, check: Certification, seconds, options) -> OutlierRemovalResult:
+def _result_or_host(problem, method, run: Removal, check: Certification, seconds, options, solver: PDHG):
     """The traced result, or the host loop's where the trace could not finish or prove it."""
     name = status_names(jax.device_get(run.status))[0]
     if name in HOST_RETRY or name == "invalid_input" or not (check.valid or name == "program_limit"):
         start = time.perf_counter()
-        result = _host(problem, method, "pdhg", options)
+        result = _host(problem, method, PDHGBackend.from_settings(solver), options)
         note = f"re-solved on the host after the traced run ended with '{name}'"
         result.seconds = seconds + time.perf_counter() - start
         result.message = f"{result.message}; {note}" if result.message else note

@@ -75,6 +75,9 @@ class ProgramSolution(NamedTuple):
             backend's LP duals). False (the default) for vertex duals (simplex, the exact finishes), for
             PDHG's, and for Clarabel's SOCP duals, whose tightened tolerances put the off-support duals far
             below the support thresholds.
+        finish: which exact finish produced the solution: ``"host"`` (:mod:`dualoutlier_jax.solvers.host_finish`),
+            ``"compiled"`` (inside a trace, :mod:`dualoutlier_jax.solvers.traced`), or ``"none"`` (the solver's own
+            answer: an exact solver's, or PDHG's unfinished point, whose ``status`` then says how far it got).
     """
 
     x: np.ndarray
@@ -89,6 +92,7 @@ class ProgramSolution(NamedTuple):
     seconds: float
     message: str = ""
     interior_duals: bool = False
+    finish: str = "none"
 
     @property
     def measurement_dual(self) -> np.ndarray:
