@@ -19,9 +19,9 @@ from .algorithms.backends import resolve_backend
 from .algorithms.entry import remove_outliers
 from .algorithms.result import OutlierRemovalResult
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
-from .reference.exact import _empty_solution
+from .problems.rows import rows_per_measurement
 from .refine import refine_structure_and_motion, triangulate_linear
-from .solvers.results import ProgramSolution, Status
+from .solvers.results import ProgramSolution, Status, failed_solution
 
 METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat")
 
@@ -89,9 +89,10 @@ class TimeCappedBackend:
 
 
 def _stopped_solution(problem, message: str) -> ProgramSolution:
-    return _empty_solution(problem, np.full(problem.n, np.nan), Status.ITERATION_LIMIT, 0.0, message)._replace(
-        iterations=0
-    )
+    m, k = problem.num_measurements, problem.measurement_dim
+    r = rows_per_measurement(problem)
+    nan = np.full(problem.n, np.nan)
+    return failed_solution(nan, Status.ITERATION_LIMIT, 0.0, message, m=m, r=r, k=k)._replace(iterations=0)
 
 
 def run_method(problem, method: str, backend):

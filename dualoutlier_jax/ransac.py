@@ -384,8 +384,8 @@ def ransac_homography(
         ValueError: fewer than 4 correspondences (``src``), ``delta <= 0``, ``confidence`` outside
             ``(0, 1)``, or anything :func:`homography_problem` rejects (it needs ``n + 1 = 9`` matches).
     """
-    from .problems._normalise import as_finite_array, check_delta
     from .problems.homography import homography_from_x, homography_problem
+    from .problems.normalise import as_finite_array, check_delta
 
     src = as_finite_array(src, "src", (None, 2))
     dst = as_finite_array(dst, "dst", (None, 2))
@@ -430,7 +430,7 @@ def ransac_triangulation(
         ValueError: fewer than 2 views (``cameras``), ``delta <= 0``, ``confidence`` outside ``(0, 1)``,
             or anything :func:`triangulation_problem` rejects (it needs ``n + 1 = 4`` views).
     """
-    from .problems._normalise import as_finite_array, check_delta
+    from .problems.normalise import as_finite_array, check_delta
     from .problems.triangulation import triangulation_problem
 
     cameras = as_finite_array(cameras, "cameras", (None, 3, 4))
@@ -467,7 +467,7 @@ def opencv_homography(
         ImportError: without OpenCV, naming the extra to install.
         ValueError: on bad input (fewer than 4 matches, ``delta <= 0``, ``confidence`` outside ``(0, 1)``).
     """
-    from .problems._normalise import as_finite_array, check_delta
+    from .problems.normalise import as_finite_array, check_delta
 
     try:
         import cv2

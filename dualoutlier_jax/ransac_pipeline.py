@@ -42,9 +42,9 @@ import numpy as np
 
 from .algorithms import iterated_dual_host, l1_host
 from .algorithms.result import OutlierRemovalResult
-from .problems._normalise import as_finite_array, check_delta
 from .problems.fractional import residuals, with_mask
 from .problems.homography import NUM_UNKNOWNS, homography_from_x, homography_problem, x_from_homography
+from .problems.normalise import as_finite_array, check_delta
 from .ransac import RANSAC_STATUSES, opencv_homography, ransac_homography
 from .refine import RefineResult, refine_homography
 

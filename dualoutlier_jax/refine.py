@@ -41,7 +41,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from .problems._normalise import as_finite_array, as_index_array, hartley_transform
+from .problems.normalise import as_finite_array, as_index_array, hartley_transform
 
 __all__ = [
     "PointRefineResult",

@@ -32,12 +32,13 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.reference.exact import ExactBackend
 from dualoutlier_jax.reference.highs_direct import solve_lp_highs
-from dualoutlier_jax.solvers import host_finish
 from dualoutlier_jax.solvers.backend import PDHGBackend
-from dualoutlier_jax.solvers.finish import _has_duplicate_rows, polish_l1
+from dualoutlier_jax.solvers.finish import host as host_finish
+from dualoutlier_jax.solvers.finish import polish_l1
+from dualoutlier_jax.solvers.finish.compiled_lp import l1_vertex_finish
+from dualoutlier_jax.solvers.finish.host_rows import has_duplicate_rows as _has_duplicate_rows
 from dualoutlier_jax.solvers.pdhg import pdhg_core
 from dualoutlier_jax.solvers.settings import PDHG
-from dualoutlier_jax.solvers.vertex import l1_vertex_finish
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 DELTA_PX = 5.0

@@ -14,7 +14,7 @@ import dualoutlier_jax as dj
 from dualoutlier_jax.algorithms.checks import set_bound
 from dualoutlier_jax.problems.homography import x_from_homography
 from dualoutlier_jax.solvers.certificates import certify_infeasible
-from dualoutlier_jax.solvers.cone_newton import cone_heights
+from dualoutlier_jax.solvers.finish.compiled_cones import cone_heights
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 

@@ -1,5 +1,5 @@
-"""The compiled L1 SOCP finish (``solvers/cone_newton.py``) against Clarabel (through cvxpy), the host Newton finish
-and its own certificate, alone and over batches.
+"""The compiled SOCP finishes (``solvers/finish/compiled_cones.py``) against Clarabel (through cvxpy), the host
+Newton finish and its own certificate, alone and over batches.
 
 It must never return a wrong answer: whenever ``ok`` is True the cone duals certify the value; where it gives up it
 says why, and the backend falls back to the host method.
@@ -15,8 +15,8 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.backend import PDHGBackend
-from dualoutlier_jax.solvers.cone_newton import (
-    REASONS,
+from dualoutlier_jax.solvers.finish import polish_socp_l1
+from dualoutlier_jax.solvers.finish.compiled_cones import (
     _caratheodory,
     _certificate,
     _Classes,
@@ -24,7 +24,7 @@ from dualoutlier_jax.solvers.cone_newton import (
     l1_socp_finish,
     socp_l1_finish,
 )
-from dualoutlier_jax.solvers.finish import polish_socp_l1
+from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.solvers.settings import PDHG
 from dualoutlier_jax.solvers.traced import feasibility_program, l1_program
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
@@ -79,7 +79,7 @@ def test_matches_clarabel_and_the_host_finish(make, seed):
     active, weights, x0, z0 = screened(problem)
     A, b, c, d = dense(problem)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
-    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert bool(finish.ok), Status(int(finish.reason)).message
     check_certified(problem, weights, finish)
     exact = ExactBackend().solve(problem, "l1")
     assert float(finish.value) == pytest.approx(exact.value, rel=1e-7)
@@ -101,7 +101,7 @@ def test_weights_and_inactive_cones():
     act, w, x0, z0 = screened(problem, weights=weights, active=active)
     u = np.where(act, w, 0.0)
     finish = jax.device_get(socp_l1_finish(problem, act, w, x0, z0))
-    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert bool(finish.ok), Status(int(finish.reason)).message
     assert np.all(np.asarray(finish.z)[~act] == 0)
     check_certified(problem, u, finish)
     A, b, c, d = dense(problem)
@@ -136,7 +136,7 @@ def test_more_boundary_cones_than_unknowns():
     host = polish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
     assert not host[4] and "gap" in host[5]
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
-    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert bool(finish.ok), Status(int(finish.reason)).message
     check_certified(problem, weights, finish)
     boundary = (np.asarray(finish.z) > 0) & (np.asarray(finish.z) < weights)
     assert boundary.sum() <= problem.n
@@ -150,7 +150,7 @@ def test_fewer_active_cones_than_unknowns():
     active[:5] = True
     act, w, x0, z0 = screened(problem, active=active)
     finish = jax.device_get(socp_l1_finish(problem, act, w, x0, z0))
-    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert bool(finish.ok), Status(int(finish.reason)).message
     assert np.all(np.asarray(finish.z)[~act] == 0)
     exact = ExactBackend().solve(problem, "l1", active=active)
     assert abs(float(finish.value) - exact.value) <= 1e-7
@@ -181,7 +181,7 @@ def certified_finish(problem):
     A, b, c, d = dense(problem)
     delta = float(problem.delta)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, delta, weights, x0, z0))
-    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert bool(finish.ok), Status(int(finish.reason)).message
     return weights, (A, b, c, d), delta, finish
 
 
@@ -241,7 +241,7 @@ def test_gives_up_with_a_reason():
     A, b, c, d = dense(problem)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0, max_rounds=1))
     assert not bool(finish.ok)
-    assert REASONS[int(finish.reason)] == "the classes did not settle within the round cap"
+    assert Status(int(finish.reason)).message == "the classes did not settle within the round cap"
 
 
 def test_traced_l1_program_matches_the_host_finish():

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dualoutlier_jax.solvers.finish import _has_duplicate_rows, _line_min, polish_l1
+from dualoutlier_jax.solvers.finish import polish_l1
+from dualoutlier_jax.solvers.finish.host_rows import has_duplicate_rows as _has_duplicate_rows
+from dualoutlier_jax.solvers.finish.host_rows import line_min as _line_min
 
 pytest.importorskip("highspy")
 from dualoutlier_jax.reference.highs_direct import solve_lp_highs  # noqa: E402

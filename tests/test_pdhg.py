@@ -291,7 +291,7 @@ def test_l2_warm_feasibility_by_cuts_skips_pdhg_and_matches_exact(seed):
 def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
     """Where the cut LPs fail, the feasibility SOCP is finished by Newton from PDHG's cone duals (PDHG going on
     to socp_screen_tol's accuracy if the rough screen's duals do not do), to Clarabel's value."""
-    import dualoutlier_jax.solvers.host_finish as finish_module
+    import dualoutlier_jax.solvers.finish.host as finish_module
 
     problem = with_norm(random_problem(2, m=40), "l2")
     exact = EXACT.solve(problem, "feasibility")

@@ -121,14 +121,22 @@ def test_no_host_callback_in_the_jaxprs():
         assert "callback" not in str(jaxpr)
 
 
-def test_a_finish_that_gives_up_says_so_and_the_host_entry_point_recovers():
-    """One pivot, one working set and 64 PDHG iterations are not enough for the compiled vertex finish: the trace
-    reports ``finish_failed`` (x is PDHG's), and remove_outliers re-solves that problem with the host finish,
-    certified and equal to the exact backend."""
-    problem = _problem(0)
-    starved = dj.PDHG(max_pivots=1, finish_rounds=1, max_iterations=64)
-    assert _names(dj.l1(problem, starved)) == ["finish_failed"]
-    result = dj.remove_outliers(problem, "l1", solver=starved)
+def test_a_finish_that_gives_up_says_so_and_the_host_entry_point_recovers(monkeypatch):
+    """A compiled vertex finish that refuses every point: the trace reports ``finish_failed`` (x is PDHG's), and
+    remove_outliers re-solves that problem on the host, certified and equal to the exact backend."""
+    from dualoutlier_jax.solvers import traced as traced_module
+
+    real = traced_module.l1_vertex_finish
+
+    def refuse(*args, **kwargs):
+        finish = real(*args, **kwargs)
+        return finish._replace(ok=jnp.zeros((), bool), reason=jnp.asarray(int(dj.Status.PIVOT_CAP), jnp.int32))
+
+    monkeypatch.setattr(traced_module, "l1_vertex_finish", refuse)
+    solver = dj.PDHG(check_every=32)  # settings of its own: a fresh trace, which sees the refusing finish
+    removal = jax.device_get(dj.l1(_problem(0), solver))
+    assert _names(removal) == ["finish_failed"] and removal.iterations > 0
+    result = dj.remove_outliers(_problem(0), "l1", solver=solver)
     assert result.certified and "re-solved on the host" in result.message
     np.testing.assert_array_equal(result.inliers, _exact(0, "linf", "l1").inliers)
 

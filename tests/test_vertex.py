@@ -1,4 +1,4 @@
-"""The compiled L1 vertex finish (``solvers/vertex.py``) against HiGHS and the host finish on the same rows.
+"""The compiled L1 vertex finish (``solvers/finish/compiled_lp.py``) against HiGHS and the host finish on the same rows.
 
 It must never return a wrong answer: whenever ``ok`` is True the value is HiGHS's optimum and the duals
 certify it; where it gives up it says why, and the backend falls back to the host method.
@@ -14,11 +14,16 @@ from dualoutlier_jax.problems.fractional import make_problem, stack_problems, un
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.solvers.backend import PDHGBackend
+from dualoutlier_jax.solvers.finish.compiled_lp import (
+    feasibility_vertex_finish,
+    l1_vertex_finish,
+    vertex_finish,
+)
 from dualoutlier_jax.solvers.operators import rows_per_measurement
 from dualoutlier_jax.solvers.pdhg import pdhg_core
+from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.solvers.settings import PDHG
 from dualoutlier_jax.solvers.traced import feasibility_program, l1_program
-from dualoutlier_jax.solvers.vertex import REASONS, feasibility_vertex_finish, l1_vertex_finish, vertex_finish
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("highspy")
@@ -96,7 +101,7 @@ def test_paper_homographies_from_pdhg_points_match_highs(seed):
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
     else:
-        assert int(finish.reason) > 0 and REASONS[int(finish.reason)]
+        assert int(finish.reason) > 0 and Status(int(finish.reason)).message
 
 
 def test_most_paper_homographies_finish_compiled():
@@ -124,7 +129,7 @@ def test_weights_inactive_measurements_and_any_start(seed, start):
     x0 = {"truth": x_true, "rough": x_true + 0.05 * rng.normal(size=x_true.size), "zero": np.zeros(x_true.size)}
     finish = l1_vertex_finish(problem, active, weights, x0[start])
     if start != "zero":
-        assert bool(finish.ok), REASONS[int(finish.reason)]
+        assert bool(finish.ok), Status(int(finish.reason)).message
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
 
@@ -138,7 +143,7 @@ def test_duplicate_rows_are_certified_or_given_up():
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
     else:
-        assert REASONS[int(finish.reason)] == "degenerate pivots stalled"
+        assert Status(int(finish.reason)).message == "degenerate pivots stalled"
     solution = PDHGBackend().solve(problem, "l1")  # through the host fallback, which merges duplicates
     assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
 
@@ -151,7 +156,7 @@ def test_pivot_cap_and_round_cap_give_up_with_a_reason():
     full = l1_vertex_finish(problem, active, weights, x0)
     assert bool(full.ok) and int(full.pivots) > problem.n  # it needs pivots beyond the crash
     capped = l1_vertex_finish(problem, active, weights, x0, 0)
-    assert not bool(capped.ok) and REASONS[int(capped.reason)] == "pivot cap reached"
+    assert not bool(capped.ok) and Status(int(capped.reason)).message == "pivot cap reached"
 
 
 def test_round_cap_gives_up_with_a_reason():
@@ -168,7 +173,7 @@ def test_round_cap_gives_up_with_a_reason():
     else:
         pytest.fail("no seed needed more than one working set")
     one_round = l1_vertex_finish(problem, active, weights, x0, 200, 1)
-    assert not bool(one_round.ok) and REASONS[int(one_round.reason)] == "working-set rounds exhausted"
+    assert not bool(one_round.ok) and Status(int(one_round.reason)).message == "working-set rounds exhausted"
 
 
 def test_vmap_over_a_padded_batch_equals_each_problem_alone():
@@ -260,12 +265,12 @@ def test_degenerate_integer_data_stream_is_never_wrong():
         problem = make_problem(A, b, np.zeros((m, n)), np.ones(m), delta=1.0, norm="linf", kind="test")
         active, weights = np.ones(m, bool), np.ones(m)
         finish = l1_vertex_finish(problem, active, weights, rng.integers(-1, 2, size=n).astype(float))
-        reasons.append(REASONS[int(finish.reason)])
+        reasons.append(Status(int(finish.reason)))
         if bool(finish.ok):
             check_certified(problem, active, weights, finish)
         solution = PDHGBackend().solve(problem, "l1")
         assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
-    assert set(reasons) <= {"", "degenerate pivots stalled"} and "" in reasons, reasons
+    assert set(reasons) <= {Status.OPTIMAL, Status.DEGENERATE_STALL} and Status.OPTIMAL in reasons, reasons
 
 
 def highs_feasibility_value(G, g, u):
@@ -304,7 +309,7 @@ def test_feasibility_finish_matches_highs(seed, start):
         x0 = PDHGBackend().solve(problem, "feasibility", active=active).x
         x0 = x0 + 1e-3 * np.random.default_rng(seed).normal(size=problem.n)
     finish = feasibility_vertex_finish(problem, active, x0)
-    assert bool(finish.ok), REASONS[int(finish.reason)]
+    assert bool(finish.ok), Status(int(finish.reason)).message
     check_feasibility_certified(problem, active, finish)
 
 

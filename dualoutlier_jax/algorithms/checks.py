@@ -18,27 +18,17 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem, denominators, depth_violations, numerators, residuals
-from ..solvers.operators import linear_rows
+from ..solvers.operators import gather, linear_rows, scatter
 
 EQUALITY_TOL = 1e-9
 SUPPORT_LEVELS = (1e-9, 1e-12)
-
-
-def _local(problem: Problem, x: jax.Array) -> jax.Array:
-    return x if problem.dense else x[problem.cols]
-
-
-def _scatter(problem: Problem, local: jax.Array) -> jax.Array:
-    if problem.dense:
-        return jnp.sum(local, axis=0)
-    return jax.ops.segment_sum(local.reshape(-1), problem.cols.reshape(-1), num_segments=problem.n)
 
 
 def measurement_slack(problem: Problem, x: jax.Array) -> jax.Array:
     """``(m,)``: each measurement's largest slack at ``x``, ``max(0, G_r x - g_r)`` over its rows and
     ``max(0, ||A_i x + b_i|| - delta (c_i^T x + d_i))`` for its cone (internal units; 0 for padding)."""
     coef, rhs = linear_rows(problem)
-    xl = _local(problem, x)
+    xl = gather(problem, x)
     rows = jnp.einsum("mrq,q->mr" if problem.dense else "mrq,mq->mr", coef, xl) - rhs
     slack = jnp.max(jnp.maximum(rows, 0.0), axis=1, initial=0.0)
     if problem.norm == "l2":
@@ -68,7 +58,7 @@ def set_bound(problem: Problem, support, row_dual, cone_z, cone_w, equality_tol:
         local = problem.delta * z[:, None] * problem.c + jnp.einsum("mkq,mk->mq", problem.A, w) - local
     else:
         local = -local
-    e = _scatter(problem, jnp.where(support[:, None], local, 0.0))
+    e = scatter(problem, jnp.where(support[:, None], local, 0.0))
     total = jnp.sum(y) + jnp.sum(z)
     big = lambda a: jnp.max(jnp.where(support.reshape((-1,) + (1,) * (a.ndim - 1)), jnp.abs(a), 0.0), initial=0.0)  # noqa: E731
     scale = jnp.maximum(jnp.maximum(big(coef), big(problem.A)), problem.delta * big(problem.c))

@@ -23,8 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..diff.derivatives import l1_derivatives
-from ..problems._normalise import is_concrete
 from ..problems.fractional import Problem
+from ..problems.normalise import is_concrete
 from ..solvers.batching import batched_by
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..problems.fractional import Problem
-from ..problems.rows import explicit_program
-from ..solvers.certificates import certify_infeasible, flat_row_positions
+from ..problems.rows import explicit_program, row_positions
+from ..solvers.certificates import certify_infeasible
 from ..solvers.results import Status
 
 
@@ -142,7 +142,7 @@ def purified_support(problem: Problem, solution, support: np.ndarray, max_unknow
     if problem.norm != "linf" or problem.n > max_unknowns:
         return None
     ep = explicit_program(problem, support)
-    owners, columns = flat_row_positions(problem, ep)
+    owners, columns = row_positions(problem, ep)
     row_dual = np.asarray(solution.row_dual, dtype=np.float64)
     y = np.clip(row_dual[owners, columns], 0.0, None)
     y = purify_vertex(ep.G.toarray(), ep.g, y, problem.n + 1)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from ..problems.fractional import Problem, assemble_problem
 from ..problems.rows import max_norm_rows
-from ..solvers.cone_newton import cone_heights
+from ..solvers.finish.compiled_cones import cone_heights
 
 
 class ProgramData(NamedTuple):
@@ -80,7 +80,7 @@ def lp_rows(data: ProgramData) -> tuple[jax.Array, jax.Array]:
 
 def cone_residuals(data: ProgramData, x: jax.Array) -> jax.Array:
     """``||A_i x + b_i||_2 - delta (c_i^T x + d_i)`` for every measurement, ``(m,)``
-    (:func:`~dualoutlier_jax.solvers.cone_newton.cone_heights`)."""
+    (:func:`~dualoutlier_jax.solvers.finish.compiled_cones.cone_heights`)."""
     return cone_heights(data.A, data.b, data.c, data.d, data.delta, x)[2]
 
 

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._normalise import as_mask, as_real_array, check_delta
+from .normalise import as_mask, as_real_array, check_delta
 
 Norm = Literal["linf", "l2"]
 NORMS = ("linf", "l2")

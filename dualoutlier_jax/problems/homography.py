@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._normalise import (
+from .fractional import NORMS, Problem, assemble_problem
+from .normalise import (
     apply_similarity,
     as_finite_array,
     as_mask,
@@ -31,7 +32,6 @@ from ._normalise import (
     is_concrete,
     similarity,
 )
-from .fractional import NORMS, Problem, assemble_problem
 
 NUM_UNKNOWNS = 8
 

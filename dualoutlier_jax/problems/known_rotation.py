@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._normalise import (
+from .fractional import NORMS, Problem, assemble_problem
+from .normalise import (
     apply_similarity,
     as_finite_array,
     as_index_array,
@@ -37,7 +38,6 @@ from ._normalise import (
     normalised_camera_scale,
     similarity,
 )
-from .fractional import NORMS, Problem, assemble_problem
 
 
 def known_rotation_problem(

@@ -273,3 +273,21 @@ def local_program(problem: Problem, active=None) -> LocalProgram:
         n=problem.n,
         k=problem.measurement_dim,
     )
+
+
+def row_positions(problem: Problem, ep) -> tuple[np.ndarray, np.ndarray]:
+    """``(measurement, column)`` in the ``(m, r)`` dual layout of :class:`ProgramSolution` of every row of
+    ``ep = explicit_program(problem, ...)`` (or ``local_program``), in its flat order (residual rows of every
+    measurement, then depth rows)."""
+    idx = ep.measurements
+    res_rows = 2 * ep.k if problem.norm == "linf" else 0
+    owners, columns = [], []
+    if res_rows:
+        owners.append(np.repeat(idx, res_rows))
+        columns.append(np.tile(np.arange(res_rows), idx.size))
+    if problem.has_depth:
+        owners.append(np.repeat(idx, 2))
+        columns.append(np.tile(res_rows + np.arange(2), idx.size))
+    if not owners:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(owners), np.concatenate(columns)

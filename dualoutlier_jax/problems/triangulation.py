@@ -27,7 +27,8 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ._normalise import (
+from .fractional import NORMS, Problem, assemble_problem
+from .normalise import (
     apply_similarity,
     as_finite_array,
     camera_scale,
@@ -37,7 +38,6 @@ from ._normalise import (
     normalised_camera_scale,
     similarity,
 )
-from .fractional import NORMS, Problem, assemble_problem
 
 
 def _check_norm(norm: str) -> None:

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program
 from ..solvers.results import PROGRAMS, ProgramSolution, Status
-from .exact import _empty_solution, _scatter_cones, _scatter_rows
+from .exact import failed, place_cones, place_rows
 
 TIGHT = (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9))
 
@@ -136,7 +136,7 @@ class ClarabelDirectBackend:
         elif "Almost" in status_name:
             status = Status.NUMERICAL_ERROR
         else:
-            return _empty_solution(problem, np.full(problem.n, np.nan), Status.SOLVER_ERROR, seconds, status_name)
+            return failed(problem, np.full(problem.n, np.nan), Status.SOLVER_ERROR, seconds, status_name)
         v = np.asarray(solution.x, float)
         dual = np.asarray(solution.z, float)
         x = v[: ep.n]
@@ -147,11 +147,11 @@ class ClarabelDirectBackend:
         cone_w = np.zeros((m, k))
         cone_slack = np.zeros(m)
         if R:
-            _scatter_rows(problem, ep, np.clip(dual[:R], 0.0, None), row_dual)
-            _scatter_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
+            place_rows(problem, ep, np.clip(dual[:R], 0.0, None), row_dual)
+            place_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
         if M:
             cone_dual = dual[R + num_s :].reshape(M, k + 1)
-            _scatter_cones(ep, x, cone_dual[:, 0], cone_dual[:, 1:], cone_z, cone_w, cone_slack)
+            place_cones(ep, x, cone_dual[:, 0], cone_dual[:, 1:], cone_z, cone_w, cone_slack)
         return ProgramSolution(
             x=x,
             value=float(solution.obj_val),

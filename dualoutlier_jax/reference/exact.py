@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..problems.fractional import Problem, num_rows_per_measurement
-from ..problems.rows import explicit_program
-from ..solvers.results import PROGRAMS, ProgramSolution, Status, lp_solution
+from ..problems.rows import explicit_program, row_positions
+from ..solvers.results import PROGRAMS, ProgramSolution, Status, failed_solution, lp_solution
 
 
 def _cvxpy():
@@ -141,7 +141,7 @@ class ExactBackend:
             status = Status.NUMERICAL_ERROR
         if x.value is None:
             nan = np.full(problem.n, np.nan)
-            return _empty_solution(problem, nan, status, seconds, message or f"cvxpy status {prog.status}")
+            return failed(problem, nan, status, seconds, message or f"cvxpy status {prog.status}")
         xv = np.asarray(x.value, dtype=np.float64)
         row_dual = np.zeros((m, r))
         row_slack = np.zeros((m, r))
@@ -151,11 +151,11 @@ class ExactBackend:
         if R:
             y = np.asarray(row_con.dual_value, dtype=np.float64).reshape(R)
             viol = np.maximum(0.0, ep.G @ xv - ep.g)
-            _scatter_rows(problem, ep, y, row_dual)
-            _scatter_rows(problem, ep, viol, row_slack)
+            place_rows(problem, ep, y, row_dual)
+            place_rows(problem, ep, viol, row_slack)
         if M:
             z_dual, w_dual = cone_con.dual_value
-            _scatter_cones(ep, xv, z_dual, w_dual, cone_z, cone_w, cone_slack)
+            place_cones(ep, xv, z_dual, w_dual, cone_z, cone_w, cone_slack)
         iterations = int(getattr(prog.solver_stats, "num_iters", None) or -1)
         return ProgramSolution(
             x=xv,
@@ -187,11 +187,11 @@ class ExactBackend:
             ep.G, ep.g, costs, single, options, slack_lower=slack_lower
         )
         if x is None:
-            return _empty_solution(problem, np.full(problem.n, np.nan), status, seconds, message)
+            return failed(problem, np.full(problem.n, np.nan), status, seconds, message)
         row_dual = np.zeros((m, r))
         row_slack = np.zeros((m, r))
-        _scatter_rows(problem, ep, y, row_dual)
-        _scatter_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
+        place_rows(problem, ep, y, row_dual)
+        place_rows(problem, ep, np.maximum(0.0, ep.G @ x - ep.g), row_slack)
         return lp_solution(
             x,
             value,
@@ -205,20 +205,13 @@ class ExactBackend:
         )
 
 
-def _scatter_rows(problem: Problem, ep, values: np.ndarray, out: np.ndarray) -> None:
-    """Place flat row values (ordered as in ``explicit_program``) into the ``(m, r)`` layout."""
-    M_rows = 2 * ep.k if problem.norm == "linf" else 0
-    idx = ep.measurements
-    num_active = len(idx)
-    pos = 0
-    if M_rows:
-        out[idx, :M_rows] = values[: num_active * M_rows].reshape(num_active, M_rows)
-        pos = num_active * M_rows
-    if problem.has_depth:
-        out[idx, M_rows : M_rows + 2] = values[pos : pos + 2 * num_active].reshape(num_active, 2)
+def place_rows(problem: Problem, ep, values, out: np.ndarray) -> None:
+    """Flat row values (in the order of ``explicit_program``) into the ``(m, r)`` layout of ``out``."""
+    owners, columns = row_positions(problem, ep)
+    out[owners, columns] = values
 
 
-def _scatter_cones(ep, x, z, w, cone_z, cone_w, cone_slack) -> None:
+def place_cones(ep, x, z, w, cone_z, cone_w, cone_slack) -> None:
     """Place the duals ``z (M,)``, ``w (M, k)`` of the explicit cones (ordered as in ``explicit_program``) and
     the cone slacks at ``x`` into the per-measurement ``cone_z (m,)``, ``cone_w (m, k)``, ``cone_slack (m,)``."""
     M, k = ep.cone_owner.shape[0], cone_w.shape[1]
@@ -229,18 +222,7 @@ def _scatter_cones(ep, x, z, w, cone_z, cone_w, cone_slack) -> None:
     cone_slack[ep.cone_owner] = np.maximum(0.0, np.linalg.norm(num_v, axis=1) - den_v)
 
 
-def _empty_solution(problem: Problem, x, status, seconds, message) -> ProgramSolution:
+def failed(problem: Problem, x, status, seconds, message) -> ProgramSolution:
+    """:func:`~dualoutlier_jax.solvers.results.failed_solution` in the layout of ``problem``."""
     m, k, r = problem.num_measurements, problem.measurement_dim, num_rows_per_measurement(problem)
-    return ProgramSolution(
-        x=x,
-        value=float("nan"),
-        row_dual=np.zeros((m, r)),
-        row_slack=np.zeros((m, r)),
-        cone_z=np.zeros(m),
-        cone_w=np.zeros((m, k)),
-        cone_slack=np.zeros(m),
-        status=status,
-        iterations=-1,
-        seconds=seconds,
-        message=message,
-    )
+    return failed_solution(x, status, seconds, message, m=m, r=r, k=k)

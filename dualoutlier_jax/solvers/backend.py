@@ -3,7 +3,7 @@
 :class:`PDHGBackend` solves one program at a time (or a batch's PDHG cores in one call) for the host loops of
 :mod:`dualoutlier_jax.algorithms` (``l1_host``, ``iterated_dual_host``, ``iterated_linf``) and the fallback of
 :func:`~dualoutlier_jax.algorithms.entry.remove_outliers`. A program runs PDHG (:func:`~dualoutlier_jax.solvers.
-pdhg.pdhg_core`) to a screening tolerance and finishes it on the host (:mod:`~dualoutlier_jax.solvers.host_finish`):
+pdhg.pdhg_core`) to a screening tolerance and finishes it on the host (:mod:`~dualoutlier_jax.solvers.finish.host`):
 LPs (any problem with ``n <= polish_max_n``) to a vertex, SOCPs without depth rows to a verified KKT point. If the
 finish fails, PDHG continues to ``tol`` and the finish is tried again; if that fails too the PDHG solution is
 returned with its own status and a message saying so. The traced path with the compiled finishes is
@@ -28,7 +28,7 @@ import numpy as np
 
 from ..problems.fractional import Problem, unstack_problems, with_dtype
 from .batching import resolved_mode
-from .host_finish import StartPoint, finish_lp, finish_socp, pdhg_solution
+from .finish.host import StartPoint, finish_lp, finish_socp, pdhg_solution
 from .operators import rows_per_measurement
 from .pdhg import NUMERICAL, batched_core, pdhg_core, to_host
 from .results import PROGRAMS, ProgramSolution

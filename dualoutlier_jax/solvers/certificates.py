@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..problems.fractional import Problem, denominators, depth_violations, residuals
-from ..problems.rows import local_program
+from ..problems.rows import local_program, row_positions
 from .results import ProgramSolution
 
 
@@ -80,27 +80,9 @@ class FeasibilityCertificate(NamedTuple):
         return text
 
 
-def flat_row_positions(problem: Problem, ep) -> tuple[np.ndarray, np.ndarray]:
-    """``(measurement, column)`` in the ``(m, r)`` dual layout of :class:`ProgramSolution` of every row of
-    ``ep = explicit_program(problem, ...)`` (or ``local_program``), in its flat order (residual rows of every
-    measurement, then depth rows)."""
-    idx = ep.measurements
-    res_rows = 2 * ep.k if problem.norm == "linf" else 0
-    owners, columns = [], []
-    if res_rows:
-        owners.append(np.repeat(idx, res_rows))
-        columns.append(np.tile(np.arange(res_rows), idx.size))
-    if problem.has_depth:
-        owners.append(np.repeat(idx, 2))
-        columns.append(np.tile(res_rows + np.arange(2), idx.size))
-    if not owners:
-        return np.zeros(0, int), np.zeros(0, int)
-    return np.concatenate(owners), np.concatenate(columns)
-
-
 def _flat_row_duals(problem: Problem, ep, row_dual: np.ndarray) -> np.ndarray:
     """The ``(m, r)`` dual layout of :class:`ProgramSolution` in the flat order of ``explicit_program``."""
-    owners, columns = flat_row_positions(problem, ep)
+    owners, columns = row_positions(problem, ep)
     return np.asarray(row_dual)[owners, columns]
 
 

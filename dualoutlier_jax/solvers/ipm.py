@@ -43,8 +43,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..problems.fractional import Problem, num_rows_per_measurement
-from ..problems.rows import explicit_program
-from .certificates import flat_row_positions
+from ..problems.rows import explicit_program, row_positions
 from .results import PROGRAMS, ProgramSolution, Status, lp_solution
 
 
@@ -494,7 +493,7 @@ class IPMBackend:
         else:
             y = np.clip(solution.y[:R], 0.0, None)
             value = max(float(slack_lower), float(residual.max()))
-        owners, columns = flat_row_positions(problem, ep)
+        owners, columns = row_positions(problem, ep)
         r = num_rows_per_measurement(problem)
         row_dual = np.zeros((m, r))
         row_slack = np.zeros((m, r))

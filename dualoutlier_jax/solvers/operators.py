@@ -44,13 +44,13 @@ class Operator(NamedTuple):
     scale: jax.Array
 
 
-def _gather(problem: Problem, x: jax.Array) -> jax.Array:
+def gather(problem: Problem, x: jax.Array) -> jax.Array:
     """``x`` on the local columns: ``(q,)`` for dense problems (shared), ``(m, q)`` otherwise."""
     return x if problem.dense else x[problem.cols]
 
 
-def _scatter(problem: Problem, local: jax.Array) -> jax.Array:
-    """Adjoint of :func:`_gather` for ``local (m, q)``: sum over measurements into ``(n,)``."""
+def scatter(problem: Problem, local: jax.Array) -> jax.Array:
+    """Adjoint of :func:`gather` for ``local (m, q)``: sum over measurements into ``(n,)``."""
     if problem.dense:
         return jnp.sum(local, axis=0)
     return jax.ops.segment_sum(local.reshape(-1), problem.cols.reshape(-1), num_segments=problem.n)
@@ -59,7 +59,7 @@ def _scatter(problem: Problem, local: jax.Array) -> jax.Array:
 def column_norms(problem: Problem, coef, cone_A, cone_c) -> jax.Array:
     """Euclidean norm of every column of ``K`` (unscaled), from the local blocks."""
     local = jnp.sum(coef**2, axis=1) + jnp.sum(cone_A**2, axis=1) + (problem.delta * cone_c) ** 2
-    return jnp.sqrt(_scatter(problem, local))
+    return jnp.sqrt(scatter(problem, local))
 
 
 def build_operator(problem: Problem, active: jax.Array, weights: jax.Array, scaled: bool = True) -> Operator:
@@ -111,7 +111,7 @@ def build_operator(problem: Problem, active: jax.Array, weights: jax.Array, scal
 
 def forward(problem: Problem, op: Operator, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """``(G x - g, A x + b, delta (c^T x + d))`` in scaled coordinates: ``(m, r)``, ``(m, k)``, ``(m,)``."""
-    xl = _gather(problem, x)
+    xl = gather(problem, x)
     gx = jnp.einsum("mrq,q->mr" if problem.dense else "mrq,mq->mr", op.coef, xl)
     if problem.norm == "linf":  # no cones: their blocks are empty or zero
         return gx - op.rhs, op.cone_b, jnp.zeros_like(op.cone_d)
@@ -153,13 +153,13 @@ def adjoint(
             return out
         return out + transposed.cone_A @ w.reshape(-1) - problem.delta * (transposed.cone_c @ z)
     if problem.norm == "linf":  # no cones: skip their (zero) blocks
-        return _scatter(problem, jnp.einsum("mrq,mr->mq", op.coef, y))
+        return scatter(problem, jnp.einsum("mrq,mr->mq", op.coef, y))
     local = (
         jnp.einsum("mrq,mr->mq", op.coef, y)
         + jnp.einsum("mkq,mk->mq", op.cone_A, w)
         - problem.delta * z[:, None] * op.cone_c
     )
-    return _scatter(problem, local)
+    return scatter(problem, local)
 
 
 def dual_constant(problem: Problem, op: Operator, y: jax.Array, z: jax.Array, w: jax.Array) -> jax.Array:

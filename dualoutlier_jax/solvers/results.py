@@ -28,12 +28,29 @@ PROGRAMS = ("feasibility", "l1")
 
 
 class Status(enum.IntEnum):
-    """Outcome of one program solve. ``message`` says what it means and what to do."""
+    """Outcome of one program solve, and why an exact finish gave up (the one status vocabulary of the solvers).
+    ``message`` says what it means and what to do.
+
+    ``OPTIMAL`` .. ``SOLVER_ERROR`` are a solve's outcomes (PDHG's core reports the first three). The other members
+    are the reasons a compiled finish (:mod:`dualoutlier_jax.solvers.finish`) gave up, in its ``reason`` field
+    (``OPTIMAL``: it did not); the solve then falls back (a tighter PDHG tier, or the host finish).
+    """
 
     OPTIMAL = 0
     ITERATION_LIMIT = 1
     NUMERICAL_ERROR = 2
     SOLVER_ERROR = 3
+    CRASH_UNBOUNDED = 10
+    EDGE_UNBOUNDED = 11
+    DEGENERATE_STALL = 12
+    SINGULAR_BASIS = 13
+    PIVOT_CAP = 14
+    WORKING_SETS_EXHAUSTED = 15
+    ZERO_NUMERATOR = 16
+    NON_FINITE_STEP = 17
+    SLOTS_FULL = 18
+    CLASSES_UNSETTLED = 19
+    CERTIFICATE_FAILED = 20
 
     @property
     def message(self) -> str:
@@ -53,6 +70,17 @@ _MESSAGES = {
     Status.SOLVER_ERROR: (
         "The underlying solver failed or returned no solution; the message field says why. Try another backend."
     ),
+    Status.CRASH_UNBOUNDED: "the crash found no minimum along a line (the working rows alone are unbounded)",
+    Status.EDGE_UNBOUNDED: "an edge with no entering row (the working rows alone are unbounded)",
+    Status.DEGENERATE_STALL: "degenerate pivots stalled",
+    Status.SINGULAR_BASIS: "singular basis",
+    Status.PIVOT_CAP: "pivot cap reached",
+    Status.WORKING_SETS_EXHAUSTED: "working-set rounds exhausted",
+    Status.ZERO_NUMERATOR: "a cone's numerator vanished (Newton needs ||A_i x + b_i|| > 0)",
+    Status.NON_FINITE_STEP: "a Newton step was not finite",
+    Status.SLOTS_FULL: "more boundary cones than the boundary slots hold",
+    Status.CLASSES_UNSETTLED: "the classes did not settle within the round cap",
+    Status.CERTIFICATE_FAILED: "the finish's certificate check failed (duals, stationarity or gap)",
 }
 
 
@@ -75,7 +103,7 @@ class ProgramSolution(NamedTuple):
             backend's LP duals). False (the default) for vertex duals (simplex, the exact finishes), for
             PDHG's, and for Clarabel's SOCP duals, whose tightened tolerances put the off-support duals far
             below the support thresholds.
-        finish: which exact finish produced the solution: ``"host"`` (:mod:`dualoutlier_jax.solvers.host_finish`),
+        finish: which exact finish produced the solution: ``"host"`` (:mod:`dualoutlier_jax.solvers.finish.host`),
             ``"compiled"`` (inside a trace, :mod:`dualoutlier_jax.solvers.traced`), or ``"none"`` (the solver's own
             answer: an exact solver's, or PDHG's unfinished point, whose ``status`` then says how far it got).
     """
@@ -135,4 +163,22 @@ def lp_solution(
         seconds=seconds,
         message=message,
         interior_duals=interior_duals,
+    )
+
+
+def failed_solution(x, status, seconds: float, message: str, *, m: int, r: int, k: int) -> ProgramSolution:
+    """The :class:`ProgramSolution` of a solve that produced no answer: ``x`` (usually NaN), value NaN, zero duals
+    and slacks in the layout of ``m`` measurements with ``r`` rows and cone dimension ``k``, and ``status``."""
+    return ProgramSolution(
+        x=x,
+        value=float("nan"),
+        row_dual=np.zeros((m, r)),
+        row_slack=np.zeros((m, r)),
+        cone_z=np.zeros(m),
+        cone_w=np.zeros((m, k)),
+        cone_slack=np.zeros(m),
+        status=status,
+        iterations=-1,
+        seconds=seconds,
+        message=message,
     )

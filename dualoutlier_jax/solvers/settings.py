@@ -17,10 +17,10 @@ class PDHG(eqx.Module):
     """Restarted PDHG (:func:`~dualoutlier_jax.solvers.pdhg.pdhg_core`) with the compiled exact finishes.
 
     One program (see :mod:`dualoutlier_jax.solvers.traced`) runs PDHG to a screening tolerance, hands its point to
-    the compiled finish (an LP vertex by :mod:`~dualoutlier_jax.solvers.vertex`, or the KKT point of the active
-    cones by :mod:`~dualoutlier_jax.solvers.cone_newton`), and where that gives up runs PDHG on to ``tol`` and
-    finishes again. Problems no finish applies to (block-sparse problems, SOCPs with depth rows) get PDHG to
-    ``tol`` alone.
+    the compiled finish (an LP vertex by :mod:`~dualoutlier_jax.solvers.finish.compiled_lp`, or the KKT point of the
+    active cones by :mod:`~dualoutlier_jax.solvers.finish.compiled_cones`), and where that gives up runs PDHG on to
+    ``tol`` and finishes again. Problems no finish applies to (block-sparse problems, SOCPs with depth rows) get
+    PDHG to ``tol`` alone.
 
     Attributes:
         tol: relative gap and dual-residual tolerance of PDHG's termination test where it runs to the end.

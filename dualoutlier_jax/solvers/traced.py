@@ -2,19 +2,22 @@
 
 The programs are those of :mod:`dualoutlier_jax.solvers.results` for the active measurements of one problem:
 Algorithm 2's weighted L1 program (:func:`l1_program`) and Algorithm 1's feasibility program ``min_{x, s >= L} s``
-(:func:`feasibility_program`). Each runs PDHG (:func:`~dualoutlier_jax.solvers.pdhg.pdhg_core`) to the screening
+(:func:`feasibility_program`). Each runs PDHG (:func:`~dualoutlier_jax.solvers.pdhg.pdhg_core`) to a screening
 tolerance of :class:`~dualoutlier_jax.solvers.settings.PDHG` and hands its point (and cone duals) to the compiled
-finish: the LP vertex method of :mod:`~dualoutlier_jax.solvers.vertex` (dense max-norm problems) or Newton's method
-on the active cones of :mod:`~dualoutlier_jax.solvers.cone_newton` (dense Euclidean problems without depth rows).
-Each finish certifies its own answer (``exact``); where it gives up the result is PDHG's point with
-``exact = False``, and the callers say so in their status (the host entry point then re-solves with the host
-finish, which PDHG continued to ``tol`` feeds). A feasibility program warm-started from the previous program's
-``x`` (``cold=False``) runs no PDHG iteration: the finish starts from ``x`` with its pivots capped at
-``warm_finish_pivots * (n + 1)``; Algorithm 1 solves a program again cold where that fails.
+finish: the LP vertex method of :mod:`~dualoutlier_jax.solvers.finish.compiled_lp` (dense max-norm problems) or
+Newton's method on the active cones of :mod:`~dualoutlier_jax.solvers.finish.compiled_cones` (dense Euclidean
+problems without depth rows). Each finish certifies its own answer (``exact``).
 
-Problems no finish applies to (block-sparse, or SOCPs with depth rows) get PDHG to ``tol`` alone: an approximate
-answer whose duals are not a vertex (``exact = False``). One PDHG call and one finish per program keep the compiled
-code small (the finish compiles in seconds, and a second copy of it would double that).
+* :func:`l1_program`: where the finish gives up, PDHG goes on from its point to a hundredth of the screening
+  tolerance and the finish runs again (one ``while_loop``, so the finish is compiled once and, under ``vmap``, the
+  second tier runs only while some member needs it);
+* :func:`feasibility_program`: one PDHG call (none when warm-started, ``cold=False``: the finish starts from the
+  previous program's ``x``, its pivots capped at ``warm_finish_pivots * (n + 1)``) and one finish at the screening
+  tolerance it is given; Algorithm 1 solves a program again at tighter tiers where that fails.
+
+Where every try fails the result is PDHG's point with ``exact = False``; the callers say so in their status (the
+host entry point then re-solves with the host finish). Problems no finish applies to (block-sparse, or SOCPs with
+depth rows) get PDHG to ``tol`` alone: an approximate answer whose duals are not a vertex (``exact = False``).
 """
 
 from __future__ import annotations
@@ -25,11 +28,11 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
-from .cone_newton import socp_feasibility_finish, socp_l1_finish
+from .finish.compiled_cones import socp_feasibility_finish, socp_l1_finish
+from .finish.compiled_lp import feasibility_vertex_finish, l1_vertex_finish
 from .operators import rows_per_measurement
-from .pdhg import PDHGOutput, pdhg_core
+from .pdhg import NUMERICAL, PDHGOutput, pdhg_core
 from .settings import PDHG
-from .vertex import feasibility_vertex_finish, l1_vertex_finish
 
 
 class Solved(NamedTuple):
@@ -37,9 +40,10 @@ class Solved(NamedTuple):
 
     ``x (n,)``; ``value`` the program's optimum (internal units); ``row_dual (m, r)``, ``cone_z (m,)`` and
     ``cone_w (m, k)`` the duals in the layout of :class:`~dualoutlier_jax.solvers.results.ProgramSolution` (the
-    certificate's sign convention); ``exact`` whether a compiled finish certified the answer; ``status`` PDHG's
-    last status (0 optimal, 1 iteration limit, 2 non-finite iterate; 0 when no PDHG ran); ``iterations`` PDHG's
-    iterations over every stage.
+    certificate's sign convention); ``exact`` whether a compiled finish certified the answer; ``status`` a
+    :class:`~dualoutlier_jax.solvers.results.Status` code: ``OPTIMAL`` when exact, else PDHG's where it stopped short
+    (iteration limit, non-finite iterate) or the finish's reason for giving up; ``iterations`` PDHG's iterations
+    over every stage.
     """
 
     x: jax.Array
@@ -74,16 +78,20 @@ def _from_core(problem: Problem, out: PDHGOutput, iterations) -> Solved:
     return Solved(out.x, out.primal, out.y, out.z, w, jnp.zeros((), bool), out.status, iterations)
 
 
-def _from_finish(problem: Problem, finish, out_status, iterations) -> Solved:
-    """A :class:`Solved` from a compiled finish (:class:`~dualoutlier_jax.solvers.vertex.VertexFinish` or
-    :class:`~dualoutlier_jax.solvers.cone_newton.ConeFinish`)."""
+def _from_finish(problem: Problem, finish, out: PDHGOutput, iterations) -> Solved:
+    """A :class:`Solved` from a compiled finish (:class:`~dualoutlier_jax.solvers.finish.compiled_lp.VertexFinish`
+    or :class:`~dualoutlier_jax.solvers.finish.compiled_cones.ConeFinish`) after PDHG's ``out``: the finish's answer
+    where it certified one, PDHG's point otherwise, whose status is PDHG's where PDHG stopped short and the finish's
+    reason (a :class:`~dualoutlier_jax.solvers.results.Status`) where PDHG converged."""
     row_dual, cone_z, cone_w = _empty_duals(problem)
     if hasattr(finish, "row_dual"):
         row_dual = finish.row_dual
     else:
         cone_z, cone_w = finish.z, finish.w
-    status = jnp.where(finish.ok, 0, out_status).astype(jnp.int32)
-    return Solved(finish.x, finish.value, row_dual, cone_z, cone_w, finish.ok, status, iterations)
+    finished = Solved(finish.x, finish.value, row_dual, cone_z, cone_w, finish.ok, jnp.zeros((), jnp.int32), iterations)
+    unfinished = _from_core(problem, out, iterations)
+    why = jnp.where(out.status != 0, out.status, finish.reason).astype(jnp.int32)
+    return _select(finish.ok, finished, unfinished._replace(status=why))
 
 
 def _screen(problem: Problem, program: str, settings: PDHG) -> float:
@@ -120,8 +128,7 @@ def _screen_then_finish(
         lambda: _unmoved(problem, x_start),
     )
     fin = finish(active, weights, out.x, out.z, max_pivots)
-    finished = _from_finish(problem, fin, out.status, out.iterations)
-    return _select(fin.ok, finished, _from_core(problem, out, out.iterations))
+    return _from_finish(problem, fin, out, out.iterations)
 
 
 class _Tier(NamedTuple):
@@ -145,10 +152,8 @@ def _tiered(problem, active, weights, x0, program: str, settings: PDHG, finish, 
         out = _core(problem, active, weights, s.x, s.y, tols[s.tier], budget, program, settings)
         iterations = s.iterations + out.iterations
         fin = finish(active, weights, out.x, out.z, settings.max_pivots)
-        solved = _select(
-            fin.ok, _from_finish(problem, fin, out.status, iterations), _from_core(problem, out, iterations)
-        )
-        last = (s.tier + 1 >= tols.shape[0]) | (out.status == 2) | (iterations >= settings.max_iterations)
+        solved = _from_finish(problem, fin, out, iterations)
+        last = (s.tier + 1 >= tols.shape[0]) | (out.status == NUMERICAL) | (iterations >= settings.max_iterations)
         return _Tier(s.tier + 1, out.x, out.y, solved, iterations, fin.ok | last)
 
     start = _from_core(problem, _unmoved(problem, x0), jnp.zeros((), jnp.int32))

@@ -5,7 +5,7 @@ The program is Algorithm 2's LP on the explicit rows ``G x - g`` of a dense prob
     min_x f(x) = sum_r u_r max(0, G_r x - g_r)        (u_r = weight of the row's measurement, 0 if inactive)
 
 with dual ``max_y -g^T y`` s.t. ``G^T y = 0``, ``0 <= y <= u``. This is the simplex method of
-:func:`dualoutlier_jax.solvers.finish.polish_l1` written with fixed shapes, so that it compiles and
+:func:`~dualoutlier_jax.solvers.finish.host_l1.polish_l1` written with fixed shapes, so that it compiles and
 vectorises; the host method stays the fallback for every case this one gives up on.
 
 Working set: the method pivots on ``W = min(R, max(128, 16 n))`` rows, those nearest to their breakpoint
@@ -30,7 +30,7 @@ Termination and verification: the answer is accepted (``ok``) only when a round 
 vertex with no outside row changed, the basis rows are at their breakpoints to the classification
 tolerance, and on all rows the duals are within ``[0, u]``, the primal-dual gap is at most ``1e-9 (1 + f)``
 and ``||G^T y||_inf <= 1e-9 || |G|^T y ||_inf``: the certificate the host finish checks. The method gives up
-(``ok = False``, with a :data:`REASONS` entry) after ``max_pivots`` pivots, after ``5 n + 20`` pivots in a
+(``ok = False``, with a ``Status`` reason) after ``max_pivots`` pivots, after ``5 n + 20`` pivots in a
 row that do not move (degenerate cycling, which is also what duplicated measurements lead to: a basis row
 that needs a dual above its weight lets its copy in and out), on a singular basis, when a line has no
 minimum even on all rows (e.g. unknowns that no row determines), or after ``max_rounds`` rounds; the caller
@@ -44,26 +44,17 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..problems.fractional import Problem
-from .operators import linear_rows
+from ...problems.fractional import Problem
+from ...problems.rows import linear_rows
+from ..results import Status
+from .checks import CLASSIFY_TOL, DUAL_TOL, GAP_TOL, classify_tol, gap_ok
 
-CLASSIFY_TOL = 1e-12
-DUAL_TOL = 1e-9
-GAP_TOL = 1e-9
 _CLOSENESS_BINS = 130  # powers of two 2^-64 .. 2^64 of |res| / tol, and 0
 
-#: Why the compiled finish gave up, indexed by :attr:`VertexFinish.reason` (0: it did not).
-REASONS = (
-    "",
-    "the crash found no minimum along a line (the working rows alone are unbounded)",
-    "an edge with no entering row (the working rows alone are unbounded)",
-    "degenerate pivots stalled",
-    "singular basis",
-    "pivot cap reached",
-    "working-set rounds exhausted",
-    "the certificate check failed",
-)
-_CRASH_UNBOUNDED, _EDGE_UNBOUNDED, _STALLED, _SINGULAR, _PIVOT_CAP, _ROUNDS, _CERTIFICATE = range(1, 8)
+# Why the method gave up: ``Status`` codes in :attr:`VertexFinish.reason`.
+_CRASH_UNBOUNDED, _EDGE_UNBOUNDED = int(Status.CRASH_UNBOUNDED), int(Status.EDGE_UNBOUNDED)
+_STALLED, _SINGULAR, _PIVOT_CAP = int(Status.DEGENERATE_STALL), int(Status.SINGULAR_BASIS), int(Status.PIVOT_CAP)
+_ROUNDS, _CERTIFICATE = int(Status.WORKING_SETS_EXHAUSTED), int(Status.CERTIFICATE_FAILED)
 
 
 class VertexFinish(NamedTuple):
@@ -72,7 +63,7 @@ class VertexFinish(NamedTuple):
     ``x (n,)``; ``row_dual (m, r)`` and ``row_slack (m, r) = max(0, G x - g)`` on the active rows (zero
     elsewhere); ``value`` the L1 objective at ``x``; ``pivots`` counts crash steps and pivots; ``rounds``
     the working sets used; ``ok`` says whether the certificate of the module docstring holds (otherwise the
-    other fields are not meaningful) and ``reason`` why not (an index into :data:`REASONS`).
+    other fields are not meaningful) and ``reason`` why not (a ``Status`` code).
     """
 
     x: jax.Array
@@ -139,12 +130,6 @@ class _RoundState(NamedTuple):
     rounds: jax.Array
     done: jax.Array
     reason: jax.Array
-
-
-def _classify_tol(abs_G, abs_g, x):
-    """Rows within this of their breakpoint are ties: ``1e-12 (|G| |x| + |g|)`` (``|G|``, ``|g|`` given, so that
-    the loops do not recompute them)."""
-    return CLASSIFY_TOL * (abs_G @ jnp.abs(x) + abs_g + 1e-300)
 
 
 def _edge_slope(res, a, u, tie, eligible, extra_slope):
@@ -214,7 +199,7 @@ def _search_all_rows(rows: _Rows, in_basis, z, d, extra_slope, either_way=False)
     when ``d`` does not descend there and ``-d`` does. Returns ``(t, row, found)``, ``t`` signed."""
     G, g, u, valid_rows, row_norm = rows.G, rows.g, rows.u, rows.valid, rows.norm
     res = G @ z - g
-    tie = jnp.abs(res) <= _classify_tol(rows.abs_G, rows.abs_g, z)
+    tie = jnp.abs(res) <= classify_tol(rows.abs_G, rows.abs_g, z)
     res = jnp.where(tie, 0.0, res)
     a = G @ d
     eligible = valid_rows & ~in_basis & (jnp.abs(a) > 1e-14 * row_norm * jnp.linalg.norm(d))
@@ -239,7 +224,7 @@ def _crash(rows: _Rows, working, c, c0, z):
         z, basis, Q, ok = carry
         projector = jnp.eye(n, dtype=G.dtype) - Q @ Q.T
         res = Gw @ z - gw
-        tol = _classify_tol(abs_Gw, abs_gw, z)
+        tol = classify_tol(abs_Gw, abs_gw, z)
         grad = Gw.T @ jnp.where(res > tol, uw, 0.0) + c
         d = -projector @ grad
         flat = jnp.linalg.norm(d) <= 1e-14 * (1.0 + jnp.linalg.norm(grad))
@@ -284,7 +269,7 @@ def _pivots(rows: _Rows, c, basis, z, max_pivots):
         z = jnp.linalg.solve(B, g[s.basis])
         in_basis = jnp.zeros(R, bool).at[s.basis].set(True)
         res = jnp.where(in_basis, 0.0, G @ z - g)
-        tol = _classify_tol(abs_G, abs_g, z)
+        tol = classify_tol(abs_G, abs_g, z)
         violated = (res > tol) & ~in_basis & valid
         y_basis = inverse.T @ (-G.T @ jnp.where(violated, u, 0.0) - c)
         u_basis = u[s.basis]
@@ -378,7 +363,7 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
 
     def classify(x):
         res = G @ x - g
-        tol = _classify_tol(rows.abs_G, rows.abs_g, x)
+        tol = classify_tol(rows.abs_G, rows.abs_g, x)
         return res, tol, valid_rows & (res > tol)
 
     none = jnp.zeros(R, bool)
@@ -463,7 +448,7 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
     stationarity = jnp.max(jnp.abs(G.T @ y + c0))
     certified = (
         basis_tight
-        & (jnp.abs(value + g @ y) <= GAP_TOL * (1.0 + jnp.abs(value)))
+        & gap_ok(value, -g @ y)
         & (stationarity <= DUAL_TOL * (jnp.max(rows.abs_G.T @ y) + jnp.max(jnp.abs(c0))) + 1e-300)
         & jnp.all((y >= 0) & (y <= u))
         & jnp.all(jnp.isfinite(x))

@@ -5,7 +5,7 @@ The program is Algorithm 2's SOCP on the cones of a dense Euclidean problem with
     min_x f(x) = sum_i u_i max(0, h_i(x)),   h_i(x) = ||A_i x + b_i|| - delta (c_i^T x + d_i)
 
 (``u_i`` the measurement weight, ``0`` where inactive). This is the method of
-:func:`dualoutlier_jax.solvers.finish.polish_socp_l1` written with fixed shapes, so that it compiles and
+:func:`~dualoutlier_jax.solvers.finish.host_cones.polish_socp_l1` written with fixed shapes, so that it compiles and
 vectorises; the host method stays the fallback wherever this one gives up.
 
 Classes: the cones are violated ``V`` (dual ``z_i = u_i``), boundary ``B`` (``h_i = 0``, ``z_i`` free) or satisfied
@@ -21,7 +21,7 @@ to their boundary, those whose approximate dual ``z0`` is strictly inside ``(0, 
 every cone is scored and the worst offender (a boundary multiplier outside ``[0, u_i]``, or a residual of the wrong
 sign for its class) is reclassified, one per round.
 Once no cone offends, Newton runs once more to full precision (the strict stop of
-:func:`~dualoutlier_jax.solvers.finish._newton_converged`).
+:func:`~dualoutlier_jax.solvers.finish.checks.newton_converged`).
 
 Where no cone offends after the strict run but more than ``n`` cones are on the boundary and the check below fails
 (they over-determine ``x``, and Newton's least-squares point leaves a gap), a Caratheodory step on the multipliers
@@ -30,7 +30,7 @@ moves one of them to ``0`` or ``u_i`` with stationarity kept, and the rounds go 
 Termination and verification: the answer is accepted (``ok``) only when a round ended with no offender after the
 strict Newton run and, on all cones, ``0 <= z <= u``, the stationarity ``||sum_i z_i grad h_i||_inf <= 1e-10 s
 (1 + sum z)`` (``s`` the largest coefficient) and the primal-dual gap ``|f(x) - sum_i z_i (uhat_i^T b_i - delta
-d_i)| <= 1e-9 (1 + f)`` hold: the host method's certificate. It gives up (``ok = False``, with a :data:`REASONS`
+d_i)| <= 1e-9 (1 + f)`` hold: the host method's certificate. It gives up (``ok = False``, with a ``Status``
 entry) when a cone's numerator vanishes or a Newton step is not finite, when a cone should join ``B`` but every
 slot is taken, after ``max_rounds`` reclassifications, or when the final check fails.
 
@@ -47,21 +47,19 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..problems.fractional import Problem
-from .sets import safe_norm
+from ...problems.fractional import Problem
+from ..results import Status
+from ..sets import safe_norm
+from .checks import CLASSIFY_TOL, CONE_STATIONARITY_TOL, gap_ok, newton_converged
 
-#: Why the compiled finish gave up, indexed by :attr:`ConeFinish.reason` (0: it did not).
-REASONS = (
-    "",
-    "a cone's numerator vanished (Newton needs ||A_i x + b_i|| > 0)",
-    "a Newton step was not finite",
-    "more boundary cones than the boundary slots hold",
-    "the classes did not settle within the round cap",
-    "the certificate check failed (stationarity or gap)",
+# Why the method gave up: ``Status`` codes in :attr:`ConeFinish.reason`.
+_ZERO_NUMERATOR, _NON_FINITE, _SLOTS_FULL = (
+    int(Status.ZERO_NUMERATOR),
+    int(Status.NON_FINITE_STEP),
+    int(Status.SLOTS_FULL),
 )
-_ZERO_NUMERATOR, _NON_FINITE, _SLOTS_FULL, _ROUNDS, _CERTIFICATE = range(1, 6)
+_ROUNDS, _CERTIFICATE = int(Status.CLASSES_UNSETTLED), int(Status.CERTIFICATE_FAILED)
 LINE_SEARCH_HALVINGS = 20
-OFFENDER_TOL = 1e-12
 
 
 class ConeFinish(NamedTuple):
@@ -70,7 +68,7 @@ class ConeFinish(NamedTuple):
     ``x (n,)``; ``z (M,)`` the cone duals and ``w (M, k) = -z_i uhat_i`` (the certificate's sign convention);
     ``value`` the L1 objective at ``x``; ``rounds`` the reclassifications and ``steps`` the Newton steps; ``ok``
     whether the certificate of the module docstring holds (otherwise the other fields are not meaningful) and
-    ``reason`` why not (an index into :data:`REASONS`).
+    ``reason`` why not (a ``Status`` code).
     """
 
     x: jax.Array
@@ -125,14 +123,6 @@ def cone_heights(A, b, c, d, delta, x):
     return u, norm, norm - delta * (c @ x + d)
 
 
-def _newton_converged(step, x, previous, strict):
-    """The stop of :func:`dualoutlier_jax.solvers.finish._newton_converged`: rounding level while the classes
-    may change, ``1e-15`` relative once they settled (``strict``)."""
-    size, scale = jnp.max(jnp.abs(step)), 1.0 + jnp.max(jnp.abs(x))
-    loose = (size <= 1e-13 * scale) | ((size <= 1e-11 * scale) & (size > 0.5 * previous))
-    return jnp.where(strict, size <= 1e-15 * scale, loose)
-
-
 def _norm_hessian(A, uhat, grad_u, alpha):
     """``sum_i alpha_i A_i^T (I - uhat_i uhat_i^T) A_i`` ``(n, n)`` (``grad_u_i = A_i^T uhat_i``). For ``k = 2``
     the projector is ``v v^T`` with ``v = (-uhat_2, uhat_1)``, so each term is one outer product (measured 1.8x
@@ -166,7 +156,7 @@ def _newton(A, b, c, d, delta, weights, linear, x, classes: _Classes, in_boundar
     """Newton's method on the optimality conditions with the classes fixed (``in_boundary`` from
     :func:`_in_boundary`; ``linear`` the gradient of the objective's linear term). With ``merit`` the step in ``x``
     is also halved while it raises the program's objective (the multipliers take the full step). Returns ``(x, zb,
-    steps, failure)``, ``failure`` a :data:`REASONS` index (``0``, a vanished numerator, or a non-finite step)."""
+    steps, failure)``, ``failure`` a ``Status`` code (``0``, a vanished numerator, or a non-finite step)."""
     n = A.shape[2]
     fixed = classes.violated & ~in_boundary
     used = fixed | in_boundary
@@ -213,7 +203,7 @@ def _newton(A, b, c, d, delta, weights, linear, x, classes: _Classes, in_boundar
         if merit:
             step = jnp.concatenate([step[:n], full[n:]])
         x = s.x + step[:n]
-        converged = _newton_converged(step, x, s.previous, strict)
+        converged = newton_converged(step, x, s.previous, strict)
         failure = jnp.where(zero, _ZERO_NUMERATOR, jnp.where(jnp.all(jnp.isfinite(step)), 0, _NON_FINITE))
         bad = failure != 0
         return _NewtonState(
@@ -294,7 +284,7 @@ def _certificate(A, b, c, d, delta, weights, linear, x, classes: _Classes, scale
     value = linear @ x + jnp.sum(weights * jnp.maximum(h, 0.0))
     dual = jnp.sum(jnp.where(positive, z * (jnp.sum(b * uhat, axis=1) - delta * d), 0.0))
     in_boundary = _in_boundary(classes, z.shape[0])
-    certified = (stationarity <= 1e-10 * scale * (1.0 + jnp.sum(z))) & (jnp.abs(value - dual) <= 1e-9 * (1.0 + value))
+    certified = (stationarity <= CONE_STATIONARITY_TOL * scale * (1.0 + jnp.sum(z))) & gap_ok(value, dual)
     certified = certified & ~jnp.any(positive & (norm <= 0)) & jnp.all(z <= weights)
     certified = certified & ~jnp.any(classes.violated & in_boundary)
     w = jnp.where(positive[:, None], -z[:, None] * uhat, 0.0)
@@ -368,7 +358,7 @@ def l1_socp_finish(
         scores = jnp.where(in_boundary, -jnp.inf, scores).at[cl.slot].max(slot_score)
         scores = jnp.where(active, scores, -jnp.inf)
         worst = jnp.argmax(scores).astype(jnp.int32)
-        offending = scores[worst] > OFFENDER_TOL
+        offending = scores[worst] > CLASSIFY_TOL
         new_classes, slots_full = _reclassify(cl, weights, worst, offending)
 
         # Settled after the strict run but not certified with more than n boundary cones: one leaves by a
@@ -489,7 +479,7 @@ def socp_feasibility_finish(problem: Problem, active, x0, z0, max_rounds=60, new
     )
     x, s = finish.x[:n], finish.x[n]
     value = jnp.max(jnp.where(ok_cones, cone_heights(A, b, c, d, delta, x)[2], -jnp.inf))
-    exact = jnp.abs(value - s) <= 1e-9 * (1.0 + jnp.abs(s))
+    exact = gap_ok(s, value)
     # A point inside every cone, given or found on the way: the set is consistent (value 0, y = 0 optimal).
     consistent = (s0 <= 0.0) | (jnp.isfinite(value) & (value <= 0.0))
     solved = finish.ok & exact & (s > 0.0)

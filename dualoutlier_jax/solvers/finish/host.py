@@ -3,7 +3,7 @@
 For the active measurements of one problem and a PDHG point ``out`` (its ``x``, row duals ``y`` and cone duals
 ``z``; a warm start has only ``x``):
 
-* LPs (``norm == "linf"``, any problem): the active-set simplex of :mod:`dualoutlier_jax.solvers.finish` on the
+* LPs (``norm == "linf"``, any problem): the active-set simplex of :mod:`.host_l1` / :mod:`.host_feasibility` on the
   dense explicit rows, to a vertex with vertex duals (:func:`finish_lp`);
 * SOCPs without depth rows: the feasibility program by cut LPs from ``x`` then, or otherwise, Newton's method on
   the cones PDHG's duals name, verified (:func:`finish_socp`).
@@ -18,10 +18,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..problems.fractional import Problem
-from ..problems.rows import explicit_program, host_rows
-from .finish import polish_feasibility, polish_l1, polish_socp_feasibility, polish_socp_l1, socp_feasibility_by_cuts
-from .results import ProgramSolution, Status, lp_solution
+from ...problems.fractional import Problem
+from ...problems.rows import explicit_program, host_rows
+from ..results import ProgramSolution, Status, lp_solution
+from .host_cones import polish_socp_feasibility, polish_socp_l1
+from .host_cuts import socp_feasibility_by_cuts
+from .host_feasibility import polish_feasibility
+from .host_l1 import polish_l1
 
 
 class StartPoint(NamedTuple):
