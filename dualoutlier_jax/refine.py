@@ -41,7 +41,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from .problems.normalise import as_finite_array, as_index_array, hartley_transform
+from .problems.normalise import as_finite_array, as_index_array, hartley_transform, normalised_camera_scale
 
 __all__ = [
     "PointRefineResult",
@@ -149,16 +149,6 @@ def _inlier_mask(inliers, length: int, name: str = "inliers") -> np.ndarray:
     if raw.dtype.kind in "iuf" and np.all(np.isin(raw, (0, 1))):
         return raw.astype(bool)
     raise ValueError(f"{name} must be a boolean mask (or 0/1), got dtype {raw.dtype}")
-
-
-def _camera_scale(M: np.ndarray, name: str) -> np.ndarray:
-    """``sign(det M_i) / ||m3_i||``: after the scaling the third row of ``P_i X~`` is the depth."""
-    det = np.linalg.det(M)
-    size = np.linalg.norm(M.reshape(M.shape[0], -1), axis=1)
-    bad = np.abs(det) <= 1e-12 * np.maximum(size, 1e-300) ** 3
-    if bad.any():
-        raise ValueError(f"{name}[{int(np.flatnonzero(bad)[0])}] has a singular left 3x3 block")
-    return np.sign(det) / np.linalg.norm(M[:, 2, :], axis=1)
 
 
 def _status(result) -> tuple[bool, str]:
@@ -292,7 +282,7 @@ def refine_point(
     if mask.sum() < 2:
         raise ValueError(f"inliers: need at least 2 views to triangulate, got {int(mask.sum())}")
     P = cameras[mask]
-    P = P * _camera_scale(P[:, :, :3], "cameras")[:, None, None]
+    P = P * normalised_camera_scale(P[:, :, :3], "cameras")[:, None, None]
     args = (jnp.asarray(P), jnp.asarray(points[mask]))
     x0 = jnp.asarray(X0)
     before = float(rms(_point_residuals(x0, args)))
@@ -434,6 +424,9 @@ def _schur_lm(
     ``L(0) - L(delta) = -g^T delta - ||J delta||^2 / 2``, and Nielsen's update of ``lambda``.
     Stops when an accepted step lowers ``F`` by less than ``ftol F`` or ``||delta|| <= xtol (||x|| +
     xtol)``, or after ``max_steps`` trial steps.
+
+    One function on purpose: the body of one jitted ``while_loop`` whose carry (parameters, damping, cost) the Schur
+    solve and the acceptance test share.
     """
     M0, t0, cam, pt, uv, pair_a, pair_b = data
     C, P = num_cameras, num_points
@@ -595,7 +588,7 @@ def refine_structure_and_motion(
     if not isinstance(max_steps, (int, np.integer)) or max_steps < 0:
         raise ValueError(f"max_steps must be a non-negative integer, got {max_steps!r}")
 
-    scale = _camera_scale(cameras0[:, :, :3], "cameras0")
+    scale = normalised_camera_scale(cameras0[:, :, :3], "cameras0")
     Pn = cameras0 * scale[:, None, None]
     M0, t0 = Pn[:, :, :3], Pn[:, :, 3]
     cam, pt, obs = cam_idx[mask], point_idx[mask], uv[mask]
@@ -657,7 +650,7 @@ def triangulate_linear(cameras, cam_idx, point_idx, uv, inliers=None, num_points
     mask = _inlier_mask(inliers, N)
     P = int(point_idx.max()) + 1 if num_points is None else int(num_points)
     T = hartley_transform(uv[mask], "uv", allow_degenerate=True)
-    Pn = np.einsum("ab,cbd->cad", T, cameras * _camera_scale(cameras[:, :, :3], "cameras")[:, None, None])
+    Pn = np.einsum("ab,cbd->cad", T, cameras * normalised_camera_scale(cameras[:, :, :3], "cameras")[:, None, None])
     q = uv @ T[:2, :2].T + T[:2, 2]
     cam, pt, q = cam_idx[mask], point_idx[mask], q[mask]
     Po = Pn[cam]

@@ -2,21 +2,19 @@
 
     python experiments/accuracy.py --reps 5 --out experiments/results/accuracy
 
-See :mod:`dualoutlier_jax.accuracy` for the options, the metrics and the outputs.
+See :mod:`dualoutlier_jax.studies.accuracy` for the options, the metrics and the outputs.
 """
 
-import argparse
 import sys
 
 import jax
 
-from dualoutlier_jax import accuracy
+from dualoutlier_jax.cli.main import main as cli_main
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="accuracy.py", description=(accuracy.__doc__ or "").split("\n")[0])
-    accuracy.add_arguments(parser)
-    return accuracy.run(parser.parse_args(argv))
+    """``dualoutlier accuracy ARGS``, with the command line's one-line errors and exit codes."""
+    return cli_main(["accuracy", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

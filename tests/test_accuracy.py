@@ -1,4 +1,4 @@
-"""``dualoutlier accuracy`` (dualoutlier_jax.accuracy) on a tiny configuration: outputs, metrics, bad arguments."""
+"""``dualoutlier accuracy`` (studies.accuracy) on a tiny configuration: outputs, metrics, bad arguments."""
 
 import argparse
 import csv
@@ -7,7 +7,9 @@ import json
 
 import pytest
 
-from dualoutlier_jax import accuracy
+from dualoutlier_jax import cli
+from dualoutlier_jax.cli import accuracy
+from dualoutlier_jax.studies.accuracy import CURVE_POLISHED
 
 pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
@@ -71,7 +73,7 @@ def test_outputs_and_keys(study, capsys):
     curves = {(r["family"], r["curve"]) for r in payload["summary"]}
     assert ("homography-lp", "highs-simplex") in curves and ("homography-lp", "clarabel") in curves
     assert ("triangulation-socp", "clarabel") in curves
-    assert ("homography-lp", accuracy.CURVE_POLISHED) in curves
+    assert ("homography-lp", CURVE_POLISHED) in curves
     # 1 tol + 1 budget + polished + 3 exact (LP) / 1 exact (SOCP), for 2 programs
     assert len(payload["records"]) == 2 * 6 + 2 * 4
     with (out / "accuracy.csv").open() as handle:
@@ -95,7 +97,7 @@ def test_metrics_sane(study):
         if r["program"] == "feasibility" and r["kind"] == "exact":
             assert r["certified"], r  # exact duals of Algorithm 1's first program are certified
     # The polished (default) PDHG agrees with HiGHS on the small homography: same removed set, tiny gap.
-    polished = [r for r in records if r["family"] == "homography-lp" and r["curve"] == accuracy.CURVE_POLISHED]
+    polished = [r for r in records if r["family"] == "homography-lp" and r["curve"] == CURVE_POLISHED]
     assert len(polished) == 2
     for r in polished:
         assert r["jaccard"] == 1.0, r
@@ -153,9 +155,9 @@ def test_stdout_ends_with_statement(tmp_path, capsys):
     ],
 )
 def test_bad_arguments_exit_code(tmp_path, capsys, argv, needle):
-    code = accuracy.run(_parse([*argv, "--out", str(tmp_path / "out"), "--quiet"]))
+    code = cli.main(["accuracy", *argv, "--out", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err
-    assert code == accuracy.EXIT_USAGE
+    assert code == cli.EXIT_USAGE
     assert err.startswith("dualoutlier: error: accuracy:") and needle in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
 
@@ -181,7 +183,7 @@ def test_bad_arguments_rejected_by_parser(capsys, argv):
 def test_out_is_a_file(tmp_path, capsys):
     target = tmp_path / "file"
     target.write_text("x")
-    assert accuracy.run(_parse(["--out", str(target), "--quiet"])) == accuracy.EXIT_USAGE
+    assert cli.main(["accuracy", "--out", str(target), "--quiet"]) == cli.EXIT_USAGE
     assert "not a directory" in capsys.readouterr().err
 
 
@@ -192,4 +194,4 @@ def test_add_arguments_tolerates_common_options():
     parser = argparse.ArgumentParser(parents=[parent])
     accuracy.add_arguments(parser)  # no conflict with the parent's --quiet / --seed
     args = parser.parse_args(["--reps", "2"])
-    assert args.seed == 7 and args.reps == 2 and args.out == "experiments/results/accuracy"
+    assert args.seed == 7 and args.reps == 2 and args.out is None  # no files unless asked for

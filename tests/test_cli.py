@@ -16,6 +16,8 @@ import scipy.io
 
 import dualoutlier_jax
 from dualoutlier_jax import cli, synthetic
+from dualoutlier_jax.cli import backends as cli_backends
+from dualoutlier_jax.studies import table1 as table1_study
 
 pytest.importorskip("cvxpy")
 
@@ -105,7 +107,7 @@ def test_demo_is_the_default_and_shows_the_paper(tmp_path, capsys, monkeypatch):
     data = json.loads(captured.out)  # with --json - stdout holds only the JSON
     assert data["command"] == "demo"
     assert list(data["summary"]) == ["alg2_lp"]
-    assert data["paper"] == {"alg2_lp": cli.PAPER_TABLE1["alg2_lp"]}
+    assert data["paper"] == {"alg2_lp": table1_study.PAPER_TABLE1["alg2_lp"]}
     assert len(data["runs"][0]["inliers"]) == 660
     assert "scene 1/1" in captured.err  # progress goes to stderr
 
@@ -286,12 +288,12 @@ def test_unwritable_json(pairs_file, tmp_path, capsys):
 
 def test_missing_optional_dependencies(pairs_file, capsys, monkeypatch):
     path, _ = pairs_file
-    real = cli.importlib.util.find_spec
-    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda name, *a: None if name == "cvxpy" else real(name, *a))
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "cvxpy" else real(name, *a))
     rc = cli.main(["homography", str(path), "--backend", "exact"])
     line = _assert_one_line_error(capsys, 3, rc)
     assert "cvxpy" in line and "pip install" in line
-    monkeypatch.setattr(cli, "pdhg_available", lambda: (False, "ModuleNotFoundError: no pdhg"))
+    monkeypatch.setattr(cli_backends, "pdhg_available", lambda: (False, "ModuleNotFoundError: no pdhg"))
     rc = cli.main(["homography", str(path), "--backend", "pdhg"])
     assert "pdhg" in _assert_one_line_error(capsys, 3, rc)
     # Without --backend the CLI falls back to exact when pdhg does not import, and then names cvxpy.
@@ -384,7 +386,7 @@ def test_table1_writes_the_results_folder(tmp_path, capsys):
     md = _md_rows((out / "table1.md").read_text())
     csv_rows = {row.split(",")[0]: row.split(",") for row in (out / "table1.csv").read_text().splitlines()[1:]}
     header = (out / "table1.csv").read_text().splitlines()[0].split(",")
-    for row, field, digits in cli.TABLE1_ROWS:
+    for row, field, digits in table1_study.TABLE1_ROWS:
         line = next(line for line in captured.out.splitlines() if line.startswith(row + " "))
         cells = line[len(row) :].split()
         expected = [round(data["summary"][key][field], digits) for key in TABLE1_KEYS]
@@ -544,42 +546,20 @@ def test_homogr_missing_model(tmp_path, capsys):
 
 
 def test_plots_need_matplotlib(tmp_path, capsys, monkeypatch):
-    real = cli.importlib.util.find_spec
-    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda n, *a: None if n == "matplotlib" else real(n, *a))
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "matplotlib" else real(n, *a))
     rc = cli.main(["table1", "--reps", "1", "--points", "30", "--backend", "exact", "--out", str(tmp_path / "o")])
     line = _assert_one_line_error(capsys, 3, rc)
     assert "matplotlib" in line and "--no-plots" in line
     assert not (tmp_path / "o").exists()  # checked before anything runs
 
 
-def test_accuracy_subcommand(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(cli, "accuracy_module", lambda: (None, "ModuleNotFoundError: No module named 'x'"))
-    rc = cli.main(["accuracy", "--reps", "3"])
-    line = _assert_one_line_error(capsys, 3, rc)
-    assert "accuracy" in line and "does not import" in line
-    monkeypatch.undo()
-
-    stub = types.ModuleType("dualoutlier_jax.accuracy")
-    seen = {}
-
-    def add_arguments(parser):
-        parser.add_argument("--reps", type=int, default=1)
-        parser.add_argument("--json", default=None)
-
-    def run(args):
-        seen.update(vars(args))
-        return 0
-
-    stub.add_arguments, stub.run = add_arguments, run
-    monkeypatch.setitem(sys.modules, "dualoutlier_jax.accuracy", stub)
-    assert cli.main(["accuracy", "--reps", "4"]) == 0
-    assert seen["reps"] == 4 and seen["command"] == "accuracy"
-    capsys.readouterr()
+def test_accuracy_subcommand(capsys):
     assert "accuracy" in cli.build_parser().format_help()
     rc = cli.main(["accuracy", "--bogus"])
     assert "--bogus" in _assert_one_line_error(capsys, 2, rc)
-    stub.run = lambda args: (_ for _ in ()).throw(ValueError("bad accuracy input"))
-    assert "bad accuracy input" in _assert_one_line_error(capsys, 1, cli.main(["accuracy"]))
+    rc = cli.main(["accuracy", "--points", "5", "--families", "homography-lp", "--quiet"])
+    assert "at least 9" in _assert_one_line_error(capsys, 2, rc)
 
 
 class _Stream(io.StringIO):
@@ -595,7 +575,7 @@ class _Stream(io.StringIO):
 def test_progress_lines(monkeypatch, tty):
     stream = _Stream(tty)
     monkeypatch.setattr(sys, "stderr", stream)
-    bar = cli._Progress(types.SimpleNamespace(quiet=False), 3, "scene")
+    bar = cli.Progress(types.SimpleNamespace(quiet=False), 3, "scene")
     bar.note("program 1")
     bar.advance("first")
     bar.advance("second")
@@ -608,7 +588,7 @@ def test_progress_lines(monkeypatch, tty):
     assert text.endswith("\n")
     quiet = _Stream(tty)
     monkeypatch.setattr(sys, "stderr", quiet)
-    bar = cli._Progress(types.SimpleNamespace(quiet=True), 2, "scene")
+    bar = cli.Progress(types.SimpleNamespace(quiet=True), 2, "scene")
     bar.note("x")
     bar.advance("y")
     bar.close()
@@ -617,10 +597,10 @@ def test_progress_lines(monkeypatch, tty):
 
 def test_exit_code_names_every_uncertified_result(capsys):
     ok = [("a", "certified", "")]
-    assert cli._exit_code(ok) == cli.EXIT_OK
+    assert cli.exit_code(ok) == cli.EXIT_OK
     assert capsys.readouterr().err == ""
     failed = ok + [(f"run {i}", "solver_failed", "program 3: ITERATION_LIMIT") for i in range(7)]
-    assert cli._exit_code(failed) == cli.EXIT_NOT_CERTIFIED == 4
+    assert cli.exit_code(failed) == cli.EXIT_NOT_CERTIFIED == 4
     err = capsys.readouterr().err
     assert "run 0: not certified (solver_failed): program 3: ITERATION_LIMIT" in err
     assert "run 5" not in err and "and 2 more runs not certified" in err

@@ -125,9 +125,9 @@ def test_time_cap_keeps_partial_progress(scene):
 def test_all_methods_with_pdhg_runs_gugat_on_the_exact_backend(scene):
     """PDHG takes no lower bound on ``s``, which Gugat's programs need: with ``--backend pdhg`` that row runs
     on the exact backend (and says so) instead of failing the whole table."""
-    from dualoutlier_jax.cli import _sfm_method_backends
+    from dualoutlier_jax.cli.sfm import method_backends
 
-    backends = _sfm_method_backends("pdhg")
+    backends = method_backends("pdhg")
     assert backends["l1"] == "pdhg" and backends["iterated-dual"] == "pdhg"
     assert getattr(backends["linf-gugat"], "name", "") == "exact"
     table = compare_methods(
@@ -148,9 +148,9 @@ def test_all_methods_on_the_ipm_backend_are_certified(scene):
     """Every method on the sparse interior point backend, the iterated L-infinity baselines included (their
     degenerate programs near gamma* certified at delta where the interior duals fall short); the kept sets
     checked independently."""
-    from dualoutlier_jax.cli import _sfm_method_backends
+    from dualoutlier_jax.cli.sfm import method_backends
 
-    backends = _sfm_method_backends("ipm")
+    backends = method_backends("ipm")
     assert all(backends[m] == "ipm" for m in ("l1", "iterated-dual", "linf-bisection", "linf-gugat"))
     table = compare_methods(
         scene.cameras,

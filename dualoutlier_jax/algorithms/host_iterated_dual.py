@@ -52,6 +52,9 @@ def iterated_dual_host(
 
     Returns:
         An :class:`OutlierRemovalResult`; for a batched problem, a list of them.
+
+    One function on purpose: one removal loop (solve, support, certify, remove, report) whose state is the result
+    being built.
     """
     if problem.batch_shape:
         return map_over_batch(

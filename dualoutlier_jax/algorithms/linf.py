@@ -186,6 +186,9 @@ def iterated_linf(
         feasible_tol: a level is feasible when ``s* <= feasible_tol * level``.
         rtol: relative tolerance of the final residual check.
         max_removals: cap on the number of removal steps (default: number of measurements).
+
+    One function on purpose: both baselines (bisection, Gugat) share its outer removal loop, certificates and
+    result; only the inner search differs.
     """
     if inner not in INNER_METHODS:
         raise ValueError(f"inner must be one of {INNER_METHODS}, got {inner!r}")

@@ -71,6 +71,9 @@ class ExactBackend:
         accepted for interface compatibility and ignored (the simplex starts cold). ``slack_lower``
         replaces the bound ``s >= 0`` of ``"feasibility"`` by ``s >= slack_lower`` (``<= 0``; the
         min-max programs of the L-infinity baselines use a negative one).
+
+        One function on purpose: it builds one cvxpy program whose variables and constraints the solver branches
+        (HiGHS simplex or IPM, Clarabel) and the dual extraction all read.
         """
         if program not in PROGRAMS:
             raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")

@@ -126,7 +126,11 @@ class _NormalSolver:
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """The solution, refined against the unregularised matrix while that lowers the residual (an LU
         without pivoting loses digits when ``D`` spans many orders of magnitude, and the primal residual would
-        inherit the error; a regularised solve alone leaves an error of the regularisation's size)."""
+        inherit the error; a regularised solve alone leaves an error of the regularisation's size).
+
+        One function on purpose: it assembles one standard form and maps its solution back (x, duals, status) for
+        both programs, which share the row layout.
+        """
         solution = self.factor.solve(rhs)
         target = REFINE_TOL * max(float(np.linalg.norm(rhs)), 1e-300)
         best, best_norm = solution, float(np.linalg.norm(rhs - self.matrix @ solution))
@@ -287,7 +291,11 @@ def _stalled(history: list[tuple[float, float]], tol: float) -> bool:
 def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautious: bool):
     """One pass of the predictor-corrector from the standard start (``start``: the least-squares multipliers),
     in the row order of ``A`` as given: long separate primal and dual steps, or (``cautious``) one shorter step
-    kept in a neighbourhood of the path."""
+    kept in a neighbourhood of the path.
+
+    One function on purpose: one predictor-corrector loop whose iterate and factor the predictor, the corrector and
+    the step lengths share.
+    """
     step_fraction = CAUTIOUS_STEP_FRACTION if cautious else STEP_FRACTION
     N = A.shape[1]
     bounded = np.isfinite(upper)
@@ -427,7 +435,11 @@ class IPMBackend:
     ) -> ProgramSolution:
         """Solve ``program`` over ``mask & active``; ``weights`` weight the slacks of ``"l1"``, ``slack_lower``
         replaces the bound ``s >= 0`` of ``"feasibility"``. ``warm_start`` is accepted and ignored (an
-        interior-point method gains little from a start near the boundary)."""
+        interior-point method gains little from a start near the boundary).
+
+        One function on purpose: it assembles one standard form and maps its solution back (x, duals, status) for
+        both programs, which share the row layout.
+        """
         if program not in PROGRAMS:
             raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
         if problem.batch_shape:

@@ -144,6 +144,10 @@ def pdhg_core(
     ``x0 (n,)`` (unscaled) and ``y0 (m, r)`` start the iteration; inactive rows are ignored. See the
     module docstring for the program, the iteration and the termination test. ``max_iterations <= 0`` runs no
     iteration (the output is the scored start, status ``ITERATIONLIMIT``).
+
+    One function on purpose: it is one ``lax.while_loop`` (step, average, restart test, termination test) whose
+    carry holds a dozen arrays; split, every helper would take and return the whole carry. The commented blocks are
+    its steps.
     """
     op = build_operator(problem, active, weights)
     transposed = transposed_blocks(op) if problem.dense else None

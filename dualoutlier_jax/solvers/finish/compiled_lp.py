@@ -355,7 +355,11 @@ def working_set_size(num_rows: int, n: int) -> int:
 def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
     """Optimal vertex of ``min_z c0^T z + sum_r u_r max(0, G_r z - g_r)`` from ``x0`` (rows with ``u_r = 0``
     ignored): the crash, pivots and rounds of the module docstring, and the certificate (dual
-    ``max -g^T y`` s.t. ``G^T y + c0 = 0``, ``0 <= y <= u``)."""
+    ``max -g^T y`` s.t. ``G^T y + c0 = 0``, ``0 <= y <= u``).
+
+    One function on purpose: one ``lax.while_loop`` of pivots whose carry (working set, factor, multipliers, x)
+    every step updates.
+    """
     R, n = G.shape
     rows = _rows(G, g, u)
     valid_rows = rows.valid

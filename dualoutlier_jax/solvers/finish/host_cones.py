@@ -71,6 +71,8 @@ def polish_socp_feasibility(
     The result is verified: ``z >= 0``, every cone within ``s``, zero stationarity and the primal-dual
     gap. Returns ``(x, s, z, w, ok, message)`` with ``w`` in the certificate's sign
     convention (``w_i = -z_i u_i / ||u_i||``). Arrays are dense: ``A (M, k, n)``, ``c (M, n)``.
+
+    One function on purpose: one active-set loop whose support, multipliers and Newton state every round updates.
     """
     M, k, n = A.shape
     rounds = 4 * (n + 1) if rounds is None else int(rounds)
@@ -196,6 +198,8 @@ def polish_socp_l1(
     reclassified, one at a time, and the final result is verified (signs, boxes, stationarity,
     primal-dual gap). Returns ``(x, value, z, w, ok, message)`` with ``w`` in the certificate's sign
     convention.
+
+    One function on purpose: one active-set loop whose sets, multipliers and Newton state every round updates.
     """
     M, k, n = A.shape
     u_w = np.asarray(weights, float)

@@ -167,6 +167,8 @@ def _l1_vertex(
     and duals are returned with the basis's vertex on the original data: the duals are exactly
     feasible for the original program and the vertex is within the perturbation of optimal, which
     the caller's primal-dual gap test checks.
+
+    One function on purpose: one crash-then-pivot loop whose working set and factor every pivot updates.
     """
     R, n = Gk.shape
     pivots = 0

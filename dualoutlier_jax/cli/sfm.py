@@ -1,0 +1,298 @@
+"""``dualoutlier sfm``: known-rotation structure and motion from the Oxford dinosaur files or the generic
+format (``P.npz`` + ``obs.csv``), one method or all of them side by side (the paper's Table 2)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..io.output import fmt
+from .arguments import NORMS, positive_float
+from .backends import check_backend, exact_missing, resolve_backend_name
+from .report import (
+    EXIT_USAGE,
+    CLIError,
+    exit_code,
+    load,
+    log,
+    program_progress,
+    result_table,
+    run_method,
+    solver_output_to_stderr,
+    table_to_stdout,
+    write_json,
+)
+
+
+def add_parser(sub, common, single) -> None:
+    """Register ``sfm``: known-rotation structure and motion."""
+    sfm = sub.add_parser(
+        "sfm",
+        parents=[common, single],
+        help="known-rotation structure and motion",
+        description="Structure and motion with known camera rotations (Q_i = P_i[:, :3]); "
+        "unknowns are the points and the camera translations. Input: the Oxford "
+        "dinosaur files (--tracks viff.xy --cameras dino_Ps.mat) or the generic "
+        "format (--cameras P.npz --observations obs.csv).",
+    )
+    sfm.add_argument(
+        "--cameras",
+        required=True,
+        metavar="PATH",
+        help="dino_Ps.mat (with --tracks) or an .npz with key P of shape (C, 3, 4)",
+    )
+    source = sfm.add_mutually_exclusive_group(required=True)
+    source.add_argument("--tracks", metavar="PATH", help="viff.xy: one track per line, x y per view, -1 -1 = missing")
+    source.add_argument("--observations", metavar="PATH", help="CSV with header camera,point,u,v")
+    sfm.add_argument(
+        "--depth-bounds",
+        nargs=2,
+        type=float,
+        default=(0.1, 100.0),
+        metavar=("LOWER", "UPPER"),
+        help="bounds on every depth, in world units after scaling each camera to a unit q3 (default 0.1 100)",
+    )
+    sfm.add_argument(
+        "--depth-weight",
+        type=positive_float,
+        default=1.0,
+        help="weight of the depth rows relative to the residual rows (default 1)",
+    )
+    sfm.add_argument(
+        "--no-ba",
+        action="store_true",
+        help="skip the bundle adjustment of cameras and points on the inliers (rms_after_ba is then null)",
+    )
+    sfm.add_argument(
+        "--all-methods",
+        action="store_true",
+        help="run Algorithm 1, Algorithm 2 and the iterated L-infinity baselines (bisection, Gugat) side by side "
+        "(--method is then ignored) and print one table in the form of the paper's Table 2",
+    )
+    sfm.add_argument(
+        "--time-limit",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="with --all-methods: wall-time cap per method; a capped method reports the progress it made",
+    )
+
+
+def _sfm_backend(args):
+    """The sfm default for LPs (``--norm linf``) is ``ipm``: PDHG does not converge on sequences of the
+    dinosaur's size (and its exact finish stops at n = 400 unknowns), while the sparse interior point method
+    solves the dinosaur's Algorithm 2 LP in about 4 s, 8x faster than HiGHS. For ``--norm l2`` the
+    default is ``exact`` when its solvers are installed, else ``pdhg``. With ``exact``, Algorithm 2's LP uses
+    HiGHS's interior point method (no vertex duals are needed, and it is 2-4x faster there)."""
+    name = args.backend
+    if name is None and args.norm == "linf":
+        name = "ipm"
+    elif name is None:
+        name = "exact" if not exact_missing(NORMS) else resolve_backend_name(args)
+    check_backend(name, {args.norm})
+    if name == "exact" and args.method == "l1" and args.norm == "linf":
+        from ..reference.exact import ExactBackend
+
+        return name, ExactBackend(lp_options=(("solver", "ipm"),))
+    return name, name
+
+
+def _load_data(args):
+    """The observations and cameras of ``--tracks`` + ``--cameras`` (the dinosaur's files) or of
+    ``--cameras`` + ``--observations`` (the generic format), and a text naming them."""
+    from ..io.datasets import load_dinosaur, load_known_rotation
+
+    if args.tracks is not None:
+        return load(load_dinosaur, args.tracks, args.cameras), f"{args.tracks} + {args.cameras}"
+    return load(load_known_rotation, args.cameras, args.observations), f"{args.cameras} + {args.observations}"
+
+
+def _bundle_adjust(args, data, points, translations, inliers):
+    """Bundle adjustment of cameras and points on the inliers, from the known-rotation solution; returns the
+    :class:`~dualoutlier_jax.refine.StructureRefineResult` and its wall time in seconds."""
+    from ..pipeline import bundle_adjust_known_rotation
+
+    log(args, "  bundle adjustment of cameras and points on the inliers")
+    started = time.perf_counter()
+    refined = bundle_adjust_known_rotation(
+        data.cameras, data.cam_idx, data.point_idx, data.uv, points, translations, inliers
+    )
+    return refined, time.perf_counter() - started
+
+
+def run(args) -> int:
+    from ..problems.fractional import residuals, with_norm
+    from ..problems.known_rotation import decode_known_rotation, known_rotation_problem
+
+    backend, solver = _sfm_backend(args)
+    data, source = _load_data(args)
+    if args.all_methods:
+        return _run_sfm_all_methods(args, data, source, backend)
+    if args.time_limit is not None:
+        raise CLIError("--time-limit needs --all-methods", EXIT_USAGE)
+    lower, upper = args.depth_bounds
+    n_obs = int(len(data.uv))
+    log(
+        args,
+        f"sfm: {data.cameras.shape[0]} cameras, {n_obs} observations from {source}, method {args.method}, "
+        f"norm {args.norm}, delta {args.delta:g} px, backend {backend}",
+    )
+    problem = known_rotation_problem(
+        data.cameras,
+        data.cam_idx,
+        data.point_idx,
+        data.uv,
+        args.delta,
+        norm=args.norm,
+        depth_bounds=(lower, upper),
+        depth_weight=args.depth_weight,
+    )
+    log(args, f"  {problem.n} unknowns")
+    result = run_method(args, args.method, problem, solver, progress=program_progress(args))
+    payload = result.to_dict()
+    payload["backend"] = backend
+    inliers = np.asarray(result.inliers, bool)
+    rms = None
+    points = translations = None
+    if np.all(np.isfinite(result.x)):
+        euclidean = np.asarray(residuals(with_norm(problem, "l2"), result.x))
+        if inliers.any():
+            rms = float(np.sqrt(np.mean(euclidean[inliers] ** 2)))
+        points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
+    rms_after_ba = ba_seconds = None
+    if not args.no_ba and points is not None and inliers.any():
+        refined, ba_seconds = _bundle_adjust(args, data, points, translations, inliers)
+        rms_after_ba = float(refined.rms_after)
+        points = np.asarray(refined.points)
+        payload.update(cameras_after_ba=np.asarray(refined.cameras), ba_converged=bool(refined.converged))
+    payload.update(
+        command="sfm",
+        input=source,
+        n_measurements=n_obs,
+        n_cameras=int(data.cameras.shape[0]),
+        n_points=int(np.max(data.point_idx)) + 1,
+        depth_bounds=[lower, upper],
+        depth_weight=args.depth_weight,
+        rms_inliers_at_x=rms,
+        rms_after_ba=rms_after_ba,
+        ba_seconds=ba_seconds,
+        cam_idx=data.cam_idx,
+        point_idx=data.point_idx,
+        points=points,
+        translations=translations,
+    )
+    if table_to_stdout(args):
+        extra = (
+            ("rms inliers at x (px)", fmt(rms, 4)),
+            ("rms after BA (px)", fmt(rms_after_ba, 4) if rms_after_ba is not None else "- (--no-ba)"),
+        )
+        print(result_table(payload, "observations", extra))
+    if args.json is not None:
+        write_json(args, payload)
+    return exit_code([(f"sfm {source}", payload["status"], payload["message"])])
+
+
+SFM_METHOD_LABELS = {
+    "l1": "Algorithm 2 (L1)",
+    "iterated-dual": "Algorithm 1 (iterated dual)",
+    "linf-bisection": "iterated L-inf (bisection)",
+    "linf-gugat": "iterated L-inf (Gugat)",
+}
+
+
+def method_backends(name: str) -> dict:
+    """Per-method backends of ``sfm --all-methods``: with ``exact``, HiGHS IPM for Algorithm 2 (no vertex duals
+    needed) and dual simplex (vertex duals, Lemma 1's support) for the others; ``pdhg`` for all but Gugat's
+    method, whose programs need a lower bound on ``s`` that PDHG does not take: it runs on the exact backend
+    (the row's ``backend`` says so; a missing exact extra exits 3 before any work); ``ipm`` for every method
+    (its programs near ``gamma*``, degenerate, are certified at delta on the support alone where their interior
+    duals fall short: ``algorithms.linf``)."""
+    from ..pipeline import METHODS
+    from ..reference.exact import ExactBackend
+
+    if name == "ipm":
+        return {method: name for method in METHODS}
+    if name != "exact":
+        return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}
+
+    return {
+        method: ExactBackend(lp_options=(("solver", "ipm"),)) if method == "l1" else ExactBackend()
+        for method in METHODS
+    }
+
+
+def _run_sfm_all_methods(args, data, source: str, backend: str) -> int:
+    from ..pipeline import METHODS, compare_methods
+
+    n_obs = int(len(data.uv))
+    log(
+        args,
+        f"sfm: {data.cameras.shape[0]} cameras, {n_obs} observations from {source}, all methods "
+        f"({', '.join(METHODS)}), norm {args.norm}, delta {args.delta:g} px, backend {backend}"
+        + (f", {args.time_limit:g} s cap per method" if args.time_limit is not None else ""),
+    )
+    with solver_output_to_stderr(args.quiet):
+        table = compare_methods(
+            data.cameras,
+            data.cam_idx,
+            data.point_idx,
+            data.uv,
+            methods=METHODS,
+            backends=method_backends(backend),
+            delta=args.delta,
+            norm=args.norm,
+            depth_bounds=tuple(args.depth_bounds),
+            depth_weight=args.depth_weight,
+            bundle_adjust=not args.no_ba,
+            time_limit=args.time_limit,
+            progress=lambda text: log(args, "  " + text),
+        )
+    payload = {
+        "command": "sfm",
+        "all_methods": True,
+        "input": source,
+        "backend": backend,
+        "norm": args.norm,
+        "delta": args.delta,
+        "n_measurements": n_obs,
+        "n_cameras": int(data.cameras.shape[0]),
+        "n_points": int(np.max(data.point_idx)) + 1,
+        "depth_bounds": list(args.depth_bounds),
+        "depth_weight": args.depth_weight,
+        "time_limit": args.time_limit,
+        "all_residuals": table["all_residuals"],
+        "rows": table["rows"],
+    }
+    if table_to_stdout(args):
+        print(_sfm_methods_table(table))
+    if args.json is not None:
+        write_json(args, payload)
+    return exit_code((f"sfm {row['method']}", row["status"], row["message"]) for row in table["rows"])
+
+
+def _sfm_methods_table(table: dict) -> str:
+    header = ("method", "removed", "remaining", "RMS after BA (px)", "programs", "time (s)", "status")
+    lines = [header]
+    first = table["all_residuals"]
+    lines.append(("all residuals", "0", str(first["remaining"]), fmt(first["rms_after_ba"], 4), "-", "-", "-"))
+    for row in table["rows"]:
+        status = row["status"] + (" (capped)" if row["capped"] else "")
+        lines.append(
+            (
+                SFM_METHOD_LABELS.get(row["method"], row["method"]),
+                str(row["removed"]),
+                str(row["remaining"]),
+                fmt(row["rms_after_ba"], 4),
+                str(row["programs"]),
+                fmt(row["seconds"], 1),
+                status,
+            )
+        )
+    widths = [max(len(line[j]) for line in lines) for j in range(len(header))]
+    text = [
+        "  ".join(cell.ljust(w) if j == 0 else cell.rjust(w) for j, (cell, w) in enumerate(zip(line, widths)))
+        for line in lines
+    ]
+    text.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(text)
