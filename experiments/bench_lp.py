@@ -33,8 +33,8 @@ from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.reference.exact import ExactBackend
 from dualoutlier_jax.reference.highs_direct import solve_lp_highs
 from dualoutlier_jax.solvers.backend import PDHGBackend
+from dualoutlier_jax.solvers.finish import finish_l1
 from dualoutlier_jax.solvers.finish import host as host_finish
-from dualoutlier_jax.solvers.finish import polish_l1
 from dualoutlier_jax.solvers.finish.compiled_lp import l1_vertex_finish
 from dualoutlier_jax.solvers.finish.host_rows import has_duplicate_rows as _has_duplicate_rows
 from dualoutlier_jax.solvers.pdhg import pdhg_core
@@ -478,7 +478,7 @@ def profile_pdhg(instances, args):
     jax.block_until_ready(
         l1_vertex_finish(subset[0].problem, ones, np.ones(m), x0, be.max_pivots, PDHG().finish_rounds)
     )
-    t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_polish, t_slacks = ([] for _ in range(9))
+    t_core, its, t_fixed, t_finish, t_total, t_dense, t_duplicates, t_finish, t_slacks = ([] for _ in range(9))
     t_compiled = []
     for inst in subset:
         p = inst.problem
@@ -503,8 +503,8 @@ def profile_pdhg(instances, args):
         _has_duplicate_rows(np.column_stack([G, g]))
         t_duplicates.append(now() - t)
         t = now()
-        pol = polish_l1(G, g, np.ones(G.shape[0]), np.asarray(out.x), be.max_pivots)
-        t_polish.append(now() - t)
+        pol = finish_l1(G, g, np.ones(G.shape[0]), np.asarray(out.x), be.max_pivots)
+        t_finish.append(now() - t)
         t = now()
         host_finish.slacks(p, ok, pol.x)
         t_slacks.append(now() - t)
@@ -523,8 +523,8 @@ def profile_pdhg(instances, args):
         "finish_ms (_finish: the compiled vertex finish, or the host one where it gives up)": ms(t_finish),
         "finish_compiled_ms (l1_vertex_finish alone, unpadded)": ms(t_compiled),
         "host finish, for comparison: finish_dense_rows_ms": ms(t_dense),
-        "finish_duplicate_row_check_ms (inside polish_l1)": ms(t_duplicates),
-        "host finish: finish_polish_l1_ms (incl. the duplicate check)": ms(t_polish),
+        "finish_duplicate_row_check_ms (inside finish_l1)": ms(t_duplicates),
+        "host finish: finish_l1_ms (incl. the duplicate check)": ms(t_finish),
         "finish_slacks_ms": ms(t_slacks),
         "python_overhead_ms (total - core - finish)": ms(t_total) - ms(t_core) - ms(t_finish),
     }

@@ -9,7 +9,7 @@ import pytest
 
 from dualoutlier_jax import cli
 from dualoutlier_jax.cli import accuracy
-from dualoutlier_jax.studies.accuracy import CURVE_POLISHED
+from dualoutlier_jax.studies.accuracy import CURVE_FINISHED
 
 pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
@@ -73,8 +73,8 @@ def test_outputs_and_keys(study, capsys):
     curves = {(r["family"], r["curve"]) for r in payload["summary"]}
     assert ("homography-lp", "highs-simplex") in curves and ("homography-lp", "clarabel") in curves
     assert ("triangulation-socp", "clarabel") in curves
-    assert ("homography-lp", CURVE_POLISHED) in curves
-    # 1 tol + 1 budget + polished + 3 exact (LP) / 1 exact (SOCP), for 2 programs
+    assert ("homography-lp", CURVE_FINISHED) in curves
+    # 1 tol + 1 budget + finished + 3 exact (LP) / 1 exact (SOCP), for 2 programs
     assert len(payload["records"]) == 2 * 6 + 2 * 4
     with (out / "accuracy.csv").open() as handle:
         rows = list(csv.DictReader(handle))
@@ -96,14 +96,14 @@ def test_metrics_sane(study):
     for r in records:
         if r["program"] == "feasibility" and r["kind"] == "exact":
             assert r["certified"], r  # exact duals of Algorithm 1's first program are certified
-    # The polished (default) PDHG agrees with HiGHS on the small homography: same removed set, tiny gap.
-    polished = [r for r in records if r["family"] == "homography-lp" and r["curve"] == CURVE_POLISHED]
-    assert len(polished) == 2
-    for r in polished:
+    # The finished (default) PDHG agrees with HiGHS on the small homography: same removed set, tiny gap.
+    finished = [r for r in records if r["family"] == "homography-lp" and r["curve"] == CURVE_FINISHED]
+    assert len(finished) == 2
+    for r in finished:
         assert r["jaccard"] == 1.0, r
         assert r["rel_gap"] < 1e-6, r
     summary = {(r["family"], r["program"], r["label"]): r for r in payload["summary"]}
-    assert summary[("homography-lp", "l1", "polished (default)")]["exact_agreement"]
+    assert summary[("homography-lp", "l1", "finished (default)")]["exact_agreement"]
 
 
 def test_plots(study):

@@ -15,7 +15,7 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.backend import PDHGBackend
-from dualoutlier_jax.solvers.finish import polish_socp_l1
+from dualoutlier_jax.solvers.finish import finish_socp_l1
 from dualoutlier_jax.solvers.finish.compiled_cones import (
     _caratheodory,
     _certificate,
@@ -84,7 +84,7 @@ def test_matches_clarabel_and_the_host_finish(make, seed):
     exact = ExactBackend().solve(problem, "l1")
     assert float(finish.value) == pytest.approx(exact.value, rel=1e-7)
     removed = (np.asarray(finish.z) > 0) & (np.asarray(finish.z) >= weights * (1 - 1e-9))
-    host = polish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
+    host = finish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
     assert host[4]
     assert float(finish.value) == pytest.approx(host[1], rel=1e-12)
     np.testing.assert_allclose(np.asarray(finish.x), host[0], rtol=1e-8, atol=1e-10)
@@ -105,7 +105,7 @@ def test_weights_and_inactive_cones():
     assert np.all(np.asarray(finish.z)[~act] == 0)
     check_certified(problem, u, finish)
     A, b, c, d = dense(problem)
-    host = polish_socp_l1(A[act], b[act], c[act], d[act], float(problem.delta), w[act], x0, z0[act])
+    host = finish_socp_l1(A[act], b[act], c[act], d[act], float(problem.delta), w[act], x0, z0[act])
     assert float(finish.value) == pytest.approx(host[1], rel=1e-12)
 
 
@@ -133,7 +133,7 @@ def test_more_boundary_cones_than_unknowns():
     problem = homography(10, num_points=120)
     active, weights, x0, z0 = screened(problem)
     A, b, c, d = dense(problem)
-    host = polish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
+    host = finish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
     assert not host[4] and "gap" in host[5]
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
     assert bool(finish.ok), Status(int(finish.reason)).message

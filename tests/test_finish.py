@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dualoutlier_jax.solvers.finish import polish_l1
+from dualoutlier_jax.solvers.finish import finish_l1
 from dualoutlier_jax.solvers.finish.host_rows import has_duplicate_rows as _has_duplicate_rows
 from dualoutlier_jax.solvers.finish.host_rows import line_min as _line_min
 
@@ -48,22 +48,22 @@ def check_optimal(G, g, u, pol, reference):
 
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("start", ["truth", "rough", "far"])
-def test_polish_l1_matches_highs_from_any_start(seed, start):
+def test_finish_l1_matches_highs_from_any_start(seed, start):
     G, g, u, x_true = l1_rows(seed)
     rng = np.random.default_rng(100 + seed)
     x0 = {"truth": x_true, "rough": x_true + 0.05 * rng.normal(size=x_true.size), "far": 10 * rng.normal(size=6)}
-    pol = polish_l1(G, g, u, x0[start])
+    pol = finish_l1(G, g, u, x0[start])
     check_optimal(G, g, u, pol, highs_l1(G, g, u))
 
 
-def test_polish_l1_with_duplicate_rows_and_unused_columns():
+def test_finish_l1_with_duplicate_rows_and_unused_columns():
     G, g, u, x_true = l1_rows(7, duplicate=True, unused=2)
     assert _has_duplicate_rows(np.column_stack([G, g]))
-    pol = polish_l1(G, g, u, x_true + 0.01)
+    pol = finish_l1(G, g, u, x_true + 0.01)
     check_optimal(G, g, u, pol, highs_l1(G, g, u))
 
 
-def test_polish_l1_when_the_working_rows_alone_are_unbounded():
+def test_finish_l1_when_the_working_rows_alone_are_unbounded():
     """The rows near x0 are satisfied and stay so as x decreases; the rows that stop x (violated
     by 50 at x0) are far from their breakpoints. On the near rows with the far rows' constant
     gradient the program is unbounded, so the working set must grow before a vertex exists."""
@@ -75,7 +75,7 @@ def test_polish_l1_when_the_working_rows_alone_are_unbounded():
     G = np.vstack([near, far])
     g = np.concatenate([near @ x0 + 1e-3, far @ x0 - 50.0])
     u = np.ones(G.shape[0])
-    pol = polish_l1(G, g, u, x0)
+    pol = finish_l1(G, g, u, x0)
     check_optimal(G, g, u, pol, highs_l1(G, g, u))
     assert pol.value == pytest.approx(0.0, abs=1e-12)
 
@@ -108,7 +108,7 @@ def test_line_min_matches_a_full_sort():
 
 
 @pytest.mark.parametrize("seed", [73, 89, 271, 279, 291])
-def test_polish_l1_on_degenerate_integer_data(seed):
+def test_finish_l1_on_degenerate_integer_data(seed):
     """Small integer coefficients put many rows through each vertex; these seeds made the pivots
     cycle (hundreds of zero steps) until the perturbation fallback. All must end optimal."""
     rng = np.random.default_rng(seed)
@@ -117,15 +117,15 @@ def test_polish_l1_on_degenerate_integer_data(seed):
     g = rng.integers(-5, 6, size=R).astype(float)
     u = np.ones(R) if seed % 2 else rng.integers(1, 3, R).astype(float)
     x0 = rng.integers(-2, 3, n).astype(float) if seed % 3 else rng.normal(size=n)
-    pol = polish_l1(G, g, u, x0)
+    pol = finish_l1(G, g, u, x0)
     check_optimal(G, g, u, pol, highs_l1(G, g, u))
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_polish_feasibility_matches_highs(seed):
+def test_finish_feasibility_matches_highs(seed):
     """The min-max finish (primal simplex; square bases through one inverse) against HiGHS, on random
     and on degenerate integer rows, from a random start."""
-    from dualoutlier_jax.solvers.finish import polish_feasibility
+    from dualoutlier_jax.solvers.finish import finish_feasibility
 
     rng = np.random.default_rng(seed)
     R, n = int(rng.integers(20, 600)), int(rng.integers(1, 9))
@@ -133,7 +133,7 @@ def test_polish_feasibility_matches_highs(seed):
         G, g = rng.integers(-3, 4, size=(R, n)).astype(float), rng.integers(-5, 6, size=R).astype(float)
     else:
         G, g = rng.normal(size=(R, n)), rng.normal(size=R) + 1.0
-    pol = polish_feasibility(G, g, rng.normal(size=n))
+    pol = finish_feasibility(G, g, rng.normal(size=n))
     _, reference, *_ = solve_lp_highs(sp.csr_matrix(G), g, np.ones(1), True, {})
     assert pol.ok, pol.message
     assert pol.value == pytest.approx(reference, rel=1e-9, abs=1e-12)
@@ -146,11 +146,11 @@ def test_polish_feasibility_matches_highs(seed):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_polish_feasibility_with_repeated_rows_an_unused_column_and_a_zero_optimum(seed):
+def test_finish_feasibility_with_repeated_rows_an_unused_column_and_a_zero_optimum(seed):
     """Every row twice (degenerate vertices: a row and its copy tie at every point), a column no row touches
     (the row-space coordinates), and a consistent system (s = 0 reached on an edge): HiGHS's value, vertex duals
     that prove it, and for s = 0 a point that satisfies every row."""
-    from dualoutlier_jax.solvers.finish import polish_feasibility
+    from dualoutlier_jax.solvers.finish import finish_feasibility
 
     rng = np.random.default_rng(100 + seed)
     R, n = 60, 6
@@ -160,7 +160,7 @@ def test_polish_feasibility_with_repeated_rows_an_unused_column_and_a_zero_optim
     if seed % 2:
         g = g + 10.0  # consistent: the optimum is s = 0, reached after a few pivots from x0
     x0 = 5.0 * rng.normal(size=n)
-    pol = polish_feasibility(G, g, x0)
+    pol = finish_feasibility(G, g, x0)
     _, reference, *_ = solve_lp_highs(sp.csr_matrix(G), g, np.ones(1), True, {})
     assert pol.ok, pol.message
     assert pol.value == pytest.approx(max(reference, 0.0), rel=1e-9, abs=1e-12)
@@ -174,7 +174,7 @@ def test_polish_feasibility_with_repeated_rows_an_unused_column_and_a_zero_optim
         assert seed % 2 and np.all(G @ pol.x - g <= 1e-9)
 
 
-def test_polish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
+def test_finish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
     """60 programs in one seeded stream (a third with integer rows in {-2..2}); case 27 used to cycle in the
     perturbed solve (its near-ties fell under the tie tolerance) until that solve classified rows by sign."""
     rng = np.random.default_rng(1)
@@ -186,15 +186,15 @@ def test_polish_l1_mixed_random_and_integer_rows_from_near_and_far_starts():
             G, g = rng.standard_normal((R, n)), rng.standard_normal(R)
         u = rng.uniform(0.5, 2, R)
         x0 = rng.standard_normal(n) * (3 if case % 2 else 0.01)
-        check_optimal(G, g, u, polish_l1(G, g, u, x0, 1000), highs_l1(G, g, u))
+        check_optimal(G, g, u, finish_l1(G, g, u, x0, 1000), highs_l1(G, g, u))
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_polish_feasibility_with_nearly_dependent_rows_is_exact_or_says_it_failed(seed):
+def test_finish_feasibility_with_nearly_dependent_rows_is_exact_or_says_it_failed(seed):
     """Rows that are combinations of others up to 1e-10..1e-7 (the edge's Gram-Schmidt basis then joins a nearly
     dependent row and its edge is checked against the least-squares one): every answer that claims success has
     HiGHS's value and a point at that value."""
-    from dualoutlier_jax.solvers.finish import polish_feasibility
+    from dualoutlier_jax.solvers.finish import finish_feasibility
 
     for case in range(25):
         rng = np.random.default_rng(1000 * seed + case)
@@ -206,7 +206,7 @@ def test_polish_feasibility_with_nearly_dependent_rows_is_exact_or_says_it_faile
             j, k = rng.integers(0, R, 2)
             G[rng.integers(0, R)] = G[j] + G[k] * rng.normal() + eps * rng.normal(size=n)
         g = rng.normal(size=R) + (3.0 if case % 3 == 0 else 0.0)
-        pol = polish_feasibility(G, g, 3.0 * rng.normal(size=n))
+        pol = finish_feasibility(G, g, 3.0 * rng.normal(size=n))
         if not pol.ok:
             continue
         _, reference, *_ = solve_lp_highs(sp.csr_matrix(G), g, np.ones(1), True, {})

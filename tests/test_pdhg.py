@@ -245,8 +245,8 @@ def test_vmapped_core_statuses_and_iteration_counts():
         assert float(out.primal[i]) == pytest.approx(exact.value, rel=1e-4)
 
 
-def test_iteration_limit_status_without_polish():
-    backend = PDHGBackend(polish=False, tol=1e-14, max_iterations=128)
+def test_iteration_limit_status_without_finish():
+    backend = PDHGBackend(finish=False, tol=1e-14, max_iterations=128)
     solution = backend.solve(random_problem(0), "feasibility")
     assert solution.status == Status.ITERATION_LIMIT
     assert solution.iterations == 128
@@ -310,7 +310,7 @@ def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
 def test_l2_without_finish_reaches_tolerance():
     problem = with_norm(random_problem(2, m=40), "l2")
     exact = EXACT.solve(problem, "l1")
-    pdhg = PDHGBackend(polish=False).solve(problem, "l1")
+    pdhg = PDHGBackend(finish=False).solve(problem, "l1")
     assert pdhg.status == Status.OPTIMAL, pdhg.message
     assert pdhg.value == pytest.approx(exact.value, rel=1e-6)
 

@@ -45,8 +45,8 @@ def test_float32_iterates_really_are_float32():
     """The raw (unfinished) float32 solve stops at the accuracy floor and differs from float64 by about that."""
     scene = paper_homography_scene(1, num_points=150)
     problem = homography_problem(scene.src, scene.dst, 5.0)
-    raw32 = PDHGBackend(dtype=jnp.float32, polish=False, tol=1e-12).solve(problem, "l1")
-    raw64 = PDHGBackend(polish=False, tol=FLOAT32_TOL_FLOOR).solve(problem, "l1")
+    raw32 = PDHGBackend(dtype=jnp.float32, finish=False, tol=1e-12).solve(problem, "l1")
+    raw64 = PDHGBackend(finish=False, tol=FLOAT32_TOL_FLOOR).solve(problem, "l1")
     assert raw32.status == raw64.status
     assert raw32.value == pytest.approx(raw64.value, rel=1e-3)
     assert raw32.value != raw64.value  # rounding differs: the iterations did run in float32

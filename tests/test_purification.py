@@ -56,7 +56,7 @@ def test_a_mixture_of_two_vertex_duals_is_purified_to_a_certified_vertex():
 def test_algorithm1_with_unfinished_pdhg_respects_lemma1():
     scene = paper_homography_scene(4, num_points=60)
     problem = homography_problem(scene.src, scene.dst, 5.0)
-    result = iterated_dual_host(problem, PDHGBackend(polish=False, tol=1e-7))
+    result = iterated_dual_host(problem, PDHGBackend(finish=False, tol=1e-7))
     assert result.certified, result.message
     assert all(len(step) <= problem.n + 1 for step in result.removed_per_iteration)
     assert all(c.valid for c in result.certificates)

@@ -87,7 +87,7 @@ FOUR_DEVICES = textwrap.dedent(
         "adjoint_size": float(jnp.max(jnp.abs(adj_ref))),
         "adjoint_replicated": bool(adj_got.sharding.is_fully_replicated),
     }
-    for name, backend in (("kr_raw", PDHGBackend(polish=False, tol=0.0, max_iterations=640)),):
+    for name, backend in (("kr_raw", PDHGBackend(finish=False, tol=0.0, max_iterations=640)),):
         a, b = backend.solve(problem, "l1"), backend.solve(sharded, "l1")
         report[name] = {
             "x_diff": float(np.max(np.abs(a.x - b.x))),

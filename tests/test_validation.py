@@ -7,7 +7,7 @@ shape (``tests/test_problems.py::test_homography_bad_input``, ``test_triangulati
 ``test_triangulation_1d_residuals_are_angles``, ``test_known_rotation_bad_input``); singular 3x3 camera
 blocks (``test_triangulation_bad_input``, ``test_known_rotation_bad_input``); ``delta = 0`` and non-finite
 ``b`` in ``make_problem`` (``tests/test_core_algorithms.py::test_bad_input_errors``); the iteration-limit
-status of raw PDHG (``tests/test_pdhg.py::test_iteration_limit_status_without_polish``).
+status of raw PDHG (``tests/test_pdhg.py::test_iteration_limit_status_without_finish``).
 
 Documented outcomes (no error) for configurations that are not ill-posed:
 
@@ -261,15 +261,15 @@ def test_float32_overflow_is_rerun_in_float64():
     A = 1e20 * rng.normal(size=(m, 2, n))
     b = -(A @ x_true)
     problem = make_problem(A, b, np.zeros((m, n)), np.ones(m), delta=1e18, norm="linf", kind="t")
-    f32 = PDHGBackend(dtype=jnp.float32, polish=False, max_iterations=256).solve(problem, "l1")
-    f64 = PDHGBackend(polish=False, max_iterations=256).solve(problem, "l1")
+    f32 = PDHGBackend(dtype=jnp.float32, finish=False, max_iterations=256).solve(problem, "l1")
+    f64 = PDHGBackend(finish=False, max_iterations=256).solve(problem, "l1")
     assert "rerun in float64" in f32.message
     np.testing.assert_array_equal(f32.x, f64.x)
 
 
 def test_iteration_limit_reaches_the_algorithms(scene):
     problem = homography_problem(scene.src, scene.dst, 5.0)
-    backend = PDHGBackend(polish=False, max_iterations=64, tol=1e-12)
+    backend = PDHGBackend(finish=False, max_iterations=64, tol=1e-12)
     result = l1_host(problem, backend)
     assert result.status == RemovalStatus.SOLVER_FAILED
     assert "ITERATION_LIMIT" in result.message

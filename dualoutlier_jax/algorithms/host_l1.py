@@ -88,10 +88,14 @@ def l1_host(
     if not feasibility.valid and inliers.any():
         found = deepest_point(solver, problem, inliers, solution, rtol)
         if found is None:
-            polish = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
+            kept_solve = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
             found = (
-                (np.asarray(polish.x), certify_feasible(problem, inliers, polish.x, rtol=rtol), polish.iterations)
-                if polish.status == Status.OPTIMAL
+                (
+                    np.asarray(kept_solve.x),
+                    certify_feasible(problem, inliers, kept_solve.x, rtol=rtol),
+                    kept_solve.iterations,
+                )
+                if kept_solve.status == Status.OPTIMAL
                 else None
             )
         n_solves += 1

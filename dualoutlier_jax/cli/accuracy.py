@@ -31,7 +31,7 @@ def add_parser(sub) -> None:
     parser = sub.add_parser(
         "accuracy",
         help="first-order (PDHG) against exact solvers: agreement, gaps and time",
-        description="The accuracy study of dualoutlier_jax.studies.accuracy: raw and polished PDHG against "
+        description="The accuracy study of dualoutlier_jax.studies.accuracy: raw and finished PDHG against "
         "HiGHS and Clarabel on the paper's two programs.",
     )
     add_arguments(parser)

@@ -4,7 +4,7 @@
 :mod:`dualoutlier_jax.algorithms` (``l1_host``, ``iterated_dual_host``, ``iterated_linf``) and the fallback of
 :func:`~dualoutlier_jax.algorithms.entry.remove_outliers`. A program runs PDHG (:func:`~dualoutlier_jax.solvers.
 pdhg.pdhg_core`) to a screening tolerance and finishes it on the host (:mod:`~dualoutlier_jax.solvers.finish.host`):
-LPs (any problem with ``n <= polish_max_n``) to a vertex, SOCPs without depth rows to a verified KKT point. If the
+LPs (any problem with ``n <= finish_max_n``) to a vertex, SOCPs without depth rows to a verified KKT point. If the
 finish fails, PDHG continues to ``tol`` and the finish is tried again; if that fails too the PDHG solution is
 returned with its own status and a message saying so. The traced path with the compiled finishes is
 :mod:`dualoutlier_jax.solvers.traced`.
@@ -89,8 +89,8 @@ class PDHGBackend:
     ``batch_mode``); :meth:`from_settings` builds a backend from such settings. The host's own:
 
     Attributes:
-        polish: run the exact finish (``linf``; ``l2`` without depth rows).
-        polish_max_n: largest ``n`` for the dense finish (larger problems return PDHG's solution).
+        finish: run the exact finish (``linf``; ``l2`` without depth rows).
+        finish_max_n: largest ``n`` for the dense finish (larger problems return PDHG's solution).
         socp_cut_rounds: the feasibility SOCP (no depth rows) is finished from a point alone by LP outer
             approximations and Newton's method (:func:`~dualoutlier_jax.solvers.finish.socp_feasibility_by_cuts`,
             at most this many cut LPs): with a warm start from its ``x``, PDHG running only when that fails; without
@@ -109,8 +109,8 @@ class PDHGBackend:
     max_pivots: int = PDHG.max_pivots
     warm_finish_pivots: int = PDHG.warm_finish_pivots
     batch_mode: str = PDHG.batch_mode
-    polish: bool = True
-    polish_max_n: int = 400
+    finish: bool = True
+    finish_max_n: int = 400
     socp_cut_rounds: int = 8
     dtype: object = None
     name: str = "pdhg"
@@ -266,7 +266,7 @@ class PDHGBackend:
 
     def _finishes(self, problem: Problem) -> bool:
         """Whether the exact finish applies: LPs, and SOCPs without linear (depth) rows."""
-        if not self.polish or problem.n > self.polish_max_n:
+        if not self.finish or problem.n > self.finish_max_n:
             return False
         return problem.norm == "linf" or not problem.has_depth
 

@@ -11,11 +11,11 @@
 from .checks import CLASSIFY_TOL, CONE_STATIONARITY_TOL, DUAL_TOL, GAP_TOL
 from .compiled_cones import ConeFinish, cone_heights, l1_socp_finish, socp_feasibility_finish, socp_l1_finish
 from .compiled_lp import VertexFinish, feasibility_vertex_finish, l1_vertex_finish, vertex_finish
-from .host_cones import polish_socp_feasibility, polish_socp_l1
+from .host_cones import finish_socp_feasibility, finish_socp_l1
 from .host_cuts import socp_feasibility_by_cuts
-from .host_feasibility import polish_feasibility
-from .host_l1 import polish_l1
-from .host_rows import Polish
+from .host_feasibility import finish_feasibility
+from .host_l1 import finish_l1
+from .host_rows import FinishResult
 
 __all__ = [
     "CLASSIFY_TOL",
@@ -23,16 +23,16 @@ __all__ = [
     "DUAL_TOL",
     "GAP_TOL",
     "ConeFinish",
-    "Polish",
+    "FinishResult",
     "VertexFinish",
     "cone_heights",
     "feasibility_vertex_finish",
     "l1_socp_finish",
     "l1_vertex_finish",
-    "polish_feasibility",
-    "polish_l1",
-    "polish_socp_feasibility",
-    "polish_socp_l1",
+    "finish_feasibility",
+    "finish_l1",
+    "finish_socp_feasibility",
+    "finish_socp_l1",
     "socp_feasibility_by_cuts",
     "socp_feasibility_finish",
     "socp_l1_finish",

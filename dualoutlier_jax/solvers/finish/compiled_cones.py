@@ -5,7 +5,7 @@ The program is Algorithm 2's SOCP on the cones of a dense Euclidean problem with
     min_x f(x) = sum_i u_i max(0, h_i(x)),   h_i(x) = ||A_i x + b_i|| - delta (c_i^T x + d_i)
 
 (``u_i`` the measurement weight, ``0`` where inactive). This is the method of
-:func:`~dualoutlier_jax.solvers.finish.host_cones.polish_socp_l1` written with fixed shapes, so that it compiles and
+:func:`~dualoutlier_jax.solvers.finish.host_cones.finish_socp_l1` written with fixed shapes, so that it compiles and
 vectorises; the host method stays the fallback wherever this one gives up.
 
 Classes: the cones are violated ``V`` (dual ``z_i = u_i``), boundary ``B`` (``h_i = 0``, ``z_i`` free) or satisfied

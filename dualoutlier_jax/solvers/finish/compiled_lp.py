@@ -5,7 +5,7 @@ The program is Algorithm 2's LP on the explicit rows ``G x - g`` of a dense prob
     min_x f(x) = sum_r u_r max(0, G_r x - g_r)        (u_r = weight of the row's measurement, 0 if inactive)
 
 with dual ``max_y -g^T y`` s.t. ``G^T y = 0``, ``0 <= y <= u``. This is the simplex method of
-:func:`~dualoutlier_jax.solvers.finish.host_l1.polish_l1` written with fixed shapes, so that it compiles and
+:func:`~dualoutlier_jax.solvers.finish.host_l1.finish_l1` written with fixed shapes, so that it compiles and
 vectorises; the host method stays the fallback for every case this one gives up on.
 
 Working set: the method pivots on ``W = min(R, max(128, 16 n))`` rows, those nearest to their breakpoint

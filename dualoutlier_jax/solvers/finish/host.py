@@ -21,10 +21,10 @@ import numpy as np
 from ...problems.fractional import Problem
 from ...problems.rows import explicit_program, host_rows
 from ..results import ProgramSolution, Status, lp_solution
-from .host_cones import polish_socp_feasibility, polish_socp_l1
+from .host_cones import finish_socp_feasibility, finish_socp_l1
 from .host_cuts import socp_feasibility_by_cuts
-from .host_feasibility import polish_feasibility
-from .host_l1 import polish_l1
+from .host_feasibility import finish_feasibility
+from .host_l1 import finish_l1
 
 
 class StartPoint(NamedTuple):
@@ -73,10 +73,10 @@ def finish_lp(problem: Problem, program: str, ok, weights, out, max_pivots: int)
     if not np.all(np.isfinite(x0)):
         return None, "non-finite PDHG point"
     if program == "l1":
-        pol = polish_l1(G[row_ok], g[row_ok], np.repeat(weights, r)[row_ok], x0, max_pivots)
+        pol = finish_l1(G[row_ok], g[row_ok], np.repeat(weights, r)[row_ok], x0, max_pivots)
     else:
         y0 = None if out.y is None else np.asarray(out.y).reshape(-1)[row_ok]
-        pol = polish_feasibility(G[row_ok], g[row_ok], x0, max_pivots, y0=y0)
+        pol = finish_feasibility(G[row_ok], g[row_ok], x0, max_pivots, y0=y0)
     if not pol.ok:
         return None, pol.message
     y = np.zeros(G.shape[0])
@@ -130,9 +130,9 @@ def finish_socp(problem: Problem, program: str, ok, weights, out, cut_rounds: in
         cuts = False
         z0 = np.asarray(out.z)[idx]
         if program == "l1":
-            result = polish_socp_l1(A, b, c, d, delta, np.asarray(weights, float)[idx], x0, z0)
+            result = finish_socp_l1(A, b, c, d, delta, np.asarray(weights, float)[idx], x0, z0)
         else:
-            result = polish_socp_feasibility(A, b, c, d, delta, x0, z0)
+            result = finish_socp_feasibility(A, b, c, d, delta, x0, z0)
     x, value, z, w, good, message = result
     if not good:
         return None, "; ".join(part for part in (cut_failure, message if not by_cuts else "") if part)

@@ -1,7 +1,7 @@
 """The host finishes of the SOCPs: Newton's method on the KKT system of the identified active cones (numpy).
 
-For cones ``h_i(x) = ||A_i x + b_i|| - delta (c_i^T x + d_i)``: :func:`polish_socp_feasibility` solves
-``min_{x, s >= 0} s`` s.t. ``h_i(x) <= s`` on the cones named by approximate duals, :func:`polish_socp_l1` the
+For cones ``h_i(x) = ||A_i x + b_i|| - delta (c_i^T x + d_i)``: :func:`finish_socp_feasibility` solves
+``min_{x, s >= 0} s`` s.t. ``h_i(x) <= s`` on the cones named by approximate duals, :func:`finish_socp_l1` the
 weighted L1 program ``min_x sum_i u_i max(0, h_i(x))`` with violated / boundary / satisfied classes. Each reclassifies
 the cones until the conditions hold, and accepts its answer only with the certificate of :mod:`.checks`
 (stationarity, the duals' signs, the gap). Results are ``(x, value, z, w, ok, message)``.
@@ -47,7 +47,7 @@ def _cone_newton_terms(A_act: np.ndarray, uhat: np.ndarray, weight: np.ndarray, 
     return grad_u, hessian
 
 
-def polish_socp_feasibility(
+def finish_socp_feasibility(
     A: np.ndarray,
     b: np.ndarray,
     c: np.ndarray,
@@ -173,7 +173,7 @@ def polish_socp_feasibility(
     return _socp_failed(x0, M, k, "support did not settle")
 
 
-def polish_socp_l1(
+def finish_socp_l1(
     A: np.ndarray,
     b: np.ndarray,
     c: np.ndarray,

@@ -2,7 +2,7 @@
 
 The max-norm rows and the cones' tangents at the current point bound the SOCP from below; each LP is solved by the
 feasibility simplex of :mod:`.host_feasibility` (warm from the last one's duals), and Newton
-(:func:`~.host_cones.polish_socp_feasibility`) starts on the cones the LP names.
+(:func:`~.host_cones.finish_socp_feasibility`) starts on the cones the LP names.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from .checks import GAP_TOL
-from .host_cones import _cone_parts, _socp_consistent, _socp_failed, polish_socp_feasibility
-from .host_feasibility import polish_feasibility
+from .host_cones import _cone_parts, _socp_consistent, _socp_failed, finish_socp_feasibility
+from .host_feasibility import finish_feasibility
 
 
 def socp_feasibility_by_cuts(
@@ -30,7 +30,7 @@ def socp_feasibility_by_cuts(
     For a unit ``v``, ``||u|| >= v^T u`` with equality at ``v = u / ||u||``, so the rows
     ``(v^T A_i - delta c_i) x - (delta d_i - v^T b_i) <= s`` over a set of directions per cone form an LP whose
     value ``s_LP`` is a lower bound on the SOCP's. It starts with ``v = +-e_j`` (the max-norm rows) and each
-    cone's tangent at ``x0``, and is solved exactly by :func:`polish_feasibility`, each round warm from the
+    cone's tangent at ``x0``, and is solved exactly by :func:`finish_feasibility`, each round warm from the
     previous round's vertex duals (added rows keep them feasible). At the LP's point ``h_i = ||u_i|| - delta
     (c_i^T x + d_i)``:
 
@@ -41,7 +41,7 @@ def socp_feasibility_by_cuts(
       row tightened by the median cone radius ``delta |c_i^T x + d_i|`` finds the point deepest inside the cut
       region (its largest margin, where no point has that one; measured on consistent homography sets: fewer
       rounds than margins of 1e-3 to 1e-1 of the radius); where that point is inside every cone, the value is 0;
-    * otherwise, once ``max h - s_LP <= newton_gap s_LP``, :func:`polish_socp_feasibility` starts from the LP
+    * otherwise, once ``max h - s_LP <= newton_gap s_LP``, :func:`finish_socp_feasibility` starts from the LP
       point with the LP duals summed per cone as its support guess, and its verified result is returned.
 
     Every cone above the LP's value then gets its tangent at the LP's (or the interior) point, for at most
@@ -84,7 +84,7 @@ def socp_feasibility_by_cuts(
     message = "no round reached the Newton finish"
     for round_ in range(1, max_rounds + 1):
         y0 = None if y is None else np.concatenate([y, np.zeros(G.shape[0] - y.size)])
-        lp = polish_feasibility(G, g, x, max_pivots, y0=y0)
+        lp = finish_feasibility(G, g, x, max_pivots, y0=y0)
         if not lp.ok:
             return _socp_failed(x0, M, k, f"cut LP {round_}: {lp.message}")
         x, y, s_lp = lp.x, lp.y, lp.value
@@ -99,7 +99,7 @@ def socp_feasibility_by_cuts(
             return x, float(h.max()), z, w, True, ""
         if s_lp <= 0:  # on the boundary of the cut region: look for a point strictly inside it
             margin = float(np.median(delta * np.abs(c @ x + d)))
-            inner = polish_feasibility(G, g - margin, x, max_pivots)
+            inner = finish_feasibility(G, g - margin, x, max_pivots)
             if inner.ok:
                 x = inner.x
                 u, norm, h = heights(x)
@@ -107,7 +107,7 @@ def socp_feasibility_by_cuts(
                     return _socp_consistent(x, M, k)
         elif h.max() - s_lp <= newton_gap * s_lp or round_ == max_rounds:
             z0 = np.bincount(owner, weights=y, minlength=M)
-            result = polish_socp_feasibility(A, b, c, d, delta, x, z0)
+            result = finish_socp_feasibility(A, b, c, d, delta, x, z0)
             if result[4]:
                 return result
             message = f"Newton finish after cut LP {round_}: {result[5]}"

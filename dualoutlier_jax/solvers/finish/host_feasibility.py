@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import gap_ok
-from .host_rows import Polish, row_space_coordinates
+from .host_rows import FinishResult, row_space_coordinates
 
 
 def _vertex_system(Gr: np.ndarray, A) -> np.ndarray:
@@ -210,13 +210,13 @@ def _primal_simplex(Gr: np.ndarray, g: np.ndarray, z: np.ndarray, res: np.ndarra
     return _PrimalVertex(z, None, None, np.nan, max_pivots, message=f"no optimal vertex after {max_pivots} pivots")
 
 
-def polish_feasibility(
+def finish_feasibility(
     G: np.ndarray,
     g: np.ndarray,
     x0: np.ndarray,
     max_pivots: int = 500,
     y0: np.ndarray | None = None,
-) -> Polish:
+) -> FinishResult:
     """Exact solution of ``min_{x, s >= 0} s`` s.t. ``G x - g <= s`` from ``x0`` (module docstring).
 
     With approximate duals ``y0`` the exchange method starts from the ``n + 1`` rows of largest dual
@@ -232,15 +232,17 @@ def polish_feasibility(
         """``s = 0`` at ``z``, checked on every row (to rounding) before it is returned."""
         excess = float((Gr @ z - g).max(initial=0.0))
         if excess > 1e-12 * (1.0 + np.abs(g).max(initial=0.0) + np.abs(Gr).max(initial=0.0) * np.abs(z).sum()):
-            return Polish(x0, np.zeros(R), np.nan, pivots, False, f"s = 0 claimed but a row exceeds by {excess:.2e}")
-        return Polish(to_x(z), np.zeros(R), 0.0, pivots, True)
+            return FinishResult(
+                x0, np.zeros(R), np.nan, pivots, False, f"s = 0 claimed but a row exceeds by {excess:.2e}"
+            )
+        return FinishResult(to_x(z), np.zeros(R), 0.0, pivots, True)
 
     def vertex(z, basis, y, value, pivots):
         y_full = np.zeros(R)
         y_full[basis] = y / y.sum()
-        return Polish(to_x(z), y_full, value, pivots, True)
+        return FinishResult(to_x(z), y_full, value, pivots, True)
 
-    def exchange_from(A0) -> Polish | None:
+    def exchange_from(A0) -> FinishResult | None:
         """The dual exchange from the reference set ``A0`` (duals ``>= 0``), verified; or None."""
         z_ex, s_ex, A_ex, y_ex, pivots = _dual_exchange(Gr, g, A0, max_pivots)
         if y_ex is None:
@@ -255,7 +257,7 @@ def polish_feasibility(
     R, n = Gr.shape
     res = Gr @ z - g
     if R == 0 or res.max() <= 0:
-        return Polish(to_x(z), np.zeros(R), 0.0, 0, True)
+        return FinishResult(to_x(z), np.zeros(R), 0.0, 0, True)
     if y0 is not None:
         order = np.lexsort((-res, -np.asarray(y0, float)))
         A0 = _reference_set(Gr, order)
@@ -266,5 +268,5 @@ def polish_feasibility(
     if sub.zero:
         return zero_value(sub.z, sub.pivots)
     if sub.basis is None:
-        return Polish(x0, np.zeros(R), sub.value, sub.pivots, False, sub.message)
+        return FinishResult(x0, np.zeros(R), sub.value, sub.pivots, False, sub.message)
     return vertex(sub.z, sub.basis, sub.y, sub.value, sub.pivots)

@@ -16,10 +16,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import DUAL_TOL, classify_tol, gap_ok
-from .host_rows import Polish, has_duplicate_rows, line_min, row_space_coordinates
+from .host_rows import FinishResult, has_duplicate_rows, line_min, row_space_coordinates
 
 
-def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int = 500) -> Polish:
+def finish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int = 500) -> FinishResult:
     """Exact vertex of ``min_x sum_r u_r max(0, G_r x - g_r)`` from ``x0`` (see module docstring).
 
     Identical rows are merged first (their weights add up), and the merged duals are handed back
@@ -30,11 +30,11 @@ def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_p
     u = np.asarray(u, float)
     rows = np.column_stack([G, g])
     if not has_duplicate_rows(rows):
-        return _polish_l1_rows(G, g, u, x0, max_pivots)
+        return _finish_l1_rows(G, g, u, x0, max_pivots)
     _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
     merged_u = np.bincount(inverse, weights=u, minlength=first.size)
-    pol = _polish_l1_rows(G[first], g[first], merged_u, x0, max_pivots)
+    pol = _finish_l1_rows(G[first], g[first], merged_u, x0, max_pivots)
     if not pol.ok:
         return pol
     y = np.zeros(G.shape[0])
@@ -48,8 +48,8 @@ def polish_l1(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_p
     return pol._replace(y=y)
 
 
-def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int) -> Polish:
-    """:func:`polish_l1` on distinct rows, by a working set.
+def _finish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray, max_pivots: int) -> FinishResult:
+    """:func:`finish_l1` on distinct rows, by a working set.
 
     Most rows are far from their breakpoint at a rough PDHG point, and their class (violated or
     satisfied) is that of the optimum. The vertex method runs on the ``working`` rows nearest to their
@@ -72,7 +72,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     if n == 0:
         value = float(np.sum(u * np.maximum(0.0, -g)))
         y_full[keep] = np.where(-gk > 0, uk, 0.0)
-        return Polish(to_x(z), y_full, value, 0, True)
+        return FinishResult(to_x(z), y_full, value, 0, True)
 
     def nearest(z, count, exclude):
         """The ``count`` rows outside ``exclude`` nearest to their breakpoint at ``z`` (relative)."""
@@ -88,7 +88,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     res, tol = Gk @ z - gk, classify_tol(np.abs(Gk), np.abs(gk), z)
     while True:
         if pivots >= max_pivots:
-            return Polish(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {pivots} pivots")
+            return FinishResult(x0, y_full, np.nan, pivots, False, f"no optimal vertex after {pivots} pivots")
         idx = np.flatnonzero(working)
         outside_violated = ~working & (res > tol)
         c = Gk[outside_violated].T @ uk[outside_violated]
@@ -100,7 +100,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
         changed = ~working & ((res > tol) != outside_violated)
         if not vertex.ok:
             if vertex.ray is None or working.all() or pivots >= max_pivots:
-                return Polish(x0, y_full, np.nan, pivots, False, vertex.message)
+                return FinishResult(x0, y_full, np.nan, pivots, False, vertex.message)
             # Unbounded on the working rows alone: the outside rows whose class changed on the way to z,
             # and those that the ray from z crosses first, join.
             active_rows = None if vertex.active.size < n else idx[vertex.active]
@@ -109,7 +109,7 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
             t = np.where(crossing, -res / np.where(a != 0, a, 1.0), np.inf)
             count = min(int(crossing.sum()), 16 * n)
             if count == 0 and not changed.any():
-                return Polish(x0, y_full, np.nan, pivots, False, vertex.message)
+                return FinishResult(x0, y_full, np.nan, pivots, False, vertex.message)
             working |= changed
             if count:
                 working[np.argpartition(t, count - 1)[:count]] = True
@@ -125,12 +125,12 @@ def _polish_l1_rows(G: np.ndarray, g: np.ndarray, u: np.ndarray, x0: np.ndarray,
     value = float(np.sum(uk * np.maximum(res, 0.0)))
     dual = float(-gk @ y)
     if not gap_ok(value, dual):
-        return Polish(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
+        return FinishResult(x0, y_full, value, pivots, False, f"vertex gap {value - dual:.2e}")
     stationarity = np.abs(Gk.T @ y).max(initial=0.0)
     if stationarity > DUAL_TOL * (np.abs(Gk).T @ y).max(initial=0.0) + 1e-300:
-        return Polish(x0, y_full, value, pivots, False, f"vertex duals with G^T y = {stationarity:.2e}")
+        return FinishResult(x0, y_full, value, pivots, False, f"vertex duals with G^T y = {stationarity:.2e}")
     y_full[keep] = y
-    return Polish(to_x(z), y_full, value, pivots, True)
+    return FinishResult(to_x(z), y_full, value, pivots, True)
 
 
 class _Vertex(NamedTuple):

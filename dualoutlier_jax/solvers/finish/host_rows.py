@@ -8,7 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 
-class Polish(NamedTuple):
+class FinishResult(NamedTuple):
     """Result of a finishing step: ``x``, row duals ``y`` (same order as the rows handed in), the
     primal value at ``x``, pivots used, ``ok`` and a message when not ok."""
 

@@ -3,7 +3,7 @@
 For every problem of a family (synthetic homographies and triangulations, LP and SOCP; the dinosaur's
 known-rotation LP when ``--dinosaur DIR`` is given) the two programs of the paper are solved by
 
-* the PDHG backend without its exact finish (``polish=False``: raw first-order accuracy), along two
+* the PDHG backend without its exact finish (``finish=False``: raw first-order accuracy), along two
   sweeps: the tolerance (``--tols`` at the largest iteration budget) and the iteration budget
   (``--budgets`` at ``tol = 0``, i.e. run to the budget);
 * the PDHG backend with its default settings (exact vertex / KKT finish), as its own curve;
@@ -31,7 +31,7 @@ same chart, same normalisation):
   :func:`~dualoutlier_jax.solvers.certificates.certify_infeasible` certifies it, its size (Lemma 1: at
   most ``n + 1`` at a vertex) and its Jaccard index against the reference's support;
 * wall time of the ``solve`` call. JAX compilation is excluded: every jitted path (both programs, raw and
-  polished) is compiled on the family's first problem before anything is timed (``tol`` and
+  finished) is compiled on the family's first problem before anything is timed (``tol`` and
   ``max_iterations`` are traced arguments, so one compilation serves the whole sweep); every exact
   solver also solves that problem once untimed (imports, cvxpy's first-call overhead).
 
@@ -44,8 +44,8 @@ from .outputs import environment, write_outputs
 from .plots import accuracy_curves
 from .records import (
     CURVE_BUDGET,
+    CURVE_FINISHED,
     CURVE_ORDER,
-    CURVE_POLISHED,
     CURVE_TOL,
     DEFAULT_BUDGETS,
     DEFAULT_FAMILIES,
@@ -64,7 +64,7 @@ from .summary import overall, statements, summarise, table_lines
 __all__ = [
     "CURVE_BUDGET",
     "CURVE_ORDER",
-    "CURVE_POLISHED",
+    "CURVE_FINISHED",
     "CURVE_TOL",
     "DEFAULT_BUDGETS",
     "DEFAULT_FAMILIES",

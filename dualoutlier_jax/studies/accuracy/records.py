@@ -1,5 +1,5 @@
 """The accuracy study's solves: the problems of each family, the solver settings (raw PDHG sweeps,
-polished PDHG, the exact solvers), one record per solve with its metrics against the reference."""
+finished PDHG, the exact solvers), one record per solve with its metrics against the reference."""
 
 from __future__ import annotations
 
@@ -38,9 +38,9 @@ CURVE_TOL = "pdhg-raw (tol sweep)"
 
 CURVE_BUDGET = "pdhg-raw (budget sweep)"
 
-CURVE_POLISHED = "pdhg-polished (default)"
+CURVE_FINISHED = "pdhg-finished (default)"
 
-CURVE_ORDER = (CURVE_TOL, CURVE_BUDGET, CURVE_POLISHED, "highs-simplex", "highs-ipm", "clarabel")
+CURVE_ORDER = (CURVE_TOL, CURVE_BUDGET, CURVE_FINISHED, "highs-simplex", "highs-ipm", "clarabel")
 
 _TIGHT_CLARABEL = (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9))
 
@@ -96,8 +96,8 @@ def _settings(args, family: str) -> list[dict]:
                 kind="pdhg",
                 tol=tol,
                 max_iterations=cap,
-                polish=False,
-                backend=PDHGBackend(tol=tol, max_iterations=cap, polish=False),
+                finish=False,
+                backend=PDHGBackend(tol=tol, max_iterations=cap, finish=False),
             )
         )
     for budget in args.budgets:
@@ -108,19 +108,19 @@ def _settings(args, family: str) -> list[dict]:
                 kind="pdhg",
                 tol=0.0,
                 max_iterations=budget,
-                polish=False,
-                backend=PDHGBackend(tol=0.0, max_iterations=budget, polish=False),
+                finish=False,
+                backend=PDHGBackend(tol=0.0, max_iterations=budget, finish=False),
             )
         )
     default = PDHGBackend()
     out.append(
         dict(
-            curve=CURVE_POLISHED,
-            label="polished (default)",
+            curve=CURVE_FINISHED,
+            label="finished (default)",
             kind="pdhg",
             tol=default.tol,
             max_iterations=default.max_iterations,
-            polish=True,
+            finish=True,
             backend=default,
         )
     )
@@ -141,7 +141,7 @@ def _settings(args, family: str) -> list[dict]:
                 kind="exact",
                 tol=None,
                 max_iterations=None,
-                polish=None,
+                finish=None,
                 backend=backend,
                 reference=reference,
             )
@@ -265,7 +265,7 @@ def _record_head(family, seed, rep, program, setting, problem) -> dict:
         reference=bool(setting["reference"]),
         tol=setting["tol"],
         max_iterations=setting["max_iterations"],
-        polish=setting["polish"],
+        finish=setting["finish"],
         m=int(problem.num_measurements),
         n=int(problem.n),
     )
@@ -352,7 +352,7 @@ def _warm_up(problem, programs, settings, quiet) -> None:
     from ...solvers.backend import PDHGBackend
 
     check = PDHGBackend().check_every
-    warm = [PDHGBackend(max_iterations=check, polish=False), PDHGBackend(max_iterations=check)]
+    warm = [PDHGBackend(max_iterations=check, finish=False), PDHGBackend(max_iterations=check)]
     warm += [s["backend"] for s in settings if s["kind"] == "exact"]
     for program in programs:
         for backend in warm:
@@ -395,10 +395,10 @@ def run_family(args, family, programs, records, log=lambda message: None) -> Non
                 except Exception as error:  # noqa: BLE001 - record the failure and go on
                     records.append(_failure_record(family, seed, rep, program, setting, problem, error))
             mine = [r for r in records if r["family"] == family and r["rep"] == rep and r["program"] == program]
-            polished = next((r for r in mine if r["curve"] == CURVE_POLISHED), None)
+            finished = next((r for r in mine if r["curve"] == CURVE_FINISHED), None)
             log(
                 f"  {family} rep {rep + 1}/{len(problems)} {program}: reference {reference['label']} "
-                f"{ref['seconds'] * 1e3:.0f} ms; polished PDHG jaccard {fmt_spec(polished and polished['jaccard'])}"
-                f", gap {fmt_spec(polished and polished['rel_gap'], '.1e')}; "
+                f"{ref['seconds'] * 1e3:.0f} ms; finished PDHG jaccard {fmt_spec(finished and finished['jaccard'])}"
+                f", gap {fmt_spec(finished and finished['rel_gap'], '.1e')}; "
                 f"{time.perf_counter() - t_start:.1f} s for {len(settings)} solves",
             )

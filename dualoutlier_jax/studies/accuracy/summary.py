@@ -39,7 +39,7 @@ def summarise(records) -> list[dict]:
             reference=recs[0]["reference"],
             tol=recs[0]["tol"],
             max_iterations=recs[0]["max_iterations"],
-            polish=recs[0]["polish"],
+            finish=recs[0]["finish"],
             problems=len(recs),
             failures=len(recs) - len(ok),
             seconds_median=_median([r["seconds"] for r in ok]),
@@ -102,7 +102,7 @@ def statements(summary) -> list[dict]:
         name = f"{family} / {'Alg. 2 l1' if program == 'l1' else 'Alg. 1 feasibility'}"
         parts = [f"fastest exact: {best_exact['label']} {t_exact * 1e3:.1f} ms"]
         verdicts = {}
-        for scope, cands in (("pdhg", pdhg), ("raw pdhg", [r for r in pdhg if not r["polish"]])):
+        for scope, cands in (("pdhg", pdhg), ("raw pdhg", [r for r in pdhg if not r["finish"]])):
             agreeing = [r for r in cands if r["exact_agreement"]]
             if agreeing:
                 fast = min(agreeing, key=lambda r: r["seconds_median"])
@@ -122,7 +122,7 @@ def statements(summary) -> list[dict]:
                     f"{best['rel_gap_median']:.1e}, "
                     f"{best['seconds_median'] * 1e3:.1f} ms)"
                 )
-        within = [r for r in pdhg if not r["polish"] and r["seconds_median"] <= t_exact]
+        within = [r for r in pdhg if not r["finish"] and r["seconds_median"] <= t_exact]
         if within:
             best = max(within, key=lambda r: (r["agreement"], -r["rel_gap_median"]))
             parts.append(
@@ -131,18 +131,18 @@ def statements(summary) -> list[dict]:
             )
         else:
             parts.append("no raw pdhg setting is as fast as the exact solver")
-        polished = next((r for r in pdhg if r["polish"]), None)
-        if program == "l1" and polished and polished["jaccard_min"] < 1 and polished["below_reference_fraction"] > 0:
+        finished = next((r for r in pdhg if r["finish"]), None)
+        if program == "l1" and finished and finished["jaccard_min"] < 1 and finished["below_reference_fraction"] > 0:
             parts.append(
-                f"note: polished pdhg's objective is below the reference's on "
-                f"{polished['below_reference_fraction']:.0%} of problems and its strict Jaccard is "
-                f"{polished['jaccard_mean']:.3f} ({polished['jaccard_loose_mean']:.3f} ignoring slacks below "
+                f"note: finished pdhg's objective is below the reference's on "
+                f"{finished['below_reference_fraction']:.0%} of problems and its strict Jaccard is "
+                f"{finished['jaccard_mean']:.3f} ({finished['jaccard_loose_mean']:.3f} ignoring slacks below "
                 f"{LOOSE_SLACK_TOL:g} delta): the reference's removed set carries its own rounding"
             )
         if verdicts.get("raw pdhg"):
             head = "first-order WINS (raw PDHG alone)"
         elif verdicts.get("pdhg"):
-            head = "first-order WINS only with the exact finish (polished PDHG)"
+            head = "first-order WINS only with the exact finish (finished PDHG)"
         else:
             head = "first-order does NOT win"
         out.append(
@@ -242,7 +242,7 @@ def config_text(payload) -> str:
     return (
         f"Families {', '.join(c['families'])}; programs {', '.join(c['programs'])}; {c['reps']} problem(s) per "
         f"synthetic family from seed {c['seed']}; delta {c['delta']:g} px; homographies {c['points']} points + 10% "
-        f"outliers; triangulations {c['cameras']} cameras. Raw PDHG (polish=False): tolerances "
+        f"outliers; triangulations {c['cameras']} cameras. Raw PDHG (finish=False): tolerances "
         f"{', '.join(f'{t:g}' for t in c['tols'])} at {max(c['budgets'])} iterations, and budgets "
         f"{', '.join(str(b) for b in c['budgets'])} at tol 0. Times: median over problems of the wall time of one "
         f"solve call (minimum of up to {c['repeats']} runs, repeated only under {c['repeat_below_s']:g} s), after "
