@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from .records import CURVE_BUDGET, CURVE_POLISHED, CURVE_TOL, GAP_TOL, PROGRAMS
+from .records import CURVE_BUDGET, CURVE_FINISHED, CURVE_TOL, GAP_TOL, PROGRAMS
 
 
 def accuracy_curves(out: Path, summary) -> list[str]:
@@ -24,7 +24,7 @@ def accuracy_curves(out: Path, summary) -> list[str]:
     styles = {
         CURVE_TOL: ("o-", "C0"),
         CURVE_BUDGET: ("s--", "C1"),
-        CURVE_POLISHED: ("*", "C2"),
+        CURVE_FINISHED: ("*", "C2"),
         "highs-simplex": ("D", "C3"),
         "highs-ipm": ("^", "C4"),
         "clarabel": ("v", "C5"),
