@@ -13,6 +13,11 @@ tangent is ignored, as is that of ``z_star`` (the solver output is treated as a 
 
 When ``J_z`` is singular (a degenerate active set) the solve returns non-finite or huge values; the
 callers report degeneracy in their status fields instead of hiding it.
+
+Why not ``jaxopt.implicit_diff.custom_root``: it is the same rule, but jaxopt is no longer maintained and its
+import raises ``DeprecationWarning: JAXopt is no longer maintained`` (jaxopt 0.8.5), which a library may not
+put in its callers' way (and which this project's ``filterwarnings = error`` turns into an import error). The
+rule is the dozen lines below; jaxopt is therefore not a dependency.
 """
 
 from __future__ import annotations
