@@ -68,7 +68,10 @@ def ours(batch, f, count: int) -> list[dict]:
                 "compile_s": first - seconds,
                 "total_s": seconds,
                 "ms_per_instance": 1e3 * seconds / count,
-                "statuses": dict(zip(*np.unique(status_names(host.status), return_counts=True), strict=True)),
+                "statuses": {
+                    str(k): int(v)
+                    for k, v in zip(*np.unique(status_names(host.status), return_counts=True), strict=True)
+                },
                 "certified_on_host": int(sum(c.valid for c in checks)),
                 "inliers": np.asarray(host.inliers),
                 "programs": float(np.mean(host.n_programs)),
