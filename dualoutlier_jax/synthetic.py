@@ -285,3 +285,127 @@ def figure1_scene(seed=0, noise_deg: float = 1.0, outlier_deg: float = -30.0) ->
     is_outlier = np.zeros(6, bool)
     is_outlier[5] = True
     return Figure1Scene(centers=centers, bearings_deg=bearings, is_outlier=is_outlier, point=point, delta_deg=2.0)
+
+
+class SequenceScene(NamedTuple):
+    """A camera sequence in the generic format: ``cameras[i]`` is an uncalibrated ``P_i = lambda_i K_i [R_i | t_i]``
+    (pixels, arbitrary nonzero scale ``lambda_i`` of either sign, as a file of P matrices holds them) and
+    ``uv[k]`` the observation of point ``point_idx[k]`` in camera ``cam_idx[k]``, ordered by track.
+
+    ``image_size = (width, height)`` in pixels; every noise-free projection lies inside the image, in front of its
+    camera. ``points`` are the true 3D points; ``is_outlier`` is all False (see :func:`plant_uniform_outliers`).
+    """
+
+    cameras: np.ndarray
+    cam_idx: np.ndarray
+    point_idx: np.ndarray
+    uv: np.ndarray
+    is_outlier: np.ndarray
+    points: np.ndarray
+    image_size: tuple[float, float]
+
+
+def _sequence_cameras(rng, num_cameras, arc_deg, radius, image_size, focal_spread) -> np.ndarray:
+    """Cameras on an arc of ``arc_deg`` degrees (radius ``radius``, at a gentle random elevation) looking at the
+    origin, each with its own focal length (``1 +- focal_spread`` times one that fits the unit ball in the image),
+    principal point near the image centre and a random scale and sign of ``P``."""
+    width, height = image_size
+    angles = np.radians(rng.uniform(0.0, 360.0) + np.linspace(0.0, arc_deg, num_cameras))
+    elevation = np.radians(rng.uniform(10.0, 30.0, size=num_cameras))
+    centers = radius * np.stack(
+        [np.cos(angles) * np.cos(elevation), np.sin(angles) * np.cos(elevation), np.sin(elevation)], axis=1
+    )
+    # The unit ball at distance `radius` subtends a half-angle asin(1 / radius): its image, 0.8 of the smaller side
+    # at the base focal length, stays inside the image with the focal spread (<= 10%) and the principal offset (2%).
+    base = 0.4 * min(width, height) / np.tan(np.arcsin(1.0 / radius))
+    cameras = []
+    for center in centers:
+        R = look_at(center, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+        focal = base * rng.uniform(1.0 - focal_spread, 1.0 + focal_spread)
+        principal = 0.5 * np.array([width, height]) + rng.uniform(-0.02, 0.02, size=2) * np.array([width, height])
+        K = np.array([[focal, 0.0, principal[0]], [0.0, focal, principal[1]], [0.0, 0.0, 1.0]])
+        scale = rng.uniform(0.5, 2.0) * rng.choice([-1.0, 1.0])
+        cameras.append(scale * (K @ np.concatenate([R, -(R @ center)[:, None]], axis=1)))
+    return np.stack(cameras)
+
+
+def sequence_scene(
+    seed,
+    num_cameras: int = 12,
+    num_points: int = 3000,
+    track_length: tuple[int, int] = (2, 12),
+    noise_px: float = 0.5,
+    image_size: tuple[float, float] = (720.0, 576.0),
+    arc_deg: float = 120.0,
+    radius: float = 5.0,
+    focal_spread: float = 0.1,
+) -> SequenceScene:
+    """A realistic image sequence for known-rotation structure and motion (no outliers; plant them with
+    :func:`plant_uniform_outliers`).
+
+    ``num_cameras`` cameras follow an arc of ``arc_deg`` degrees at distance ``radius`` around the origin, looking
+    at it, with focal lengths varying by ``+- focal_spread`` (uncalibrated ``P`` of arbitrary scale and sign). Points
+    are uniform in the unit ball. Point ``j`` is tracked through ``L_j`` *consecutive* cameras (as feature tracks
+    of a sequence are), ``L_j`` uniform in ``track_length`` (clipped to ``[2, num_cameras]``), starting at a
+    uniform camera. Observations get Gaussian noise ``noise_px`` (pixels, per coordinate). About
+    ``num_points * mean(L)`` observations (``7 * num_points`` with the defaults).
+    """
+    if num_cameras < 2:
+        raise ValueError(f"num_cameras must be at least 2, got {num_cameras}")
+    if radius <= 1.0:
+        raise ValueError(f"radius must exceed 1 (the points fill the unit ball), got {radius}")
+    rng = np.random.default_rng(seed)
+    cameras = _sequence_cameras(rng, num_cameras, arc_deg, radius, image_size, focal_spread)
+    direction = rng.normal(size=(num_points, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    X = direction * rng.uniform(0.0, 1.0, size=(num_points, 1)) ** (1.0 / 3.0)
+    lo = max(2, min(track_length[0], num_cameras))
+    hi = max(lo, min(track_length[1], num_cameras))
+    length = rng.integers(lo, hi + 1, size=num_points)
+    first = rng.integers(0, num_cameras - length + 1)
+    point_idx = np.repeat(np.arange(num_points), length)
+    offsets = np.arange(point_idx.size) - np.repeat(np.cumsum(length) - length, length)
+    cam_idx = (np.repeat(first, length) + offsets).astype(np.int64)
+    h = np.einsum("nab,nb->na", cameras[cam_idx, :, :3], X[point_idx]) + cameras[cam_idx, :, 3]
+    uv = h[:, :2] / h[:, 2:3] + noise_px * rng.normal(size=(cam_idx.size, 2))
+    return SequenceScene(
+        cameras=cameras,
+        cam_idx=cam_idx,
+        point_idx=point_idx.astype(np.int64),
+        uv=uv,
+        is_outlier=np.zeros(cam_idx.size, bool),
+        points=X,
+        image_size=(float(image_size[0]), float(image_size[1])),
+    )
+
+
+def plant_uniform_outliers(scene, fraction: float, seed, image_size=None):
+    """Replace ``round(fraction * N)`` observations, chosen uniformly without replacement, by pixels uniform in the
+    image ``[0, width] x [0, height]`` (gross mismatches, as wrong feature matches give).
+
+    Args:
+        scene: any NamedTuple with ``uv (N, 2)`` (e.g. :class:`SequenceScene`, a known-rotation data set); its
+            ``is_outlier`` field, when it has one, is OR-ed with the planted mask.
+        fraction: share of the observations to replace, in ``[0, 1]``.
+        seed: seed of the numpy ``Generator`` (independent of the scene's).
+        image_size: ``(width, height)`` in pixels; default ``scene.image_size``.
+
+    Returns:
+        ``(scene, planted)``: a copy of the scene with the new ``uv`` and the ``(N,)`` bool mask of the replaced
+        observations.
+    """
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"fraction must lie in [0, 1], got {fraction}")
+    size = getattr(scene, "image_size", None) if image_size is None else image_size
+    if size is None:
+        raise ValueError("image_size is required for a scene without an image_size field")
+    rng = np.random.default_rng(seed)
+    uv = np.array(scene.uv, dtype=np.float64, copy=True)
+    count = int(round(fraction * uv.shape[0]))
+    planted = np.zeros(uv.shape[0], bool)
+    planted[rng.choice(uv.shape[0], size=count, replace=False)] = True
+    uv[planted] = rng.uniform(0.0, 1.0, size=(count, 2)) * np.asarray(size, np.float64)
+    fields = {"uv": uv}
+    if hasattr(scene, "is_outlier"):
+        fields["is_outlier"] = np.asarray(scene.is_outlier, bool) | planted
+    return scene._replace(**fields), planted
