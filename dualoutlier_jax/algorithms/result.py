@@ -79,6 +79,8 @@ class OutlierRemovalResult:
         certification_solves: programs solved on a removed set alone to certify it, when the whole
             program's duals did not (interior-point duals; see
             :func:`~dualoutlier_jax.algorithms.support.certified_support`); not counted in ``n_solves``.
+        stages: per-stage counts and times of a composite method (``l1-readmit``: see
+            :func:`~dualoutlier_jax.sfm.readmit.l1_readmit`); empty for the paper's algorithms.
     """
 
     method: str
@@ -97,6 +99,7 @@ class OutlierRemovalResult:
     message: str = ""
     solver_iterations: list[int] = field(default_factory=list)
     certification_solves: int = 0
+    stages: dict = field(default_factory=dict)
 
     @property
     def n_removed(self) -> int:
@@ -161,4 +164,5 @@ class OutlierRemovalResult:
                 for c in self.certificates
             ],
             "x": [float(v) for v in np.asarray(self.x).reshape(-1)],
+            **({"stages": self.stages} if self.stages else {}),
         }

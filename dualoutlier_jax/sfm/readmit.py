@@ -1,0 +1,274 @@
+"""``l1-readmit``: Algorithm 2, then per-track re-admission at the cameras of its solution, certified at one ``x``.
+
+Algorithm 2 on a known-rotation problem with gross outliers removes many good observations (NOTES section 11):
+its slack ``|num| - delta den`` is cheapest where the depths ``den`` are small, so the program shrinks the scene
+onto the lower depth bound (good observations then violate their depth rows) and drags points towards the camera
+of an outlier of their track (their other observations then leave their cones). The camera translations of its
+solution stay good: each camera holds many observations. So, with the translations fixed:
+
+1. **Gauge.** ``x -> lambda x`` changes no residual and multiplies every depth by ``lambda``. ``lambda`` is the
+   geometric middle of the interval that keeps Algorithm 2's inliers within the depth bounds
+   (``sqrt(lower / min d * upper / max d)``; ``0.5 upper / max d`` for ``lower = 0``), so Algorithm 2's kept set stays
+   consistent and the scene is no longer pinned to a bound.
+2. **Tracks without a usable kept set** (fewer than 2 observations consistent at ``lambda x``): each track's
+   triangulation at fixed cameras (``n = 3``, :mod:`~dualoutlier_jax.sfm.tracks`) over all its observations is solved
+   by Algorithm 2 (or 1): by default all of them as one block-sparse program on a host backend (``track_backend``,
+   the sparse interior point: no compile), or as a padded batch of dense problems by the traced algorithms
+   (``track_backend="traced"``, ``jax.vmap`` over the tracks; a compile of some tens of seconds on a CPU).
+3. **Re-centring** (``refits`` rounds): each track's point is re-fitted to its currently consistent observations by
+   least squares of their numerators weighted by ``1 / den`` (reprojection errors to first order; ``irls_steps``
+   reweightings), which moves it off the boundary of its consistent set where the L1 vertex left it.
+4. **Choice and re-admission.** Per point, the candidate (Algorithm 2's point, the traced track solution, each
+   re-fit) with the most consistent observations is kept (ties: the earlier one). The final set is every
+   observation consistent at the final ``x``: residual ``<= delta (1 + rtol)`` (user's units) and depth within
+   ``[lower, upper]`` within ``rtol`` times ``max(1, lower)``, the rule of
+   :func:`~dualoutlier_jax.solvers.certificates.certify_feasible`.
+
+:func:`certify_readmission` then checks, on the host and independently of how the points were found, that every kept
+observation passes that rule at the final ``x`` and that every removed one fails it (so no removed observation could
+have been kept at this ``x``, Algorithm 2's justification of a removal). Units: ``x`` is the known-rotation problem's
+internal parametrisation; residuals and ``delta`` in pixels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import jax
+import numpy as np
+
+from ..algorithms.entry import remove_outliers
+from ..algorithms.result import OutlierRemovalResult, RemovalStatus
+from ..problems.fractional import Problem, denominators, depth_violations, residuals
+from ..solvers.certificates import FeasibilityCertificate, certify_feasible
+from ..solvers.settings import PDHG
+from .tracks import TRACK_METHODS, TrackBatch, solve_joint, solve_tracks, track_batch
+
+
+@dataclass(frozen=True)
+class ReadmitSettings:
+    """Parameters of ``l1-readmit`` (module docstring).
+
+    Attributes:
+        rtol: relative tolerance of the consistency rule and of the certification (as Algorithm 2's ``rtol``).
+        refits: rounds of re-centring (step 3); 0 turns it off.
+        irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
+        track_method: the algorithm of step 2, ``"l1"`` (Algorithm 2) or ``"iterated-dual"`` (Algorithm 1).
+        track_backend: step 2's solver: a host backend of
+            :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` (``"ipm"``, ``"exact"``, ``"pdhg"`` or an
+            object) on the joint block-sparse program, or ``"traced"`` for the batched traced algorithm.
+        chunk: tracks per compiled call with ``track_backend="traced"`` (one compile per chunk shape).
+        solver: the :class:`~dualoutlier_jax.solvers.settings.PDHG` settings of step 2 (default ``PDHG()``).
+    """
+
+    rtol: float = 1e-6
+    refits: int = 2
+    irls_steps: int = 3
+    track_method: str = "l1"
+    track_backend: object = "ipm"
+    chunk: int = 256
+    solver: PDHG | None = field(default=None, compare=False)
+
+    def __post_init__(self):
+        if self.track_method not in TRACK_METHODS:
+            raise ValueError(f"track_method must be one of {TRACK_METHODS}, got {self.track_method!r}")
+        if not (self.rtol >= 0 and self.refits >= 0 and self.irls_steps >= 1 and self.chunk >= 1):
+            raise ValueError("ReadmitSettings: need rtol >= 0, refits >= 0, irls_steps >= 1 and chunk >= 1")
+
+
+def consistent(problem: Problem, x, rtol: float = 1e-6) -> np.ndarray:
+    """``(N,)`` bool: the observation passes the kept-set rule of ``certify_feasible`` at ``x`` (module docstring)."""
+    x = np.asarray(x, np.float64)
+    res = np.asarray(residuals(problem, x))
+    ok = np.asarray(problem.mask, bool) & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
+    if problem.has_depth:
+        scale = max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
+        ok &= np.asarray(depth_violations(problem, x)) <= rtol * scale
+    return ok
+
+
+def rescaled(problem: Problem, x, inliers) -> tuple[np.ndarray, float]:
+    """``(lambda x, lambda)``: the gauge of step 1 (``lambda = 1`` without depth rows or kept observations)."""
+    x = np.asarray(x, np.float64)
+    inliers = np.asarray(inliers, bool)
+    if not problem.has_depth or not inliers.any():
+        return x, 1.0
+    den = np.asarray(denominators(problem, x))[inliers]
+    lower = float(np.asarray(problem.depth_lower)[inliers].max())
+    upper = float(np.asarray(problem.depth_upper)[inliers].min())
+    low, high = den.min(), den.max()
+    if not (low > 0 and np.isfinite(high)):
+        return x, 1.0
+    factor = float(np.sqrt(lower / low * upper / high)) if lower > 0 else 0.5 * upper / high
+    return factor * x, factor
+
+
+def _point_columns(points: np.ndarray) -> np.ndarray:
+    return (3 * np.asarray(points)[:, None] + np.arange(3)).reshape(-1)
+
+
+def _with_points(x: np.ndarray, points: np.ndarray, X: np.ndarray) -> np.ndarray:
+    out = np.array(x, copy=True)
+    out[_point_columns(points)] = np.asarray(X).reshape(-1)
+    return out
+
+
+def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> np.ndarray:
+    """Step 3 for every track: ``argmin_X sum_{k in keep} ||A_k X + b_k||^2 / den_k^2`` with ``den_k`` from the
+    previous iterate (``steps`` times); a track with fewer than 2 kept observations keeps ``X``."""
+    X = np.array(X, dtype=np.float64, copy=True)
+    usable = keep.sum(axis=1) >= 2
+    for _ in range(steps):
+        den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
+        w = np.where(keep & (den > 0), 1.0 / np.where(den > 0, den, 1.0) ** 2, 0.0)
+        M = np.einsum("bl,blkq,blkr->bqr", w, tracks.A, tracks.A)
+        r = np.einsum("bl,blkq,blk->bq", w, tracks.A, tracks.b)
+        new = -np.einsum("bqr,br->bq", np.linalg.pinv(M), r)
+        X = np.where((usable & np.all(np.isfinite(new), axis=1))[:, None], new, X)
+    return X
+
+
+def _track_counts(ok: np.ndarray, point_idx: np.ndarray, num_points: int) -> np.ndarray:
+    return np.bincount(point_idx, weights=ok.astype(np.float64), minlength=num_points)
+
+
+def _adopt(problem, point_idx, best, count, candidate, rtol):
+    """Per point, take ``candidate``'s point where it keeps more observations consistent; returns the new
+    ``(best, count, moved)``."""
+    num_points = count.size
+    new = _track_counts(consistent(problem, candidate, rtol), point_idx, num_points)
+    better = np.flatnonzero(new > count)
+    cols = _point_columns(better)
+    best = np.array(best, copy=True)
+    best[cols] = candidate[cols]
+    return best, np.maximum(count, new), better
+
+
+def _readmit(problem: Problem, x, settings: ReadmitSettings) -> tuple[np.ndarray, dict]:
+    """Steps 2-4 from the rescaled Algorithm 2 point ``x``: the final ``x`` and the stage counts."""
+    point_idx = np.asarray(problem.cols)[:, 0] // 3
+    num_points = int(np.asarray(problem.aux["num_points"]))
+    length = np.bincount(point_idx, minlength=num_points)
+    best = np.asarray(x, np.float64)
+    count = _track_counts(consistent(problem, best, settings.rtol), point_idx, num_points)
+    info = {"orphan_tracks": 0, "orphans_certified": 0, "refit_tracks": 0, "points_moved": 0}
+    moved = set()
+    orphans = np.flatnonzero((count < 2) & (length >= 2))
+    if orphans.size:
+        tracks = track_batch(problem, best, point_idx, orphans)
+        if isinstance(settings.track_backend, str) and settings.track_backend == "traced":
+            X, ok = solve_tracks(problem, tracks, settings.track_method, settings.solver, settings.chunk)
+        else:
+            X, certified = solve_joint(problem, tracks, settings.track_method, settings.track_backend)
+            ok = np.full(orphans.size, certified)
+        best, count, better = _adopt(problem, point_idx, best, count, _with_points(best, orphans, X), settings.rtol)
+        info.update(orphan_tracks=int(orphans.size), orphans_certified=int(ok.sum()))
+        moved.update(better.tolist())
+    for _ in range(settings.refits):
+        todo = np.flatnonzero(count < length)
+        if not todo.size:
+            break
+        tracks = track_batch(problem, best, point_idx, todo)
+        keep = consistent(problem, best, settings.rtol)[np.maximum(tracks.obs, 0)] & tracks.mask
+        X = _refit(tracks, best[_point_columns(todo)].reshape(-1, 3), keep, settings.irls_steps)
+        best, count, better = _adopt(problem, point_idx, best, count, _with_points(best, todo, X), settings.rtol)
+        info["refit_tracks"] += int(todo.size)
+        moved.update(better.tolist())
+    info["points_moved"] = len(moved)
+    return best, info
+
+
+def certify_readmission(problem: Problem, inliers, x, rtol: float = 1e-6) -> tuple[bool, FeasibilityCertificate, str]:
+    """``(valid, feasibility, message)``: every kept observation is consistent at ``x``
+    (:func:`~dualoutlier_jax.solvers.certificates.certify_feasible`) and every removed one is not (module docstring);
+    the message says which check failed (empty when valid)."""
+    inliers = np.asarray(inliers, bool)
+    feasibility = certify_feasible(problem, inliers, x, rtol=rtol)
+    if inliers.any() and not feasibility.valid:
+        return False, feasibility, feasibility.explanation
+    removed = np.asarray(problem.mask, bool) & ~inliers
+    unjustified = np.flatnonzero(removed & consistent(problem, x, rtol))
+    if unjustified.size:
+        return (
+            False,
+            feasibility,
+            (
+                f"{unjustified.size} removed observations are consistent at x (first: {int(unjustified[0])}): "
+                "their removal is not justified"
+            ),
+        )
+    return True, feasibility, ""
+
+
+def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None = None) -> OutlierRemovalResult:
+    """``l1-readmit`` on a single known-rotation ``problem`` (module docstring).
+
+    Args:
+        problem: from :func:`~dualoutlier_jax.problems.known_rotation.known_rotation_problem`, 64-bit floats.
+        backend: Algorithm 2's backend (``"ipm"``, ``"pdhg"``, ``"exact"`` or an object; see
+            :func:`~dualoutlier_jax.algorithms.entry.remove_outliers`).
+        settings: :class:`ReadmitSettings` (default values when ``None``).
+
+    Returns:
+        An :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult` with ``method="l1-readmit"``, the final
+        inliers and ``x``, ``status`` ``CERTIFIED`` when :func:`certify_readmission` passes (else ``NOT_CERTIFIED``;
+        Algorithm 2's own status where it did not certify, with its result unchanged), and ``stages``: what
+        Algorithm 2 removed, what the gauge and the tracks re-admitted, what the final set keeps, and the times.
+    """
+    if problem.kind != "known_rotation" or problem.batch_shape:
+        raise ValueError("l1_readmit takes a single known-rotation problem (known_rotation_problem)")
+    settings = ReadmitSettings() if settings is None else settings
+    start = time.perf_counter()
+    first = remove_outliers(problem, "l1", backend, rtol=settings.rtol)
+    l1_seconds = time.perf_counter() - start
+    stages = {"algorithm2": _stage(first, l1_seconds)}
+    if first.status != RemovalStatus.CERTIFIED:
+        first.method, first.stages = "l1-readmit", stages
+        first.message = f"Algorithm 2 ended '{first.status.value}', nothing re-admitted: {first.message}"
+        return first
+    started = time.perf_counter()
+    x, factor = rescaled(problem, first.x, first.inliers)
+    gauge = consistent(problem, x, settings.rtol)
+    x, info = _readmit(problem, x, settings)
+    inliers = consistent(problem, x, settings.rtol)
+    valid, feasibility, message = certify_readmission(problem, inliers, x, settings.rtol)
+    kept_before = np.asarray(first.inliers, bool)
+    stages["readmission"] = dict(
+        info,
+        gauge_factor=factor,
+        readmitted_by_gauge=int(np.sum(gauge & ~kept_before)),
+        readmitted=int(np.sum(inliers & ~kept_before)),
+        dropped=int(np.sum(~inliers & kept_before)),
+        seconds=time.perf_counter() - started,
+    )
+    removed = np.flatnonzero(np.asarray(problem.mask, bool) & ~inliers)
+    stages["final"] = {"removed": int(removed.size), "kept": int(inliers.sum()), "certified": bool(valid)}
+    return OutlierRemovalResult(
+        method="l1-readmit",
+        norm=problem.norm,
+        backend=f"{first.backend}+tracks",
+        inliers=inliers,
+        x=jax.device_get(x),
+        removed_per_iteration=[removed],
+        n_solves=int(first.n_solves) + (1 if info["orphan_tracks"] else 0),
+        max_inlier_residual=feasibility.max_residual,
+        delta=feasibility.delta,
+        status=RemovalStatus.CERTIFIED if valid else RemovalStatus.NOT_CERTIFIED,
+        certificates=[],
+        feasibility=feasibility,
+        seconds=time.perf_counter() - start,
+        message=message,
+        solver_iterations=list(first.solver_iterations),
+        stages=stages,
+    )
+
+
+def _stage(result: OutlierRemovalResult, seconds: float) -> dict:
+    return {
+        "removed": int(result.n_removed),
+        "kept": int(np.sum(result.inliers)),
+        "status": result.status.value,
+        "programs": int(result.n_solves),
+        "seconds": float(seconds),
+    }
