@@ -1,7 +1,8 @@
 """The structure-and-motion pipeline of the paper's Section 4: outlier removal on the known-rotation
 problem, then bundle adjustment of full cameras and points on the inliers, reported as RMS in pixels.
 
-``method`` is one of :data:`METHODS`: ``"l1"`` (Algorithm 2), ``"iterated-dual"`` (Algorithm 1),
+``method`` is one of :data:`METHODS`: ``"l1-readmit"`` (the default: Algorithm 2, then per-track re-admission at
+its cameras, :mod:`dualoutlier_jax.sfm.readmit`), ``"l1"`` (Algorithm 2), ``"iterated-dual"`` (Algorithm 1),
 ``"linf-bisection"`` and ``"linf-gugat"`` (the iterated L-infinity baselines). The known-rotation
 solution ``(X, t)`` (cameras ``[Q_i | t_i]``) starts the bundle adjustment; points left without an inlier
 observation keep their value and are not counted.
@@ -21,9 +22,10 @@ from .algorithms.result import OutlierRemovalResult
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
 from .problems.rows import rows_per_measurement
 from .refine import refine_structure_and_motion, triangulate_linear
+from .sfm.readmit import l1_readmit
 from .solvers.results import ProgramSolution, Status, failed_solution
 
-METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat")
+METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat", "l1-readmit")
 
 
 class SfmResult(NamedTuple):
@@ -97,9 +99,12 @@ def _stopped_solution(problem, message: str) -> ProgramSolution:
 
 def run_method(problem, method: str, backend):
     """Run one of :data:`METHODS` on a problem (the paper's algorithms through
-    :func:`~dualoutlier_jax.algorithms.entry.remove_outliers`)."""
+    :func:`~dualoutlier_jax.algorithms.entry.remove_outliers`; ``"l1-readmit"`` through
+    :func:`~dualoutlier_jax.sfm.readmit.l1_readmit`, which needs a known-rotation problem)."""
     if method in ("l1", "iterated-dual"):
         return remove_outliers(problem, method, backend)
+    if method == "l1-readmit":
+        return l1_readmit(problem, backend)
     if method == "linf-bisection":
         return iterated_linf(problem, backend, inner="bisection")
     if method == "linf-gugat":
@@ -125,7 +130,7 @@ def structure_and_motion(
     uv,
     *,
     delta: float = 5.0,
-    method: str = "l1",
+    method: str = "l1-readmit",
     norm: str = "linf",
     backend=None,
     depth_bounds=(0.1, 100.0),

@@ -12,9 +12,10 @@ solution stay good: each camera holds many observations. So, with the translatio
    consistent and the scene is no longer pinned to a bound.
 2. **Tracks without a usable kept set** (fewer than 2 observations consistent at ``lambda x``): each track's
    triangulation at fixed cameras (``n = 3``, :mod:`~dualoutlier_jax.sfm.tracks`) over all its observations is solved
-   by Algorithm 2 (or 1): by default all of them as one block-sparse program on a host backend (``track_backend``,
-   the sparse interior point: no compile), or as a padded batch of dense problems by the traced algorithms
-   (``track_backend="traced"``, ``jax.vmap`` over the tracks; a compile of some tens of seconds on a CPU).
+   by Algorithm 2 (or 1): by default all of them as one block-sparse program on Algorithm 2's backend
+   (``track_backend``; with the sparse interior point nothing is compiled), or as a padded batch of dense problems
+   by the traced algorithms (``track_backend="traced"``, ``jax.vmap`` over the tracks; a compile of some tens of
+   seconds on a CPU).
 3. **Re-centring** (``refits`` rounds): each track's point is re-fitted to its currently consistent observations by
    least squares of their numerators weighted by ``1 / den`` (reprojection errors to first order; ``irls_steps``
    reweightings), which moves it off the boundary of its consistent set where the L1 vertex left it.
@@ -55,7 +56,7 @@ class ReadmitSettings:
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
         track_method: the algorithm of step 2, ``"l1"`` (Algorithm 2) or ``"iterated-dual"`` (Algorithm 1).
-        track_backend: step 2's solver: a host backend of
+        track_backend: step 2's solver: ``None`` (Algorithm 2's backend) or another backend of
             :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` (``"ipm"``, ``"exact"``, ``"pdhg"`` or an
             object) on the joint block-sparse program, or ``"traced"`` for the batched traced algorithm.
         chunk: tracks per compiled call with ``track_backend="traced"`` (one compile per chunk shape).
@@ -66,7 +67,7 @@ class ReadmitSettings:
     refits: int = 2
     irls_steps: int = 3
     track_method: str = "l1"
-    track_backend: object = "ipm"
+    track_backend: object = None
     chunk: int = 256
     solver: PDHG | None = field(default=None, compare=False)
 
@@ -145,7 +146,7 @@ def _adopt(problem, point_idx, best, count, candidate, rtol):
     return best, np.maximum(count, new), better
 
 
-def _readmit(problem: Problem, x, settings: ReadmitSettings) -> tuple[np.ndarray, dict]:
+def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[np.ndarray, dict]:
     """Steps 2-4 from the rescaled Algorithm 2 point ``x``: the final ``x`` and the stage counts."""
     point_idx = np.asarray(problem.cols)[:, 0] // 3
     num_points = int(np.asarray(problem.aux["num_points"]))
@@ -160,7 +161,8 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings) -> tuple[np.ndarray
         if isinstance(settings.track_backend, str) and settings.track_backend == "traced":
             X, ok = solve_tracks(problem, tracks, settings.track_method, settings.solver, settings.chunk)
         else:
-            X, certified = solve_joint(problem, tracks, settings.track_method, settings.track_backend)
+            chosen = backend if settings.track_backend is None else settings.track_backend
+            X, certified = solve_joint(problem, tracks, settings.track_method, chosen)
             ok = np.full(orphans.size, certified)
         best, count, better = _adopt(problem, point_idx, best, count, _with_points(best, orphans, X), settings.rtol)
         info.update(orphan_tracks=int(orphans.size), orphans_certified=int(ok.sum()))
@@ -230,7 +232,7 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     started = time.perf_counter()
     x, factor = rescaled(problem, first.x, first.inliers)
     gauge = consistent(problem, x, settings.rtol)
-    x, info = _readmit(problem, x, settings)
+    x, info = _readmit(problem, x, settings, backend)
     inliers = consistent(problem, x, settings.rtol)
     valid, feasibility, message = certify_readmission(problem, inliers, x, settings.rtol)
     kept_before = np.asarray(first.inliers, bool)
