@@ -1,0 +1,230 @@
+"""Precise removal on known-rotation reconstructions with planted gross outliers (issue 22).
+
+For each data set and planted fraction: ``plant_uniform_outliers`` replaces that share of the observations by pixels
+uniform in the image; then Algorithm 2 (``l1``), ``l1-readmit`` (both on the sparse interior point ``ipm``, the
+``sfm`` default) and, where asked, Algorithm 1 (``iterated-dual`` on ``ipm``, under a wall-time cap) run on the same
+problem in the same process, one after another. Reported per run: planted-outlier recall, the share of the good
+(not planted) observations removed, the time, the time relative to Algorithm 2 in the same run, the certificate
+status, the RMS after bundle adjustment of the kept set (``pipeline.bundle_adjust_known_rotation``), and, for
+Algorithm 2, the mechanism of its removals: how many good observations it removes through their depth rows (depth
+below the lower bound at its ``x``) and how many sit in tracks that hold a planted outlier; for ``l1-readmit`` its
+stages (re-admitted by the depth gauge, by the track re-solve and re-centring).
+
+Data sets: ``seq20k`` = ``sequence_scene(0, 12 cameras, 3000 points)`` (21,022 observations), ``seq100k`` =
+``sequence_scene(0, 24 cameras, 15000 points, arc 240 degrees)`` (about 105k), ``dino`` = the Oxford dinosaur
+(16,432 observations; its own real outliers count as good here, so fraction 0 is run as its baseline).
+delta 5 px, depth bounds [0.1, 100], planting seed 1.
+
+Run (repository root): ``python experiments/precise_removal.py --sets seq20k dino`` (then ``--report`` to rebuild the
+table and the plot from every ``results_*.json`` of ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DELTA = 5.0
+
+
+def load_set(name: str, data_dir: Path):
+    """``(cameras, cam_idx, point_idx, uv, image_size)`` of a data set, before planting."""
+    from dualoutlier_jax.io import load_dinosaur
+    from dualoutlier_jax.synthetic import sequence_scene
+
+    if name == "seq20k":
+        s = sequence_scene(0, num_cameras=12, num_points=3000)
+    elif name == "seq100k":
+        s = sequence_scene(0, num_cameras=24, num_points=15000, arc_deg=240.0)
+    elif name == "dino":
+        d = load_dinosaur(data_dir / "viff.xy", data_dir / "dino_Ps.mat")
+        return d, (720.0, 576.0)
+    else:
+        raise ValueError(name)
+    return s, s.image_size
+
+
+def mechanism(problem, scene, planted, result) -> dict:
+    """How Algorithm 2 removed the good observations it removed (module docstring)."""
+    from dualoutlier_jax.problems.fractional import denominators, depth_violations, residuals
+
+    x = np.asarray(result.x)
+    removed_good = ~result.inliers & ~planted
+    depth_row = np.asarray(depth_violations(problem, x)) > 1e-6 * 0.1
+    reproj = np.asarray(residuals(problem, x)) > DELTA * (1 + 1e-6)
+    den = np.asarray(denominators(problem, x))
+    in_outlier_track = (np.bincount(scene.point_idx, weights=planted) > 0)[scene.point_idx]
+    lost = np.bincount(scene.point_idx, weights=result.inliers.astype(float)) == 0
+    return {
+        "good_removed": int(removed_good.sum()),
+        "good_removed_depth_row": int((removed_good & depth_row).sum()),
+        "good_removed_reprojection_only": int((removed_good & reproj & ~depth_row).sum()),
+        "good_removed_in_outlier_tracks": int((removed_good & in_outlier_track).sum()),
+        "good_in_outlier_tracks": int((~planted & in_outlier_track).sum()),
+        "good_removed_in_clean_tracks": int((removed_good & ~in_outlier_track).sum()),
+        "median_kept_depth": float(np.median(den[result.inliers])),
+        "depth_lower_bound": 0.1,
+        "points_losing_every_observation": int(lost.sum()),
+    }
+
+
+def rms_after_ba(scene, problem, result) -> tuple[float | None, float]:
+    from dualoutlier_jax.pipeline import bundle_adjust_known_rotation
+    from dualoutlier_jax.problems.known_rotation import decode_known_rotation
+
+    if not result.inliers.any() or not np.all(np.isfinite(result.x)):
+        return None, 0.0
+    start = time.perf_counter()
+    points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
+    refined = bundle_adjust_known_rotation(
+        scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, points, translations, result.inliers
+    )
+    return float(refined.rms_after), time.perf_counter() - start
+
+
+def run_one(name, fraction, args, data_dir) -> list[dict]:
+    from dualoutlier_jax.algorithms.entry import remove_outliers
+    from dualoutlier_jax.pipeline import TimeCappedBackend
+    from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+    from dualoutlier_jax.sfm import l1_readmit
+    from dualoutlier_jax.synthetic import plant_uniform_outliers
+
+    base, image_size = load_set(name, data_dir)
+    scene, planted = plant_uniform_outliers(base, fraction, seed=1, image_size=image_size)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, DELTA)
+    methods = ["l1", "l1-readmit"] + (["iterated-dual"] if name in args.alg1_sets else [])
+    rows, l1_seconds = [], None
+    for method in methods:
+        start = time.perf_counter()
+        if method == "l1":
+            result = remove_outliers(problem, "l1", "ipm")
+        elif method == "l1-readmit":
+            result = l1_readmit(problem, "ipm")
+        else:
+            backend = TimeCappedBackend("ipm", args.alg1_cap)
+            result = remove_outliers(problem, "iterated-dual", backend)
+        seconds = time.perf_counter() - start
+        l1_seconds = seconds if method == "l1" else l1_seconds
+        removed = ~np.asarray(result.inliers, bool)
+        rms, ba_seconds = rms_after_ba(scene, problem, result) if len(planted) <= args.ba_max else (None, 0.0)
+        row = {
+            "set": name,
+            "observations": int(len(planted)),
+            "planted_fraction": fraction,
+            "planted": int(planted.sum()),
+            "method": method,
+            "removed": int(removed.sum()),
+            "recall": float(removed[planted].mean()) if planted.any() else None,
+            "good_removed": int(removed[~planted].sum()),
+            "good_removed_fraction": float(removed[~planted].mean()),
+            "seconds": seconds,
+            "time_vs_l1": seconds / l1_seconds,
+            "status": result.status.value,
+            "certified": bool(result.certified),
+            "message": result.message,
+            "programs": int(result.n_solves),
+            "rms_after_ba": rms,
+            "ba_seconds": ba_seconds,
+        }
+        if method == "l1":
+            row["mechanism"] = mechanism(problem, scene, planted, result)
+        if method == "l1-readmit":
+            row["stages"] = result.stages
+        if method == "iterated-dual":
+            row["capped"] = bool(backend.capped)
+        print(json.dumps({k: v for k, v in row.items() if k not in ("message",)}), flush=True)
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    head = "| set | obs | planted | method | removed | recall | good removed | time s | x Alg. 2 | status | RMS BA px |"
+    lines = [head, "|---|---:|---:|---|---:|---:|---:|---:|---:|---|---:|"]
+    for r in rows:
+        recall = "-" if r["recall"] is None else f"{r['recall']:.3f}"
+        rms = "-" if r["rms_after_ba"] is None else f"{r['rms_after_ba']:.4f}"
+        status = r["status"] + (" (capped)" if r.get("capped") else "")
+        lines.append(
+            f"| {r['set']} | {r['observations']:,} | {100 * r['planted_fraction']:g}% | {r['method']} | "
+            f"{r['removed']:,} | {recall} | {r['good_removed']:,} ({100 * r['good_removed_fraction']:.2f}%) | "
+            f"{r['seconds']:.1f} | {r['time_vs_l1']:.2f} | {status} | {rms} |"
+        )
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sets = sorted({r["set"] for r in rows})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    markers = {"l1": "o", "l1-readmit": "s", "iterated-dual": "^"}
+    for name in sets:
+        for method, marker in markers.items():
+            sel = [r for r in rows if r["set"] == name and r["method"] == method and r["planted_fraction"] > 0]
+            if not sel:
+                continue
+            f = [100 * r["planted_fraction"] for r in sel]
+            label = f"{name} {method}"
+            axes[0].plot(f, [100 * r["good_removed_fraction"] for r in sel], marker=marker, label=label)
+            axes[1].plot(f, [r["recall"] for r in sel], marker=marker, label=label)
+    axes[0].axhline(2.0, color="k", ls="--", lw=0.8)
+    axes[0].set(xlabel="planted outliers (%)", ylabel="good observations removed (%)", yscale="log")
+    axes[1].axhline(0.95, color="k", ls="--", lw=0.8)
+    axes[1].set(xlabel="planted outliers (%)", ylabel="planted-outlier recall")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def report(out: Path) -> None:
+    rows = []
+    for path in sorted(out.glob("results_*.json")):
+        rows += json.loads(path.read_text())["rows"]
+    order = {"seq20k": 0, "seq100k": 1, "dino": 2}
+    methods = {"l1": 0, "iterated-dual": 1, "l1-readmit": 2}
+    rows.sort(key=lambda r: (order.get(r["set"], 9), r["planted_fraction"], methods.get(r["method"], 9)))
+    (out / "precise_removal.md").write_text(table(rows) + "\n")
+    plot(rows, out / "precise_removal.png")
+    print(table(rows))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sets", nargs="+", default=["seq20k", "dino"], choices=["seq20k", "seq100k", "dino"])
+    parser.add_argument("--fractions", nargs="+", type=float, default=[0.01, 0.03, 0.10])
+    parser.add_argument("--alg1-sets", nargs="*", default=[], help="data sets on which Algorithm 1 also runs")
+    parser.add_argument("--alg1-cap", type=float, default=300.0, help="Algorithm 1's wall-time cap (s)")
+    parser.add_argument("--ba-max", type=int, default=30000, help="bundle adjustment only up to this many observations")
+    parser.add_argument("--data", default=str(ROOT.parent / "shared/data/oxford_dinosaur"))
+    parser.add_argument("--out", default=str(ROOT / "experiments/results/precise_removal"))
+    parser.add_argument("--report", action="store_true", help="only rebuild the table and the plot from results_*.json")
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.report:
+        started = time.perf_counter()
+        rows = []
+        for name in args.sets:
+            fractions = ([0.0] if name == "dino" else []) + list(args.fractions)
+            for fraction in fractions:
+                rows += run_one(name, fraction, args, Path(args.data))
+        meta = {"argv": vars(args), "platform": platform.platform(), "jax": jax.__version__}
+        meta["wall_seconds"] = time.perf_counter() - started
+        path = out / f"results_{'_'.join(args.sets)}.json"
+        path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    report(out)
+
+
+if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)
+    main()
