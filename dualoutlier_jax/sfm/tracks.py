@@ -179,9 +179,7 @@ def _padded(tracks: TrackBatch, size: int) -> TrackBatch:
     return TrackBatch(*(np.concatenate([a, np.repeat(a[:1], extra, axis=0)]) for a in tracks))
 
 
-def solve_tracks(
-    problem: Problem, tracks: TrackBatch, method: str = "l1", solver: PDHG | None = None, chunk=256, weights=None
-):
+def solve_tracks(problem: Problem, tracks: TrackBatch, method: str = "l1", solver: PDHG | None = None, chunk=256):
     """Solve every track problem with ``method`` (``"l1"``: Algorithm 2, ``"iterated-dual"``: Algorithm 1), ``chunk``
     tracks per compiled call (the last chunk padded by repeats, so one shape compiles once).
 
@@ -201,15 +199,7 @@ def solve_tracks(
     for start in range(0, count, int(chunk)):
         stop = min(start + int(chunk), count)
         part = _padded(TrackBatch(*(a[start:stop] for a in tracks)), int(chunk))
-        batch = batch_problem(problem, part, slice(None))
-        if weights is None:
-            removal = run(batch, solver)
-        else:
-            w = np.concatenate(
-                [weights[start:stop], np.repeat(weights[start : start + 1], int(chunk) - (stop - start), 0)]
-            )
-            removal = run(batch, solver, weights=jnp.asarray(w))
-        removal = jax.block_until_ready(removal)
+        removal = jax.block_until_ready(run(batch_problem(problem, part, slice(None)), solver))
         X[start:stop] = np.asarray(removal.x)[: stop - start]
         names = status_names(jax.device_get(removal.status))[: stop - start]
         ok[start:stop] = [name == "certified" for name in names]
