@@ -10,7 +10,7 @@ import pytest
 from dualoutlier_jax.algorithms.result import RemovalStatus
 from dualoutlier_jax.pipeline import structure_and_motion
 from dualoutlier_jax.problems.fractional import residuals
-from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+from dualoutlier_jax.problems.known_rotation import known_rotation_problem, known_rotation_x
 from dualoutlier_jax.sfm import readmit
 from dualoutlier_jax.sfm.readmit import ReadmitSettings, certify_readmission, l1_readmit
 from dualoutlier_jax.sfm.tracks import joint_problem, track_batch
@@ -86,7 +86,7 @@ def test_a_broken_admission_rule_ends_not_certified(monkeypatch):
 def test_track_problems_have_the_known_rotation_residuals():
     scene, _, problem = _planted(200, 0.05, 2)
     rng = np.random.default_rng(0)
-    x = np.asarray(l1_readmit(problem, "ipm").x)
+    x = np.asarray(known_rotation_x(problem, scene.points, scene.cameras[:, :, 3]))  # the true model
     points = np.arange(0, 200, 3)
     tracks = track_batch(problem, x, scene.point_idx, points)
     joint = joint_problem(problem, tracks)
