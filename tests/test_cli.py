@@ -188,6 +188,14 @@ def test_sfm_generic(known_rotation_files, tmp_path, capsys):
     assert int(table["observations"]) == len(scene.uv)
     assert float(table["rms inliers at x (px)"]) == pytest.approx(data["rms_inliers_at_x"], abs=1e-4)
     assert float(table["rms after BA (px)"]) == pytest.approx(data["rms_after_ba"], abs=1e-4)
+    # The default method is l1-readmit: its stages are in the JSON and the table, and BA says whether it converged.
+    assert data["method"] == "l1-readmit" and isinstance(data["ba_converged"], bool)
+    stages = data["stages"]
+    readmission = stages["readmission"]
+    expected = stages["algorithm2"]["removed"] - readmission["readmitted"] + readmission["dropped"]
+    assert stages["final"]["removed"] == data["n_removed"] == expected
+    assert int(table["re-admitted"]) == stages["readmission"]["readmitted"]
+    assert int(table["removed by Algorithm 2"]) == stages["algorithm2"]["removed"]
 
 
 def test_sfm_dinosaur_format(known_rotation_files, tmp_path, capsys):

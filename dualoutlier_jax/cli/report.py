@@ -216,9 +216,12 @@ def program_progress(args):
     return report
 
 
+METHOD_NAMES = {"iterated-dual": "Algorithm 1", "l1": "Algorithm 2", "l1-readmit": "Algorithm 2 + re-admission"}
+
+
 def result_table(payload: dict, unit: str, extra=()) -> str:
     rows = [
-        ("method", f"{payload['method']} ({'Algorithm 1' if payload['method'] == 'iterated-dual' else 'Algorithm 2'})"),
+        ("method", f"{payload['method']} ({METHOD_NAMES.get(payload['method'], payload['method'])})"),
         ("norm", payload["norm"]),
         ("backend", payload["backend"]),
         (unit, str(payload["n_measurements"])),

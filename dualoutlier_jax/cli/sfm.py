@@ -24,17 +24,32 @@ from .report import (
     write_json,
 )
 
+SFM_METHODS = ("l1-readmit", "l1", "iterated-dual")
+
 
 def add_parser(sub, common, single) -> None:
-    """Register ``sfm``: known-rotation structure and motion."""
+    """Register ``sfm``: known-rotation structure and motion (with its own ``--method``: its default is
+    ``l1-readmit``, which only known-rotation problems have)."""
+    del single
     sfm = sub.add_parser(
         "sfm",
-        parents=[common, single],
+        parents=[common],
         help="known-rotation structure and motion",
         description="Structure and motion with known camera rotations (Q_i = P_i[:, :3]); "
         "unknowns are the points and the camera translations. Input: the Oxford "
         "dinosaur files (--tracks viff.xy --cameras dino_Ps.mat) or the generic "
         "format (--cameras P.npz --observations obs.csv).",
+    )
+    group = sfm.add_argument_group("method")
+    group.add_argument(
+        "--method",
+        choices=SFM_METHODS,
+        default="l1-readmit",
+        help="'l1-readmit' (default: Algorithm 2, then the good observations it dropped re-admitted at one certified "
+        "x; see the README), 'l1' (Algorithm 2) or 'iterated-dual' (Algorithm 1)",
+    )
+    group.add_argument(
+        "--norm", choices=NORMS, default="linf", help="residual norm: 'linf' (LP, default) or 'l2' (SOCP)"
     )
     sfm.add_argument(
         "--cameras",
@@ -91,7 +106,7 @@ def _sfm_backend(args):
     elif name is None:
         name = "exact" if not exact_missing(NORMS) else resolve_backend_name(args)
     check_backend(name, {args.norm})
-    if name == "exact" and args.method == "l1" and args.norm == "linf":
+    if name == "exact" and args.method in ("l1", "l1-readmit") and args.norm == "linf":
         from ..reference.exact import ExactBackend
 
         return name, ExactBackend(lp_options=(("solver", "ipm"),))
@@ -119,6 +134,17 @@ def _bundle_adjust(args, data, points, translations, inliers):
         data.cameras, data.cam_idx, data.point_idx, data.uv, points, translations, inliers
     )
     return refined, time.perf_counter() - started
+
+
+def _stage_rows(stages) -> tuple:
+    """The table rows of ``l1-readmit``'s stages (none for the paper's methods)."""
+    if not stages:
+        return ()
+    return (
+        ("removed by Algorithm 2", str(stages["algorithm2"]["removed"])),
+        ("re-admitted", str(stages["readmission"]["readmitted"])),
+        ("final removed", str(stages["final"]["removed"])),
+    )
 
 
 def run(args) -> int:
@@ -149,7 +175,13 @@ def run(args) -> int:
         depth_weight=args.depth_weight,
     )
     log(args, f"  {problem.n} unknowns")
-    result = run_method(args, args.method, problem, solver, progress=program_progress(args))
+    if args.method == "l1-readmit":
+        from ..sfm import l1_readmit
+
+        with solver_output_to_stderr(args.quiet):
+            result = l1_readmit(problem, solver)
+    else:
+        result = run_method(args, args.method, problem, solver, progress=program_progress(args))
     payload = result.to_dict()
     payload["backend"] = backend
     inliers = np.asarray(result.inliers, bool)
@@ -183,7 +215,7 @@ def run(args) -> int:
         translations=translations,
     )
     if table_to_stdout(args):
-        extra = (
+        extra = _stage_rows(payload.get("stages")) + (
             ("rms inliers at x (px)", fmt(rms, 4)),
             ("rms after BA (px)", fmt(rms_after_ba, 4) if rms_after_ba is not None else "- (--no-ba)"),
         )
@@ -194,6 +226,7 @@ def run(args) -> int:
 
 
 SFM_METHOD_LABELS = {
+    "l1-readmit": "Algorithm 2 + re-admission",
     "l1": "Algorithm 2 (L1)",
     "iterated-dual": "Algorithm 1 (iterated dual)",
     "linf-bisection": "iterated L-inf (bisection)",
@@ -217,7 +250,7 @@ def method_backends(name: str) -> dict:
         return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}
 
     return {
-        method: ExactBackend(lp_options=(("solver", "ipm"),)) if method == "l1" else ExactBackend()
+        method: ExactBackend(lp_options=(("solver", "ipm"),)) if method in ("l1", "l1-readmit") else ExactBackend()
         for method in METHODS
     }
 
