@@ -88,14 +88,11 @@ def l1_host(
     if not feasibility.valid and inliers.any():
         found = deepest_point(solver, problem, inliers, solution, rtol)
         if found is None:
-            kept_solve = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
+            kept = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
+            ok = kept.status == Status.OPTIMAL
             found = (
-                (
-                    np.asarray(kept_solve.x),
-                    certify_feasible(problem, inliers, kept_solve.x, rtol=rtol),
-                    kept_solve.iterations,
-                )
-                if kept_solve.status == Status.OPTIMAL
+                (np.asarray(kept.x), certify_feasible(problem, inliers, kept.x, rtol=rtol), kept.iterations)
+                if ok
                 else None
             )
         n_solves += 1
