@@ -14,7 +14,7 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
-from dualoutlier_jax.solvers.ipm import PROGRESS_WINDOW, STALL_WINDOW, IPMBackend, _stalled, solve_standard_form
+from dualoutlier_jax.solvers.ipm import PROGRESS_WINDOW, STALL_WINDOW, IPMBackend, solve_standard_form, stalled
 from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
 
@@ -276,13 +276,13 @@ def test_stall_rules():
     primal residual being fine) stalls; steady progress does not; nor does a plateau shorter than
     ``PROGRESS_WINDOW`` while mu stays, but a longer one does, unless mu still falls."""
     gap_plateau = [(2.5e-10, 10.0**-k) for k in range(0, 4 * (STALL_WINDOW + 1), 4)]
-    assert _stalled(gap_plateau, 1e-10)
-    assert not _stalled(gap_plateau, 1e-9)  # the plateau is below tol: that is convergence, not a stall
+    assert stalled(gap_plateau, 1e-10)
+    assert not stalled(gap_plateau, 1e-9)  # the plateau is below tol: that is convergence, not a stall
     steady = [(0.5**k, 10.0**-k) for k in range(3 * STALL_WINDOW)]
-    assert not _stalled(steady, 1e-10)
+    assert not stalled(steady, 1e-10)
     slow = [(1e-5 * 0.97**k, 1e-19) for k in range(PROGRESS_WINDOW)]  # 3% a step: not a stall
-    assert not _stalled(slow, 1e-10)
+    assert not stalled(slow, 1e-10)
     plateau = [(5.2e-5, 2.2e-19)] * (PROGRESS_WINDOW + 1)
-    assert not _stalled(plateau[:-1], 1e-10) and _stalled(plateau, 1e-10)
+    assert not stalled(plateau[:-1], 1e-10) and stalled(plateau, 1e-10)
     falling_mu = [(5.2e-5, 0.5**k) for k in range(PROGRESS_WINDOW + 5)]  # mu still falls: the pass goes on
-    assert not _stalled(falling_mu, 1e-10)
+    assert not stalled(falling_mu, 1e-10)

@@ -182,7 +182,7 @@ def solve_standard_form(
     A first pass takes long separate primal and dual steps (``STEP_FRACTION``). On nearly degenerate programs
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
     ``A y = b`` needs while ``mu`` still falls, and the primal residual (or with it the gap) stops decreasing:
-    the pass is then stopped as stalled (see ``_stalled``; ``NUMERICAL_ERROR``, as for a singular normal
+    the pass is then stopped as stalled (see :func:`stalled`; ``NUMERICAL_ERROR``, as for a singular normal
     matrix), and unless it already reached ``acceptable_tol`` a second, cautious pass (one step length for both
     sides, half the way to the boundary, products kept above 0.1 of their mean) starts over with the iterations
     left. The better pass is returned: ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol``
@@ -199,27 +199,45 @@ def solve_standard_form(
     # One minimum-degree order for every iteration (the pattern of A D A^T does not change with D).
     order, start = _ordered_start(A, c, regularisation)
     A, b = A[order], b[order]
-    first = _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautious=False)
+    result = combine_passes(
+        lambda cautious, iterations: _mehrotra(A, b, c, upper, start, tol, iterations, regularisation, cautious),
+        tol=tol,
+        acceptable_tol=acceptable_tol,
+        max_iterations=max_iterations,
+    )
+    multipliers = np.empty_like(result.multipliers)
+    multipliers[order] = result.multipliers
+    return result._replace(multipliers=multipliers)
+
+
+def combine_passes(run_pass, *, tol: float, acceptable_tol: float, max_iterations: int) -> StandardFormSolution:
+    """The two-pass policy and status rule of :func:`solve_standard_form`, for any implementation of a pass.
+
+    ``run_pass(cautious, iterations)`` runs one predictor-corrector pass from the standard start with at most
+    ``iterations`` iterations and returns its :class:`StandardFormSolution` (``NUMERICAL_ERROR`` when it stalled,
+    met a singular normal matrix or a non-finite iterate; ``ITERATION_LIMIT`` when it used every iteration). The
+    cautious pass runs after a stall short of ``acceptable_tol``; the better pass is returned with the statuses and
+    messages described in :func:`solve_standard_form` and ``iterations`` counting both passes.
+    """
+    first = run_pass(False, max_iterations)
     passes, used = [first], first.iterations
     # NUMERICAL_ERROR: stalled, a singular normal matrix or a non-finite iterate; ITERATION_LIMIT is final.
-    stalled = first.status == Status.NUMERICAL_ERROR
-    if stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
-        passes.append(_mehrotra(A, b, c, upper, start, tol, max_iterations - used, regularisation, cautious=True))
+    first_stalled = first.status == Status.NUMERICAL_ERROR
+    if first_stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
+        passes.append(run_pass(True, max_iterations - used))
         used += passes[1].iterations
     result = min(passes, key=_worst_measure)
     history = "; ".join(f"{name} pass: {p.message or 'optimal'}" for name, p in zip(("first", "cautious"), passes))
     if result.status == Status.OPTIMAL:
         result = result._replace(message="" if result is first else history)
-    elif stalled and _worst_measure(result) <= acceptable_tol:
+    elif first_stalled and _worst_measure(result) <= acceptable_tol:
         message = f"solved to {_worst_measure(result):.1e} (not {tol:g}) after a stall: {history}"
         result = result._replace(status=Status.OPTIMAL, message=message)
-    elif stalled:
+    elif first_stalled:
         result = result._replace(status=Status.NUMERICAL_ERROR, message=history)
     else:
         result = result._replace(message=history)
-    multipliers = np.empty_like(result.multipliers)
-    multipliers[order] = result.multipliers
-    return result._replace(multipliers=multipliers, iterations=used)
+    return result._replace(iterations=used)
 
 
 def _worst_measure(solution: StandardFormSolution) -> float:
@@ -268,7 +286,7 @@ def _step_lengths(point: _Point, d_y, d_z, d_w) -> tuple[float, float]:
     return alpha_p, alpha_d
 
 
-def _stalled(history: list[tuple[float, float]], tol: float) -> bool:
+def stalled(history: list[tuple[float, float]], tol: float) -> bool:
     """No progress: the worst relative measure (primal residual, dual residual or gap) has not halved over
     ``STALL_WINDOW`` iterations in which ``mu`` fell 10^4-fold (the iterate is converging to a point where the
     measure stays), or neither it nor ``mu`` has fallen by a tenth over ``PROGRESS_WINDOW`` iterations (the
@@ -327,7 +345,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
             break
         mu = (float(y @ z) + float(v[bounded] @ w[bounded])) / n_comp
         history.append((max(primal_residual, dual_residual, gap), mu))
-        if _stalled(history, tol):
+        if stalled(history, tol):
             status, message = (
                 Status.NUMERICAL_ERROR,
                 f"stalled at iteration {iteration} (primal residual {primal_residual:.1e}, dual residual "

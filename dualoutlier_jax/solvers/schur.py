@@ -1,0 +1,233 @@
+"""Normal equations of known-rotation LPs through the reduced camera system (``jnp``, jit-able, float64).
+
+Every row of observation ``i`` touches the 3 columns of its point ``p_i`` and the 3 translation columns of its
+camera ``c_i``. With a row weight ``D >= 0`` the normal matrix ``N = G^T D G`` is ``[[U, W], [W^T, V]]``:
+``U`` block-diagonal over points (3x3), ``V`` block-diagonal over cameras (3x3) and ``W`` one 3x3 block per
+observation. The points are eliminated in closed form (3x3 inverses after a symmetric diagonal scaling), and the
+reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``, dense) is factorised by Cholesky. Every sum over
+observations is a ``jax.ops.segment_sum``; ``S`` is summed over the pairs of observations of one point.
+
+Unknowns are held as ``(X (P, 3), T (C, 3))``; camera 0 (the gauge, no translation columns) and every block that
+no row with ``D > 0`` touches get an identity block, so their entries solve to 0 for a zero right-hand side (the
+columns the host ``ipm`` drops). The feasibility program's extra multiplier borders ``N`` with one column
+``d = G^T D 1`` and a corner ``s``; :func:`bordered_solve` eliminates it with two reduced solves. Solves are
+refined against the unregularised matrix (applied as ``G^T D G v``, matrix-free) while that lowers the residual.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+REFINE_STEPS = 5  # iterative refinement steps per solve (the best iterate is kept), as in the host ipm
+
+
+class Layout(NamedTuple):
+    """Which point and camera each observation touches, and the observation pairs that share a point.
+
+    Attributes:
+        point, camera: ``(N,)`` int32 point and camera of every observation.
+        pair_a, pair_b: ``(K,)`` int32 observations of one point (every ordered pair, both orders and ``a == b``).
+        pair_block: ``(K,)`` int32 ``camera[a] * C + camera[b]``, the block of ``S`` the pair adds to.
+    """
+
+    point: jax.Array
+    camera: jax.Array
+    pair_a: jax.Array
+    pair_b: jax.Array
+    pair_block: jax.Array
+
+
+def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layout:
+    """The :class:`Layout` of observations with host indices ``point``, ``camera`` (``O(sum_p n_p^2)`` pairs)."""
+    point = np.asarray(point, np.int64)
+    camera = np.asarray(camera, np.int64)
+    order = np.argsort(point, kind="stable")
+    counts = np.bincount(point)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # Every ordered pair (a, b) of one point's observations: for each observation a of the point, all b.
+    per_obs = counts[point[order]]
+    pair_a = np.repeat(order, per_obs)
+    first = np.repeat(starts[point[order]], per_obs)
+    offset = np.arange(pair_a.size) - np.repeat(np.cumsum(per_obs) - per_obs, per_obs)
+    pair_b = order[first + offset]
+    block = camera[pair_a] * num_cameras + camera[pair_b]
+    as32 = lambda v: jnp.asarray(v, jnp.int32)
+    return Layout(as32(point), as32(camera), as32(pair_a), as32(pair_b), as32(block))
+
+
+def forward(coef: jax.Array, layout: Layout, X: jax.Array, T: jax.Array) -> jax.Array:
+    """``G (X, T)`` as ``(N, r)``: ``coef[:, :, :3] X[point] + coef[:, :, 3:] T[camera]`` (``coef (N, r, 6)``)."""
+    return jnp.einsum("nrq,nq->nr", coef[:, :, :3], X[layout.point]) + jnp.einsum(
+        "nrq,nq->nr", coef[:, :, 3:], T[layout.camera]
+    )
+
+
+def adjoint(coef: jax.Array, layout: Layout, v: jax.Array, num_points: int, num_cameras: int):
+    """``G^T v`` as ``(X (P, 3), T (C, 3))`` for row values ``v (N, r)``: two segment sums."""
+    X = jax.ops.segment_sum(jnp.einsum("nr,nrq->nq", v, coef[:, :, :3]), layout.point, num_points)
+    T = jax.ops.segment_sum(jnp.einsum("nr,nrq->nq", v, coef[:, :, 3:]), layout.camera, num_cameras)
+    return X, T
+
+
+def _inverse3(M: jax.Array) -> jax.Array:
+    """Inverses of symmetric positive definite ``(..., 3, 3)`` blocks by the adjugate, after scaling each block to a
+    unit diagonal (so blocks of any scale, and diagonals spanning many orders, keep their digits)."""
+    s = 1.0 / jnp.sqrt(jnp.diagonal(M, axis1=-2, axis2=-1))
+    A = M * s[..., :, None] * s[..., None, :]
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    d, e, f = A[..., 1, 1], A[..., 1, 2], A[..., 2, 2]
+    cof = jnp.stack(
+        [
+            jnp.stack([d * f - e * e, c * e - b * f, b * e - c * d], -1),
+            jnp.stack([c * e - b * f, a * f - c * c, b * c - a * e], -1),
+            jnp.stack([b * e - c * d, b * c - a * e, a * d - b * b], -1),
+        ],
+        -2,
+    )
+    det = a * cof[..., 0, 0] + b * cof[..., 1, 0] + c * cof[..., 2, 0]
+    return cof / det[..., None, None] * s[..., :, None] * s[..., None, :]
+
+
+class Factor(NamedTuple):
+    """One factorisation of ``N = G^T D G`` (regularised): what every solve with it needs.
+
+    Attributes:
+        D: ``(N, r)`` row weights; coef, layout: the rows.
+        U_inv: ``(P, 3, 3)`` inverses of the regularised point blocks; W: ``(N, 3, 3)`` observation blocks;
+        Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``3C x 3C``).
+        empty_X, empty_T: ``(P,)``, ``(C,)`` True for identity blocks (no row with weight touches them).
+    """
+
+    D: jax.Array
+    coef: jax.Array
+    layout: Layout
+    U_inv: jax.Array
+    W: jax.Array
+    Y: jax.Array
+    chol: jax.Array
+    empty_X: jax.Array
+    empty_T: jax.Array
+
+
+def _regularised(blocks: jax.Array, relative: float, floor: jax.Array):
+    """``(blocks + relative diag + floor I, empty)``; blocks with a zero trace become identities (``empty``)."""
+    diagonal = jnp.diagonal(blocks, axis1=-2, axis2=-1)
+    empty = jnp.sum(diagonal, axis=-1) <= 0
+    eye = jnp.eye(3, dtype=blocks.dtype)
+    raised = blocks + eye * (relative * diagonal + floor)[..., None, :]
+    return jnp.where(empty[:, None, None], eye, raised), empty
+
+
+def factor(coef, layout: Layout, D, num_points: int, num_cameras: int, relative: float, floor: float) -> Factor:
+    """Factorise ``G^T D G + R``, ``R`` diagonal: ``relative`` times its own diagonal plus ``floor`` times its
+    largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches."""
+    a, b = coef[:, :, :3], coef[:, :, 3:]
+    Da = D[:, :, None] * a
+    U = jax.ops.segment_sum(jnp.einsum("nri,nrj->nij", Da, a), layout.point, num_points)
+    V = jax.ops.segment_sum(jnp.einsum("nri,nrj->nij", D[:, :, None] * b, b), layout.camera, num_cameras)
+    W = jnp.einsum("nri,nrj->nij", Da, b)
+    largest = jnp.maximum(jnp.max(jnp.diagonal(U, axis1=-2, axis2=-1)), jnp.max(jnp.diagonal(V, axis1=-2, axis2=-1)))
+    scaled_floor = floor * jnp.maximum(largest, 1e-300)
+    U, empty_X = _regularised(U, relative, scaled_floor)
+    V, empty_T = _regularised(V, relative, scaled_floor)
+    U_inv = _inverse3(U)
+    Y = jnp.einsum("nij,njk->nik", U_inv[layout.point], W)
+    pairs = jnp.einsum("kia,kib->kab", W[layout.pair_a], Y[layout.pair_b])
+    coupling = jax.ops.segment_sum(pairs, layout.pair_block, num_cameras * num_cameras)
+    C = num_cameras
+    coupling = coupling.reshape(C, C, 3, 3).transpose(0, 2, 1, 3).reshape(3 * C, 3 * C)
+    S = _block_diagonal(V) - coupling
+    chol = jnp.linalg.cholesky(0.5 * (S + S.T))
+    return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T)
+
+
+def _block_diagonal(blocks: jax.Array) -> jax.Array:
+    """The ``(3C, 3C)`` matrix with ``blocks (C, 3, 3)`` on its diagonal."""
+    C = blocks.shape[0]
+    eye = jnp.eye(C, dtype=blocks.dtype)
+    return (eye[:, None, :, None] * blocks[:, :, None, :]).reshape(3 * C, 3 * C)
+
+
+def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
+    """``(X, T)`` solving the regularised ``N (X, T) = (rX, rT)`` once (no refinement): the camera system
+    ``S T = rT - W^T U^-1 rX``, then ``X = U^-1 (rX - W T)`` point by point."""
+    P, C = rX.shape[0], rT.shape[0]
+    rhs = rT - jax.ops.segment_sum(jnp.einsum("nij,ni->nj", f.Y, rX[f.layout.point]), f.layout.camera, C)
+    T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.reshape(-1)).reshape(C, 3)
+    coupled = jax.ops.segment_sum(jnp.einsum("nij,nj->ni", f.W, T[f.layout.camera]), f.layout.point, P)
+    X = jnp.einsum("pij,pj->pi", f.U_inv, rX - coupled)
+    return X, T
+
+
+def normal_matvec(f: Factor, X: jax.Array, T: jax.Array):
+    """The unregularised ``N (X, T) = G^T D G (X, T)``, with the identity on the empty blocks."""
+    P, C = X.shape[0], T.shape[0]
+    NX, NT = adjoint(f.coef, f.layout, f.D * forward(f.coef, f.layout, X, T), P, C)
+    return NX + jnp.where(f.empty_X[:, None], X, 0.0), NT + jnp.where(f.empty_T[:, None], T, 0.0)
+
+
+class Bordered(NamedTuple):
+    """The feasibility program's bordered matrix ``[[N, d], [d^T, s]]`` (``theta`` its extra unknown)."""
+
+    factor: Factor
+    dX: jax.Array
+    dT: jax.Array
+    corner: jax.Array
+    zX: jax.Array
+    zT: jax.Array
+    schur: jax.Array
+
+
+def bordered(f: Factor, corner, corner_regularised) -> Bordered:
+    """Prepare solves with ``[[N, d], [d^T, corner]]``, ``d = G^T D 1``: ``z = N^-1 d`` and the scalar Schur
+    complement ``corner_regularised - d^T z``, both once per factorisation."""
+    P, C = f.U_inv.shape[0], f.chol.shape[0] // 3
+    dX, dT = adjoint(f.coef, f.layout, f.D, P, C)
+    zX, zT = solve(f, dX, dT)
+    schur = corner_regularised - jnp.vdot(dX, zX) - jnp.vdot(dT, zT)
+    return Bordered(f, dX, dT, corner, zX, zT, schur)
+
+
+def _bordered_once(b: Bordered, rX, rT, r0):
+    vX, vT = reduced_solve(b.factor, rX, rT)
+    theta = (r0 - jnp.vdot(b.dX, vX) - jnp.vdot(b.dT, vT)) / b.schur
+    return vX - theta * b.zX, vT - theta * b.zT, theta
+
+
+def bordered_solve(b: Bordered, rX, rT, r0):
+    """``(X, T, theta)`` solving ``[[N, d], [d^T, corner]] (X, T, theta) = (rX, rT, r0)`` (refined)."""
+
+    def matvec(X, T, theta):
+        NX, NT = normal_matvec(b.factor, X, T)
+        return NX + theta * b.dX, NT + theta * b.dT, jnp.vdot(b.dX, X) + jnp.vdot(b.dT, T) + b.corner * theta
+
+    return _refined(rX, rT, r0, solver=lambda *r: _bordered_once(b, *r), matvec=matvec)
+
+
+def _plain_solver(f: Factor):
+    return lambda rX, rT: reduced_solve(f, rX, rT)
+
+
+def solve(f: Factor, rX, rT):
+    """``(X, T)`` solving ``N (X, T) = (rX, rT)``, refined against the unregularised ``N``."""
+    return _refined(rX, rT, solver=_plain_solver(f), matvec=lambda X, T: normal_matvec(f, X, T))
+
+
+def _refined(*rhs, solver, matvec):
+    """Solve by ``solver`` and refine ``REFINE_STEPS`` times against ``matvec``, keeping the iterate with the smallest
+    residual (a refinement step that does not lower it is not taken)."""
+    norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
+    residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
+    best = solver(*rhs)
+    best_norm = norm(residual(best))
+    for _ in range(REFINE_STEPS):
+        trial = tuple(s + c for s, c in zip(best, solver(*residual(best))))
+        trial_norm = norm(residual(trial))
+        better = trial_norm < best_norm
+        best = tuple(jnp.where(better, t, s) for t, s in zip(trial, best))
+        best_norm = jnp.where(better, trial_norm, best_norm)
+    return best
