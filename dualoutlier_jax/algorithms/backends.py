@@ -9,7 +9,7 @@ from typing import Protocol
 from ..problems.fractional import Problem
 from ..solvers.results import ProgramSolution
 
-BACKENDS = ("exact", "pdhg", "ipm")
+BACKENDS = ("exact", "pdhg", "ipm", "rcs")
 
 
 class Backend(Protocol):
@@ -21,7 +21,8 @@ class Backend(Protocol):
 
 def resolve_backend(backend) -> Backend:
     """``"exact"`` (cvxpy: HiGHS / Clarabel, needs the test extra), ``"pdhg"`` (JAX), ``"ipm"`` (sparse
-    interior point, LPs only), or a backend object."""
+    interior point, LPs only), ``"rcs"`` (JAX interior point on the reduced camera system, known-rotation LPs
+    only), or a backend object."""
     if not isinstance(backend, str):
         if not hasattr(backend, "solve"):
             raise TypeError(f"backend must be a name in {BACKENDS} or an object with a solve method, got {backend!r}")
@@ -38,4 +39,8 @@ def resolve_backend(backend) -> Backend:
         from ..solvers.ipm import IPMBackend
 
         return IPMBackend()
+    if backend == "rcs":
+        from ..solvers.rcs import RCSBackend
+
+        return RCSBackend()
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

@@ -219,15 +219,18 @@ def solve(f: Factor, rX, rT):
 
 def _refined(*rhs, solver, matvec):
     """Solve by ``solver`` and refine ``REFINE_STEPS`` times against ``matvec``, keeping the iterate with the smallest
-    residual (a refinement step that does not lower it is not taken)."""
+    residual (a refinement step that does not lower it is not taken). One loop body, so it compiles once."""
     norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
     residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
-    best = solver(*rhs)
-    best_norm = norm(residual(best))
-    for _ in range(REFINE_STEPS):
+    first = solver(*rhs)
+
+    def step(_, carry):
+        best, best_norm = carry
         trial = tuple(s + c for s, c in zip(best, solver(*residual(best))))
         trial_norm = norm(residual(trial))
         better = trial_norm < best_norm
         best = tuple(jnp.where(better, t, s) for t, s in zip(trial, best))
-        best_norm = jnp.where(better, trial_norm, best_norm)
+        return best, jnp.where(better, trial_norm, best_norm)
+
+    best, _ = jax.lax.fori_loop(0, REFINE_STEPS, step, (first, norm(residual(first))))
     return best

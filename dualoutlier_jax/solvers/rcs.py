@@ -1,0 +1,214 @@
+"""The ``rcs`` backend: the LPs of both algorithms on known-rotation problems by an interior-point method in JAX
+whose Newton systems are solved through the reduced camera system.
+
+Same programs, tolerances, statuses and interior duals as the host ``ipm`` backend
+(:class:`~dualoutlier_jax.solvers.ipm.IPMBackend`): the dual standard form of Algorithm 2's L1 LP or of
+Algorithm 1's feasibility LP (with the bound ``s >= slack_lower``), Mehrotra's predictor-corrector, stopping when
+the relative primal residual, dual residual and gap are all ``<= tol`` (``acceptable_tol`` after a stall), its duals
+in the relative interior of the optimal face (``interior_duals``), which Algorithm 1's support rule and
+certificates consume as they consume ``ipm``'s. Each iteration is jit-compiled (:mod:`.rcs_ipm`); its normal
+equations ``G^T D G`` are solved by eliminating the points (3x3 blocks) and factorising the ``3C x 3C`` camera
+system by Cholesky (:mod:`.schur`), so the work per iteration is linear in the observations plus ``O(C^3)``.
+Only known-rotation problems with max-norm residuals (``kind == "known_rotation"``, ``norm == "linf"``) are
+solved; float64 must be enabled (:mod:`.precision`).
+
+Sharding: ``RCSBackend(mesh=device_mesh("obs"))`` splits the observations (rows, their duals and every sum over
+them) over the devices of a 1-D :class:`jax.sharding.Mesh`; the per-point and per-camera sums and ``S`` are then
+combined across devices by XLA's all-reduce (the camera system is replicated, being small). The values equal one
+device's to rounding. Multi-host: in every process, before any other JAX call, run
+``jax.distributed.initialize(coordinator_address="host0:1234", num_processes=N, process_id=i)`` (on Cloud TPU and
+SLURM / Open MPI clusters ``jax.distributed.initialize()`` finds them itself); ``jax.devices()`` then lists every
+process's devices, ``device_mesh("obs")`` spans them, and every process runs the same solve on the same problem
+(built from the same files) and gets the same result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from ..problems.fractional import Problem, remembered
+from ..problems.rows import host_rows
+from . import schur
+from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution
+from .precision import require_float64
+from .rcs_ipm import Program, Rows, Sizes, solve_program
+from .results import PROGRAMS, ProgramSolution, Status, lp_solution
+
+_LAYOUTS: dict[int, tuple] = {}
+
+
+def problem_layout(problem: Problem) -> tuple[schur.Layout, int, int]:
+    """``(layout, P, C)``: the observations' points and cameras from the problem's columns (camera 0, the gauge,
+    has zero translation coefficients), remembered per problem (Algorithm 1 solves one problem many times)."""
+    return remembered(_LAYOUTS, problem, _layout)
+
+
+def _layout(problem: Problem):
+    num_points = int(problem.aux["num_points"])
+    num_cameras = int(problem.aux["Q"].shape[-3])
+    cols = np.asarray(problem.cols)
+    point = cols[:, 0] // 3
+    t_col = cols[:, 3]
+    camera = np.where(t_col >= 3 * num_points, (t_col - 3 * num_points) // 3 + 1, 0)
+    return schur.make_layout(point, camera, num_cameras), num_points, num_cameras
+
+
+def check_known_rotation(problem: Problem, backend: str = "rcs") -> None:
+    """ValueError unless ``problem`` is one known-rotation LP (the only kind the reduced camera system fits)."""
+    if problem.batch_shape:
+        raise ValueError(f"the {backend} backend solves one problem at a time; index the batch first")
+    if problem.kind != "known_rotation":
+        raise ValueError(
+            f"the {backend} backend solves known-rotation structure and motion only; got a {problem.kind!r} problem "
+            "(use 'ipm', 'pdhg' or 'exact')"
+        )
+    if problem.norm != "linf":
+        raise ValueError(f"the {backend} backend solves LPs only (norm 'linf'); got norm {problem.norm!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RCSBackend:
+    """Both algorithms' LPs on known-rotation problems by the JAX interior-point method (module docstring).
+
+    Attributes:
+        tol, acceptable_tol, max_iterations, regularisation: as :class:`~dualoutlier_jax.solvers.ipm.IPMBackend`
+            (the same defaults and meaning).
+        mesh: a 1-D :class:`jax.sharding.Mesh` to split the observations over (``None``: default device).
+    """
+
+    tol: float = 1e-10
+    acceptable_tol: float = 1e-8
+    max_iterations: int = 200
+    regularisation: float = 1e-15
+    mesh: Mesh | None = None
+    name: str = "rcs"
+
+    def __post_init__(self):
+        IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)  # the same checks
+        if self.mesh is not None and len(self.mesh.axis_names) != 1:
+            raise ValueError(f"mesh must be 1-D, got axes {self.mesh.axis_names}")
+
+    def solve(
+        self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None, slack_lower: float = 0.0
+    ) -> ProgramSolution:
+        """Solve ``program`` over ``mask & active``; ``weights`` weight the slacks of ``"l1"``, ``slack_lower``
+        replaces the bound ``s >= 0`` of ``"feasibility"``; ``warm_start`` is accepted and ignored (as ``ipm``).
+        ValueError for any problem but a single known-rotation LP."""
+        if program not in PROGRAMS:
+            raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
+        check_known_rotation(problem)
+        require_float64(problem, "the rcs backend")
+        if not np.isfinite(slack_lower) or slack_lower > 0:
+            raise ValueError(f"slack_lower must be finite and <= 0, got {slack_lower}")
+        m = problem.num_measurements
+        weights = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
+        if weights.shape != (m,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+            raise ValueError(f"weights must be {m} finite nonnegative values")
+        begin = time.perf_counter()
+        active = np.asarray(problem.mask) & (np.ones(m, bool) if active is None else np.asarray(active, bool))
+        if not active.any():
+            raise ValueError("no active measurements: the program is empty")
+        coef, rhs = host_rows(problem)
+        r = coef.shape[1]
+        costs = np.repeat(weights[:, None], r, axis=1) if program == "l1" else np.ones((m, r))
+        active_rows = np.repeat(active[:, None], r, axis=1)
+        largest = float(costs[active_rows].max(initial=0.0))
+        live = active_rows & (costs > WEIGHT_FLOOR * largest)
+        if not live.any():  # every weight is 0: any x is optimal, with value 0
+            solution = StandardFormSolution(None, None, Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
+            _, num_points, num_cameras = problem_layout(problem)
+            X, T, y_rows = np.zeros((num_points, 3)), np.zeros((num_cameras, 3)), np.zeros((m, r))
+        else:
+            solution, X, T, y_rows = self._solve(problem, program, coef, rhs, costs, live, slack_lower)
+        return _packaged(problem, program, solution, X, T, y_rows, coef, rhs, costs, active_rows, slack_lower, begin)
+
+    def _solve(self, problem, program, coef, rhs, costs, live, slack_lower):
+        """The interior-point solve on the device(s): ``(solution, X, T, row duals (m, r))`` on the host."""
+        layout, num_points, num_cameras = problem_layout(problem)
+        l1 = program == "l1"
+        dtype = coef.dtype
+        extra = 0 if l1 else 1
+        prog = Program(
+            coef=jnp.asarray(coef),
+            layout=layout,
+            c=Rows(jnp.asarray(rhs), jnp.full((extra,), -float(slack_lower), dtype)),
+            upper=Rows(
+                jnp.asarray(np.where(live, costs, 0.0) if l1 else np.zeros_like(costs)), jnp.zeros(extra, dtype)
+            ),
+            live=Rows(jnp.asarray(live), jnp.ones(extra, bool)),
+            bounded=Rows(jnp.asarray(live if l1 else np.zeros_like(live)), jnp.zeros(extra, bool)),
+        )
+        m = coef.shape[0]
+        if self.mesh is not None:
+            prog = shard_program(prog, self.mesh)
+        solution = solve_program(
+            prog,
+            Sizes(num_points, num_cameras, extra),
+            tol=self.tol,
+            acceptable_tol=self.acceptable_tol,
+            max_iterations=self.max_iterations,
+            regularisation=self.regularisation,
+        )
+        X, T, _ = (np.asarray(part) for part in jax.device_get(solution.multipliers))
+        y_obs = np.asarray(jax.device_get(solution.y.obs))[:m]
+        y_rows = np.where(live, np.clip(y_obs, 0.0, np.where(l1, costs, np.inf)), 0.0)
+        return solution, X, T, y_rows
+
+
+def shard_program(prog: Program, mesh: Mesh) -> Program:
+    """``prog`` with its observation axis padded to a multiple of the mesh size (frozen rows on point 0 and camera
+    0) and split over ``mesh``; the pairs of the camera system and the extra column are replicated."""
+    axis = mesh.axis_names[0]
+    m = prog.coef.shape[0]
+    extra = (-m) % mesh.size
+    pad = lambda leaf, value=0: jnp.pad(leaf, [(0, extra)] + [(0, 0)] * (leaf.ndim - 1), constant_values=value)
+    split = lambda leaf: jax.device_put(leaf, NamedSharding(mesh, P(axis)))
+    whole = lambda leaf: jax.device_put(leaf, NamedSharding(mesh, P()))
+    rows = lambda r, value=0: Rows(split(pad(r.obs, value)), whole(r.extra))
+    layout = prog.layout._replace(point=split(pad(prog.layout.point)), camera=split(pad(prog.layout.camera)))
+    layout = layout._replace(pair_a=whole(layout.pair_a), pair_b=whole(layout.pair_b))
+    layout = layout._replace(pair_block=whole(layout.pair_block))
+    return Program(
+        coef=split(pad(prog.coef)),
+        layout=layout,
+        c=rows(prog.c),
+        upper=rows(prog.upper),
+        live=rows(prog.live, False),
+        bounded=rows(prog.bounded, False),
+    )
+
+
+def _packaged(problem, program, solution, X, T, y_rows, coef, rhs, costs, active_rows, slack_lower, begin):
+    """The :class:`ProgramSolution` of ``ipm``'s layout: ``x = (X, T[1:])``, slacks and value from ``x``."""
+    x = np.concatenate([X.reshape(-1), T[1:].reshape(-1)])
+    residual = np.einsum("mrq,mq->mr", coef[:, :, :3], X[np.asarray(problem.cols)[:, 0] // 3])
+    layout, num_points, _ = problem_layout(problem)
+    residual += np.einsum("mrq,mq->mr", coef[:, :, 3:], T[np.asarray(layout.camera)]) - rhs
+    row_slack = np.where(active_rows, np.maximum(0.0, residual), 0.0)
+    if program == "l1":
+        value = float(np.sum(costs * row_slack))
+    else:
+        value = max(float(slack_lower), float(residual[active_rows].max()))
+    detail = (
+        f"{solution.iterations} interior-point iterations; relative primal residual "
+        f"{solution.primal_residual:.1e}, dual residual {solution.dual_residual:.1e}, gap {solution.gap:.1e}"
+    )
+    return lp_solution(
+        x,
+        value,
+        y_rows,
+        row_slack,
+        measurement_dim=problem.measurement_dim,
+        status=solution.status,
+        iterations=solution.iterations,
+        seconds=time.perf_counter() - begin,
+        message=solution.message if solution.status == Status.OPTIMAL else f"{solution.message}; {detail}",
+        interior_duals=True,
+    )

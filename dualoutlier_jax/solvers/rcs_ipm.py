@@ -1,0 +1,352 @@
+"""Mehrotra predictor-corrector in JAX for known-rotation LPs, on the reduced camera system (:mod:`.schur`).
+
+The program is the host ``ipm``'s bounded standard form (see :mod:`dualoutlier_jax.solvers.ipm`)
+
+    min_y c^T y   s.t.   A y = b,   0 <= y <= u,
+
+with ``y`` one entry per row of every observation (``(N, r)``) plus, for ``"feasibility"``, the bound's
+multiplier ``y_0`` (``extra``, shape ``(E,)``, ``E`` = 0 or 1). ``A y = G^T y`` for ``"l1"`` and
+``(G^T y, 1^T y + y_0)`` for ``"feasibility"``; the multipliers ``lambda = (X (P, 3), T (C, 3), theta (E,))`` are
+the program's primal unknowns. Rows that are not live (inactive or padded measurements, weight below the
+floor) are frozen: weight ``D = 0``, no step, and left out of every sum, so one compiled iteration serves every
+active set of a problem.
+
+Each iteration is one jit-compiled function (:func:`iterate`); the host runs the loop, with the ``ipm``'s
+termination test (relative primal residual, dual residual and gap all ``<= tol``), stall test
+(:func:`~dualoutlier_jax.solvers.ipm.stalled`) and two-pass policy
+(:func:`~dualoutlier_jax.solvers.ipm.combine_passes`), so statuses mean what they mean there.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import schur
+from .ipm import (
+    CAUTIOUS_NEIGHBOURHOOD,
+    CAUTIOUS_STEP_FRACTION,
+    PRIMAL_REG,
+    REGULARISATION_FLOOR,
+    START_MARGIN,
+    STEP_FRACTION,
+    StandardFormSolution,
+    combine_passes,
+    stalled,
+)
+from .results import Status
+
+_tm = jax.tree_util.tree_map
+
+
+class Rows(NamedTuple):
+    """A vector over the standard form's variables: ``obs (N, r)`` rows and ``extra (E,)``."""
+
+    obs: jax.Array
+    extra: jax.Array
+
+
+class Program(NamedTuple):
+    """The standard form on the rows of a known-rotation problem.
+
+    Attributes:
+        coef: ``(N, r, 6)`` row coefficients on ``(X_point, T_camera)``; layout: :class:`~.schur.Layout`.
+        c, upper: :class:`Rows` costs and upper bounds (``upper`` 0 where unbounded).
+        live, bounded: :class:`Rows` of bools (frozen rows are not live; ``bounded``: a finite upper bound).
+    """
+
+    coef: jax.Array
+    layout: schur.Layout
+    c: Rows
+    upper: Rows
+    live: Rows
+    bounded: Rows
+
+
+class Sizes(NamedTuple):
+    """Static sizes: points, cameras and ``E`` (1 for the feasibility program's extra column, else 0)."""
+
+    points: int
+    cameras: int
+    extra: int
+
+
+class State(NamedTuple):
+    """An interior iterate: ``y``, ``z`` (duals of ``y >= 0``), ``w`` (duals of ``y <= u``) and ``lam``."""
+
+    y: Rows
+    z: Rows
+    w: Rows
+    lam: tuple
+
+
+def _sum(rows: Rows) -> jax.Array:
+    return jnp.sum(rows.obs) + jnp.sum(rows.extra)
+
+
+def _where(mask: Rows, a: Rows, b) -> Rows:
+    b = b if isinstance(b, Rows) else Rows(jnp.full_like(a.obs, b), jnp.full_like(a.extra, b))
+    return _tm(jnp.where, mask, a, b)
+
+
+def apply_A(prog: Program, sizes: Sizes, y: Rows) -> tuple:
+    """``A y`` as ``(X, T, theta)`` (frozen rows count as 0)."""
+    live = _where(prog.live, y, 0.0)
+    X, T = schur.adjoint(prog.coef, prog.layout, live.obs, sizes.points, sizes.cameras)
+    theta = jnp.full((sizes.extra,), _sum(live))
+    return X, T, theta
+
+
+def apply_AT(prog: Program, sizes: Sizes, lam: tuple) -> Rows:
+    """``A^T lambda`` as :class:`Rows`."""
+    X, T, theta = lam
+    obs = schur.forward(prog.coef, prog.layout, X, T) + jnp.sum(theta)
+    return Rows(obs, theta)
+
+
+def _b(sizes: Sizes, dtype) -> tuple:
+    P, C, E = sizes
+    return jnp.zeros((P, 3), dtype), jnp.zeros((C, 3), dtype), jnp.ones((E,), dtype)
+
+
+def _norm(parts) -> jax.Array:
+    return jnp.sqrt(sum(jnp.vdot(p, p) for p in jax.tree_util.tree_leaves(parts)))
+
+
+def normal_solver(prog: Program, sizes: Sizes, D: Rows, regularisation):
+    """A function ``r -> (A D A^T)^-1 r`` (``r = (X, T, theta)``) through the reduced camera system, bordered by
+    the extra column when ``E == 1``; the regularisation is the host ``ipm``'s (``regularisation`` times the
+    diagonal plus ``REGULARISATION_FLOOR`` times its largest entry)."""
+    f = schur.factor(prog.coef, prog.layout, D.obs, sizes.points, sizes.cameras, regularisation, REGULARISATION_FLOOR)
+    if not sizes.extra:
+        return lambda r: (*schur.solve(f, r[0], r[1]), r[2])
+    corner = jnp.sum(D.obs) + jnp.sum(D.extra)
+    b = schur.bordered(f, corner, corner * (1.0 + regularisation) + REGULARISATION_FLOOR * corner)
+    return lambda r: (lambda X, T, theta: (X, T, jnp.reshape(theta, (1,))))(*schur.bordered_solve(b, *r[:2], r[2][0]))
+
+
+def _cost_scale(prog: Program) -> jax.Array:
+    return jnp.maximum(1.0, jnp.max(jnp.abs(_where(prog.live, prog.c, 0.0).obs), initial=0.0))
+
+
+@functools.partial(jax.jit, static_argnames=("sizes",))
+def start(prog: Program, sizes: Sizes, regularisation) -> State:
+    """The host ``ipm``'s start: ``y`` in the middle of its box (``1 / #live`` when unbounded), the least-squares
+    multipliers ``(A A^T)^-1 A c``, and ``z``, ``w`` the two parts of ``c - A^T lambda`` plus a margin."""
+    ones = _tm(lambda live: live.astype(prog.coef.dtype), prog.live)
+    count = _sum(ones)
+    y = _where(prog.bounded, _tm(lambda u: 0.5 * u, prog.upper), Rows(*(jnp.ones_like(v) for v in ones)))
+    y = _where(prog.bounded, y, _tm(lambda v: v / jnp.maximum(count, 1.0), y))
+    y = _where(prog.live, y, 1.0)
+    lam = normal_solver(prog, sizes, ones, regularisation)(apply_A(prog, sizes, prog.c))
+    fit = _where(prog.live, _tm(jnp.subtract, prog.c, apply_AT(prog, sizes, lam)), 0.0)
+    margin = START_MARGIN * jnp.maximum(_sum(_tm(jnp.abs, fit)) / count, 1e-12 * _cost_scale(prog))
+    z = _where(prog.live, _tm(lambda f: jnp.maximum(f, 0.0) + margin, fit), 1.0)
+    w = _where(prog.bounded, _tm(lambda f: jnp.maximum(-f, 0.0) + margin, fit), 0.0)
+    return State(y, z, w, lam)
+
+
+def _gap_slack(prog: Program, y: Rows) -> Rows:
+    """``v = u - y`` on the bounded rows, 1 elsewhere."""
+    return _where(prog.bounded, _tm(jnp.subtract, prog.upper, y), 1.0)
+
+
+@functools.partial(jax.jit, static_argnames=("sizes",))
+def measures(prog: Program, sizes: Sizes, state: State) -> jax.Array:
+    """``(primal residual, dual residual, gap, mu)``: the relative measures of the termination test and the mean
+    complementarity product, over the live rows."""
+    y, z, w, lam = state
+    v = _gap_slack(prog, y)
+    b = _b(sizes, prog.coef.dtype)
+    r_p = _tm(jnp.subtract, b, apply_A(prog, sizes, y))
+    r_d = _where(prog.live, _tm(lambda c, a, z, w: c - a - z + w, prog.c, apply_AT(prog, sizes, lam), z, w), 0.0)
+    primal = _sum(_where(prog.live, _tm(jnp.multiply, prog.c, y), 0.0))
+    dual = jnp.sum(b[2] * lam[2]) - _sum(_where(prog.bounded, _tm(jnp.multiply, prog.upper, w), 0.0))
+    norm_c = 1.0 + _norm(_where(prog.live, prog.c, 0.0))
+    gap = jnp.abs(primal - dual) / (1.0 + jnp.abs(primal))
+    return jnp.stack([_norm(r_p) / (1.0 + _norm(b)), _norm(r_d) / norm_c, gap, _mu(prog, y, z, w, v)])
+
+
+def _mu(prog: Program, y, z, w, v) -> jax.Array:
+    products = _sum(_where(prog.live, _tm(jnp.multiply, y, z), 0.0))
+    products += _sum(_where(prog.bounded, _tm(jnp.multiply, v, w), 0.0))
+    count = _sum(_tm(lambda a: a.astype(y.obs.dtype), prog.live)) + _sum(
+        _tm(lambda a: a.astype(y.obs.dtype), prog.bounded)
+    )
+    return products / count
+
+
+def _direction(prog, sizes, solve_normal, D, r_p, r_d, point, r_yz, r_vw):
+    """``(dy, dlambda, dz, dw)`` for the complementarity targets ``r_yz``, ``r_vw`` (the host ``ipm``'s normal
+    equations; frozen rows do not move)."""
+    y, z, w, v = point
+    rho = _tm(
+        lambda rd, ryz, y, rvw, v, bd: rd - ryz / y + jnp.where(bd, rvw / v, 0.0), r_d, r_yz, y, r_vw, v, prog.bounded
+    )
+    rhs = _tm(jnp.add, r_p, apply_A(prog, sizes, _tm(jnp.multiply, D, rho)))
+    d_lam = solve_normal(rhs)
+    d_y = _tm(lambda D, a, rho: D * (a - rho), D, apply_AT(prog, sizes, d_lam), rho)
+    d_z = _where(prog.live, _tm(lambda ryz, z, dy, y: (ryz - z * dy) / y, r_yz, z, d_y, y), 0.0)
+    d_w = _where(prog.bounded, _tm(lambda rvw, w, dy, v: (rvw + w * dy) / v, r_vw, w, d_y, v), 0.0)
+    return d_y, d_lam, d_z, d_w
+
+
+def _max_step(mask: Rows, value: Rows, direction: Rows) -> jax.Array:
+    """Largest ``alpha <= 1`` with ``value + alpha direction >= 0`` on the ``mask`` rows."""
+    ratios = _tm(
+        lambda m, x, d: jnp.where(m & (d < 0), -x / jnp.where(d < 0, d, -1.0), jnp.inf), mask, value, direction
+    )
+    return jnp.minimum(1.0, jnp.min(jnp.stack([jnp.min(r, initial=jnp.inf) for r in ratios])))
+
+
+def _step_lengths(prog, point, d_y, d_z, d_w):
+    """The longest primal and dual steps that keep ``y, u - y`` and ``z, w`` nonnegative."""
+    y, z, w, v = point
+    alpha_p = jnp.minimum(_max_step(prog.live, y, d_y), _max_step(prog.bounded, v, _tm(jnp.negative, d_y)))
+    alpha_d = jnp.minimum(_max_step(prog.live, z, d_z), _max_step(prog.bounded, w, d_w))
+    return alpha_p, alpha_d
+
+
+def _centred_step(prog, alpha, point, d_y, d_z, d_w):
+    """The longest step ``<= alpha`` (shrunk by 0.8 at a time, 40 times at most) whose products ``y z`` and
+    ``(u - y) w`` all stay ``>= CAUTIOUS_NEIGHBOURHOOD`` times their mean (the host ``ipm``'s cautious pass)."""
+    y, z, w, v = point
+
+    def inside(a):
+        yz = _tm(lambda y, dy, z, dz: (y + a * dy) * (z + a * dz), y, d_y, z, d_z)
+        vw = _tm(lambda v, dy, w, dw: (v - a * dy) * (w + a * dw), v, d_y, w, d_w)
+        mean = _mu(
+            prog,
+            _tm(lambda y, dy: y + a * dy, y, d_y),
+            _tm(lambda z, dz: z + a * dz, z, d_z),
+            _tm(lambda w, dw: w + a * dw, w, d_w),
+            _tm(lambda v, dy: v - a * dy, v, d_y),
+        )
+        low = jnp.minimum(
+            jnp.min(jnp.stack([jnp.min(r, initial=jnp.inf) for r in _where(prog.live, yz, jnp.inf)])),
+            jnp.min(jnp.stack([jnp.min(r, initial=jnp.inf) for r in _where(prog.bounded, vw, jnp.inf)])),
+        )
+        return low >= CAUTIOUS_NEIGHBOURHOOD * mean
+
+    def body(carry):
+        a, k = carry
+        return a * 0.8, k + 1
+
+    alpha, _ = jax.lax.while_loop(lambda c: (c[1] < 40) & ~inside(c[0]), body, (alpha, 0))
+    return alpha
+
+
+@functools.partial(jax.jit, static_argnames=("sizes", "cautious"))
+def iterate(prog: Program, sizes: Sizes, state: State, regularisation, cautious: bool):
+    """One predictor-corrector iteration of the host ``ipm`` (``cautious``: its second pass, one step length kept
+    in the neighbourhood of the path); returns ``(state, measures(state), finite)``, ``finite`` False when the
+    normal matrix could not be factorised or the step is not finite (the state is then unusable)."""
+    y, z, w, lam = state
+    v = _gap_slack(prog, y)
+    point = (y, z, w, v)
+    r_p = _tm(jnp.subtract, _b(sizes, prog.coef.dtype), apply_A(prog, sizes, y))
+    r_d = _where(prog.live, _tm(lambda c, a, z, w: c - a - z + w, prog.c, apply_AT(prog, sizes, lam), z, w), 0.0)
+    mu = _mu(prog, y, z, w, v)
+    inv_D = _tm(lambda z, y, bd, w, v: z / y + jnp.where(bd, w / v, 0.0), z, y, prog.bounded, w, v)
+    D = _where(prog.live, _tm(lambda i: 1.0 / (i + PRIMAL_REG * _cost_scale(prog)), inv_D), 0.0)
+    solve_normal = normal_solver(prog, sizes, D, regularisation)
+    direction = functools.partial(_direction, prog, sizes, solve_normal, D, r_p, r_d, point)
+    r_yz = _where(prog.live, _tm(lambda y, z: -y * z, y, z), 0.0)
+    r_vw = _where(prog.bounded, _tm(lambda v, w: -v * w, v, w), 0.0)
+    zeros = _tm(jnp.zeros_like, (y, lam, z, w))
+
+    def predict_correct(_, carry):
+        """Pass 0: the affine direction, and from it the corrector's targets; pass 1: the corrected direction
+        (a loop of two, so the direction compiles once)."""
+        r_yz, r_vw, _ = carry
+        d_y, d_lam, d_z, d_w = direction(r_yz, r_vw)
+        alpha_p, alpha_d = _step_lengths(prog, point, d_y, d_z, d_w)
+        y_a = _tm(lambda y, d: y + alpha_p * d, y, d_y)
+        z_a = _tm(lambda z, d: z + alpha_d * d, z, d_z)
+        w_a = _tm(lambda w, d: w + alpha_d * d, w, d_w)
+        mu_affine = _mu(prog, y_a, z_a, w_a, _gap_slack(prog, y_a))
+        sigma = jnp.where(mu > 0, jnp.minimum(1.0, (mu_affine / jnp.where(mu > 0, mu, 1.0)) ** 3), 0.0)
+        r_yz = _where(prog.live, _tm(lambda y, z, dy, dz: sigma * mu - y * z - dy * dz, y, z, d_y, d_z), 0.0)
+        r_vw = _where(prog.bounded, _tm(lambda v, w, dy, dw: sigma * mu - v * w + dy * dw, v, w, d_y, d_w), 0.0)
+        return r_yz, r_vw, (d_y, d_lam, d_z, d_w)
+
+    _, _, (d_y, d_lam, d_z, d_w) = jax.lax.fori_loop(0, 2, predict_correct, (r_yz, r_vw, zeros))
+    alpha_p, alpha_d = _step_lengths(prog, point, d_y, d_z, d_w)
+    if cautious:
+        alpha = _centred_step(prog, CAUTIOUS_STEP_FRACTION * jnp.minimum(alpha_p, alpha_d), point, d_y, d_z, d_w)
+        alpha_p = alpha_d = alpha
+    else:
+        alpha_p, alpha_d = STEP_FRACTION * alpha_p, STEP_FRACTION * alpha_d
+    new = _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]))
+    return new, measures(prog, sizes, new), finite
+
+
+def _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w) -> State:
+    """The iterate after the steps, kept strictly inside its bounds as the host ``ipm`` keeps it."""
+    y, z, w, lam = state
+    y = _tm(lambda y, d: jnp.maximum(y + alpha_p * d, 1e-300), y, d_y)
+    y = _where(prog.bounded, _tm(lambda y, u: jnp.minimum(y, u * (1 - 1e-16) - 1e-300), y, prog.upper), y)
+    lam = _tm(lambda l, d: l + alpha_d * d, lam, d_lam)
+    z = _tm(lambda z, d: jnp.maximum(z + alpha_d * d, 1e-300), z, d_z)
+    w = _where(prog.bounded, _tm(lambda w, d: jnp.maximum(w + alpha_d * d, 1e-300), w, d_w), 0.0)
+    return State(y, z, w, lam)
+
+
+def _one_pass(prog, sizes, first: State, regularisation, tol, max_iterations, cautious) -> StandardFormSolution:
+    """One pass from ``first`` with the host ``ipm``'s termination and stall tests (host loop over :func:`iterate`)."""
+    state, values = first, np.asarray(measures(prog, sizes, first))
+    status, message = Status.ITERATION_LIMIT, f"no convergence to {tol:g} in {max_iterations} iterations"
+    history, iteration = [], 0
+    for iteration in range(max_iterations + 1):
+        primal_residual, dual_residual, gap, mu = (float(v) for v in values)
+        if not all(np.isfinite((primal_residual, dual_residual, gap))):
+            status, message = Status.NUMERICAL_ERROR, f"non-finite iterate at iteration {iteration}"
+            break
+        worst = max(primal_residual, dual_residual, gap)
+        if worst <= tol:
+            status, message = Status.OPTIMAL, ""
+            break
+        history.append((worst, mu))
+        if stalled(history, tol):
+            status, message = (
+                Status.NUMERICAL_ERROR,
+                f"stalled at iteration {iteration} (primal residual {primal_residual:.1e}, dual residual "
+                f"{dual_residual:.1e}, gap {gap:.1e})",
+            )
+            break
+        if iteration == max_iterations:
+            break
+        stepped = _regularised_step(prog, sizes, state, regularisation, cautious)
+        if stepped is None:
+            status, message = Status.NUMERICAL_ERROR, f"singular normal matrix at iteration {iteration}"
+            break
+        state, values = stepped
+    return StandardFormSolution(state.y, state.lam, status, iteration, primal_residual, dual_residual, gap, message)
+
+
+def _regularised_step(prog, sizes, state, regularisation, cautious):
+    """:func:`iterate` with the regularisation, then 1e3 and 1e6 times it where the step is not finite (the host
+    ``ipm``'s retries of a failed factorisation); ``None`` when all three fail."""
+    for reg in (regularisation, 1e3 * regularisation, 1e6 * regularisation):
+        new, values, finite = iterate(prog, sizes, state, reg, cautious)
+        if bool(finite):
+            return new, np.asarray(values)
+    return None
+
+
+def solve_program(prog: Program, sizes: Sizes, *, tol, acceptable_tol, max_iterations, regularisation):
+    """Both passes of the predictor-corrector on ``prog`` (statuses and messages of
+    :func:`~dualoutlier_jax.solvers.ipm.solve_standard_form`); ``y`` is :class:`Rows`, ``multipliers``
+    ``(X, T, theta)``."""
+    first = start(prog, sizes, regularisation)
+    return combine_passes(
+        lambda cautious, iterations: _one_pass(prog, sizes, first, regularisation, tol, iterations, cautious),
+        tol=tol,
+        acceptable_tol=acceptable_tol,
+        max_iterations=max_iterations,
+    )
