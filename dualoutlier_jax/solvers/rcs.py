@@ -10,7 +10,9 @@ certificates consume as they consume ``ipm``'s. Each iteration is jit-compiled (
 equations ``G^T D G`` are solved by eliminating the points (3x3 blocks) and factorising the ``3C x 3C`` camera
 system by Cholesky (:mod:`.schur`), so the work per iteration is linear in the observations plus ``O(C^3)``.
 Only known-rotation problems with max-norm residuals (``kind == "known_rotation"``, ``norm == "linf"``) are
-solved; float64 must be enabled (:mod:`.precision`).
+solved; float64 must be enabled (:mod:`.precision`). Programs on fewer than ``1 / SMALL_FRACTION`` of the
+measurements (Algorithm 1's certification solves on a removed set alone) are handed to the host ``ipm`` (same
+program, same tolerances, on the active rows only).
 
 Sharding: ``RCSBackend(mesh=device_mesh("obs"))`` splits the observations (rows, their duals and every sum over
 them) over the devices of a 1-D :class:`jax.sharding.Mesh`; the per-point and per-camera sums and ``S`` are then
@@ -42,6 +44,10 @@ from .rcs_ipm import Program, Rows, Sizes, solve_program
 from .results import PROGRAMS, ProgramSolution, Status, lp_solution
 
 _LAYOUTS: dict[int, tuple] = {}
+# A program on fewer than 1 / SMALL_FRACTION of the problem's measurements (Algorithm 1's certification solves on a
+# removed set alone) goes to the host ipm: the same program and tolerances on the active rows only, where the
+# compiled iteration would carry every frozen row of the problem.
+SMALL_FRACTION = 16
 
 
 def problem_layout(problem: Problem) -> tuple[schur.Layout, int, int]:
@@ -115,6 +121,9 @@ class RCSBackend:
         active = np.asarray(problem.mask) & (np.ones(m, bool) if active is None else np.asarray(active, bool))
         if not active.any():
             raise ValueError("no active measurements: the program is empty")
+        if active.sum() * SMALL_FRACTION < int(np.sum(problem.mask)):
+            host = IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)
+            return host.solve(problem, program, active=active, weights=weights, slack_lower=slack_lower)
         coef, rhs = host_rows(problem)
         r = coef.shape[1]
         costs = np.repeat(weights[:, None], r, axis=1) if program == "l1" else np.ones((m, r))
@@ -131,35 +140,40 @@ class RCSBackend:
 
     def _solve(self, problem, program, coef, rhs, costs, live, slack_lower):
         """The interior-point solve on the device(s): ``(solution, X, T, row duals (m, r))`` on the host."""
-        layout, num_points, num_cameras = problem_layout(problem)
-        l1 = program == "l1"
-        dtype = coef.dtype
-        extra = 0 if l1 else 1
-        prog = Program(
-            coef=jnp.asarray(coef),
-            layout=layout,
-            c=Rows(jnp.asarray(rhs), jnp.full((extra,), -float(slack_lower), dtype)),
-            upper=Rows(
-                jnp.asarray(np.where(live, costs, 0.0) if l1 else np.zeros_like(costs)), jnp.zeros(extra, dtype)
-            ),
-            live=Rows(jnp.asarray(live), jnp.ones(extra, bool)),
-            bounded=Rows(jnp.asarray(live if l1 else np.zeros_like(live)), jnp.zeros(extra, bool)),
-        )
-        m = coef.shape[0]
+        prog, sizes = standard_form(problem, program, coef, rhs, costs, live, slack_lower)
         if self.mesh is not None:
             prog = shard_program(prog, self.mesh)
         solution = solve_program(
             prog,
-            Sizes(num_points, num_cameras, extra),
+            sizes,
             tol=self.tol,
             acceptable_tol=self.acceptable_tol,
             max_iterations=self.max_iterations,
             regularisation=self.regularisation,
         )
         X, T, _ = (np.asarray(part) for part in jax.device_get(solution.multipliers))
-        y_obs = np.asarray(jax.device_get(solution.y.obs))[:m]
-        y_rows = np.where(live, np.clip(y_obs, 0.0, np.where(l1, costs, np.inf)), 0.0)
-        return solution, X, T, y_rows
+        y_obs = np.asarray(jax.device_get(solution.y.obs))[: coef.shape[0]]
+        upper = costs if program == "l1" else np.inf
+        return solution, X, T, np.where(live, np.clip(y_obs, 0.0, upper), 0.0)
+
+
+def standard_form(problem, program, coef, rhs, costs, live, slack_lower) -> tuple[Program, Sizes]:
+    """``(Program, Sizes)`` of the standard form of ``program`` on the rows ``coef (m, r, 6)``, ``rhs (m, r)``:
+    costs ``rhs`` (and ``-slack_lower`` on the feasibility program's extra variable), upper bounds ``costs`` on the
+    ``"l1"`` rows (unbounded otherwise), rows outside ``live (m, r)`` frozen."""
+    layout, num_points, num_cameras = problem_layout(problem)
+    l1 = program == "l1"
+    dtype = coef.dtype
+    extra = 0 if l1 else 1
+    prog = Program(
+        coef=jnp.asarray(coef),
+        layout=layout,
+        c=Rows(jnp.asarray(rhs), jnp.full((extra,), -float(slack_lower), dtype)),
+        upper=Rows(jnp.asarray(np.where(live & l1, costs, 0.0)), jnp.zeros(extra, dtype)),
+        live=Rows(jnp.asarray(live), jnp.ones(extra, bool)),
+        bounded=Rows(jnp.asarray(live & l1), jnp.zeros(extra, bool)),
+    )
+    return prog, Sizes(num_points, num_cameras, extra)
 
 
 def shard_program(prog: Program, mesh: Mesh) -> Program:

@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-REFINE_STEPS = 5  # iterative refinement steps per solve (the best iterate is kept), as in the host ipm
+REFINE_STEPS = 5  # iterative refinement steps per solve, at most (the host ipm's)
+REFINE_TOL = 1e-14  # relative residual at which the refinement stops (the host ipm's)
 
 
 class Layout(NamedTuple):
@@ -61,15 +62,15 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
 
 def forward(coef: jax.Array, layout: Layout, X: jax.Array, T: jax.Array) -> jax.Array:
     """``G (X, T)`` as ``(N, r)``: ``coef[:, :, :3] X[point] + coef[:, :, 3:] T[camera]`` (``coef (N, r, 6)``)."""
-    return jnp.einsum("nrq,nq->nr", coef[:, :, :3], X[layout.point]) + jnp.einsum(
-        "nrq,nq->nr", coef[:, :, 3:], T[layout.camera]
-    )
+    local = jnp.concatenate([X[layout.point], T[layout.camera]], axis=1)
+    return jnp.sum(coef * local[:, None, :], axis=2)
 
 
 def adjoint(coef: jax.Array, layout: Layout, v: jax.Array, num_points: int, num_cameras: int):
     """``G^T v`` as ``(X (P, 3), T (C, 3))`` for row values ``v (N, r)``: two segment sums."""
-    X = jax.ops.segment_sum(jnp.einsum("nr,nrq->nq", v, coef[:, :, :3]), layout.point, num_points)
-    T = jax.ops.segment_sum(jnp.einsum("nr,nrq->nq", v, coef[:, :, 3:]), layout.camera, num_cameras)
+    local = jnp.sum(v[:, :, None] * coef, axis=1)
+    X = jax.ops.segment_sum(local[:, :3], layout.point, num_points)
+    T = jax.ops.segment_sum(local[:, 3:], layout.camera, num_cameras)
     return X, T
 
 
@@ -113,6 +114,16 @@ class Factor(NamedTuple):
     empty_T: jax.Array
 
 
+def _outer(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``sum_r a[:, r, i] b[:, r, j]`` as ``(N, 3, 3)`` (broadcast and sum: XLA's CPU batched dot is slow on 3x3)."""
+    return jnp.sum(a[:, :, :, None] * b[:, :, None, :], axis=1)
+
+
+def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Batched ``(K, 3, 3) @ (K, 3, 3)`` by broadcast and sum."""
+    return jnp.sum(a[:, :, :, None] * b[:, None, :, :], axis=2)
+
+
 def _regularised(blocks: jax.Array, relative: float, floor: jax.Array):
     """``(blocks + relative diag + floor I, empty)``; blocks with a zero trace become identities (``empty``)."""
     diagonal = jnp.diagonal(blocks, axis1=-2, axis2=-1)
@@ -127,16 +138,16 @@ def factor(coef, layout: Layout, D, num_points: int, num_cameras: int, relative:
     largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches."""
     a, b = coef[:, :, :3], coef[:, :, 3:]
     Da = D[:, :, None] * a
-    U = jax.ops.segment_sum(jnp.einsum("nri,nrj->nij", Da, a), layout.point, num_points)
-    V = jax.ops.segment_sum(jnp.einsum("nri,nrj->nij", D[:, :, None] * b, b), layout.camera, num_cameras)
-    W = jnp.einsum("nri,nrj->nij", Da, b)
+    U = jax.ops.segment_sum(_outer(Da, a), layout.point, num_points)
+    V = jax.ops.segment_sum(_outer(D[:, :, None] * b, b), layout.camera, num_cameras)
+    W = _outer(Da, b)
     largest = jnp.maximum(jnp.max(jnp.diagonal(U, axis1=-2, axis2=-1)), jnp.max(jnp.diagonal(V, axis1=-2, axis2=-1)))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
     U, empty_X = _regularised(U, relative, scaled_floor)
     V, empty_T = _regularised(V, relative, scaled_floor)
     U_inv = _inverse3(U)
-    Y = jnp.einsum("nij,njk->nik", U_inv[layout.point], W)
-    pairs = jnp.einsum("kia,kib->kab", W[layout.pair_a], Y[layout.pair_b])
+    Y = _matmul(U_inv[layout.point], W)
+    pairs = _matmul(jnp.swapaxes(W[layout.pair_a], 1, 2), Y[layout.pair_b])
     coupling = jax.ops.segment_sum(pairs, layout.pair_block, num_cameras * num_cameras)
     C = num_cameras
     coupling = coupling.reshape(C, C, 3, 3).transpose(0, 2, 1, 3).reshape(3 * C, 3 * C)
@@ -156,10 +167,10 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
     """``(X, T)`` solving the regularised ``N (X, T) = (rX, rT)`` once (no refinement): the camera system
     ``S T = rT - W^T U^-1 rX``, then ``X = U^-1 (rX - W T)`` point by point."""
     P, C = rX.shape[0], rT.shape[0]
-    rhs = rT - jax.ops.segment_sum(jnp.einsum("nij,ni->nj", f.Y, rX[f.layout.point]), f.layout.camera, C)
+    rhs = rT - jax.ops.segment_sum(jnp.sum(f.Y * rX[f.layout.point][:, :, None], axis=1), f.layout.camera, C)
     T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.reshape(-1)).reshape(C, 3)
-    coupled = jax.ops.segment_sum(jnp.einsum("nij,nj->ni", f.W, T[f.layout.camera]), f.layout.point, P)
-    X = jnp.einsum("pij,pj->pi", f.U_inv, rX - coupled)
+    coupled = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
+    X = jnp.sum(f.U_inv * (rX - coupled)[:, None, :], axis=2)
     return X, T
 
 
@@ -218,19 +229,33 @@ def solve(f: Factor, rX, rT):
 
 
 def _refined(*rhs, solver, matvec):
-    """Solve by ``solver`` and refine ``REFINE_STEPS`` times against ``matvec``, keeping the iterate with the smallest
-    residual (a refinement step that does not lower it is not taken). One loop body, so it compiles once."""
+    """Solve by ``solver`` and refine against ``matvec`` (the host ``ipm``'s rule): at most ``REFINE_STEPS`` steps,
+    stopping once the residual is ``<= REFINE_TOL`` of the right-hand side or a step does not lower it (that step
+    is not taken)."""
     norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
     residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
+    target = REFINE_TOL * jnp.maximum(norm(rhs), 1e-300)
     first = solver(*rhs)
+    first_residual = residual(first)
 
-    def step(_, carry):
-        best, best_norm = carry
-        trial = tuple(s + c for s, c in zip(best, solver(*residual(best))))
-        trial_norm = norm(residual(trial))
+    def more(carry):
+        _, best_norm, _, steps, improved = carry
+        return (steps < REFINE_STEPS) & (best_norm > target) & improved
+
+    def step(carry):
+        best, best_norm, best_residual, steps, _ = carry
+        trial = tuple(s + c for s, c in zip(best, solver(*best_residual)))
+        trial_residual = residual(trial)
+        trial_norm = norm(trial_residual)
         better = trial_norm < best_norm
-        best = tuple(jnp.where(better, t, s) for t, s in zip(trial, best))
-        return best, jnp.where(better, trial_norm, best_norm)
+        keep = lambda new, old: tuple(jnp.where(better, n, o) for n, o in zip(new, old))
+        return (
+            keep(trial, best),
+            jnp.minimum(trial_norm, best_norm),
+            keep(trial_residual, best_residual),
+            steps + 1,
+            better,
+        )
 
-    best, _ = jax.lax.fori_loop(0, REFINE_STEPS, step, (first, norm(residual(first))))
-    return best
+    carry = (first, norm(first_residual), first_residual, 0, jnp.asarray(True))
+    return jax.lax.while_loop(more, step, carry)[0]
