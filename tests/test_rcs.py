@@ -1,0 +1,216 @@
+"""The ``rcs`` backend (JAX interior point on the reduced camera system): its Newton systems against a dense solve,
+its programs against ``ipm`` and HiGHS, both algorithms' removed sets, errors, and the dinosaur."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host, resolve_backend
+from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+from dualoutlier_jax.problems.rows import host_rows
+from dualoutlier_jax.solvers.ipm import IPMBackend
+from dualoutlier_jax.solvers.precision import Float64Required
+from dualoutlier_jax.solvers.rcs import RCSBackend, standard_form
+from dualoutlier_jax.solvers.rcs_ipm import Rows, normal_solver
+from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
+
+pytest.importorskip("cvxpy")
+pytest.importorskip("highspy")
+from dualoutlier_jax.reference import ExactBackend  # noqa: E402
+
+DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
+RCS = RCSBackend()
+
+
+def relative(a, b):
+    return abs(a - b) / (1.0 + abs(b))
+
+
+@pytest.fixture(scope="module")
+def sfm_problem():
+    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+    return known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+
+
+def dense_rows(problem):
+    """The rows ``G``, dense ``(m r, 3P + 3C)``, on the unknowns ``(X, T)`` (camera 0's ``T`` included, zero)."""
+    coef, _ = host_rows(problem)
+    m, r, _ = coef.shape
+    P = int(problem.aux["num_points"])
+    C = int(problem.aux["Q"].shape[0])
+    cols = np.asarray(problem.cols)
+    camera = np.where(cols[:, 3] >= 3 * P, (cols[:, 3] - 3 * P) // 3 + 1, 0)
+    G = np.zeros((m * r, 3 * P + 3 * C))
+    for i in range(m):
+        rows = slice(i * r, (i + 1) * r)
+        G[rows, cols[i, 0] : cols[i, 0] + 3] = coef[i, :, :3]
+        G[rows, 3 * P + 3 * camera[i] : 3 * P + 3 * camera[i] + 3] = coef[i, :, 3:]
+    return G, P, C
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
+def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program):
+    """The Schur-complement solve of ``A D A^T v = r`` (bordered for the feasibility column) equals a dense solve of
+    the full normal matrix, with weights spanning twelve orders of magnitude and a third of the rows frozen."""
+    rng = np.random.default_rng(0)
+    coef, rhs = host_rows(sfm_problem)
+    m, r, _ = coef.shape
+    live = rng.uniform(size=(m, r)) > 0.3
+    prog, sizes = standard_form(sfm_problem, program, coef, rhs, np.ones((m, r)), live, 0.0)
+    D_obs = np.where(live, 10.0 ** rng.uniform(-6, 6, size=(m, r)), 0.0)
+    D = Rows(jnp.asarray(D_obs), jnp.full((sizes.extra,), 0.7))
+    G, P, C = dense_rows(sfm_problem)
+    A = G.T
+    d = D_obs.reshape(-1)
+    if program == "feasibility":
+        A = np.block([[A, np.zeros((A.shape[0], 1))], [np.ones((1, A.shape[1])), np.ones((1, 1))]])
+        d = np.concatenate([d, [0.7]])
+    N = A @ (d[:, None] * A.T)
+    empty = np.flatnonzero(np.abs(N).sum(axis=1) == 0)  # camera 0 (the gauge) and any untouched column
+    N[empty, empty] = 1.0
+    rhs_vec = rng.normal(size=N.shape[0])
+    rhs_vec[empty] = 0.0
+    expected = np.linalg.solve(N, rhs_vec)
+    parts = (rhs_vec[: 3 * P].reshape(P, 3), rhs_vec[3 * P : 3 * P + 3 * C].reshape(C, 3), rhs_vec[3 * P + 3 * C :])
+    X, T, theta = normal_solver(prog, sizes, D, 0.0)(tuple(jnp.asarray(p) for p in parts))
+    got = np.concatenate([np.ravel(X), np.ravel(T), np.ravel(theta)])
+    assert np.linalg.norm(got - expected) <= 1e-8 * np.linalg.norm(expected)
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
+def test_programs_match_ipm_and_highs(sfm_problem, program):
+    ours = RCS.solve(sfm_problem, program)
+    ipm = IPMBackend().solve(sfm_problem, program)
+    exact = ExactBackend().solve(sfm_problem, program)
+    assert ours.status == 0 and ours.interior_duals
+    assert relative(ours.value, ipm.value) <= 1e-8
+    assert relative(ours.value, exact.value) <= 1e-8
+    assert ours.iterations == ipm.iterations  # the same method, step for step
+    np.testing.assert_allclose(ours.row_dual, ipm.row_dual, atol=1e-7)
+
+
+def test_weights_active_and_slack_lower_match_ipm(sfm_problem):
+    m = sfm_problem.num_measurements
+    rng = np.random.default_rng(1)
+    weights = rng.uniform(0.5, 2.0, m)
+    weights[:3] = 0.0
+    active = rng.uniform(size=m) > 0.2
+    cases = [
+        ("l1", {"weights": weights}),
+        ("l1", {"active": active}),
+        ("feasibility", {"active": active}),
+        ("feasibility", {"active": active, "slack_lower": -float(sfm_problem.delta)}),
+    ]
+    for program, kwargs in cases:
+        ours, ipm = RCS.solve(sfm_problem, program, **kwargs), IPMBackend().solve(sfm_problem, program, **kwargs)
+        assert ours.status == 0 and ipm.status == 0
+        assert relative(ours.value, ipm.value) <= 1e-8, (program, kwargs.keys())
+        if "active" in kwargs:
+            assert np.all(ours.row_dual[~active] == 0) and np.all(ours.row_slack[~active] == 0)
+
+
+def test_both_algorithms_remove_what_ipm_and_highs_remove(sfm_problem):
+    for algorithm in (l1_host, iterated_dual_host):
+        ours = algorithm(sfm_problem, "rcs")
+        assert ours.status == RemovalStatus.CERTIFIED, ours.message
+        assert ours.backend == "rcs"
+        np.testing.assert_array_equal(ours.inliers, algorithm(sfm_problem, "ipm").inliers)
+        np.testing.assert_array_equal(ours.inliers, algorithm(sfm_problem, ExactBackend()).inliers)
+        if algorithm is iterated_dual_host:
+            assert all(c.valid for c in ours.certificates)
+
+
+def test_errors(sfm_problem):
+    assert resolve_backend("rcs").name == "rcs"
+    scene = paper_homography_scene(0, num_points=20)
+    with pytest.raises(ValueError, match="known-rotation.*'homography'"):
+        RCS.solve(homography_problem(scene.src, scene.dst, 5.0), "l1")
+    with pytest.raises(ValueError, match="program must be"):
+        RCS.solve(sfm_problem, "socp")
+    with pytest.raises(ValueError, match="no active"):
+        RCS.solve(sfm_problem, "l1", active=np.zeros(sfm_problem.num_measurements, bool))
+    with pytest.raises(ValueError, match="tol"):
+        RCSBackend(tol=2.0)
+    with jax.enable_x64(False), pytest.raises(Float64Required, match="rcs"):
+        RCS.solve(sfm_problem, "l1")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
+def test_dinosaur_matches_ipm():
+    """The dinosaur (16,432 observations, 36 cameras): Algorithm 2's objective and removed set equal ``ipm``'s (and
+    Algorithm 1's removed sets, step by step), every set certified."""
+    from dualoutlier_jax.io import load_dinosaur
+
+    data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
+    problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
+    ours, ipm = RCS.solve(problem, "l1"), IPMBackend().solve(problem, "l1")
+    assert ours.status == 0 and relative(ours.value, ipm.value) <= 1e-8
+    alg2 = l1_host(problem, "rcs")
+    assert alg2.status == RemovalStatus.CERTIFIED, alg2.message
+    np.testing.assert_array_equal(alg2.inliers, l1_host(problem, "ipm").inliers)
+    alg1 = iterated_dual_host(problem, "rcs")
+    assert alg1.status == RemovalStatus.CERTIFIED, alg1.message
+    assert all(c.valid for c in alg1.certificates)
+    reference = iterated_dual_host(problem, "ipm")
+    assert [list(r) for r in alg1.removed_per_iteration] == [list(r) for r in reference.removed_per_iteration]
+
+
+FOUR_DEVICES = """
+import json
+import jax
+import numpy as np
+jax.config.update("jax_enable_x64", True)
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
+from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+from dualoutlier_jax.sharding import device_mesh
+from dualoutlier_jax.solvers.rcs import RCSBackend, shard_program, standard_form
+from dualoutlier_jax.problems.rows import host_rows
+from dualoutlier_jax.synthetic import known_rotation_scene
+
+scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+mesh = device_mesh("obs")
+one, four = RCSBackend(), RCSBackend(mesh=mesh)
+coef, rhs = host_rows(problem)
+prog, _ = standard_form(problem, "l1", coef, rhs, np.ones(rhs.shape), np.ones(rhs.shape, bool), 0.0)
+report = {"devices": len(jax.devices()), "shards": len(shard_program(prog, mesh).coef.sharding.device_set)}
+for program in ("l1", "feasibility"):
+    a, b = one.solve(problem, program), four.solve(problem, program)
+    report[program] = {"value": [a.value, b.value], "x_diff": float(np.abs(a.x - b.x).max()),
+                       "dual_diff": float(np.abs(a.row_dual - b.row_dual).max()),
+                       "status": [int(a.status), int(b.status)]}
+for name, algorithm in (("alg2", l1_host), ("alg1", iterated_dual_host)):
+    a, b = algorithm(problem, one), algorithm(problem, four)
+    report[name] = {"same_inliers": bool(np.array_equal(a.inliers, b.inliers)),
+                    "same_steps": [list(map(int, r)) for r in a.removed_per_iteration]
+                    == [list(map(int, r)) for r in b.removed_per_iteration],
+                    "status": [a.status.value, b.status.value]}
+print("REPORT" + json.dumps(report))
+"""
+
+
+def test_sharded_over_four_devices_equals_one_device():
+    """The observations split over 4 simulated CPU devices: the same values to rounding, the same removed sets."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", FOUR_DEVICES], capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("REPORT"))[6:])
+    assert report["devices"] == 4 and report["shards"] == 4
+    for program in ("l1", "feasibility"):
+        case = report[program]
+        assert case["status"] == [0, 0]
+        assert relative(*case["value"]) <= 1e-10
+        assert case["x_diff"] <= 1e-6 and case["dual_diff"] <= 1e-6
+    for name in ("alg2", "alg1"):
+        assert report[name]["same_inliers"] and report[name]["same_steps"]
+        assert report[name]["status"] == ["certified", "certified"]
