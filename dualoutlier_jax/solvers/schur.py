@@ -101,6 +101,7 @@ class Factor(NamedTuple):
         U_inv: ``(P, 3, 3)`` inverses of the regularised point blocks; W: ``(N, 3, 3)`` observation blocks;
         Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``3C x 3C``).
         empty_X, empty_T: ``(P,)``, ``(C,)`` True for identity blocks (no row with weight touches them).
+        U, V: the unregularised point and camera blocks (identity where empty), for the refinement's products.
     """
 
     D: jax.Array
@@ -112,6 +113,8 @@ class Factor(NamedTuple):
     chol: jax.Array
     empty_X: jax.Array
     empty_T: jax.Array
+    U: jax.Array
+    V: jax.Array
 
 
 def _outer(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -143,17 +146,20 @@ def factor(coef, layout: Layout, D, num_points: int, num_cameras: int, relative:
     W = _outer(Da, b)
     largest = jnp.maximum(jnp.max(jnp.diagonal(U, axis1=-2, axis2=-1)), jnp.max(jnp.diagonal(V, axis1=-2, axis2=-1)))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
-    U, empty_X = _regularised(U, relative, scaled_floor)
-    V, empty_T = _regularised(V, relative, scaled_floor)
-    U_inv = _inverse3(U)
+    U_reg, empty_X = _regularised(U, relative, scaled_floor)
+    V_reg, empty_T = _regularised(V, relative, scaled_floor)
+    U_inv = _inverse3(U_reg)
     Y = _matmul(U_inv[layout.point], W)
     pairs = _matmul(jnp.swapaxes(W[layout.pair_a], 1, 2), Y[layout.pair_b])
     coupling = jax.ops.segment_sum(pairs, layout.pair_block, num_cameras * num_cameras)
     C = num_cameras
     coupling = coupling.reshape(C, C, 3, 3).transpose(0, 2, 1, 3).reshape(3 * C, 3 * C)
-    S = _block_diagonal(V) - coupling
+    S = _block_diagonal(V_reg) - coupling
     chol = jnp.linalg.cholesky(0.5 * (S + S.T))
-    return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T)
+    eye = jnp.eye(3, dtype=U.dtype)
+    U = jnp.where(empty_X[:, None, None], eye, U)
+    V = jnp.where(empty_T[:, None, None], eye, V)
+    return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V)
 
 
 def _block_diagonal(blocks: jax.Array) -> jax.Array:
@@ -175,10 +181,11 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
 
 
 def normal_matvec(f: Factor, X: jax.Array, T: jax.Array):
-    """The unregularised ``N (X, T) = G^T D G (X, T)``, with the identity on the empty blocks."""
+    """The unregularised ``N (X, T) = (U X + W T, W^T X + V T)`` from its blocks (the identity on the empty ones)."""
     P, C = X.shape[0], T.shape[0]
-    NX, NT = adjoint(f.coef, f.layout, f.D * forward(f.coef, f.layout, X, T), P, C)
-    return NX + jnp.where(f.empty_X[:, None], X, 0.0), NT + jnp.where(f.empty_T[:, None], T, 0.0)
+    WT = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
+    WtX = jax.ops.segment_sum(jnp.sum(f.W * X[f.layout.point][:, :, None], axis=1), f.layout.camera, C)
+    return jnp.sum(f.U * X[:, None, :], axis=2) + WT, jnp.sum(f.V * T[:, None, :], axis=2) + WtX
 
 
 class Bordered(NamedTuple):
@@ -229,9 +236,9 @@ def solve(f: Factor, rX, rT):
 
 
 def _refined(*rhs, solver, matvec):
-    """Solve by ``solver`` and refine against ``matvec`` (the host ``ipm``'s rule): at most ``REFINE_STEPS`` steps,
-    stopping once the residual is ``<= REFINE_TOL`` of the right-hand side or a step does not lower it (that step
-    is not taken)."""
+    """Solve by ``solver`` and refine against ``matvec``: at most ``REFINE_STEPS`` steps (the host ``ipm``'s), stopping
+    once the residual is ``<= REFINE_TOL`` of the right-hand side (the host ``ipm``'s) or a step does not halve it
+    (the residual is then at the level of rounding; a step that does not lower it is not taken)."""
     norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
     residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
     target = REFINE_TOL * jnp.maximum(norm(rhs), 1e-300)
