@@ -290,6 +290,7 @@ def compare_methods(
             "programs": int(removal.n_solves),
             "seconds": float(removal.seconds),
             "ba_seconds": float(result.ba_seconds),
+            "ba_converged": bool(result.ba_converged),
             "total_seconds": time.perf_counter() - started,
             "status": removal.status.value,
             "certified": bool(removal.certified),

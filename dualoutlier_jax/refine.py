@@ -396,6 +396,15 @@ def _inv3(V: jnp.ndarray) -> jnp.ndarray:
     return co / det[:, None, None]
 
 
+# Damping floors, relative to the largest diagonal entry of the camera (U) and point (V) blocks of J^T J. The
+# camera parameters (rotation in radians, translation in scene units) have diagonal entries many orders of magnitude
+# apart, so a floor of 1e-12 of the largest entry outweighs the curvature of the smallest ones and makes the
+# iteration crawl along them (no dinosaur bundle adjustment met its convergence test in 200 steps); 1e-20 only guards
+# against exact zeros.
+CAMERA_DAMPING_FLOOR = 1e-20
+POINT_DAMPING_FLOOR = 1e-12
+
+
 class _LMState(NamedTuple):
     theta: jnp.ndarray  # (C, dc)
     X: jnp.ndarray  # (P, 3)
@@ -455,8 +464,8 @@ def _schur_lm(
         gp = jax.ops.segment_sum(jnp.einsum("nki,nk->ni", B, r), pt, P)
         dU = jnp.diagonal(U, axis1=1, axis2=2)
         dV = jnp.diagonal(V, axis1=1, axis2=2)
-        floor_c = 1e-12 * (jnp.max(dU) + 1e-300)
-        floor_p = 1e-12 * (jnp.max(dV) + 1e-300)
+        floor_c = CAMERA_DAMPING_FLOOR * (jnp.max(dU) + 1e-300)
+        floor_p = POINT_DAMPING_FLOOR * (jnp.max(dV) + 1e-300)
         Dc = dU + floor_c
         Dp = dV + floor_p
         Vs = V + jax.vmap(jnp.diag)(s.lam * Dp + floor_p)

@@ -213,6 +213,13 @@ def main(argv=None) -> int:
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     parser.add_argument("--dinosaur", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--highs-algorithm1", action="store_true", help="also HiGHS on the dinosaur's Algorithm 1")
+    parser.add_argument(
+        "--largest",
+        nargs="*",
+        default=[],
+        metavar="BACKEND=N",
+        help="the largest sequence a backend runs (ipm=300000: its 1M run is in experiments/results/scaling)",
+    )
     parser.add_argument("--cap", type=float, default=900.0, help="seconds per run")
     parser.add_argument("--delta", type=float, default=5.0)
     parser.add_argument("--seed", type=int, default=0)
@@ -244,11 +251,16 @@ def main(argv=None) -> int:
         (out / "bench_rcs.json").write_text(json.dumps(result, indent=1, default=float))
         (out / "bench_rcs.md").write_text(markdown(result))
 
+    largest = {name: int(size) for name, size in (item.split("=") for item in args.largest)}
     stopped = {}
     for case, algorithm in _cases(args):
         inliers = {}
         for backend in [b for b in BACKENDS if b in args.backends]:
             if backend == "highs" and algorithm == "iterated-dual" and not args.highs_algorithm1:
+                continue
+            if case != "dinosaur" and int(case) > largest.get(backend, int(case)):
+                note = f"not run: above --largest {backend}={largest[backend]}"
+                result["rows"].append({"case": case, "backend": backend, "algorithm": algorithm, "note": note})
                 continue
             if (backend, algorithm) in stopped:
                 note = f"not run: {stopped[backend, algorithm]}"

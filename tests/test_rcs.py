@@ -76,7 +76,8 @@ def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program
     rhs_vec[empty] = 0.0
     expected = np.linalg.solve(N, rhs_vec)
     parts = (rhs_vec[: 3 * P].reshape(P, 3), rhs_vec[3 * P : 3 * P + 3 * C].reshape(C, 3), rhs_vec[3 * P + 3 * C :])
-    X, T, theta = normal_solver(prog, sizes, D, 0.0)(tuple(jnp.asarray(p) for p in parts))
+    solve = jax.jit(lambda prog, D, parts: normal_solver(prog, sizes, D, 0.0)(parts))
+    X, T, theta = solve(prog, D, tuple(jnp.asarray(p) for p in parts))
     got = np.concatenate([np.ravel(X), np.ravel(T), np.ravel(theta)])
     assert np.linalg.norm(got - expected) <= 1e-8 * np.linalg.norm(expected)
 
@@ -175,27 +176,24 @@ from dualoutlier_jax.synthetic import known_rotation_scene
 scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
 problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
 mesh = device_mesh("obs")
-one, four = RCSBackend(), RCSBackend(mesh=mesh)
+four = RCSBackend(mesh=mesh)
 coef, rhs = host_rows(problem)
 prog, _ = standard_form(problem, "l1", coef, rhs, np.ones(rhs.shape), np.ones(rhs.shape, bool), 0.0)
 report = {"devices": len(jax.devices()), "shards": len(shard_program(prog, mesh).coef.sharding.device_set)}
 for program in ("l1", "feasibility"):
-    a, b = one.solve(problem, program), four.solve(problem, program)
-    report[program] = {"value": [a.value, b.value], "x_diff": float(np.abs(a.x - b.x).max()),
-                       "dual_diff": float(np.abs(a.row_dual - b.row_dual).max()),
-                       "status": [int(a.status), int(b.status)]}
+    b = four.solve(problem, program)
+    report[program] = {"value": b.value, "x": b.x.tolist(), "row_dual": b.row_dual.tolist(), "status": int(b.status)}
 for name, algorithm in (("alg2", l1_host), ("alg1", iterated_dual_host)):
-    a, b = algorithm(problem, one), algorithm(problem, four)
-    report[name] = {"same_inliers": bool(np.array_equal(a.inliers, b.inliers)),
-                    "same_steps": [list(map(int, r)) for r in a.removed_per_iteration]
-                    == [list(map(int, r)) for r in b.removed_per_iteration],
-                    "status": [a.status.value, b.status.value]}
+    b = algorithm(problem, four)
+    report[name] = {"inliers": b.inliers.tolist(), "steps": [list(map(int, r)) for r in b.removed_per_iteration],
+                    "status": b.status.value}
 print("REPORT" + json.dumps(report))
 """
 
 
-def test_sharded_over_four_devices_equals_one_device():
-    """The observations split over 4 simulated CPU devices: the same values to rounding, the same removed sets."""
+def test_sharded_over_four_devices_equals_one_device(sfm_problem):
+    """The observations split over 4 simulated CPU devices (a subprocess) give one device's values to rounding and
+    the same removed sets, step by step (the one-device runs are this process's)."""
     import json
     import os
     import subprocess
@@ -207,10 +205,13 @@ def test_sharded_over_four_devices_equals_one_device():
     report = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("REPORT"))[6:])
     assert report["devices"] == 4 and report["shards"] == 4
     for program in ("l1", "feasibility"):
-        case = report[program]
-        assert case["status"] == [0, 0]
-        assert relative(*case["value"]) <= 1e-10
-        assert case["x_diff"] <= 1e-6 and case["dual_diff"] <= 1e-6
-    for name in ("alg2", "alg1"):
-        assert report[name]["same_inliers"] and report[name]["same_steps"]
-        assert report[name]["status"] == ["certified", "certified"]
+        one, four = RCS.solve(sfm_problem, program), report[program]
+        assert four["status"] == 0
+        assert relative(four["value"], one.value) <= 1e-10
+        np.testing.assert_allclose(four["x"], one.x, atol=1e-6)
+        np.testing.assert_allclose(four["row_dual"], one.row_dual, atol=1e-6)
+    for name, algorithm in (("alg2", l1_host), ("alg1", iterated_dual_host)):
+        one, four = algorithm(sfm_problem, RCS), report[name]
+        assert four["status"] == "certified"
+        np.testing.assert_array_equal(four["inliers"], one.inliers)
+        assert four["steps"] == [list(map(int, r)) for r in one.removed_per_iteration]

@@ -264,3 +264,19 @@ def test_dinosaur_bundle_adjustment():
     r = reprojection(res.cameras, d.cam_idx, d.point_idx, d.uv, res.points)[inl]
     assert res.rms_after == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-9)
     assert elapsed < 120
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DATA / "oxford_dinosaur" / "viff.xy").exists(), reason="dinosaur data not present")
+def test_dinosaur_bundle_adjustment_after_algorithm2_converges():
+    """The sfm pipeline's bundle adjustment on the dinosaur's Algorithm 2 inliers (from the known-rotation solution,
+    the path of Table 2) meets its convergence test within its 200 steps, and the result says so
+    (``ba_converged``). With a camera damping floor of 1e-12 of the largest diagonal entry it did not."""
+    from dualoutlier_jax.io import load_dinosaur
+    from dualoutlier_jax.pipeline import structure_and_motion
+
+    d = load_dinosaur(DATA / "oxford_dinosaur" / "viff.xy", DATA / "oxford_dinosaur" / "dino_Ps.mat")
+    result = structure_and_motion(d.cameras, d.cam_idx, d.point_idx, d.uv, method="l1", backend="ipm")
+    assert result.removal.certified
+    assert result.ba_converged
+    assert result.rms_after_ba < result.rms_at_x
