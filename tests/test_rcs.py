@@ -191,6 +191,7 @@ print("REPORT" + json.dumps(report))
 """
 
 
+@pytest.mark.slow  # a fresh process compiles both programs for the mesh
 def test_sharded_over_four_devices_equals_one_device(sfm_problem):
     """The observations split over 4 simulated CPU devices (a subprocess) give one device's values to rounding and
     the same removed sets, step by step (the one-device runs are this process's)."""
