@@ -13,8 +13,9 @@ Oxford dinosaur at delta 5 px (``--dinosaur``, skipped when the data are absent)
 ``RCSBackend()``; ``ipm`` = ``IPMBackend()``; ``highs`` = ``ExactBackend(lp_options=(("solver", "ipm"),))`` (HiGHS
 interior point through highspy). Times are the algorithm end to end (``l1_host`` / ``iterated_dual_host``: the
 programs, the removal rule, the certificates); the problem build is timed apart. ``rcs`` compiles its iteration for
-the problem's shapes on the first solve: its row gives the first (cold, compile included) run and a second (warm)
-run of the same algorithm on the same problem in the same process; ``seconds`` is the warm one. The exponent is
+the problem's shapes on the first solve: its worker first solves both programs with one iteration each
+(``compile_s``: compilation plus two iterations), then times the algorithm (``seconds``, warm); ``cold_s`` is their
+sum. (The dinosaur's rcs Algorithm 2 row of the first run timed a second run of the algorithm instead.) The exponent is
 the least-squares slope of log(seconds) against log(observations) over the sequence sizes reached.
 """
 
@@ -91,14 +92,18 @@ def worker(args) -> int:
     problem, is_outlier, build_s = _problem(args.case, args.delta, args.seed)
     algorithm = l1_host if args.algorithm == "l1" else iterated_dual_host
     backend = _backend(args.backend)
+    compile_s = None
+    if args.backend == "rcs":  # compile both programs for these shapes (one iteration each), outside the timing
+        from dualoutlier_jax.solvers.rcs import RCSBackend
+
+        t = time.perf_counter()
+        for program in ("l1", "feasibility"):
+            RCSBackend(max_iterations=1).solve(problem, program)
+        compile_s = time.perf_counter() - t
     t = time.perf_counter()
     result = algorithm(problem, backend)
-    cold_s = time.perf_counter() - t
-    seconds = cold_s
-    if args.backend == "rcs":  # the compiled iteration is kept: a second run shows the cost without compilation
-        t = time.perf_counter()
-        result = algorithm(problem, backend)
-        seconds = time.perf_counter() - t
+    seconds = time.perf_counter() - t
+    cold_s = seconds if compile_s is None else seconds + compile_s
     inliers = np.asarray(result.inliers, bool)
     np.save(args.worker_out + ".inliers.npy", inliers)
     row = {
@@ -109,6 +114,7 @@ def worker(args) -> int:
         "algorithm": args.algorithm,
         "seconds": seconds,
         "cold_s": cold_s,
+        "compile_s": compile_s,
         "build_s": build_s,
         "removed": result.n_removed,
         "programs": result.n_solves,
