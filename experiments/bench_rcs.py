@@ -153,9 +153,9 @@ def markdown(result) -> str:
         "",
         f"Machine: {result['machine']}; load at start `{result['uptime_start']}`, at end `{result.get('uptime_end')}`",
         "",
-        "| case | observations | algorithm | backend | time s (warm) | cold s | peak RSS MB | RSS after imports MB "
-        "| removed | programs | status | solver iterations | same inliers as ipm | note |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | observations | algorithm | backend | time s (warm) | compile s | cold s | peak RSS MB "
+        "| RSS after imports MB | removed | programs | status | solver iterations | same inliers as ipm | note |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
 
@@ -168,7 +168,8 @@ def markdown(result) -> str:
             iterations = f"{sum(iterations)} in {len(iterations)} programs"
         lines.append(
             f"| {r['case']} | {f('observations')} | {r['algorithm']} | {r['backend']} | {f('seconds')} | "
-            f"{f('cold_s')} | {f('peak_rss_mb', '{:.0f}')} | {f('rss_after_imports_mb', '{:.0f}')} | {f('removed')} | "
+            f"{f('compile_s')} | {f('cold_s')} | {f('peak_rss_mb', '{:.0f}')} | "
+            f"{f('rss_after_imports_mb', '{:.0f}')} | {f('removed')} | "
             f"{f('programs')} | {f('status')} | {iterations if iterations is not None else '-'} | "
             f"{f('same_inliers_as_ipm')} | {r.get('note', '')} |"
         )
