@@ -8,9 +8,9 @@ The public names (the README's "Library" section shows them at work):
   :func:`iterated_dual` (Algorithm 1), returning a :class:`Removal` with a :class:`RESULTS` status, configured by
   :class:`PDHG`; :func:`certify` re-checks a removal on the host;
 * the host entry point :func:`remove_outliers` (certified, with the host finishes as fallback, any backend), the
-  Sim-Hartley baseline :func:`iterated_linf`, and the host backends :class:`PDHGBackend` and :class:`IPMBackend`
-  (the exact references, cvxpy with HiGHS / Clarabel, are in :mod:`dualoutlier_jax.reference` behind the ``test``
-  extra).
+  Sim-Hartley baseline :func:`iterated_linf`, the host backends :class:`PDHGBackend` and :class:`IPMBackend`, and
+  :class:`RCSBackend` (known-rotation LPs by an interior point in JAX on the reduced camera system). The exact
+  references, cvxpy with HiGHS / Clarabel, are in :mod:`dualoutlier_jax.reference` behind the ``test`` extra.
 
 Importing the package changes no JAX setting. The solvers work in float64: enable 64-bit floats before building
 problems (``jax.config.update("jax_enable_x64", True)``, ``JAX_ENABLE_X64=1`` or ``with jax.enable_x64(True):``);
@@ -38,6 +38,7 @@ from .solvers.backend import PDHGBackend
 from .solvers.certificates import FeasibilityCertificate, InfeasibilityCertificate
 from .solvers.ipm import IPMBackend
 from .solvers.precision import Float64Required
+from .solvers.rcs import RCSBackend
 from .solvers.results import ProgramSolution, Status
 from .solvers.settings import PDHG
 
@@ -55,6 +56,7 @@ __all__ = [
     "PDHGBackend",
     "Problem",
     "ProgramSolution",
+    "RCSBackend",
     "Removal",
     "RemovalStatus",
     "Status",

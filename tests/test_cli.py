@@ -652,3 +652,40 @@ def test_ipm_backend_refuses_socp(known_rotation_files, capsys):
     )
     assert rc == cli.EXIT_FAILED
     assert "--backend ipm solves LPs only" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["l1", "l1-readmit", "iterated-dual"])
+def test_sfm_rcs_backend_removes_what_ipm_removes(known_rotation_files, tmp_path, capsys, method):
+    """``--backend rcs`` (the reduced camera system in JAX) on the generic format: certified, and the same removed
+    set as ``ipm`` for each method (``l1-readmit``'s track re-solve runs on ipm, the track program having no
+    cameras to reduce)."""
+    _, npz, csv = known_rotation_files
+    results = {}
+    for backend in ("ipm", "rcs"):
+        out = tmp_path / f"{backend}.json"
+        argv = ["sfm", "--cameras", str(npz), "--observations", str(csv), "--delta", "3", "--method", method]
+        rc = cli.main([*argv, "--backend", backend, "--no-ba", "--json", str(out), "--quiet"])
+        assert rc == 0, capsys.readouterr().err
+        results[backend] = json.loads(out.read_text())
+    assert results["rcs"]["backend"] == "rcs" and results["rcs"]["status"] == "certified"
+    assert results["rcs"]["inliers"] == results["ipm"]["inliers"]
+    assert results["rcs"]["n_removed"] > 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["sfm", "--norm", "l2"], "--backend rcs solves LPs only"),
+        (["homography"], "--backend rcs solves known-rotation structure and motion only"),
+    ],
+)
+def test_rcs_backend_refuses_what_it_cannot_solve(known_rotation_files, tmp_path, capsys, argv, message):
+    _, npz, csv = known_rotation_files
+    if argv[0] == "sfm":
+        argv = [*argv, "--cameras", str(npz), "--observations", str(csv)]
+    else:
+        pairs = tmp_path / "pairs.txt"
+        pairs.write_text("0 0 1 1\n1 0 2 1\n0 1 1 2\n1 1 2 2\n2 3 3 4\n")
+        argv = [*argv, str(pairs)]
+    assert cli.main([*argv, "--backend", "rcs", "--quiet"]) == cli.EXIT_FAILED
+    assert message in capsys.readouterr().err

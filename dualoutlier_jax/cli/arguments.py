@@ -105,9 +105,9 @@ def common_options() -> argparse.ArgumentParser:
         "--backend",
         choices=BACKEND_NAMES,
         default=None,
-        help="program solver: 'exact' (cvxpy / HiGHS / Clarabel), 'pdhg' (JAX) or 'ipm' (sparse interior point, "
-        "LPs only: --norm linf); default 'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact' "
-        "(sfm: 'ipm' for --norm linf)",
+        help="program solver: 'exact' (cvxpy / HiGHS / Clarabel), 'pdhg' (JAX), 'ipm' (sparse interior point, "
+        "LPs only: --norm linf) or 'rcs' (JAX interior point on the reduced camera system: sfm with --norm linf "
+        "only); default 'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact' (sfm: 'ipm' for --norm linf)",
     )
     group.add_argument(
         "--json",

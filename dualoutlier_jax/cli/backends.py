@@ -9,7 +9,7 @@ import importlib.util
 
 from .report import EXIT_MISSING_DEPENDENCY, CLIError
 
-BACKEND_NAMES = ("exact", "pdhg", "ipm")
+BACKEND_NAMES = ("exact", "pdhg", "ipm", "rcs")
 
 
 def pdhg_available() -> tuple[bool, str]:
@@ -34,8 +34,9 @@ def exact_missing(norms) -> list[str]:
     return [module for module in needed if importlib.util.find_spec(module) is None]
 
 
-def check_backend(name: str, norms) -> None:
-    """Fail early, with one line, when the chosen backend cannot run here."""
+def check_backend(name: str, norms, known_rotation: bool = False) -> None:
+    """Fail early, with one line, when the chosen backend cannot run here (``rcs`` solves only the LPs of
+    known-rotation problems: ``known_rotation`` says whether the subcommand builds them)."""
     if name == "exact":
         missing = exact_missing(norms)
         if missing:
@@ -51,15 +52,21 @@ def check_backend(name: str, norms) -> None:
             raise CLIError(f"the pdhg backend is not available ({why}); use --backend exact", EXIT_MISSING_DEPENDENCY)
     elif name == "ipm" and "l2" in norms:
         raise CLIError("--backend ipm solves LPs only; use --norm linf, or --backend pdhg / exact for --norm l2")
+    elif name == "rcs" and not known_rotation:
+        raise CLIError("--backend rcs solves known-rotation structure and motion only (the sfm subcommand)")
+    elif name == "rcs" and "l2" in norms:
+        raise CLIError("--backend rcs solves LPs only; use --norm linf, or --backend pdhg / exact for --norm l2")
 
 
 def preload_backend(name: str) -> None:
     """Import the solver modules before anything is timed (the exact backend imports them lazily)."""
     modules = ["cvxpy", "highspy", "clarabel", "dualoutlier_jax.reference.exact"] if name == "exact" else []
     modules.append(
-        {"pdhg": "dualoutlier_jax.solvers.pdhg", "ipm": "dualoutlier_jax.solvers.ipm"}.get(
-            name, "dualoutlier_jax.algorithms"
-        )
+        {
+            "pdhg": "dualoutlier_jax.solvers.pdhg",
+            "ipm": "dualoutlier_jax.solvers.ipm",
+            "rcs": "dualoutlier_jax.solvers.rcs",
+        }.get(name, "dualoutlier_jax.algorithms")
     )
     for module in modules:
         with contextlib.suppress(ImportError):

@@ -97,7 +97,9 @@ def add_parser(sub, common, single) -> None:
 def _sfm_backend(args):
     """The sfm default for LPs (``--norm linf``) is ``ipm``: PDHG does not converge on sequences of the
     dinosaur's size (and its exact finish stops at n = 400 unknowns), while the sparse interior point method
-    solves the dinosaur's Algorithm 2 LP in about 4 s, 8x faster than HiGHS. For ``--norm l2`` the
+    solves them several times faster than HiGHS. ``rcs`` (the same method in JAX on the reduced camera system) is
+    opt-in: it compiles its iteration for each problem shape, which one command-line run pays in full
+    (experiments/results/rcs/README.md). For ``--norm l2`` the
     default is ``exact`` when its solvers are installed, else ``pdhg``. With ``exact``, Algorithm 2's LP uses
     HiGHS's interior point method (no vertex duals are needed, and it is 2-4x faster there)."""
     name = args.backend
@@ -105,7 +107,7 @@ def _sfm_backend(args):
         name = "ipm"
     elif name is None:
         name = "exact" if not exact_missing(NORMS) else resolve_backend_name(args)
-    check_backend(name, {args.norm})
+    check_backend(name, {args.norm}, known_rotation=True)
     if name == "exact" and args.method in ("l1", "l1-readmit") and args.norm == "linf":
         from ..reference.exact import ExactBackend
 
@@ -240,12 +242,15 @@ def method_backends(name: str) -> dict:
     method, whose programs need a lower bound on ``s`` that PDHG does not take: it runs on the exact backend
     (the row's ``backend`` says so; a missing exact extra exits 3 before any work); ``ipm`` for every method
     (its programs near ``gamma*``, degenerate, are certified at delta on the support alone where their interior
-    duals fall short: ``algorithms.linf``)."""
+    duals fall short: ``algorithms.linf``); ``rcs`` for Algorithms 1 and 2 and ``l1-readmit``, ``ipm`` for the
+    baselines."""
     from ..pipeline import METHODS
     from ..reference.exact import ExactBackend
 
     if name == "ipm":
         return {method: name for method in METHODS}
+    if name == "rcs":  # it solves Algorithms 1 and 2's programs; the baselines' min-max programs go to ipm
+        return {method: name if method in ("l1", "l1-readmit", "iterated-dual") else "ipm" for method in METHODS}
     if name != "exact":
         return {method: ExactBackend() if method == "linf-gugat" else name for method in METHODS}
 
