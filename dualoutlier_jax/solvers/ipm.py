@@ -290,6 +290,14 @@ def _step_lengths(point: _Point, d_y, d_z, d_w) -> tuple[float, float]:
     return alpha_p, alpha_d
 
 
+def stall_message(iteration: int, primal_residual: float, dual_residual: float, gap: float) -> str:
+    """The message of a pass stopped by :func:`stalled`, with its relative measures."""
+    return (
+        f"stalled at iteration {iteration} (primal residual {primal_residual:.1e}, dual residual "
+        f"{dual_residual:.1e}, gap {gap:.1e})"
+    )
+
+
 def stalled(history: list[tuple[float, float]], tol: float) -> bool:
     """No progress: the worst relative measure (primal residual, dual residual or gap) has not halved over
     ``STALL_WINDOW`` iterations in which ``mu`` fell 10^4-fold (the iterate is converging to a point where the
@@ -354,11 +362,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
         mu = (float(y @ z) + float(v[bounded] @ w[bounded])) / n_comp
         history.append((max(primal_residual, dual_residual, gap), mu))
         if stalled(history, tol):
-            status, message = (
-                Status.NUMERICAL_ERROR,
-                f"stalled at iteration {iteration} (primal residual {primal_residual:.1e}, dual residual "
-                f"{dual_residual:.1e}, gap {gap:.1e})",
-            )
+            status, message = Status.NUMERICAL_ERROR, stall_message(iteration, primal_residual, dual_residual, gap)
             break
         if iteration == max_iterations:
             break

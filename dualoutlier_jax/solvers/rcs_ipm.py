@@ -36,6 +36,7 @@ from .ipm import (
     STEP_FRACTION,
     StandardFormSolution,
     combine_passes,
+    stall_message,
     stalled,
 )
 from .results import Status
@@ -313,11 +314,7 @@ def _one_pass(prog, sizes, first: State, regularisation, tol, max_iterations, ca
             break
         history.append((worst, mu))
         if stalled(history, tol):
-            status, message = (
-                Status.NUMERICAL_ERROR,
-                f"stalled at iteration {iteration} (primal residual {primal_residual:.1e}, dual residual "
-                f"{dual_residual:.1e}, gap {gap:.1e})",
-            )
+            status, message = Status.NUMERICAL_ERROR, stall_message(iteration, primal_residual, dual_residual, gap)
             break
         if iteration == max_iterations:
             break
