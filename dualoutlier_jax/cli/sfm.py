@@ -101,7 +101,7 @@ def _sfm_backend(args):
     opt-in: it compiles its iteration for each problem shape, which one command-line run pays in full
     (experiments/results/rcs/README.md). For ``--norm l2`` the
     default is ``exact`` when its solvers are installed, else ``pdhg``. With ``exact``, Algorithm 2's LP uses
-    HiGHS's interior point method (no vertex duals are needed, and it is 2-4x faster there)."""
+    HiGHS's interior point method (no vertex duals are needed, and it is faster there than the simplex)."""
     name = args.backend
     if name is None and args.norm == "linf":
         name = "ipm"

@@ -34,10 +34,8 @@ d_i)| <= 1e-9 (1 + f)`` hold: the host method's certificate. It gives up (``ok =
 entry) when a cone's numerator vanishes or a Newton step is not finite, when a cone should join ``B`` but every
 slot is taken, after ``max_rounds`` reclassifications, or when the final check fails.
 
-Measured on 100 paper homographies (660 cones, ``n = 8``) after PDHG's screen at ``socp_screen_tol``, on a 2-core
-CPU under ``lax.map``: 3.3 ms per problem (9.9 rounds, 84 Newton steps) against 17-18 ms for the host method, the
-same values to 1e-15 relative and the same removed sets; 100 of 100 certified, where the host method gives up on
-one (seed 70, nine boundary cones for eight unknowns).
+Its time and its agreement with the host method (values, removed sets, certificates) are measured in
+``experiments/results/bench_socp/README.md``.
 """
 
 from __future__ import annotations
