@@ -46,6 +46,13 @@ outlier_shares = st.sampled_from([0.0, 0.1, 0.25, 0.4])
 noises = st.sampled_from([0.0, 0.5, 2.0])
 
 
+def sizes(largest: int):
+    """Problem sizes from a fixed ladder up to ``largest`` (the small ones, where edge cases live, all present).
+    Every new size costs the host path a compile of its jnp rows and residuals (about 0.5 s here), so a ladder
+    instead of every integer keeps the examples on the data, not on the compiler."""
+    return st.sampled_from([v for v in (0, 1, 2, 3, 5, 8, 13, 20, 30) if v <= largest])
+
+
 def homography(seed, num_points, share, noise, delta, norm="linf"):
     scene = paper_homography_scene(seed, num_points=num_points, outlier_fraction=share, noise_px=noise)
     return homography_problem(scene.src, scene.dst, delta, norm)
@@ -91,7 +98,7 @@ KINDS = st.sampled_from(["homography", "triangulation", "triangulation_1d"])
 
 
 @settings(PROPERTY, max_examples=360)
-@given(kind=KINDS, seed=seeds, size=st.integers(0, 30), share=outlier_shares, noise=noises)
+@given(kind=KINDS, seed=seeds, size=sizes(30), share=outlier_shares, noise=noises)
 def test_algorithm2_lp_is_certified(kind, seed, size, share, noise):
     problem = build(kind, seed, size, share, noise)
     result = l1_host(problem, EXACT)
@@ -100,7 +107,7 @@ def test_algorithm2_lp_is_certified(kind, seed, size, share, noise):
 
 
 @settings(PROPERTY, max_examples=330)
-@given(kind=KINDS, seed=seeds, size=st.integers(0, 20), share=outlier_shares, noise=noises)
+@given(kind=KINDS, seed=seeds, size=sizes(20), share=outlier_shares, noise=noises)
 def test_algorithm1_lp_every_removal_certified(kind, seed, size, share, noise):
     problem = build(kind, seed, size, share, noise)
     result = iterated_dual_host(problem, EXACT)
@@ -112,7 +119,7 @@ def test_algorithm1_lp_every_removal_certified(kind, seed, size, share, noise):
 
 
 @settings(PROPERTY, max_examples=120)
-@given(kind=KINDS, seed=seeds, size=st.integers(0, 12), share=outlier_shares, noise=noises)
+@given(kind=KINDS, seed=seeds, size=sizes(12), share=outlier_shares, noise=noises)
 def test_socp_inliers_are_lp_feasible_and_lp_value_is_smaller(kind, seed, size, share, noise):
     socp = build(kind, seed, size, share, noise, norm="l2")
     lp = with_norm(socp, "linf")
