@@ -56,7 +56,8 @@ class ReadmitSettings:
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
         track_method: the algorithm of step 2, ``"l1"`` (Algorithm 2) or ``"iterated-dual"`` (Algorithm 1).
-        track_backend: step 2's solver: ``None`` (Algorithm 2's backend) or another backend of
+        track_backend: step 2's solver: ``None`` (Algorithm 2's backend; ``"ipm"`` when that is ``rcs``, which
+            solves known-rotation problems only) or another backend of
             :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` (``"ipm"``, ``"exact"``, ``"pdhg"`` or an
             object) on the joint block-sparse program, or ``"traced"`` for the batched traced algorithm.
         chunk: tracks per compiled call with ``track_backend="traced"`` (one compile per chunk shape).
