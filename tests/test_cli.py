@@ -670,6 +670,8 @@ def test_sfm_rcs_backend_removes_what_ipm_removes(known_rotation_files, tmp_path
     assert results["rcs"]["backend"] == "rcs" and results["rcs"]["status"] == "certified"
     assert results["rcs"]["inliers"] == results["ipm"]["inliers"]
     assert results["rcs"]["n_removed"] > 0
+    if method == "l1-readmit":  # the track program ran (on ipm): this scene leaves an orphan track
+        assert results["rcs"]["stages"]["readmission"]["orphan_tracks"] > 0
 
 
 @pytest.mark.parametrize(
