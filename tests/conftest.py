@@ -23,3 +23,14 @@ def _release_compiled_programs():
     """
     yield
     jax.clear_caches()
+
+
+@pytest.fixture(scope="module")
+def sfm_problem():
+    """A small known-rotation problem (5 cameras, 30 points, 8% outliers, delta 3 px), shared by the interior-point
+    backends' tests (test_ipm, test_rcs; test_rcs's four-device subprocess builds the same one)."""
+    from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+    from dualoutlier_jax.synthetic import known_rotation_scene
+
+    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+    return known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)

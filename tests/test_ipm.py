@@ -16,7 +16,7 @@ from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
 from dualoutlier_jax.solvers.ipm import PROGRESS_WINDOW, STALL_WINDOW, IPMBackend, solve_standard_form, stalled
 from dualoutlier_jax.solvers.results import Status
-from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
+from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
@@ -27,12 +27,6 @@ DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosau
 
 def relative(a, b):
     return abs(a - b) / (1.0 + abs(b))
-
-
-@pytest.fixture(scope="module")
-def sfm_problem():
-    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
-    return known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
 
 
 @pytest.fixture(scope="module")

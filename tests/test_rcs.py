@@ -16,7 +16,7 @@ from dualoutlier_jax.solvers.ipm import IPMBackend
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, standard_form
 from dualoutlier_jax.solvers.rcs_ipm import Rows, normal_solver
-from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
+from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
@@ -28,12 +28,6 @@ RCS = RCSBackend()
 
 def relative(a, b):
     return abs(a - b) / (1.0 + abs(b))
-
-
-@pytest.fixture(scope="module")
-def sfm_problem():
-    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
-    return known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
 
 
 def dense_rows(problem):
