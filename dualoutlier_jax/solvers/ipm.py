@@ -290,6 +290,38 @@ def _step_lengths(point: _Point, d_y, d_z, d_w) -> tuple[float, float]:
     return alpha_p, alpha_d
 
 
+def checked_weights(m: int, weights, slack_lower: float) -> np.ndarray:
+    """The slack weights as ``(m,)`` float64 (ones for ``None``); ValueError for weights that are not finite and
+    nonnegative, or a ``slack_lower`` that is not finite and ``<= 0``."""
+    if not np.isfinite(slack_lower) or slack_lower > 0:
+        raise ValueError(f"slack_lower must be finite and <= 0, got {slack_lower}")
+    weights = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
+    if weights.shape != (m,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise ValueError(f"weights must be {m} finite nonnegative values")
+    return weights
+
+
+def interior_solution(problem: Problem, solution, x, value, row_dual, row_slack, start: float) -> ProgramSolution:
+    """The :class:`ProgramSolution` of an interior-point solve (interior duals), its message naming the relative
+    measures when the status is not optimal; ``start`` is the ``time.perf_counter()`` of the call."""
+    detail = (
+        f"{solution.iterations} interior-point iterations; relative primal residual "
+        f"{solution.primal_residual:.1e}, dual residual {solution.dual_residual:.1e}, gap {solution.gap:.1e}"
+    )
+    return lp_solution(
+        x,
+        value,
+        row_dual,
+        row_slack,
+        measurement_dim=problem.measurement_dim,
+        status=solution.status,
+        iterations=solution.iterations,
+        seconds=time.perf_counter() - start,
+        message=solution.message if solution.status == Status.OPTIMAL else f"{solution.message}; {detail}",
+        interior_duals=True,
+    )
+
+
 def stall_message(iteration: int, primal_residual: float, dual_residual: float, gap: float) -> str:
     """The message of a pass stopped by :func:`stalled`, with its relative measures."""
     return (
@@ -468,14 +500,8 @@ class IPMBackend:
             raise ValueError("the ipm backend solves one problem at a time; index the batch first")
         if problem.norm != "linf":
             raise ValueError(f"the ipm backend solves LPs only (norm 'linf'); got norm {problem.norm!r}")
-        if not np.isfinite(slack_lower) or slack_lower > 0:
-            raise ValueError(f"slack_lower must be finite and <= 0, got {slack_lower}")
         m = problem.num_measurements
-        if weights is None:
-            weights = np.ones(m)
-        weights = np.asarray(weights, dtype=np.float64)
-        if weights.shape != (m,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-            raise ValueError(f"weights must be {m} finite nonnegative values")
+        weights = checked_weights(m, weights, slack_lower)
         start = time.perf_counter()
         ep = explicit_program(problem, active)
         G, g = ep.G.tocsr(), ep.g
@@ -533,19 +559,4 @@ class IPMBackend:
         row_slack = np.zeros((m, r))
         row_dual[owners, columns] = y
         row_slack[owners, columns] = row_slack_flat
-        detail = (
-            f"{solution.iterations} interior-point iterations; relative primal residual "
-            f"{solution.primal_residual:.1e}, dual residual {solution.dual_residual:.1e}, gap {solution.gap:.1e}"
-        )
-        return lp_solution(
-            x,
-            value,
-            row_dual,
-            row_slack,
-            measurement_dim=problem.measurement_dim,
-            status=solution.status,
-            iterations=solution.iterations,
-            seconds=time.perf_counter() - start,
-            message=solution.message if solution.status == Status.OPTIMAL else f"{solution.message}; {detail}",
-            interior_duals=True,
-        )
+        return interior_solution(problem, solution, x, value, row_dual, row_slack, start)

@@ -38,10 +38,10 @@ from jax.sharding import PartitionSpec as P
 from ..problems.fractional import Problem, remembered
 from ..problems.rows import host_rows
 from . import schur
-from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution
+from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution, checked_weights, interior_solution
 from .precision import require_float64
 from .rcs_ipm import Program, Rows, Sizes, solve_program
-from .results import PROGRAMS, ProgramSolution, Status, lp_solution
+from .results import PROGRAMS, ProgramSolution, Status
 
 _LAYOUTS: dict[int, tuple] = {}
 # A program on fewer than 1 / SMALL_FRACTION of the problem's measurements (Algorithm 1's certification solves on a
@@ -111,12 +111,8 @@ class RCSBackend:
             raise ValueError(f"program must be one of {PROGRAMS}, got {program!r}")
         check_known_rotation(problem)
         require_float64(problem, "the rcs backend")
-        if not np.isfinite(slack_lower) or slack_lower > 0:
-            raise ValueError(f"slack_lower must be finite and <= 0, got {slack_lower}")
         m = problem.num_measurements
-        weights = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
-        if weights.shape != (m,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-            raise ValueError(f"weights must be {m} finite nonnegative values")
+        weights = checked_weights(m, weights, slack_lower)
         begin = time.perf_counter()
         active = np.asarray(problem.mask) & (np.ones(m, bool) if active is None else np.asarray(active, bool))
         if not active.any():
@@ -210,19 +206,4 @@ def _packaged(problem, program, solution, X, T, y_rows, coef, rhs, costs, active
         value = float(np.sum(costs * row_slack))
     else:
         value = max(float(slack_lower), float(residual[active_rows].max()))
-    detail = (
-        f"{solution.iterations} interior-point iterations; relative primal residual "
-        f"{solution.primal_residual:.1e}, dual residual {solution.dual_residual:.1e}, gap {solution.gap:.1e}"
-    )
-    return lp_solution(
-        x,
-        value,
-        y_rows,
-        row_slack,
-        measurement_dim=problem.measurement_dim,
-        status=solution.status,
-        iterations=solution.iterations,
-        seconds=time.perf_counter() - begin,
-        message=solution.message if solution.status == Status.OPTIMAL else f"{solution.message}; {detail}",
-        interior_duals=True,
-    )
+    return interior_solution(problem, solution, x, value, y_rows, row_slack, begin)
