@@ -1,7 +1,5 @@
 """Problem builders: residuals against direct numpy geometry, charts, stacking, input validation."""
 
-import gc
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -325,9 +323,9 @@ def test_local_program_is_the_explicit_program_on_the_touched_columns(kind):
     assert (local.delta, local.n, local.k) == (full.delta, full.n, full.k)
 
 
-def test_explicit_program_host_copies_are_per_problem_and_read_only():
-    """The host arrays behind ``explicit_program`` are remembered per problem object: a problem with other
-    data gets its own, and the remembered ones cannot be written through the returned program."""
+def test_explicit_program_host_copies_are_per_problem_and_its_own():
+    """The host arrays behind ``explicit_program`` are derived from the problem on every call: a problem with
+    other data gets its own rows, a program's arrays are its own, and the module keeps no state between calls."""
     from dualoutlier_jax.problems import rows
 
     sc = synthetic.paper_homography_scene(2, num_points=30)
@@ -338,10 +336,6 @@ def test_explicit_program_host_copies_are_per_problem_and_read_only():
     np.testing.assert_array_equal(explicit_program(first).g, a.g)
     a.g[:] = 0.0  # the program's arrays are its own
     assert np.any(explicit_program(first).g)
-    with pytest.raises(ValueError):
-        rows._numpy(first)["A"][0] = 0.0
-    key = id(second)
-    assert key in rows._HOST_ARRAYS
-    del second, b
-    gc.collect()
-    assert key not in rows._HOST_ARRAYS  # dropped with its problem
+    rows.host_rows(first)[1][:] = 0.0  # so are host_rows'
+    assert np.any(explicit_program(first).g)
+    assert not [name for name, value in vars(rows).items() if isinstance(value, dict) and not name.startswith("__")]

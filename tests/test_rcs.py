@@ -14,7 +14,7 @@ from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
 from dualoutlier_jax.solvers.ipm import IPMBackend
 from dualoutlier_jax.solvers.precision import Float64Required
-from dualoutlier_jax.solvers.rcs import RCSBackend, standard_form
+from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, standard_form
 from dualoutlier_jax.solvers.rcs_ipm import Rows, normal_solver
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -54,7 +54,7 @@ def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program
     coef, rhs = host_rows(sfm_problem)
     m, r, _ = coef.shape
     live = rng.uniform(size=(m, r)) > 0.3
-    prog, sizes = standard_form(sfm_problem, program, coef, rhs, np.ones((m, r)), live, 0.0)
+    prog, sizes = standard_form(problem_layout(sfm_problem), program, coef, rhs, np.ones((m, r)), live, 0.0)
     D_obs = np.where(live, 10.0 ** rng.uniform(-6, 6, size=(m, r)), 0.0)
     D = Rows(jnp.asarray(D_obs), jnp.full((sizes.extra,), 0.7))
     G, P, C = dense_rows(sfm_problem)
@@ -163,7 +163,7 @@ jax.config.update("jax_enable_x64", True)
 from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.sharding import device_mesh
-from dualoutlier_jax.solvers.rcs import RCSBackend, shard_program, standard_form
+from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, shard_program, standard_form
 from dualoutlier_jax.problems.rows import host_rows
 from dualoutlier_jax.synthetic import known_rotation_scene
 
@@ -172,7 +172,7 @@ problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, 
 mesh = device_mesh("obs")
 four = RCSBackend(mesh=mesh)
 coef, rhs = host_rows(problem)
-prog, _ = standard_form(problem, "l1", coef, rhs, np.ones(rhs.shape), np.ones(rhs.shape, bool), 0.0)
+prog, _ = standard_form(problem_layout(problem), "l1", coef, rhs, np.ones(rhs.shape), np.ones(rhs.shape, bool), 0.0)
 report = {"devices": len(jax.devices()), "shards": len(shard_program(prog, mesh).coef.sharding.device_set)}
 for program in ("l1", "feasibility"):
     b = four.solve(problem, program)

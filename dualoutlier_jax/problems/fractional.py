@@ -20,8 +20,6 @@ A batch is the same pytree with a leading axis on every array leaf; padded measu
 from __future__ import annotations
 
 import dataclasses
-import weakref
-from collections.abc import Callable
 from typing import Literal
 
 import equinox as eqx
@@ -435,17 +433,3 @@ def unstack_problems(batch: Problem) -> list[Problem]:
         raise ValueError(f"expected one batch axis, got batch shape {batch.batch_shape}")
     host = jax.device_get(batch)
     return [jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host) for i in range(batch.batch_shape[0])]
-
-
-def remembered(cache: dict, problem: Problem, build: Callable[[Problem], object]):
-    """``build(problem)``, computed once per problem object while it lives and kept in ``cache`` (keyed by
-    ``id``, dropped when the problem is collected). Problems are immutable, so host copies and rows derived
-    from one stay valid; algorithms that solve one problem many times (Algorithm 1, the bisection of iterated
-    L-infinity) then derive them once."""
-    key = id(problem)
-    hit = cache.get(key)
-    if hit is not None and hit[0]() is problem:
-        return hit[1]
-    value = build(problem)
-    cache[key] = (weakref.ref(problem, lambda _, key=key: cache.pop(key, None)), value)
-    return value

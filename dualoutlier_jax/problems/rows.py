@@ -25,7 +25,13 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
-from .fractional import Problem, remembered
+from .fractional import Problem
+
+
+def namespace(leaf):
+    """``numpy`` for a host array, ``jax.numpy`` otherwise (device arrays, tracers): the rows below are written once
+    against the functions both provide, so the host takes its rows from the same source without a device trip."""
+    return np if isinstance(leaf, np.ndarray) else jnp
 
 
 def rows_per_measurement(problem: Problem) -> int:
@@ -38,18 +44,22 @@ def max_norm_rows(A, b, c, d, delta) -> tuple[jax.Array, jax.Array]:
     and right-hand sides ``(m, 2k)`` ``delta d_i -+ b_ij``, in the order ``+e_0, -e_0, +e_1, -e_1, ...``: every row
     ``<= 0`` iff the residual is at most ``delta``. (The one source of these rows: the host's explicit rows in
     :mod:`dualoutlier_jax.problems.rows` are taken from :func:`linear_rows`.)"""
+    xp = namespace(A)
     m, k, q = A.shape
     plus = A - delta * c[:, None, :]
     minus = -A - delta * c[:, None, :]
-    coef = jnp.stack([plus, minus], axis=2).reshape(m, 2 * k, q)
-    rhs = jnp.stack([delta * d[:, None] - b, delta * d[:, None] + b], axis=2).reshape(m, 2 * k)
+    coef = xp.stack([plus, minus], axis=2).reshape(m, 2 * k, q)
+    rhs = xp.stack([delta * d[:, None] - b, delta * d[:, None] + b], axis=2).reshape(m, 2 * k)
     return coef, rhs
 
 
 def linear_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
     """Local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)``, ordered as
-    :mod:`dualoutlier_jax.problems.rows` (``+e_0, -e_0, +e_1, -e_1, ...``, then depth ``lower, upper``)."""
+    :mod:`dualoutlier_jax.problems.rows` (``+e_0, -e_0, +e_1, -e_1, ...``, then depth ``lower, upper``).
+
+    In ``jnp`` for a problem on the device (or under a trace), in numpy for host leaves (:func:`namespace`)."""
     A, b, c, d = problem.A, problem.b, problem.c, problem.d
+    xp = namespace(A)
     m, k, q = A.shape
     coefs, rhss = [], []
     if problem.norm == "linf":
@@ -58,11 +68,11 @@ def linear_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
         rhss.append(rhs)
     if problem.has_depth:
         weight = problem.depth_weight
-        coefs.append(jnp.stack([-weight * c, weight * c], axis=1))
-        rhss.append(jnp.stack([weight * (d - problem.depth_lower), weight * (problem.depth_upper - d)], axis=1))
+        coefs.append(xp.stack([-weight * c, weight * c], axis=1))
+        rhss.append(xp.stack([weight * (d - problem.depth_lower), weight * (problem.depth_upper - d)], axis=1))
     if not coefs:
-        return jnp.zeros((m, 0, q), A.dtype), jnp.zeros((m, 0), A.dtype)
-    return jnp.concatenate(coefs, axis=1), jnp.concatenate(rhss, axis=1)
+        return xp.zeros((m, 0, q), A.dtype), xp.zeros((m, 0), A.dtype)
+    return xp.concatenate(coefs, axis=1), xp.concatenate(rhss, axis=1)
 
 
 ROW_RESIDUAL = 0
@@ -87,36 +97,38 @@ class ExplicitProgram(NamedTuple):
     k: int
 
 
-_HOST_ARRAYS: dict[int, tuple] = {}
-
-
 def _numpy(problem: Problem) -> dict:
-    """The problem's leaves as read-only host arrays, with ``delta`` and ``depth_weight`` as floats.
-
-    Remembered per problem object while it lives (:func:`~dualoutlier_jax.problems.fractional.remembered`):
-    Algorithm 1 certifies a set of the same problem at every step, and converting the device leaves costs more
-    than a small set's rows. A problem built on numpy leaves that are then changed in place would keep its old
-    rows here (build a new problem instead)."""
-    return remembered(_HOST_ARRAYS, problem, _host_arrays)
-
-
-_linear_rows = jax.jit(linear_rows)
-
-
-def _host_arrays(problem: Problem) -> dict:
+    """The problem's leaves and :func:`linear_rows` as host arrays (fresh copies, derived on every call: no state
+    is kept between calls), with ``delta`` and ``depth_weight`` as floats."""
     names = ("A", "b", "c", "d", "cols", "mask", "depth_lower", "depth_upper")
     arrays = {name: np.array(getattr(problem, name)) for name in names}
-    arrays["coef"], arrays["rhs"] = (np.array(leaf) for leaf in jax.device_get(_linear_rows(problem)))
-    for value in arrays.values():
-        value.flags.writeable = False
     arrays["delta"] = float(problem.delta)
     arrays["depth_weight"] = float(problem.depth_weight)
+    leaves = {
+        name: arrays[name] for name in ("A", "b", "c", "d", "depth_lower", "depth_upper", "delta", "depth_weight")
+    }
+    host = _HostLeaves(**leaves, norm=problem.norm, has_depth=problem.has_depth)
+    arrays["coef"], arrays["rhs"] = linear_rows(host)
     return arrays
 
 
+class _HostLeaves(NamedTuple):
+    """The leaves :func:`linear_rows` reads, as host arrays (so numpy computes them, see :func:`namespace`)."""
+
+    A: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    depth_lower: np.ndarray
+    depth_upper: np.ndarray
+    delta: float
+    depth_weight: float
+    norm: str
+    has_depth: bool
+
+
 def host_rows(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`linear_rows` of a single problem on the host, read-only ``(m, r, q)`` and ``(m, r)`` (remembered per
-    problem, see :func:`_numpy`)."""
+    """:func:`linear_rows` of a single problem on the host, ``(m, r, q)`` and ``(m, r)`` (fresh copies)."""
     arrays = _numpy(problem)
     return arrays["coef"], arrays["rhs"]
 

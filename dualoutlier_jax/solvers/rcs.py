@@ -35,7 +35,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ..problems.fractional import Problem, remembered
+from ..problems.fractional import Problem
 from ..problems.rows import host_rows
 from . import schur
 from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution, checked_weights, interior_solution
@@ -43,7 +43,6 @@ from .precision import require_float64
 from .rcs_ipm import Program, Rows, Sizes, solve_program
 from .results import PROGRAMS, ProgramSolution, Status
 
-_LAYOUTS: dict[int, tuple] = {}
 # A program on fewer than 1 / SMALL_FRACTION of the problem's measurements (Algorithm 1's certification solves on a
 # removed set alone) goes to the host ipm: the same program and tolerances on the active rows only, where the
 # compiled iteration would carry every frozen row of the problem.
@@ -52,11 +51,7 @@ SMALL_FRACTION = 16
 
 def problem_layout(problem: Problem) -> tuple[schur.Layout, int, int]:
     """``(layout, P, C)``: the observations' points and cameras from the problem's columns (camera 0, the gauge,
-    has zero translation coefficients), remembered per problem (Algorithm 1 solves one problem many times)."""
-    return remembered(_LAYOUTS, problem, _layout)
-
-
-def _layout(problem: Problem):
+    has zero translation coefficients)."""
     num_points = int(problem.aux["num_points"])
     num_cameras = int(problem.aux["Q"].shape[-3])
     cols = np.asarray(problem.cols)
@@ -121,6 +116,7 @@ class RCSBackend:
             host = IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)
             return host.solve(problem, program, active=active, weights=weights, slack_lower=slack_lower)
         coef, rhs = host_rows(problem)
+        structure = problem_layout(problem)
         r = coef.shape[1]
         costs = np.repeat(weights[:, None], r, axis=1) if program == "l1" else np.ones((m, r))
         active_rows = np.repeat(active[:, None], r, axis=1)
@@ -128,15 +124,17 @@ class RCSBackend:
         live = active_rows & (costs > WEIGHT_FLOOR * largest)
         if not live.any():  # every weight is 0: any x is optimal, with value 0
             solution = StandardFormSolution(None, None, Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
-            _, num_points, num_cameras = problem_layout(problem)
+            _, num_points, num_cameras = structure
             X, T, y_rows = np.zeros((num_points, 3)), np.zeros((num_cameras, 3)), np.zeros((m, r))
         else:
-            solution, X, T, y_rows = self._solve(problem, program, coef, rhs, costs, live, slack_lower)
-        return _packaged(problem, program, solution, X, T, y_rows, coef, rhs, costs, active_rows, slack_lower, begin)
+            solution, X, T, y_rows = self._solve(structure, program, coef, rhs, costs, live, slack_lower)
+        return _packaged(
+            problem, structure, program, solution, (X, T, y_rows), (coef, rhs, costs, active_rows), slack_lower, begin
+        )
 
-    def _solve(self, problem, program, coef, rhs, costs, live, slack_lower):
+    def _solve(self, structure, program, coef, rhs, costs, live, slack_lower):
         """The interior-point solve on the device(s): ``(solution, X, T, row duals (m, r))`` on the host."""
-        prog, sizes = standard_form(problem, program, coef, rhs, costs, live, slack_lower)
+        prog, sizes = standard_form(structure, program, coef, rhs, costs, live, slack_lower)
         if self.mesh is not None:
             prog = shard_program(prog, self.mesh)
         solution = solve_program(
@@ -153,11 +151,12 @@ class RCSBackend:
         return solution, X, T, np.where(live, np.clip(y_obs, 0.0, upper), 0.0)
 
 
-def standard_form(problem, program, coef, rhs, costs, live, slack_lower) -> tuple[Program, Sizes]:
-    """``(Program, Sizes)`` of the standard form of ``program`` on the rows ``coef (m, r, 6)``, ``rhs (m, r)``:
+def standard_form(structure, program, coef, rhs, costs, live, slack_lower) -> tuple[Program, Sizes]:
+    """``(Program, Sizes)`` of the standard form of ``program`` on the rows ``coef (m, r, 6)``, ``rhs (m, r)`` of a
+    problem whose :func:`problem_layout` is ``structure``:
     costs ``rhs`` (and ``-slack_lower`` on the feasibility program's extra variable), upper bounds ``costs`` on the
     ``"l1"`` rows (unbounded otherwise), rows outside ``live (m, r)`` frozen."""
-    layout, num_points, num_cameras = problem_layout(problem)
+    layout, num_points, num_cameras = structure
     l1 = program == "l1"
     dtype = coef.dtype
     extra = 0 if l1 else 1
@@ -195,11 +194,13 @@ def shard_program(prog: Program, mesh: Mesh) -> Program:
     )
 
 
-def _packaged(problem, program, solution, X, T, y_rows, coef, rhs, costs, active_rows, slack_lower, begin):
-    """The :class:`ProgramSolution` of ``ipm``'s layout: ``x = (X, T[1:])``, slacks and value from ``x``."""
+def _packaged(problem, structure, program, solution, duals, rows, slack_lower, begin):
+    """The :class:`ProgramSolution` of ``ipm``'s layout: ``x = (X, T[1:])``, slacks and value from ``x``, for
+    ``duals = (X, T, y_rows)`` on ``rows = (coef, rhs, costs, active_rows)``."""
+    (X, T, y_rows), (coef, rhs, costs, active_rows) = duals, rows
+    layout = structure[0]
     x = np.concatenate([X.reshape(-1), T[1:].reshape(-1)])
-    residual = np.einsum("mrq,mq->mr", coef[:, :, :3], X[np.asarray(problem.cols)[:, 0] // 3])
-    layout, num_points, _ = problem_layout(problem)
+    residual = np.einsum("mrq,mq->mr", coef[:, :, :3], X[np.asarray(layout.point)])
     residual += np.einsum("mrq,mq->mr", coef[:, :, 3:], T[np.asarray(layout.camera)]) - rhs
     row_slack = np.where(active_rows, np.maximum(0.0, residual), 0.0)
     if program == "l1":

@@ -35,10 +35,10 @@ class StartPoint(NamedTuple):
     y: None
 
 
-def slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
-    """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)`` at ``x``, zero for inactive measurements (the rows
-    of :func:`~dualoutlier_jax.problems.rows.host_rows`)."""
-    coef, rhs = host_rows(problem)
+def slacks(problem: Problem, active: np.ndarray, x: np.ndarray, rows=None):
+    """``max(0, G_r x - g_r)`` ``(m, r)`` and cone slacks ``(m,)`` at ``x``, zero for inactive measurements, on the
+    rows ``(coef, rhs)`` of :func:`~dualoutlier_jax.problems.rows.host_rows` (derived when ``rows`` is None)."""
+    coef, rhs = host_rows(problem) if rows is None else rows
     cols = np.asarray(problem.cols)
     xl = x[cols]
     row = np.maximum(0.0, np.einsum("mrq,mq->mr", coef, xl) - rhs) * active[:, None]
@@ -50,22 +50,24 @@ def slacks(problem: Problem, active: np.ndarray, x: np.ndarray):
     return row, cone
 
 
-def dense_rows(problem: Problem):
-    """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout."""
-    coef, rhs = host_rows(problem)
+def dense_rows(problem: Problem, rows=None):
+    """Dense ``G (m r, n)`` and ``g (m r,)`` in the ``(m, r)`` layout, from ``rows = host_rows(problem)`` (derived
+    when None)."""
+    coef, rhs = host_rows(problem) if rows is None else rows
     m, r, q = coef.shape
     if problem.dense:
         return coef.reshape(m * r, q), rhs.reshape(-1)
     G = np.zeros((m * r, problem.n))
-    rows = np.repeat(np.arange(m * r), q)
+    row_index = np.repeat(np.arange(m * r), q)
     cols = np.repeat(np.asarray(problem.cols), r, axis=0).reshape(-1)
-    np.add.at(G, (rows, cols), coef.reshape(-1))
+    np.add.at(G, (row_index, cols), coef.reshape(-1))
     return G, rhs.reshape(-1)
 
 
 def finish_lp(problem: Problem, program: str, ok, weights, out, max_pivots: int):
     """The vertex finish of an LP from ``out`` (module docstring)."""
-    G, g = dense_rows(problem)
+    rows = host_rows(problem)
+    G, g = dense_rows(problem, rows)
     m = problem.num_measurements
     r = G.shape[0] // m
     row_ok = np.repeat(ok, r)
@@ -81,7 +83,7 @@ def finish_lp(problem: Problem, program: str, ok, weights, out, max_pivots: int)
         return None, pol.message
     y = np.zeros(G.shape[0])
     y[row_ok] = pol.y
-    row_slack, _ = slacks(problem, ok, pol.x)
+    row_slack, _ = slacks(problem, ok, pol.x, rows)
     solution = lp_solution(
         pol.x,
         float(pol.value),
