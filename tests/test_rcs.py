@@ -119,6 +119,21 @@ def test_both_algorithms_remove_what_ipm_and_highs_remove(sfm_problem):
             assert all(c.valid for c in ours.certificates)
 
 
+def test_backends_say_which_problems_they_solve(sfm_problem):
+    """``rcs`` takes single known-rotation LPs only (what readmit's track program consults); a backend without a
+    ``solves`` method takes every problem."""
+    from dualoutlier_jax.algorithms.backends import solves
+    from dualoutlier_jax.problems.fractional import stack_problems
+
+    scene = paper_homography_scene(0, num_points=20)
+    homography = homography_problem(scene.src, scene.dst, 5.0)
+    assert solves("rcs", sfm_problem) and RCS.solves(sfm_problem)
+    assert not solves("rcs", homography)
+    assert not solves(RCS, stack_problems([sfm_problem, sfm_problem]))
+    assert not solves(RCS, homography_problem(scene.src, scene.dst, 5.0, norm="l2"))
+    assert solves("ipm", homography) and solves(IPMBackend(), sfm_problem)
+
+
 def test_errors(sfm_problem):
     assert resolve_backend("rcs").name == "rcs"
     scene = paper_homography_scene(0, num_points=20)

@@ -1,6 +1,6 @@
 """Resolve a backend name or object to something with ``solve(problem, program, active=, weights=,
-warm_start=) -> ProgramSolution``. The algorithms only call ``solve``; they never touch a solver's
-internals."""
+warm_start=) -> ProgramSolution`` and, optionally, ``solves(problem) -> bool`` (the problems it takes; a backend
+without it takes every problem). The algorithms only call these; they never touch a solver's internals."""
 
 from __future__ import annotations
 
@@ -17,6 +17,13 @@ class Backend(Protocol):
 
     def solve(self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None) -> ProgramSolution:
         """Solve ``"feasibility"`` or ``"l1"`` on one problem restricted to ``mask & active``."""
+
+
+def solves(backend, problem: Problem) -> bool:
+    """Whether ``backend`` (a name or an object) takes ``problem``: its ``solves(problem)`` where it defines one
+    (``rcs``: single known-rotation LPs), True otherwise."""
+    check = getattr(resolve_backend(backend), "solves", None)
+    return True if check is None else bool(check(problem))
 
 
 def resolve_backend(backend) -> Backend:

@@ -147,15 +147,6 @@ def _adopt(problem, point_idx, best, count, candidate, rtol):
     return best, np.maximum(count, new), better
 
 
-def _track_solver(backend):
-    """The default backend of the joint track program: Algorithm 2's, except ``rcs``, which solves known-rotation
-    problems only (the track program fixes the cameras and has no camera system): ``ipm`` then."""
-    from ..solvers.rcs import RCSBackend
-
-    rcs = isinstance(backend, RCSBackend) or (isinstance(backend, str) and backend == "rcs")
-    return "ipm" if rcs else backend
-
-
 def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[np.ndarray, dict]:
     """Steps 2-4 from the rescaled Algorithm 2 point ``x``: the final ``x`` and the stage counts."""
     point_idx = np.asarray(problem.cols)[:, 0] // 3
@@ -171,8 +162,10 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
         if isinstance(settings.track_backend, str) and settings.track_backend == "traced":
             X, ok = solve_tracks(problem, tracks, settings.track_method, settings.solver, settings.chunk)
         else:
-            chosen = _track_solver(backend) if settings.track_backend is None else settings.track_backend
-            X, certified = solve_joint(problem, tracks, settings.track_method, chosen)
+            # By default Algorithm 2's backend, or ipm where that one does not take the track program (rcs: it has
+            # no camera system); a track_backend the caller names is used as named.
+            chosen, fallback = (backend, "ipm") if settings.track_backend is None else (settings.track_backend, None)
+            X, certified = solve_joint(problem, tracks, settings.track_method, chosen, fallback=fallback)
             ok = np.full(orphans.size, certified)
         best, count, better = _adopt(problem, point_idx, best, count, _with_points(best, orphans, X), settings.rtol)
         info.update(orphan_tracks=int(orphans.size), orphans_certified=int(ok.sum()))

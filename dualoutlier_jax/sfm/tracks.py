@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..algorithms.backends import solves
 from ..algorithms.entry import remove_outliers
 from ..algorithms.iterated_dual import iterated_dual
 from ..algorithms.l1 import l1
@@ -161,13 +162,17 @@ def joint_problem(problem: Problem, tracks: TrackBatch) -> Problem:
     )
 
 
-def solve_joint(problem: Problem, tracks: TrackBatch, method: str = "l1", backend="ipm"):
+def solve_joint(problem: Problem, tracks: TrackBatch, method: str = "l1", backend="ipm", *, fallback=None):
     """Every track problem at once through :func:`joint_problem` and
-    :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` (``method`` and ``backend`` as there). Returns
-    ``(X (B, 3), certified)``: the points and whether the run certified its removal (one verdict for all)."""
+    :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` (``method`` and ``backend`` as there; ``fallback``
+    replaces a backend that does not take the joint problem, :func:`~dualoutlier_jax.algorithms.backends.solves`).
+    Returns ``(X (B, 3), certified)``: the points and whether the run certified its removal (one verdict for all)."""
     if method not in TRACK_METHODS:
         raise ValueError(f"track method must be one of {TRACK_METHODS}, got {method!r}")
-    result = remove_outliers(joint_problem(problem, tracks), method, backend)
+    joint = joint_problem(problem, tracks)
+    if fallback is not None and not solves(backend, joint):
+        backend = fallback
+    result = remove_outliers(joint, method, backend)
     return np.asarray(result.x, np.float64).reshape(-1, 3), bool(result.certified)
 
 

@@ -96,6 +96,10 @@ class RCSBackend:
         if self.mesh is not None and len(self.mesh.axis_names) != 1:
             raise ValueError(f"mesh must be 1-D, got axes {self.mesh.axis_names}")
 
+    def solves(self, problem: Problem) -> bool:
+        """Whether this backend takes ``problem``: one known-rotation LP (``kind == "known_rotation"``, ``"linf"``)."""
+        return not problem.batch_shape and problem.kind == "known_rotation" and problem.norm == "linf"
+
     def solve(
         self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None, slack_lower: float = 0.0
     ) -> ProgramSolution:
