@@ -630,19 +630,28 @@ def test_uncertified_real_pair_exits_4_after_writing_its_json(tmp_path, capsys):
     assert out.exists()
 
 
-def test_sfm_default_backend_is_ipm(known_rotation_files, tmp_path, capsys):
-    """For LPs the sfm default is the sparse interior point method (PDHG does not converge at the dinosaur's
-    size); the run is certified and says which backend it used."""
+@pytest.mark.parametrize("rcs_from", [None, 10])
+def test_sfm_default_backend_is_an_interior_point_by_size(
+    known_rotation_files, tmp_path, capsys, monkeypatch, rcs_from
+):
+    """For LPs the sfm default is an interior point method (PDHG does not converge at the dinosaur's size): ``ipm``
+    below ``RCS_FROM_OBSERVATIONS`` observations, ``rcs`` from there (the threshold lowered to 10 here, so this
+    small scene is above it); the run is certified and says which backend it used."""
+    from dualoutlier_jax.cli import sfm as sfm_command
+
+    if rcs_from is not None:
+        monkeypatch.setattr(sfm_command, "RCS_FROM_OBSERVATIONS", rcs_from)
+    expected = "ipm" if rcs_from is None else "rcs"
     _, npz, csv = known_rotation_files
-    out = tmp_path / "sfm_ipm.json"
+    out = tmp_path / "sfm_default.json"
     rc = cli.main(
         ["sfm", "--cameras", str(npz), "--observations", str(csv), "--delta", "3", "--no-ba", "--json", str(out)]
     )
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     data = json.loads(out.read_text())
-    assert data["backend"] == "ipm" and data["status"] == "certified"
-    assert "backend ipm" in captured.err
+    assert data["backend"] == expected and data["status"] == "certified"
+    assert f"backend {expected}" in captured.err
 
 
 def test_ipm_backend_refuses_socp(known_rotation_files, capsys):

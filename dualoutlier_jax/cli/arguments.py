@@ -107,7 +107,8 @@ def common_options() -> argparse.ArgumentParser:
         default=None,
         help="program solver: 'exact' (cvxpy / HiGHS / Clarabel), 'pdhg' (JAX), 'ipm' (sparse interior point, "
         "LPs only: --norm linf) or 'rcs' (JAX interior point on the reduced camera system: sfm with --norm linf "
-        "only); default 'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact' (sfm: 'ipm' for --norm linf)",
+        "only); default 'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact' (sfm with --norm linf: "
+        "'ipm' below 100,000 observations, 'rcs' from there)",
     )
     group.add_argument(
         "--json",

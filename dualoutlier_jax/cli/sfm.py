@@ -94,17 +94,23 @@ def add_parser(sub, common, single) -> None:
     )
 
 
-def _sfm_backend(args):
-    """The sfm default for LPs (``--norm linf``) is ``ipm``: PDHG does not converge on sequences of the
-    dinosaur's size (and its exact finish stops at n = 400 unknowns), while the sparse interior point method
-    solves them several times faster than HiGHS. ``rcs`` (the same method in JAX on the reduced camera system) is
-    opt-in: it compiles its iteration for each problem shape, which one command-line run pays in full
-    (experiments/results/rcs/README.md). For ``--norm l2`` the
-    default is ``exact`` when its solvers are installed, else ``pdhg``. With ``exact``, Algorithm 2's LP uses
-    HiGHS's interior point method (no vertex duals are needed, and it is faster there than the simplex)."""
+# From this many observations the sfm default for LPs is rcs, below it ipm: where rcs's compile (once per problem
+# shape, paid in full by one command-line run) is repaid by its faster iterations (the crossover measured in
+# experiments/results/rcs/README.md).
+RCS_FROM_OBSERVATIONS = 100_000
+
+
+def _sfm_backend(args, observations: int):
+    """The sfm default for LPs (``--norm linf``) is an interior point method: PDHG does not converge on sequences
+    of the dinosaur's size (and its exact finish stops at n = 400 unknowns), while the interior point methods
+    solve them several times faster than HiGHS. Below ``RCS_FROM_OBSERVATIONS`` observations that is ``ipm``
+    (sparse, on the host), from there ``rcs`` (the same method in JAX on the reduced camera system, whose compile
+    is repaid there). For ``--norm l2`` the default is ``exact`` when its solvers are installed, else ``pdhg``.
+    With ``exact``, Algorithm 2's LP uses HiGHS's interior point method (no vertex duals are needed, and it is
+    faster there than the simplex)."""
     name = args.backend
     if name is None and args.norm == "linf":
-        name = "ipm"
+        name = "rcs" if observations >= RCS_FROM_OBSERVATIONS else "ipm"
     elif name is None:
         name = "exact" if not exact_missing(NORMS) else resolve_backend_name(args)
     check_backend(name, {args.norm}, known_rotation=True)
@@ -153,8 +159,10 @@ def run(args) -> int:
     from ..problems.fractional import residuals, with_norm
     from ..problems.known_rotation import decode_known_rotation, known_rotation_problem
 
-    backend, solver = _sfm_backend(args)
+    if args.backend is not None:  # a backend that cannot run fails before the data are read
+        check_backend(args.backend, {args.norm}, known_rotation=True)
     data, source = _load_data(args)
+    backend, solver = _sfm_backend(args, len(data.uv))
     if args.all_methods:
         return _run_sfm_all_methods(args, data, source, backend)
     if args.time_limit is not None:
