@@ -24,6 +24,7 @@ from dualoutlier_jax.reference import ExactBackend  # noqa: E402
 
 DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
 RCS = RCSBackend()
+CAMERA_SOLVERS = ["cholesky", "cg"]
 
 
 def relative(a, b):
@@ -46,15 +47,18 @@ def dense_rows(problem):
     return G, P, C
 
 
+@pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
 @pytest.mark.parametrize("program", ["l1", "feasibility"])
-def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program):
+def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program, camera_solver):
     """The Schur-complement solve of ``A D A^T v = r`` (bordered for the feasibility column) equals a dense solve of
-    the full normal matrix, with weights spanning twelve orders of magnitude and a third of the rows frozen."""
+    the full normal matrix, with weights spanning twelve orders of magnitude and a third of the rows frozen, for
+    both camera solvers (Cholesky of the dense ``S``, preconditioned CG on ``S`` matrix-free)."""
     rng = np.random.default_rng(0)
     coef, rhs = host_rows(sfm_problem)
     m, r, _ = coef.shape
     live = rng.uniform(size=(m, r)) > 0.3
     prog, sizes = standard_form(problem_layout(sfm_problem), program, coef, rhs, np.ones((m, r)), live, 0.0)
+    sizes = sizes._replace(camera_solver=camera_solver)
     D_obs = np.where(live, 10.0 ** rng.uniform(-6, 6, size=(m, r)), 0.0)
     D = Rows(jnp.asarray(D_obs), jnp.full((sizes.extra,), 0.7))
     G, P, C = dense_rows(sfm_problem)
@@ -76,9 +80,10 @@ def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program
     assert np.linalg.norm(got - expected) <= 1e-8 * np.linalg.norm(expected)
 
 
+@pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
 @pytest.mark.parametrize("program", ["l1", "feasibility"])
-def test_programs_match_ipm_and_highs(sfm_problem, program):
-    ours = RCS.solve(sfm_problem, program)
+def test_programs_match_ipm_and_highs(sfm_problem, program, camera_solver):
+    ours = RCSBackend(camera_solver=camera_solver).solve(sfm_problem, program)
     ipm = IPMBackend().solve(sfm_problem, program)
     exact = ExactBackend().solve(sfm_problem, program)
     assert ours.status == 0 and ours.interior_duals
@@ -108,9 +113,10 @@ def test_weights_active_and_slack_lower_match_ipm(sfm_problem):
             assert np.all(ours.row_dual[~active] == 0) and np.all(ours.row_slack[~active] == 0)
 
 
-def test_both_algorithms_remove_what_ipm_and_highs_remove(sfm_problem):
+@pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
+def test_both_algorithms_remove_what_ipm_and_highs_remove(sfm_problem, camera_solver):
     for algorithm in (l1_host, iterated_dual_host):
-        ours = algorithm(sfm_problem, "rcs")
+        ours = algorithm(sfm_problem, RCSBackend(camera_solver=camera_solver))
         assert ours.status == RemovalStatus.CERTIFIED, ours.message
         assert ours.backend == "rcs"
         np.testing.assert_array_equal(ours.inliers, algorithm(sfm_problem, "ipm").inliers)
@@ -145,6 +151,8 @@ def test_errors(sfm_problem):
         RCS.solve(sfm_problem, "l1", active=np.zeros(sfm_problem.num_measurements, bool))
     with pytest.raises(ValueError, match="tol"):
         RCSBackend(tol=2.0)
+    with pytest.raises(ValueError, match="camera_solver"):
+        RCSBackend(camera_solver="lu")
     with jax.enable_x64(False), pytest.raises(Float64Required, match="rcs"):
         RCS.solve(sfm_problem, "l1")
 

@@ -8,7 +8,8 @@ the relative primal residual, dual residual and gap are all ``<= tol`` (``accept
 in the relative interior of the optimal face (``interior_duals``), which Algorithm 1's support rule and
 certificates consume as they consume ``ipm``'s. Each iteration is jit-compiled (:mod:`.rcs_ipm`); its normal
 equations ``G^T D G`` are solved by eliminating the points (3x3 blocks) and factorising the ``3C x 3C`` camera
-system by Cholesky (:mod:`.schur`), so the work per iteration is linear in the observations plus ``O(C^3)``.
+system by Cholesky (:mod:`.schur`), so the work per iteration is linear in the observations plus ``O(C^3)``
+(``camera_solver="cg"``: preconditioned conjugate gradients on that system, matrix-free, instead).
 Only known-rotation problems with max-norm residuals (``kind == "known_rotation"``, ``norm == "linf"``) are
 solved; float64 must be enabled (:mod:`.precision`). Programs on fewer than ``1 / SMALL_FRACTION`` of the
 measurements (Algorithm 1's certification solves on a removed set alone) are handed to the host ``ipm`` (same
@@ -82,6 +83,10 @@ class RCSBackend:
         tol, acceptable_tol, max_iterations, regularisation: as :class:`~dualoutlier_jax.solvers.ipm.IPMBackend`
             (the same defaults and meaning).
         mesh: a 1-D :class:`jax.sharding.Mesh` to split the observations over (``None``: default device).
+        camera_solver: ``"cholesky"`` (default: the dense camera system, factorised) or ``"cg"`` (block-Jacobi
+            preconditioned conjugate gradients, matrix-free, memory linear in the cameras; :mod:`.schur`). CG needs
+            ever more steps as the interior point nears the optimum and its normal equations grow ill-conditioned:
+            it is for camera systems too large to hold dense, not for speed.
     """
 
     tol: float = 1e-10
@@ -89,12 +94,15 @@ class RCSBackend:
     max_iterations: int = 200
     regularisation: float = 1e-15
     mesh: Mesh | None = None
+    camera_solver: str = "cholesky"
     name: str = "rcs"
 
     def __post_init__(self):
         IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)  # the same checks
         if self.mesh is not None and len(self.mesh.axis_names) != 1:
             raise ValueError(f"mesh must be 1-D, got axes {self.mesh.axis_names}")
+        if self.camera_solver not in schur.CAMERA_SOLVERS:
+            raise ValueError(f"camera_solver must be one of {schur.CAMERA_SOLVERS}, got {self.camera_solver!r}")
 
     def solves(self, problem: Problem) -> bool:
         """Whether this backend takes ``problem``: one known-rotation LP (``kind == "known_rotation"``, ``"linf"``)."""
@@ -139,6 +147,7 @@ class RCSBackend:
     def _solve(self, structure, program, coef, rhs, costs, live, slack_lower):
         """The interior-point solve on the device(s): ``(solution, X, T, row duals (m, r))`` on the host."""
         prog, sizes = standard_form(structure, program, coef, rhs, costs, live, slack_lower)
+        sizes = sizes._replace(camera_solver=self.camera_solver)
         if self.mesh is not None:
             prog = shard_program(prog, self.mesh)
         solution = solve_program(

@@ -69,11 +69,13 @@ class Program(NamedTuple):
 
 
 class Sizes(NamedTuple):
-    """Static sizes: points, cameras and ``E`` (1 for the feasibility program's extra column, else 0)."""
+    """Static sizes: points, cameras and ``E`` (1 for the feasibility program's extra column, else 0), and the
+    solver of the camera system (:data:`~.schur.CAMERA_SOLVERS`)."""
 
     points: int
     cameras: int
     extra: int
+    camera_solver: str = "cholesky"
 
 
 class State(NamedTuple):
@@ -110,7 +112,7 @@ def apply_AT(prog: Program, sizes: Sizes, lam: tuple) -> Rows:
 
 
 def _b(sizes: Sizes, dtype) -> tuple:
-    P, C, E = sizes
+    P, C, E = sizes.points, sizes.cameras, sizes.extra
     return jnp.zeros((P, 3), dtype), jnp.zeros((C, 3), dtype), jnp.ones((E,), dtype)
 
 
@@ -122,7 +124,16 @@ def normal_solver(prog: Program, sizes: Sizes, D: Rows, regularisation):
     """A function ``r -> (A D A^T)^-1 r`` (``r = (X, T, theta)``) through the reduced camera system, bordered by
     the extra column when ``E == 1``; the regularisation is the host ``ipm``'s (``regularisation`` times the
     diagonal plus ``REGULARISATION_FLOOR`` times its largest entry)."""
-    f = schur.factor(prog.coef, prog.layout, D.obs, sizes.points, sizes.cameras, regularisation, REGULARISATION_FLOOR)
+    f = schur.factor(
+        prog.coef,
+        prog.layout,
+        D.obs,
+        sizes.points,
+        sizes.cameras,
+        regularisation,
+        REGULARISATION_FLOOR,
+        sizes.camera_solver,
+    )
     if not sizes.extra:
         return lambda r: (*schur.solve(f, r[0], r[1]), r[2])
     corner = jnp.sum(D.obs) + jnp.sum(D.extra)

@@ -4,8 +4,15 @@ Every row of observation ``i`` touches the 3 columns of its point ``p_i`` and th
 camera ``c_i``. With a row weight ``D >= 0`` the normal matrix ``N = G^T D G`` is ``[[U, W], [W^T, V]]``:
 ``U`` block-diagonal over points (3x3), ``V`` block-diagonal over cameras (3x3) and ``W`` one 3x3 block per
 observation. The points are eliminated in closed form (3x3 inverses after a symmetric diagonal scaling), and the
-reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``, dense) is factorised by Cholesky. Every sum over
-observations is a ``jax.ops.segment_sum``; ``S`` is summed over the pairs of observations of one point.
+reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``) is solved by one of two camera solvers:
+
+* ``"cholesky"``: ``S`` assembled dense (summed over the pairs of observations of one point) and factorised;
+* ``"cg"``: conjugate gradients (:class:`lineax.CG`) on ``S`` applied matrix-free (two segment sums per product),
+  preconditioned by the inverses of ``S``'s 3x3 camera blocks (block Jacobi, as iterative Schur solvers do in bundle
+  adjustment), to a relative residual of ``CG_RTOL``; ``S`` is never formed, so memory stays linear in the
+  observations and cameras. For thousands of cameras, where the dense ``S`` and its ``O(C^3)`` factorisation grow.
+
+Every sum over observations is a ``jax.ops.segment_sum``.
 
 Unknowns are held as ``(X (P, 3), T (C, 3))``; camera 0 (the gauge, no translation columns) and every block that
 no row with ``D > 0`` touches get an identity block, so their entries solve to 0 for a zero right-hand side (the
@@ -20,10 +27,14 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 
 REFINE_STEPS = 5  # iterative refinement steps per solve, at most (the host ipm's)
 REFINE_TOL = 1e-14  # relative residual at which the refinement stops (the host ipm's)
+CAMERA_SOLVERS = ("cholesky", "cg")
+CG_RTOL = 1e-12  # residual of the camera system, relative to its right-hand side (max norm), at which CG stops
+CG_MAX_STEPS = 1000  # conjugate-gradient steps per solve, at most (the refinement corrects what is left)
 
 
 class Layout(NamedTuple):
@@ -99,7 +110,9 @@ class Factor(NamedTuple):
     Attributes:
         D: ``(N, r)`` row weights; coef, layout: the rows.
         U_inv: ``(P, 3, 3)`` inverses of the regularised point blocks; W: ``(N, 3, 3)`` observation blocks;
-        Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``3C x 3C``).
+        Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``3C x 3C``; ``0 x 0`` with ``"cg"``).
+        V_reg: ``(C, 3, 3)`` the regularised camera blocks; camera_inv: ``(C, 3, 3)`` inverses of ``S``'s diagonal
+            blocks (the ``"cg"`` preconditioner; identities with ``"cholesky"``).
         empty_X, empty_T: ``(P,)``, ``(C,)`` True for identity blocks (no row with weight touches them).
         U, V: the unregularised point and camera blocks (identity where empty), for the refinement's products.
     """
@@ -115,6 +128,8 @@ class Factor(NamedTuple):
     empty_T: jax.Array
     U: jax.Array
     V: jax.Array
+    V_reg: jax.Array
+    camera_inv: jax.Array
 
 
 def _outer(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -136,9 +151,12 @@ def _regularised(blocks: jax.Array, relative: float, floor: jax.Array):
     return jnp.where(empty[:, None, None], eye, raised), empty
 
 
-def factor(coef, layout: Layout, D, num_points: int, num_cameras: int, relative: float, floor: float) -> Factor:
+def factor(
+    coef, layout: Layout, D, num_points: int, num_cameras: int, relative: float, floor: float, camera_solver="cholesky"
+) -> Factor:
     """Factorise ``G^T D G + R``, ``R`` diagonal: ``relative`` times its own diagonal plus ``floor`` times its
-    largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches."""
+    largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches.
+    ``camera_solver`` (static): ``"cholesky"`` or ``"cg"`` (module docstring)."""
     a, b = coef[:, :, :3], coef[:, :, 3:]
     Da = D[:, :, None] * a
     U = jax.ops.segment_sum(_outer(Da, a), layout.point, num_points)
@@ -151,15 +169,23 @@ def factor(coef, layout: Layout, D, num_points: int, num_cameras: int, relative:
     U_inv = _inverse3(U_reg)
     Y = _matmul(U_inv[layout.point], W)
     pairs = _matmul(jnp.swapaxes(W[layout.pair_a], 1, 2), Y[layout.pair_b])
-    coupling = jax.ops.segment_sum(pairs, layout.pair_block, num_cameras * num_cameras)
     C = num_cameras
-    coupling = coupling.reshape(C, C, 3, 3).transpose(0, 2, 1, 3).reshape(3 * C, 3 * C)
-    S = _block_diagonal(V_reg) - coupling
-    chol = jnp.linalg.cholesky(0.5 * (S + S.T))
     eye = jnp.eye(3, dtype=U.dtype)
+    if camera_solver == "cholesky":
+        coupling = jax.ops.segment_sum(pairs, layout.pair_block, C * C)
+        coupling = coupling.reshape(C, C, 3, 3).transpose(0, 2, 1, 3).reshape(3 * C, 3 * C)
+        S = _block_diagonal(V_reg) - coupling
+        chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), jnp.broadcast_to(eye, (C, 3, 3))
+    elif camera_solver == "cg":  # only S's camera blocks: the pairs of observations of one point in one camera
+        same = (layout.pair_block // C) == (layout.pair_block % C)
+        diagonal = jax.ops.segment_sum(jnp.where(same[:, None, None], pairs, 0.0), layout.pair_block // C, C)
+        blocks = V_reg - diagonal
+        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (blocks + jnp.swapaxes(blocks, 1, 2)))
+    else:
+        raise ValueError(f"camera_solver must be one of {CAMERA_SOLVERS}, got {camera_solver!r}")
     U = jnp.where(empty_X[:, None, None], eye, U)
     V = jnp.where(empty_T[:, None, None], eye, V)
-    return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V)
+    return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V, V_reg, camera_inv)
 
 
 def _block_diagonal(blocks: jax.Array) -> jax.Array:
@@ -174,10 +200,36 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
     ``S T = rT - W^T U^-1 rX``, then ``X = U^-1 (rX - W T)`` point by point."""
     P, C = rX.shape[0], rT.shape[0]
     rhs = rT - jax.ops.segment_sum(jnp.sum(f.Y * rX[f.layout.point][:, :, None], axis=1), f.layout.camera, C)
-    T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.reshape(-1)).reshape(C, 3)
+    if f.chol.shape[0]:
+        T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.reshape(-1)).reshape(C, 3)
+    else:
+        T = _camera_cg(f, rhs)
     coupled = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
     X = jnp.sum(f.U_inv * (rX - coupled)[:, None, :], axis=2)
     return X, T
+
+
+def camera_matvec(f: Factor, T: jax.Array) -> jax.Array:
+    """``S T = V_reg T - W^T U^-1 W T`` for ``T (C, 3)``, matrix-free: two segment sums over the observations."""
+    P = f.U_inv.shape[0]
+    WT = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
+    inner = jnp.sum(f.U_inv * WT[:, None, :], axis=2)
+    coupled = jax.ops.segment_sum(jnp.sum(f.W * inner[f.layout.point][:, :, None], axis=1), f.layout.camera, T.shape[0])
+    return jnp.sum(f.V_reg * T[:, None, :], axis=2) - coupled
+
+
+def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
+    """``S^-1 rhs`` by block-Jacobi preconditioned conjugate gradients (module docstring); a solve that reaches
+    ``CG_MAX_STEPS`` returns its last iterate (the refinement and the interior point's measures judge it)."""
+    structure = jax.ShapeDtypeStruct(rhs.shape, rhs.dtype)
+    psd = lx.positive_semidefinite_tag
+    operator = lx.FunctionLinearOperator(lambda T: camera_matvec(f, T), structure, tags=psd)
+    jacobi = lx.FunctionLinearOperator(lambda T: jnp.sum(f.camera_inv * T[:, None, :], axis=2), structure, tags=psd)
+    # lineax tests convergence entrywise (|r_i| <= atol + rtol |rhs_i|): the absolute part keeps entries of rhs
+    # that are zero (the gauge camera's) from holding it back, so the test is a residual relative to max |rhs|.
+    scale = jnp.max(jnp.abs(rhs))
+    solver = lx.CG(rtol=CG_RTOL, atol=CG_RTOL * scale, max_steps=CG_MAX_STEPS)
+    return lx.linear_solve(operator, rhs, solver, options={"preconditioner": jacobi}, throw=False).value
 
 
 def normal_matvec(f: Factor, X: jax.Array, T: jax.Array):
@@ -203,7 +255,7 @@ class Bordered(NamedTuple):
 def bordered(f: Factor, corner, corner_regularised) -> Bordered:
     """Prepare solves with ``[[N, d], [d^T, corner]]``, ``d = G^T D 1``: ``z = N^-1 d`` and the scalar Schur
     complement ``corner_regularised - d^T z``, both once per factorisation."""
-    P, C = f.U_inv.shape[0], f.chol.shape[0] // 3
+    P, C = f.U_inv.shape[0], f.V_reg.shape[0]
     dX, dT = adjoint(f.coef, f.layout, f.D, P, C)
     zX, zT = solve(f, dX, dT)
     schur = corner_regularised - jnp.vdot(dX, zX) - jnp.vdot(dT, zT)
