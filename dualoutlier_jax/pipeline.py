@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .algorithms import iterated_linf
-from .algorithms.backends import resolve_backend
+from .algorithms.backends import resolve_backend, solves
 from .algorithms.entry import remove_outliers
 from .algorithms.result import OutlierRemovalResult
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
@@ -60,7 +60,7 @@ class TimeCappedBackend:
         backend: the backend (name or object) doing the solves; ``slack_lower`` is passed on only when given.
         seconds: the budget, from the first ``solve``.
         progress: optional ``progress(programs_solved, seconds_elapsed)`` after each solve.
-        solves: programs solved so far; ``capped``: whether the budget stopped a solve.
+        programs_solved: programs solved so far; ``capped``: whether the budget stopped a solve.
     """
 
     def __init__(self, backend, seconds: float, progress=None):
@@ -71,7 +71,7 @@ class TimeCappedBackend:
         self.progress = progress
         self.name = getattr(self.backend, "name", type(self.backend).__name__)
         self.started = None
-        self.solves = 0
+        self.programs_solved = 0
         self.capped = False
 
     def elapsed(self) -> float:
@@ -84,10 +84,14 @@ class TimeCappedBackend:
             self.capped = True
             return _stopped_solution(problem, f"wall-time cap of {self.seconds:g} s reached before this program")
         solution = self.backend.solve(problem, program, **kwargs)
-        self.solves += 1
+        self.programs_solved += 1
         if self.progress is not None:
-            self.progress(self.solves, self.elapsed())
+            self.progress(self.programs_solved, self.elapsed())
         return solution
+
+    def solves(self, problem) -> bool:
+        """Whether the wrapped backend takes ``problem`` (:func:`~dualoutlier_jax.algorithms.backends.solves`)."""
+        return solves(self.backend, problem)
 
 
 def _stopped_solution(problem, message: str) -> ProgramSolution:

@@ -122,6 +122,38 @@ def test_time_cap_keeps_partial_progress(scene):
         compare_methods(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, methods=("ransac",))
 
 
+def test_time_capped_rcs_runs_l1_readmit_with_its_track_program_on_ipm(monkeypatch):
+    """A capped backend answers ``solves`` for the backend it wraps, so l1-readmit's track program (which ``rcs``
+    does not take) falls back to ipm under a time cap too; this scene leaves an orphan track, so it runs."""
+    from dualoutlier_jax.algorithms.backends import solves
+    from dualoutlier_jax.sfm import readmit
+
+    joint = []
+    original = readmit.solve_joint
+    monkeypatch.setattr(readmit, "solve_joint", lambda *a, **k: joint.append(a[3]) or original(*a, **k))
+    from dualoutlier_jax.problems.homography import homography_problem
+    from dualoutlier_jax.synthetic import paper_homography_scene
+
+    capped = TimeCappedBackend("rcs", 1e3)
+    pairs = paper_homography_scene(0, num_points=20)
+    assert not solves(capped, homography_problem(pairs.src, pairs.dst, 5.0))
+    orphan = known_rotation_scene(1, num_cameras=4, num_points=12, outlier_fraction=0.1)
+    table = compare_methods(
+        orphan.cameras,
+        orphan.cam_idx,
+        orphan.point_idx,
+        orphan.uv,
+        methods=("l1-readmit",),
+        backends="rcs",
+        delta=DELTA,
+        bundle_adjust=False,
+        time_limit=1e3,
+    )
+    (row,) = table["rows"]
+    assert row["status"] == "certified" and not row["capped"], row["message"]
+    assert joint and isinstance(joint[0], TimeCappedBackend)  # the track program ran, offered the capped rcs
+
+
 def test_all_methods_with_pdhg_runs_gugat_on_the_exact_backend(scene):
     """PDHG takes no lower bound on ``s``, which Gugat's programs need: with ``--backend pdhg`` that row runs
     on the exact backend (and says so) instead of failing the whole table."""

@@ -23,7 +23,7 @@ def solves(backend, problem: Problem) -> bool:
     """Whether ``backend`` (a name or an object) takes ``problem``: its ``solves(problem)`` where it defines one
     (``rcs``: single known-rotation LPs), True otherwise."""
     check = getattr(resolve_backend(backend), "solves", None)
-    return True if check is None else bool(check(problem))
+    return bool(check(problem)) if callable(check) else True
 
 
 def resolve_backend(backend) -> Backend:
