@@ -2,7 +2,8 @@
 
 For each data set and planted fraction: ``plant_uniform_outliers`` replaces that share of the observations by pixels
 uniform in the image; then Algorithm 2 (``l1``), ``l1-readmit`` (both on the sparse interior point ``ipm``, the
-``sfm`` default) and, where asked, Algorithm 1 (``iterated-dual`` on ``ipm``, under a wall-time cap) run on the same
+``sfm`` default when the study ran; since then ``sfm`` uses ``rcs`` from 100,000 observations, with the same removed
+sets) and, where asked, Algorithm 1 (``iterated-dual`` on ``ipm``, under a wall-time cap) run on the same
 problem in the same process, one after another. Reported per run: planted-outlier recall, the share of the good
 (not planted) observations removed, the time, the time relative to Algorithm 2 in the same run, the certificate
 status, the RMS after bundle adjustment of the kept set (``pipeline.bundle_adjust_known_rotation``), and, for

@@ -12,6 +12,7 @@ from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_hos
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
+from dualoutlier_jax.solvers import schur
 from dualoutlier_jax.solvers.ipm import IPMBackend
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, standard_form
@@ -24,7 +25,7 @@ from dualoutlier_jax.reference import ExactBackend  # noqa: E402
 
 DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
 RCS = RCSBackend()
-CAMERA_SOLVERS = ["cholesky", "cg"]
+CAMERA_SOLVERS = list(schur.CAMERA_SOLVERS)
 
 
 def relative(a, b):

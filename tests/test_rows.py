@@ -1,7 +1,8 @@
 """One source for the rows: the LP rows ``+-A - delta c`` and the depth rows are written once
-(:func:`dualoutlier_jax.problems.rows.linear_rows`, in jnp), and every path that builds rows gets the same ones:
-the host's explicit program (exact, ipm, certificates), the PDHG operator, the compiled finish's rows, the
-gradient programs and the host finishes. Checked by the row values at random points, per measurement."""
+(:func:`dualoutlier_jax.problems.rows.linear_rows`, in jnp, and in numpy for host copies), and every path that
+builds rows gets the same ones: the host's explicit program (exact, ipm, certificates), the PDHG operator, the
+compiled finish's rows, the gradient programs and the host finishes. Checked by the row values at random points, per
+measurement."""
 
 from __future__ import annotations
 
@@ -92,3 +93,19 @@ def test_the_rows_say_what_the_residuals_say(name):
     c = np.asarray(problem.c)
     positive = (c @ xl if problem.dense else np.sum(c * xl, axis=1)) + np.asarray(problem.d) > 0
     np.testing.assert_array_equal(inside[positive], (r <= float(problem.delta_user))[positive])
+
+
+def test_host_leaves_with_a_traced_delta_still_give_jax_rows():
+    """A problem whose leaves are numpy arrays (as ``unstack_problems`` gives) is still a ``Problem``: its rows are
+    ``jnp`` and differentiable in a traced ``delta``; only the host's own copies are computed in numpy."""
+    import jax
+
+    from dualoutlier_jax.problems.fractional import stack_problems, unstack_problems
+
+    problem = unstack_problems(stack_problems([_problems()["homography"]]))[0]
+    assert isinstance(problem.A, np.ndarray)
+    coef, _ = linear_rows(problem)
+    assert isinstance(coef, jax.Array)
+    grad = jax.grad(lambda delta: jnp.sum(lp_rows(program_data(problem, delta=delta))[0]))  # rows at a traced delta
+    assert np.isfinite(grad(jnp.asarray(5.0)))
+    np.testing.assert_allclose(host_rows(problem)[0], np.asarray(coef), rtol=1e-15, atol=1e-15)

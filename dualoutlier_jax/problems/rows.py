@@ -1,5 +1,5 @@
-"""The rows of a :class:`Problem`: written once in ``jnp`` (:func:`linear_rows`), and explicit (numpy /
-scipy.sparse) rows and cones taken from them for the host.
+"""The rows of a :class:`Problem`: written once (:func:`linear_rows`, in ``jnp``, and in numpy for host copies),
+and explicit (numpy / scipy.sparse) rows and cones taken from them for the host.
 
 For a single problem and a set of active measurements, the constraint ``r_i(x) <= delta + slack``
 is written as
@@ -28,23 +28,16 @@ import scipy.sparse as sp
 from .fractional import Problem
 
 
-def namespace(leaf):
-    """``numpy`` for a host array, ``jax.numpy`` otherwise (device arrays, tracers): the rows below are written once
-    against the functions both provide, so the host takes its rows from the same source without a device trip."""
-    return np if isinstance(leaf, np.ndarray) else jnp
-
-
 def rows_per_measurement(problem: Problem) -> int:
     """Linear rows per measurement: ``2k`` max-norm rows (``linf``) then 2 depth rows (``has_depth``)."""
     return (2 * problem.measurement_dim if problem.norm == "linf" else 0) + (2 if problem.has_depth else 0)
 
 
-def max_norm_rows(A, b, c, d, delta) -> tuple[jax.Array, jax.Array]:
+def max_norm_rows(A, b, c, d, delta, xp=jnp) -> tuple[jax.Array, jax.Array]:
     """The ``2k`` rows of each measurement's max-norm residual: coefficients ``(m, 2k, q)`` ``+-A_ij - delta c_i``
     and right-hand sides ``(m, 2k)`` ``delta d_i -+ b_ij``, in the order ``+e_0, -e_0, +e_1, -e_1, ...``: every row
     ``<= 0`` iff the residual is at most ``delta``. (The one source of these rows: the host's explicit rows in
     :mod:`dualoutlier_jax.problems.rows` are taken from :func:`linear_rows`.)"""
-    xp = namespace(A)
     m, k, q = A.shape
     plus = A - delta * c[:, None, :]
     minus = -A - delta * c[:, None, :]
@@ -57,13 +50,15 @@ def linear_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
     """Local row coefficients ``(m, r, q)`` and right-hand sides ``(m, r)``, ordered as
     :mod:`dualoutlier_jax.problems.rows` (``+e_0, -e_0, +e_1, -e_1, ...``, then depth ``lower, upper``).
 
-    In ``jnp`` for a problem on the device (or under a trace), in numpy for host leaves (:func:`namespace`)."""
+    In ``jnp`` for a :class:`Problem` (whatever its leaves: device arrays, tracers or numpy); in numpy for the host
+    copies :func:`_numpy` passes (a :class:`_HostLeaves`), so the host takes its rows from this one source without a
+    device trip. Both are written against the functions ``jnp`` and numpy share (``xp``)."""
     A, b, c, d = problem.A, problem.b, problem.c, problem.d
-    xp = namespace(A)
+    xp = np if isinstance(problem, _HostLeaves) else jnp
     m, k, q = A.shape
     coefs, rhss = [], []
     if problem.norm == "linf":
-        coef, rhs = max_norm_rows(A, b, c, d, problem.delta)
+        coef, rhs = max_norm_rows(A, b, c, d, problem.delta, xp)
         coefs.append(coef)
         rhss.append(rhs)
     if problem.has_depth:
@@ -113,7 +108,7 @@ def _numpy(problem: Problem) -> dict:
 
 
 class _HostLeaves(NamedTuple):
-    """The leaves :func:`linear_rows` reads, as host arrays (so numpy computes them, see :func:`namespace`)."""
+    """The leaves :func:`linear_rows` reads, as host arrays (numpy computes their rows)."""
 
     A: np.ndarray
     b: np.ndarray

@@ -84,7 +84,7 @@ class RCSBackend:
             (the same defaults and meaning).
         mesh: a 1-D :class:`jax.sharding.Mesh` to split the observations over (``None``: default device).
         camera_solver: ``"cholesky"`` (default: the dense camera system, factorised) or ``"cg"`` (block-Jacobi
-            preconditioned conjugate gradients, matrix-free, memory linear in the cameras; :mod:`.schur`). CG needs
+            preconditioned conjugate gradients, matrix-free: ``S`` is not formed; :mod:`.schur`). CG needs
             ever more steps as the interior point nears the optimum and its normal equations grow ill-conditioned:
             it is for camera systems too large to hold dense, not for speed.
     """

@@ -9,8 +9,10 @@ reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``) is solved by one of t
 * ``"cholesky"``: ``S`` assembled dense (summed over the pairs of observations of one point) and factorised;
 * ``"cg"``: conjugate gradients (:class:`lineax.CG`) on ``S`` applied matrix-free (two segment sums per product),
   preconditioned by the inverses of ``S``'s 3x3 camera blocks (block Jacobi, as iterative Schur solvers do in bundle
-  adjustment), to a relative residual of ``CG_RTOL``; ``S`` is never formed, so memory stays linear in the
-  observations and cameras. For thousands of cameras, where the dense ``S`` and its ``O(C^3)`` factorisation grow.
+  adjustment), to a relative residual of ``CG_RTOL`` within ``CG_MAX_STEPS`` steps. ``S`` is never formed, so its
+  memory is linear in the cameras, not quadratic (the observation pairs of one point are still summed, for the
+  preconditioner's camera blocks). Near an interior point's optimum ``S`` grows ill-conditioned and CG needs many
+  more steps than early on: this solver is for camera systems too large to hold dense, not for speed.
 
 Every sum over observations is a ``jax.ops.segment_sum``.
 
@@ -225,8 +227,9 @@ def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
     psd = lx.positive_semidefinite_tag
     operator = lx.FunctionLinearOperator(lambda T: camera_matvec(f, T), structure, tags=psd)
     jacobi = lx.FunctionLinearOperator(lambda T: jnp.sum(f.camera_inv * T[:, None, :], axis=2), structure, tags=psd)
-    # lineax tests convergence entrywise (|r_i| <= atol + rtol |rhs_i|): the absolute part keeps entries of rhs
-    # that are zero (the gauge camera's) from holding it back, so the test is a residual relative to max |rhs|.
+    # lineax tests convergence entrywise, |r_i| <= atol + rtol |rhs_i| and |step_i| <= atol + rtol |T_i|: the absolute
+    # part keeps zero entries of rhs (the gauge camera's) from holding it back. (Its step test then uses a bound in
+    # the right-hand side's units; the residual test is the binding one.)
     scale = jnp.max(jnp.abs(rhs))
     solver = lx.CG(rtol=CG_RTOL, atol=CG_RTOL * scale, max_steps=CG_MAX_STEPS)
     return lx.linear_solve(operator, rhs, solver, options={"preconditioner": jacobi}, throw=False).value
