@@ -99,10 +99,7 @@ def _numpy(problem: Problem) -> dict:
     arrays = {name: np.array(getattr(problem, name)) for name in names}
     arrays["delta"] = float(problem.delta)
     arrays["depth_weight"] = float(problem.depth_weight)
-    leaves = {
-        name: arrays[name] for name in ("A", "b", "c", "d", "depth_lower", "depth_upper", "delta", "depth_weight")
-    }
-    host = _HostLeaves(**leaves, norm=problem.norm, has_depth=problem.has_depth)
+    host = _HostLeaves(*(arrays[name] for name in _HostLeaves._fields[:-2]), problem.norm, problem.has_depth)
     arrays["coef"], arrays["rhs"] = linear_rows(host)
     return arrays
 

@@ -206,18 +206,29 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
         T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.reshape(-1)).reshape(C, 3)
     else:
         T = _camera_cg(f, rhs)
-    coupled = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
-    X = jnp.sum(f.U_inv * (rX - coupled)[:, None, :], axis=2)
+    X = _times(f.U_inv, rX - _apply_W(f, T, P))
     return X, T
+
+
+def _times(blocks: jax.Array, v: jax.Array) -> jax.Array:
+    """``blocks (K, 3, 3) @ v (K, 3)`` block by block."""
+    return jnp.sum(blocks * v[:, None, :], axis=2)
+
+
+def _apply_W(f: Factor, T: jax.Array, num_points: int) -> jax.Array:
+    """``W T`` as ``(P, 3)``: each observation's block times its camera's ``T``, summed per point."""
+    return jax.ops.segment_sum(_times(f.W, T[f.layout.camera]), f.layout.point, num_points)
+
+
+def _apply_WT(f: Factor, X: jax.Array, num_cameras: int) -> jax.Array:
+    """``W^T X`` as ``(C, 3)``: each observation's block transposed times its point's ``X``, summed per camera."""
+    return jax.ops.segment_sum(jnp.sum(f.W * X[f.layout.point][:, :, None], axis=1), f.layout.camera, num_cameras)
 
 
 def camera_matvec(f: Factor, T: jax.Array) -> jax.Array:
     """``S T = V_reg T - W^T U^-1 W T`` for ``T (C, 3)``, matrix-free: two segment sums over the observations."""
-    P = f.U_inv.shape[0]
-    WT = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
-    inner = jnp.sum(f.U_inv * WT[:, None, :], axis=2)
-    coupled = jax.ops.segment_sum(jnp.sum(f.W * inner[f.layout.point][:, :, None], axis=1), f.layout.camera, T.shape[0])
-    return jnp.sum(f.V_reg * T[:, None, :], axis=2) - coupled
+    inner = _times(f.U_inv, _apply_W(f, T, f.U_inv.shape[0]))
+    return _times(f.V_reg, T) - _apply_WT(f, inner, T.shape[0])
 
 
 def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
@@ -226,7 +237,7 @@ def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
     structure = jax.ShapeDtypeStruct(rhs.shape, rhs.dtype)
     psd = lx.positive_semidefinite_tag
     operator = lx.FunctionLinearOperator(lambda T: camera_matvec(f, T), structure, tags=psd)
-    jacobi = lx.FunctionLinearOperator(lambda T: jnp.sum(f.camera_inv * T[:, None, :], axis=2), structure, tags=psd)
+    jacobi = lx.FunctionLinearOperator(lambda T: _times(f.camera_inv, T), structure, tags=psd)
     # lineax tests convergence entrywise, |r_i| <= atol + rtol |rhs_i| and |step_i| <= atol + rtol |T_i|: the absolute
     # part keeps zero entries of rhs (the gauge camera's) from holding it back. (Its step test then uses a bound in
     # the right-hand side's units; the residual test is the binding one.)
@@ -238,9 +249,7 @@ def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
 def normal_matvec(f: Factor, X: jax.Array, T: jax.Array):
     """The unregularised ``N (X, T) = (U X + W T, W^T X + V T)`` from its blocks (the identity on the empty ones)."""
     P, C = X.shape[0], T.shape[0]
-    WT = jax.ops.segment_sum(jnp.sum(f.W * T[f.layout.camera][:, None, :], axis=2), f.layout.point, P)
-    WtX = jax.ops.segment_sum(jnp.sum(f.W * X[f.layout.point][:, :, None], axis=1), f.layout.camera, C)
-    return jnp.sum(f.U * X[:, None, :], axis=2) + WT, jnp.sum(f.V * T[:, None, :], axis=2) + WtX
+    return _times(f.U, X) + _apply_W(f, T, P), _times(f.V, T) + _apply_WT(f, X, C)
 
 
 class Bordered(NamedTuple):
