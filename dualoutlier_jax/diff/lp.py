@@ -26,6 +26,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..solvers.selection import top_k
 from ..solvers.traced import Solved
 from .implicit import guarded, implicit_root, newton_refine, well_posed
 from .programs import ProgramData, lp_rows, measurement_scores, per_measurement
@@ -44,7 +45,7 @@ def _row_norms(G: jax.Array) -> jax.Array:
 def _select_active(distance: jax.Array, row_mask: jax.Array, count: int):
     """The ``count`` masked rows with the smallest ``distance`` and the next distance (the tie gap)."""
     key = jnp.where(row_mask, -distance, -jnp.inf)
-    values, index = jax.lax.top_k(key, count + 1)
+    values, index = top_k(key, count + 1)
     return index[:count], -values[count]
 
 

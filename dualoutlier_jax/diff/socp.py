@@ -27,6 +27,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..solvers.selection import top_k
 from ..solvers.traced import Solved
 from .implicit import guarded, implicit_root, newton_refine, well_posed
 from .lp import COND_MAX, DUAL_TOL
@@ -44,7 +45,7 @@ def _kkt_norm(residual, z, theta, aux) -> jax.Array:
 def _slots(candidate: jax.Array, closeness: jax.Array, count: int):
     """``count`` slot indices, best candidates first, and which slots hold a real candidate."""
     key = jnp.where(candidate, -closeness, -jnp.inf)
-    _, index = jax.lax.top_k(key, count)
+    _, index = top_k(key, count)
     return index, candidate[index]
 
 

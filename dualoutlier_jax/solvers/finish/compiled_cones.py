@@ -47,6 +47,7 @@ import jax.numpy as jnp
 
 from ...problems.fractional import Problem
 from ..results import Status
+from ..selection import top_k
 from ..sets import safe_norm
 from .checks import CLASSIFY_TOL, CONE_STATIONARITY_TOL, gap_ok, newton_converged
 
@@ -230,7 +231,7 @@ def _initial_classes(A, b, c, d, delta, weights, x0, z0, P: int, first=None) -> 
     key = jnp.where(active, jnp.where(inside, closeness, closeness + 1.0), jnp.inf)
     first = min(n, M) if first is None else jnp.clip(first, 1, min(n, M))
     taken = jnp.arange(P) < first
-    slot = jnp.where(taken, jnp.argsort(key)[:P], 0).astype(jnp.int32)
+    slot = jnp.where(taken, top_k(-key, P)[1], 0).astype(jnp.int32)
     in_slot = taken & jnp.isfinite(key[slot])
     in_boundary = jnp.zeros(M, bool).at[slot].max(in_slot)
     zb = jnp.where(in_slot, jnp.clip(z0[slot], 0.0, weights[slot]), 0.0)
