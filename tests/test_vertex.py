@@ -15,9 +15,13 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.finish.compiled_lp import (
+    LONG_STEP_PASSES,
+    _first_crossing_all_rows,
+    _first_crossing_sorted,
     feasibility_vertex_finish,
     l1_vertex_finish,
     vertex_finish,
+    working_set_size,
 )
 from dualoutlier_jax.solvers.operators import rows_per_measurement
 from dualoutlier_jax.solvers.pdhg import pdhg_core
@@ -160,9 +164,11 @@ def test_pivot_cap_and_round_cap_give_up_with_a_reason():
 
 
 def test_round_cap_gives_up_with_a_reason():
-    """A random problem and start that needs several working sets (found in a seeded search)."""
+    """A random problem and start that needs several working sets (found in a seeded search; rows enough that the
+    working set is a quarter of them)."""
     for seed in range(6):
-        problem, x_true = random_problem(seed)
+        problem, x_true = random_problem(seed, m=700, outliers=70)
+        assert working_set_size(4 * problem.num_measurements, problem.n) < 4 * problem.num_measurements
         m = problem.num_measurements
         rng = np.random.default_rng(50 + seed)
         active, weights = rng.uniform(size=m) > 0.2, rng.uniform(0.5, 2.0, m)
@@ -226,6 +232,19 @@ def test_traced_programs_finish_as_the_host_does():
     feasibility = jax.device_get(feasibility_program(problem, mask, jnp.zeros(problem.n), True, PDHG()))
     assert bool(feasibility.exact)
     assert float(feasibility.value) == pytest.approx(PDHGBackend().solve(problem, "feasibility").value, rel=1e-9)
+
+
+def test_a_warm_finish_that_gives_up_reports_its_own_reason():
+    """A warm-started feasibility program runs no PDHG; where its finish gives up (here: one pivot allowed), the
+    status is the finish's reason (the pivot cap), not PDHG's iteration limit; with pivots enough it certifies."""
+    problem = homography(0, num_points=300)
+    mask = np.asarray(problem.mask)
+    x0 = jnp.ones(problem.n)
+    capped = jax.device_get(feasibility_program(problem, mask, x0, False, PDHG(warm_finish_pivots=1)))
+    assert not bool(capped.exact) and int(capped.iterations) == 0
+    assert int(capped.status) == int(Status.PIVOT_CAP)
+    enough = jax.device_get(feasibility_program(problem, mask, x0, False, PDHG(warm_finish_pivots=1000)))
+    assert bool(enough.exact) and int(enough.status) == int(Status.OPTIMAL)
 
 
 def test_float32_batch_finish_uses_the_float64_weights():
@@ -332,3 +351,22 @@ def test_vmapped_feasibility_finish_equals_the_single_one():
         assert bool(vmapped.ok[i]) and bool(alone.ok)
         assert float(vmapped.value[i]) == pytest.approx(float(alone.value), rel=1e-12)
         assert float(alone.value) == pytest.approx(PDHGBackend().solve(member, "feasibility").value, rel=1e-9)
+
+
+@pytest.mark.parametrize("crossings", [1, 5, LONG_STEP_PASSES + 20, "none"])
+def test_the_all_rows_line_search_equals_the_sort(crossings):
+    """The line search on every row takes breakpoints one at a time up to ``LONG_STEP_PASSES`` and sorts beyond;
+    either way the breakpoint (and whether one stops the line) is the sort's."""
+    rng = np.random.default_rng(11)
+    ahead = rng.uniform(0.0, 10.0, 3000)
+    ahead[rng.uniform(size=3000) < 0.3] = np.inf
+    weight = np.where(np.isfinite(ahead), rng.uniform(0.5, 1.5, 3000), 0.0)
+    order = np.argsort(ahead, kind="stable")
+    needed = weight[order].sum() + 1.0 if crossings == "none" else weight[order][:crossings].sum() - 0.25
+    args = (jnp.asarray(-needed), jnp.asarray(ahead), jnp.asarray(weight))
+    passes = jax.device_get(jax.jit(_first_crossing_all_rows)(*args))
+    sort = jax.device_get(jax.jit(_first_crossing_sorted)(*args))
+    assert bool(passes[2]) == bool(sort[2]) == (crossings != "none")
+    assert int(passes[1]) == int(sort[1]) and float(passes[0]) == float(sort[0])
+    if crossings != "none":
+        assert int(sort[1]) == order[crossings - 1]

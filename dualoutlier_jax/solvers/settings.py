@@ -10,6 +10,8 @@ import math
 
 import equinox as eqx
 
+from .finish.compiled_lp import MAX_ROUNDS
+
 BATCH_MODES = ("auto", "vmap", "map")
 
 
@@ -32,7 +34,8 @@ class PDHG(eqx.Module):
         max_pivots: pivot cap of the compiled LP finish.
         warm_finish_pivots: Algorithm 1 first finishes each program from the previous program's ``x`` alone, capped
             at ``warm_finish_pivots * (n + 1)`` pivots (LPs), and runs PDHG only where that fails.
-        finish_rounds: working-set rounds of the compiled LP finish.
+        finish_rounds: working-set rounds of the compiled LP finish before it gives up (each chooses the rows it
+            pivots on again at the vertex reached).
         cone_rounds: reclassification rounds of the compiled SOCP finish.
         newton_steps: Newton steps per round of the compiled SOCP finish.
         batch_mode: how the algorithms run under ``jax.vmap`` (or on a batched problem): ``"vmap"`` (one
@@ -50,7 +53,7 @@ class PDHG(eqx.Module):
     check_every: int = eqx.field(static=True, default=64)
     max_pivots: int = eqx.field(static=True, default=1000)
     warm_finish_pivots: int = eqx.field(static=True, default=4)
-    finish_rounds: int = eqx.field(static=True, default=8)
+    finish_rounds: int = eqx.field(static=True, default=MAX_ROUNDS)
     cone_rounds: int = eqx.field(static=True, default=60)
     newton_steps: int = eqx.field(static=True, default=30)
     batch_mode: str = eqx.field(static=True, default="auto")

@@ -82,7 +82,7 @@ def _from_finish(problem: Problem, finish, out: PDHGOutput, iterations) -> Solve
     """A :class:`Solved` from a compiled finish (:class:`~dualoutlier_jax.solvers.finish.compiled_lp.VertexFinish`
     or :class:`~dualoutlier_jax.solvers.finish.compiled_cones.ConeFinish`) after PDHG's ``out``: the finish's answer
     where it certified one, PDHG's point otherwise, whose status is PDHG's where PDHG stopped short and the finish's
-    reason (a :class:`~dualoutlier_jax.solvers.results.Status`) where PDHG converged."""
+    reason (a :class:`~dualoutlier_jax.solvers.results.Status`) where PDHG converged or did not run."""
     row_dual, cone_z, cone_w = _empty_duals(problem)
     if hasattr(finish, "row_dual"):
         row_dual = finish.row_dual
@@ -90,7 +90,8 @@ def _from_finish(problem: Problem, finish, out: PDHGOutput, iterations) -> Solve
         cone_z, cone_w = finish.z, finish.w
     finished = Solved(finish.x, finish.value, row_dual, cone_z, cone_w, finish.ok, jnp.zeros((), jnp.int32), iterations)
     unfinished = _from_core(problem, out, iterations)
-    why = jnp.where(out.status != 0, out.status, finish.reason).astype(jnp.int32)
+    stopped_short = (out.status != 0) & (out.iterations > 0)  # no iteration (a warm start): the finish's reason
+    why = jnp.where(stopped_short, out.status, finish.reason).astype(jnp.int32)
     return _select(finish.ok, finished, unfinished._replace(status=why))
 
 

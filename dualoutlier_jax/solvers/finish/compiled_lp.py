@@ -8,7 +8,7 @@ with dual ``max_y -g^T y`` s.t. ``G^T y = 0``, ``0 <= y <= u``. This is the simp
 :func:`~dualoutlier_jax.solvers.finish.host_l1.finish_l1` written with fixed shapes, so that it compiles and
 vectorises; the host method stays the fallback for every case this one gives up on.
 
-Working set: the method pivots on ``W = min(R, max(128, 16 n))`` rows, those nearest to their breakpoint
+Working set: the method pivots on ``W = min(R, max(512, 16 n, R / 4))`` rows, those nearest to their breakpoint
 (relative to the classification tolerance ``1e-12 (|G| |x| + |g|)``, by powers of two). Every other row
 keeps its class (violated or satisfied) and enters as the constant gradient ``c = sum_{violated} u_r G_r``.
 
@@ -50,6 +50,7 @@ from ..results import Status
 from .checks import CLASSIFY_TOL, DUAL_TOL, GAP_TOL, classify_tol, gap_ok
 
 _CLOSENESS_BINS = 130  # powers of two 2^-64 .. 2^64 of |res| / tol, and 0
+MAX_ROUNDS = 32  # working-set rounds before the finish gives up (PDHG.finish_rounds)
 
 # Why the method gave up: ``Status`` codes in :attr:`VertexFinish.reason`.
 _CRASH_UNBOUNDED, _EDGE_UNBOUNDED = int(Status.CRASH_UNBOUNDED), int(Status.EDGE_UNBOUNDED)
@@ -94,6 +95,7 @@ class _SearchState(NamedTuple):
     row: jax.Array
     found: jax.Array
     exhausted: jax.Array
+    passes: jax.Array
 
 
 class _PivotState(NamedTuple):
@@ -153,28 +155,47 @@ def _first_crossing(slope0, ahead, weight):
 
     Returns ``(t, row, found)``; ``found`` is False when the slope stays negative (unbounded).
     """
+    t, row, found, _ = _crossing_passes(slope0, ahead, weight, ahead.shape[0])
+    return t, row, found
+
+
+def _crossing_passes(slope0, ahead, weight, max_passes):
+    """:func:`_first_crossing` taking at most ``max_passes`` breakpoints (one argmin each): ``(t, row, found,
+    decided)``, ``decided`` False when the passes ran out before the slope turned or the breakpoints did."""
     floor = -CLASSIFY_TOL * (jnp.abs(slope0) + jnp.sum(weight))
 
     def step(s: _SearchState) -> _SearchState:
         row = jnp.argmin(s.t).astype(jnp.int32)
         exhausted = ~jnp.isfinite(s.t[row])
         slope = s.slope + jnp.where(exhausted, 0.0, weight[row])
-        return _SearchState(s.t.at[row].set(jnp.inf), slope, row, ~exhausted & (slope >= floor), exhausted)
+        found = ~exhausted & (slope >= floor)
+        return _SearchState(s.t.at[row].set(jnp.inf), slope, row, found, exhausted, s.passes + 1)
 
-    init = _SearchState(ahead, slope0, jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.zeros((), bool))
-    final = jax.lax.while_loop(lambda s: ~s.found & ~s.exhausted, step, init)
-    return jnp.where(final.found, ahead[final.row], 0.0), final.row, final.found
+    zero = jnp.zeros((), jnp.int32)
+    init = _SearchState(ahead, slope0, zero, jnp.zeros((), bool), jnp.zeros((), bool), zero)
+    final = jax.lax.while_loop(lambda s: ~s.found & ~s.exhausted & (s.passes < max_passes), step, init)
+    return jnp.where(final.found, ahead[final.row], 0.0), final.row, final.found, final.found | final.exhausted
 
 
 def _first_crossing_sorted(slope0, ahead, weight):
-    """:func:`_first_crossing` by one stable sort of all breakpoints: for the rare line that needs many
-    (the working rows alone had no minimum on it)."""
+    """:func:`_first_crossing` by one stable sort of all breakpoints: for the rare line that needs many."""
     floor = -CLASSIFY_TOL * (jnp.abs(slope0) + jnp.sum(weight))
     order = jnp.argsort(ahead, stable=True)
     hit = (slope0 + jnp.cumsum(weight[order]) >= floor) & jnp.isfinite(ahead[order])
     first = jnp.argmax(hit)
     row = order[first].astype(jnp.int32)
     return jnp.where(hit[first], ahead[row], 0.0), row, hit[first]
+
+
+LONG_STEP_PASSES = 32
+
+
+def _first_crossing_all_rows(slope0, ahead, weight):
+    """:func:`_first_crossing` on every row: up to ``LONG_STEP_PASSES`` breakpoints one at a time (a sort costs
+    more than that on thousands of rows), the sort where more are needed. Both take the same breakpoint, up to the
+    rounding of the running sum of slopes, which the sort adds in another order."""
+    t, row, found, decided = _crossing_passes(slope0, ahead, weight, LONG_STEP_PASSES)
+    return jax.lax.cond(decided, lambda: (t, row, found), lambda: _first_crossing_sorted(slope0, ahead, weight))
 
 
 class _Rows(NamedTuple):
@@ -206,7 +227,7 @@ def _search_all_rows(rows: _Rows, in_basis, z, d, extra_slope, either_way=False)
     forward = _edge_slope(res, a, u, tie, eligible, extra_slope)[0]
     backward = either_way & (forward >= 0) & (_edge_slope(res, -a, u, tie, eligible, -extra_slope)[0] < 0)
     sign = jnp.where(backward, -1.0, 1.0)
-    t, row, found = _first_crossing_sorted(*_edge_slope(res, sign * a, u, tie, eligible, sign * extra_slope))
+    t, row, found = _first_crossing_all_rows(*_edge_slope(res, sign * a, u, tie, eligible, sign * extra_slope))
     return sign * t, row, found
 
 
@@ -348,8 +369,10 @@ def _nearest_rows(closeness, first, promote, valid, W: int):
 
 
 def working_set_size(num_rows: int, n: int) -> int:
-    """``min(R, max(128, 16 n))``: the number of rows the compiled finish pivots on."""
-    return min(num_rows, max(128, 16 * n))
+    """``min(R, max(512, 16 n, R / 4))``: the number of rows the compiled finish pivots on. A pivot's cost grows
+    with the working set, a round's (the check of every other row, a new working set) with ``R``; a working set
+    too small for the rows that decide the vertex spends rounds, and gives up after ``max_rounds`` of them."""
+    return min(num_rows, max(512, 16 * n, num_rows // 4))
 
 
 def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
@@ -470,7 +493,7 @@ def l1_vertex_finish(
     weights: jax.Array,
     x0: jax.Array,
     max_pivots=200,
-    max_rounds=8,
+    max_rounds=MAX_ROUNDS,
 ) -> VertexFinish:
     """Exact vertex of Algorithm 2's L1 LP from ``x0`` for one dense max-norm problem (module docstring).
 
@@ -504,7 +527,7 @@ FEASIBILITY_PENALTY = 2.0
 
 @jax.jit
 def feasibility_vertex_finish(
-    problem: Problem, active: jax.Array, x0: jax.Array, max_pivots=200, max_rounds=8, slack_lower=0.0
+    problem: Problem, active: jax.Array, x0: jax.Array, max_pivots=200, max_rounds=MAX_ROUNDS, slack_lower=0.0
 ) -> VertexFinish:
     """Exact vertex of Algorithm 1's LP ``min_{x, s >= L} s`` s.t. ``G x - g <= s`` from ``x0`` (one dense
     max-norm problem; ``active (m,)`` and ``mask`` select the measurements; ``L = slack_lower``, 0 for Algorithm
@@ -560,7 +583,9 @@ def feasibility_vertex_finish(
     )
 
 
-def vertex_finish(problem: Problem, program: str, active, weights, x0, max_pivots=200, max_rounds=8) -> VertexFinish:
+def vertex_finish(
+    problem: Problem, program: str, active, weights, x0, max_pivots=200, max_rounds=MAX_ROUNDS
+) -> VertexFinish:
     """:func:`l1_vertex_finish` (``program="l1"``) or :func:`feasibility_vertex_finish` (``"feasibility"``,
     which has no weights)."""
     if program == "l1":
