@@ -10,7 +10,8 @@ holds at least one outlier. Each removed set is checked infeasible by its own du
 (where a boundary point fails that check, one more program finds the kept set's deepest point,
 ``min s >= -delta``, dense LPs; see :mod:`~dualoutlier_jax.algorithms.interior`).
 
-:func:`iterated_dual` is pure: a ``lax.while_loop`` over the programs, each warm-started from the previous ``x``.
+:func:`iterated_dual` is pure: a ``lax.while_loop`` over the programs, each warm-started from the previous ``x`` (the
+first from ``x = 0``): for LPs the vertex finish alone, PDHG first only where that gives up (SOCPs: PDHG always).
 Under ``jax.vmap`` the members run one after another (``lax.map``, the CPU default) or vectorised in lockstep, a
 problem that is done no longer changing (``PDHG.batch_mode``, :mod:`~dualoutlier_jax.solvers.batching`).
 """
@@ -77,7 +78,7 @@ def _init(problem: Problem) -> _State:
         max_residual=jnp.zeros((), dtype),
         programs=zero,
         iterations=zero,
-        tier=jnp.ones((), jnp.int32),
+        tier=jnp.asarray(_first_tier(problem), jnp.int32),
         deep=jnp.zeros((), bool),
         done=~jnp.any(problem.mask),
         code=zero,
@@ -92,8 +93,9 @@ def _tier_tolerance(problem: Problem, solver: PDHG, tier):
 
 
 def _first_tier(problem: Problem) -> int:
-    """0 (the warm finish alone) for LPs; 1 for SOCPs, whose Newton finish needs PDHG's duals to start from (the
-    previous program's dual mass left with the set it removed)."""
+    """The tier every program starts at: 0 (the vertex finish alone, from the previous program's ``x``, the first
+    from 0) for LPs; 1 for SOCPs, whose Newton finish needs PDHG's duals to start from (the previous program's dual
+    mass left with the set it removed)."""
     return 1 if problem.norm == "l2" else 0
 
 
