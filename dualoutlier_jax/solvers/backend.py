@@ -79,14 +79,19 @@ def _rows_of(value, name: str, B: int) -> list:
     return list(arr)
 
 
+HOST_SCREEN_TOL = 1e-3
+
+
 @dataclasses.dataclass(frozen=True)
 class PDHGBackend:
     """Restarted PDHG (JAX) with the exact finish on the host; see the module docstring.
 
-    The PDHG settings shared with the traced solver have its defaults and meaning
+    The PDHG settings shared with the traced solver have its meaning and, but for ``screen_tol``, its defaults
     (:class:`~dualoutlier_jax.solvers.settings.PDHG`: ``tol``, ``screen_tol``, ``feasibility_screen_tol``,
     ``socp_screen_tol``, ``max_iterations``, ``check_every``, ``max_pivots``, ``warm_finish_pivots``,
-    ``batch_mode``); :meth:`from_settings` builds a backend from such settings. The host's own:
+    ``batch_mode``); :meth:`from_settings` builds a backend from such settings. ``screen_tol`` defaults to
+    ``HOST_SCREEN_TOL`` here: the host's simplex pivots in numpy and gains more from a closer start than the extra
+    PDHG iterations cost, where the compiled finish does not. The host's own:
 
     Attributes:
         finish: run the exact finish (``linf``; ``l2`` without depth rows).
@@ -101,7 +106,7 @@ class PDHGBackend:
     """
 
     tol: float = PDHG.tol
-    screen_tol: float = PDHG.screen_tol
+    screen_tol: float = HOST_SCREEN_TOL
     feasibility_screen_tol: float = PDHG.feasibility_screen_tol
     socp_screen_tol: float = PDHG.socp_screen_tol
     max_iterations: int = PDHG.max_iterations

@@ -26,7 +26,8 @@ class PDHG(eqx.Module):
 
     Attributes:
         tol: relative gap and dual-residual tolerance of PDHG's termination test where it runs to the end.
-        screen_tol: PDHG's tolerance before the finish of an L1 LP.
+        screen_tol: PDHG's tolerance before the compiled finish of an L1 LP (the host backend's default is
+            tighter: :class:`~dualoutlier_jax.solvers.backend.PDHGBackend`).
         feasibility_screen_tol: the same for the feasibility LP, whose vertex finish needs only a rough point.
         socp_screen_tol: the same for both SOCPs (Newton's method wants a closer start).
         max_iterations: PDHG iteration cap per program, over both phases.
@@ -46,7 +47,7 @@ class PDHG(eqx.Module):
     """
 
     tol: float = eqx.field(static=True, default=1e-8)
-    screen_tol: float = eqx.field(static=True, default=1e-3)
+    screen_tol: float = eqx.field(static=True, default=1e-2)
     feasibility_screen_tol: float = eqx.field(static=True, default=0.1)
     socp_screen_tol: float = eqx.field(static=True, default=1e-4)
     max_iterations: int = eqx.field(static=True, default=20000)

@@ -9,8 +9,8 @@ Newton's method on the active cones of :mod:`~dualoutlier_jax.solvers.finish.com
 problems without depth rows). Each finish certifies its own answer (``exact``).
 
 * :func:`l1_program`: where the finish gives up, PDHG goes on from its point to a hundredth of the screening
-  tolerance and the finish runs again (one ``while_loop``, so the finish is compiled once and, under ``vmap``, the
-  second tier runs only while some member needs it);
+  tolerance and the finish runs again, then to a ten-thousandth (one ``while_loop``, so the finish is compiled
+  once and, under ``vmap``, a later tier runs only while some member needs it);
 * :func:`feasibility_program`: one PDHG call (none when warm-started, ``cold=False``: the finish starts from the
   previous program's ``x``, its pivots capped at ``warm_finish_pivots * (n + 1)``) and one finish at the screening
   tolerance it is given; Algorithm 1 solves a program again at tighter tiers where that fails.
@@ -166,7 +166,7 @@ def _tiered(problem, active, weights, x0, program: str, settings: PDHG, finish, 
 def l1_program(problem: Problem, weights: jax.Array, settings: PDHG) -> Solved:
     """Algorithm 2's program ``min_x sum_i w_i sum_{r in i} max(0, G_r x - g_r)`` (and cones) over ``mask`` of one
     problem, from ``x = 0``: PDHG to the screening tolerance, the finish, and where it gives up PDHG on to a
-    hundredth of that tolerance and the finish again (module docstring)."""
+    hundredth of that tolerance and the finish again, then to a ten-thousandth (module docstring)."""
     x0 = jnp.zeros(problem.n, problem.A.dtype)
     if finish_kind(problem) is None:
         return _screen_then_finish(problem, problem.mask, weights, x0, settings.max_iterations, 0, "l1", settings, None)
@@ -177,7 +177,7 @@ def l1_program(problem: Problem, weights: jax.Array, settings: PDHG) -> Solved:
         return socp_l1_finish(problem, active, weights, x, z, settings.cone_rounds, settings.newton_steps)
 
     screen = _screen(problem, "l1", settings)
-    tols = (screen, max(screen / 100, settings.tol))
+    tols = (screen, max(screen / 100, settings.tol), max(screen / 10_000, settings.tol))
     return _tiered(problem, problem.mask, weights, x0, "l1", settings, finish, tols)
 
 

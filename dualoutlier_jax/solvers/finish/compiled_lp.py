@@ -286,8 +286,8 @@ def _pivots(rows: _Rows, c, basis, z, max_pivots):
 
     def body(s: _PivotState) -> _PivotState:
         B = G[s.basis]
-        inverse = jnp.linalg.solve(B, eye)
-        z = jnp.linalg.solve(B, g[s.basis])
+        solved = jnp.linalg.solve(B, jnp.concatenate([eye, g[s.basis][:, None]], axis=1))  # one factorisation
+        inverse, z = solved[:, :n], solved[:, n]
         in_basis = jnp.zeros(R, bool).at[s.basis].set(True)
         res = jnp.where(in_basis, 0.0, G @ z - g)
         tol = classify_tol(abs_G, abs_g, z)
