@@ -9,6 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import dualoutlier_jax as dj
 from dualoutlier_jax.algorithms.checks import set_bound
@@ -97,3 +98,54 @@ def test_in_trace_bound_agrees_with_the_host_certificate():
         assert host.valid and bool(trace.valid)
         np.testing.assert_allclose(float(trace.lower), host.lower_bound, rtol=1e-9)
         np.testing.assert_allclose(float(trace.lower), removal.lower_bound[subset][0], rtol=1e-12)
+
+
+def _two_scales_problem():
+    """``|x + 1| <= delta`` and ``|1e8 (x - 1)| <= delta``: infeasible, and the vertex duals of its feasibility LP are
+    ``1`` and ``1e-8`` (``G^T y = 0`` with row coefficients 1 and 1e8), so the second measurement's real dual mass is
+    far below ``dual_tol = 1e-6`` times the total."""
+    from dualoutlier_jax.problems.fractional import make_problem
+
+    A = np.array([[[1.0]], [[1e8]]])
+    b = np.array([[1.0], [-1e8]])
+    c, d = np.zeros((2, 1)), np.ones(2)
+    return make_problem(A, b, c, d, delta=0.1, norm="linf", kind="test")
+
+
+def test_certified_support_takes_the_smaller_levels_where_the_first_fails():
+    """The traced support rule: at ``dual_tol`` the set lacks the tiny but real dual and fails its check; the
+    next level (1e-9) holds both measurements and passes, with the program's optimum as its lower bound."""
+    from dualoutlier_jax.algorithms.checks import certified_support
+    from dualoutlier_jax.solvers.finish.compiled_lp import feasibility_vertex_finish
+
+    problem = _two_scales_problem()
+    active = np.ones(2, bool)
+    vertex = jax.device_get(feasibility_vertex_finish(problem, active, jnp.zeros(1)))
+    assert bool(vertex.ok) and float(vertex.value) > 0
+    mass = vertex.row_dual.sum(axis=1)
+    assert 1e-9 < mass[1] / mass.sum() < 1e-6
+    zeros = np.zeros(2), np.zeros((2, 1))
+    first_only = set_bound(problem, np.array([True, False]), vertex.row_dual, *zeros)
+    assert not bool(first_only.valid)
+    support, bound = jax.jit(certified_support, static_argnums=5)(problem, active, vertex.row_dual, *zeros, 1e-6)
+    np.testing.assert_array_equal(np.asarray(support), [True, True])
+    assert bool(bound.valid) and float(bound.lower) == pytest.approx(float(vertex.value), rel=1e-9)
+
+
+def test_certified_support_keeps_the_first_level_when_it_passes():
+    """Noise far below ``dual_tol`` on a measurement outside the support stays out of the set."""
+    from dualoutlier_jax.algorithms.checks import certified_support
+    from dualoutlier_jax.solvers.finish.compiled_lp import feasibility_vertex_finish
+
+    scene = paper_homography_scene(0, num_points=40)
+    problem = dj.homography_problem(scene.src, scene.dst, 5.0)
+    active = np.asarray(problem.mask)
+    vertex = jax.device_get(feasibility_vertex_finish(problem, active, jnp.zeros(problem.n)))
+    mass = vertex.row_dual.sum(axis=1)
+    outside = int(np.flatnonzero(mass == 0)[0])
+    noisy = vertex.row_dual.copy()
+    noisy[outside, 0] = 1e-13 * mass.sum()
+    m, k = problem.b.shape
+    support, bound = certified_support(problem, active, noisy, np.zeros(m), np.zeros((m, k)), 1e-6)
+    np.testing.assert_array_equal(np.asarray(support), mass > 1e-6 * mass.sum())
+    assert bool(bound.valid) and not bool(np.asarray(support)[outside])

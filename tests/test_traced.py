@@ -73,7 +73,6 @@ def test_iterated_dual_matches_the_exact_backend_lp():
         assert np.all(removal.lower_bound[removed] > 0) and np.all(np.isnan(removal.lower_bound[~removed]))
 
 
-
 def test_iterated_dual_retries_a_program_whose_warm_finish_gives_up():
     """Warm finishes allowed n + 1 pivots give up on some programs; those are solved again with PDHG first (the
     next tier), and the removals are still the exact backend's, each certified."""
@@ -86,6 +85,7 @@ def test_iterated_dual_retries_a_program_whose_warm_finish_gives_up():
     check = dj.certify(problem, removal)
     assert check.valid, check.message
     assert [list(s) for s in check.removed_sets] == [list(r) for r in exact.removed_per_iteration]
+
 
 def test_iterated_dual_matches_the_exact_backend_socp():
     problem = _problem(1, "l2", num_points=60)

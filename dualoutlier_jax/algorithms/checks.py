@@ -89,13 +89,20 @@ def certified_support(problem: Problem, active, row_dual, cone_z, cone_w, dual_t
         support = active & (mass > level * total)
         return support, set_bound(problem, support, row_dual, cone_z, cone_w)
 
-    chosen = candidate(levels[0])
-    for level in reversed(levels):  # the largest valid level is assigned last
-        support, bound = candidate(level)
-        chosen = jax.tree_util.tree_map(
-            lambda new, old, v=bound.valid: jnp.where(v, new, old), (support, bound), chosen
-        )
-    return chosen
+    def smaller_levels(first):
+        chosen = first
+        for level in reversed(levels[1:]):  # the largest valid level is assigned last
+            support, bound = candidate(level)
+            chosen = jax.tree_util.tree_map(
+                lambda new, old, v=bound.valid: jnp.where(v, new, old), (support, bound), chosen
+            )
+        return chosen
+
+    first = candidate(levels[0])
+    if len(levels) == 1:
+        return first
+    # The usual case, a valid first level, evaluates one set (under vmap both branches run, as a select).
+    return jax.lax.cond(first[1].valid, lambda: first, lambda: smaller_levels(first))
 
 
 def inlier_check(problem: Problem, inliers, x, rtol: float):
