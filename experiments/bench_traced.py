@@ -13,7 +13,10 @@ measurements), delta 5 px. For each norm (LP ``linf``, SOCP ``l2``) and algorith
   library's host loops (``l1_host`` / ``iterated_dual_host`` with ``ExactBackend(lp_interface="cvxpy")``), and HiGHS
   called directly (``ExactBackend()``, highspy on the explicit rows; LP) / Clarabel called directly (SOCP).
 
-Ratios are per instance (peer ms / ours ms), ours being the faster of the two batched forms. Results go to
+Ratios are per instance (peer ms / ours ms), ours being the faster of the two batched forms. With ``--rounds R``
+both sides are timed R times, alternately, and the figures are medians over the rounds (the ratios of each round
+are listed): the machine's speed drifts by up to 1.5x within minutes, and one round puts a minute between the
+two sides of a ratio. Results go to
 ``bench_traced.json`` and ``bench_traced.md`` in ``--out``. ``experiments/bench_gpu.py`` runs the same path on an
 accelerator.
 """
@@ -54,7 +57,8 @@ def timed(call):
 
 
 def ours(batch, f, count: int) -> list[dict]:
-    """The two batched forms: compile (first call) and run (second call) times, statuses and host checks."""
+    """The two batched forms: compile (first call) and run (second call) times, statuses and host checks; each
+    row keeps its compiled function (``fn``) for the later rounds."""
     rows = []
     for form, fn in (("jit(vmap(f))", jax.jit(jax.vmap(f))), ("jit(f) (lax.map)", jax.jit(f))):
         _, first = timed(lambda fn=fn: fn(batch))
@@ -65,6 +69,7 @@ def ours(batch, f, count: int) -> list[dict]:
             {
                 "solver": f"ours: {form}",
                 "form": form,
+                "fn": fn,
                 "compile_s": first - seconds,
                 "total_s": seconds,
                 "ms_per_instance": 1e3 * seconds / count,
@@ -104,7 +109,10 @@ def peers(norm: str, method: str, host, instances) -> tuple[list[dict], list]:
     return rows, rows[0]["kept"]
 
 
-def section(norm: str, key: str, reps: int) -> dict:
+def section(norm: str, key: str, reps: int, rounds: int) -> dict:
+    """Ours and the peers on the same instances; with ``rounds > 1`` both are timed again, alternately, and every
+    figure is the median over the rounds (each round's ratio is kept), so that a drift of the machine's speed
+    between the two phases of one round does not decide the ratio."""
     method, f, host = METHODS[key]
     instances = problems(reps, norm)
     batch = dj.stack_problems(instances)
@@ -112,14 +120,38 @@ def section(norm: str, key: str, reps: int) -> dict:
     mine = ours(batch, f, reps)
     log(f"{key} {norm}: peers on {reps} problems, one at a time")
     theirs, reference = peers(norm, method, host, instances)
-    best = min(mine, key=lambda row: row["ms_per_instance"])
     for row in mine:
         same = [np.array_equal(a, b) for a, b in zip(row.pop("inliers"), reference, strict=True)]
         row["identical_sets"] = int(sum(same))
     for row in theirs:
         row.pop("kept")
-        row["ours_speedup"] = row["ms_per_instance"] / best["ms_per_instance"]
+    per_round = [_round_figures(mine, theirs)]
+    for r in range(1, rounds):
+        log(f"{key} {norm}: round {r + 1} of {rounds}")
+        for row in mine:
+            row["ms_per_instance"] = 1e3 * timed(lambda fn=row["fn"]: fn(batch))[1] / reps
+        theirs = peers(norm, method, host, instances)[0]
+        per_round.append(_round_figures(mine, theirs))
+    for row in mine:
+        row.pop("fn")
+        row["ms_per_instance"] = float(np.median([fig["ours"][row["form"]] for fig in per_round]))
+    best = min(mine, key=lambda row: row["ms_per_instance"])
+    for row in theirs:
+        row.pop("kept", None)
+        row["ms_per_instance"] = float(np.median([fig["peers"][row["solver"]] for fig in per_round]))
+        row["ours_speedup"] = float(np.median([fig["speedup"][row["solver"]] for fig in per_round]))
+        row["speedup_per_round"] = [round(fig["speedup"][row["solver"]], 2) for fig in per_round]
     return {"norm": norm, "method": key, "instances": reps, "ours": mine, "peers": theirs, "best": best["form"]}
+
+
+def _round_figures(mine, theirs) -> dict:
+    """One round's times (ms per instance) and each peer's ratio to our faster form in that round."""
+    best = min(row["ms_per_instance"] for row in mine)
+    return {
+        "ours": {row["form"]: row["ms_per_instance"] for row in mine},
+        "peers": {row["solver"]: row["ms_per_instance"] for row in theirs},
+        "speedup": {row["solver"]: row["ms_per_instance"] / best for row in theirs},
+    }
 
 
 def markdown(result) -> str:
@@ -129,7 +161,7 @@ def markdown(result) -> str:
         lines += [f"## {sec['method']} {sec['norm']} ({sec['instances']} instances)", ""]
         cols = ["solver", "ms_per_instance", "compile_s", "statuses", "certified_on_host", "identical_sets"]
         lines += markdown_table(sec["ours"], cols) + [""]
-        lines += markdown_table(sec["peers"], ["solver", "ms_per_instance", "ours_speedup"]) + [""]
+        lines += markdown_table(sec["peers"], ["solver", "ms_per_instance", "ours_speedup", "speedup_per_round"]) + [""]
     return "\n".join(lines) + "\n"
 
 
@@ -139,13 +171,14 @@ def main(argv=None) -> int:
     parser.add_argument("--alg1-reps", type=int, default=20, help="instances for Algorithm 1")
     parser.add_argument("--norms", nargs="+", default=["linf", "l2"], choices=["linf", "l2"])
     parser.add_argument("--methods", nargs="+", default=["alg2", "alg1"], choices=list(METHODS))
+    parser.add_argument("--rounds", type=int, default=1, help="timings of both sides, alternately (medians)")
     parser.add_argument("--out", default=None, help="folder for bench_traced.json and bench_traced.md")
     args = parser.parse_args(argv)
     result = {"command": " ".join(["python", "experiments/bench_traced.py", *(argv or sys.argv[1:])])}
     result.update(machine_notes(("cvxpy", "highspy", "clarabel")))
     started = time.time()
     reps = {"alg2": args.reps, "alg1": args.alg1_reps}
-    result["sections"] = [section(norm, key, reps[key]) for norm in args.norms for key in args.methods]
+    result["sections"] = [section(norm, key, reps[key], args.rounds) for norm in args.norms for key in args.methods]
     result["uptime_end"] = uptime()
     result["wall_s"] = time.time() - started
     text = markdown(result)

@@ -53,7 +53,7 @@ class PDHG(eqx.Module):
     max_iterations: int = eqx.field(static=True, default=20000)
     check_every: int = eqx.field(static=True, default=64)
     max_pivots: int = eqx.field(static=True, default=1000)
-    warm_finish_pivots: int = eqx.field(static=True, default=4)
+    warm_finish_pivots: int = eqx.field(static=True, default=8)
     finish_rounds: int = eqx.field(static=True, default=MAX_ROUNDS)
     cone_rounds: int = eqx.field(static=True, default=60)
     newton_steps: int = eqx.field(static=True, default=30)
