@@ -110,9 +110,10 @@ def peers(norm: str, method: str, host, instances) -> tuple[list[dict], list]:
 
 
 def section(norm: str, key: str, reps: int, rounds: int) -> dict:
-    """Ours and the peers on the same instances; with ``rounds > 1`` both are timed again, alternately, and every
-    figure is the median over the rounds (each round's ratio is kept), so that a drift of the machine's speed
-    between the two phases of one round does not decide the ratio."""
+    """Ours and the peers on the same instances; with ``rounds > 1`` both are timed again, alternately. Every time
+    is the median over the rounds (each round's is kept); our faster form is the one with the smaller median, and
+    each peer's ratio is the median of its per-round ratios to that form's time in the same round, so that a
+    drift of the machine's speed between rounds does not decide the ratio."""
     method, f, host = METHODS[key]
     instances = problems(reps, norm)
     batch = dj.stack_problems(instances)
@@ -125,32 +126,37 @@ def section(norm: str, key: str, reps: int, rounds: int) -> dict:
         row["identical_sets"] = int(sum(same))
     for row in theirs:
         row.pop("kept")
-    per_round = [_round_figures(mine, theirs)]
+    per_round = [_round_times(mine, theirs)]
     for r in range(1, rounds):
         log(f"{key} {norm}: round {r + 1} of {rounds}")
         for row in mine:
             row["ms_per_instance"] = 1e3 * timed(lambda fn=row["fn"]: fn(batch))[1] / reps
         theirs = peers(norm, method, host, instances)[0]
-        per_round.append(_round_figures(mine, theirs))
+        per_round.append(_round_times(mine, theirs))
     for row in mine:
         row.pop("fn")
-        row["ms_per_instance"] = float(np.median([fig["ours"][row["form"]] for fig in per_round]))
-    best = min(mine, key=lambda row: row["ms_per_instance"])
+        _medians(row, [times[row["form"]] for times in per_round], reps)
     for row in theirs:
-        row.pop("kept", None)
-        row["ms_per_instance"] = float(np.median([fig["peers"][row["solver"]] for fig in per_round]))
-        row["ours_speedup"] = float(np.median([fig["speedup"][row["solver"]] for fig in per_round]))
-        row["speedup_per_round"] = [round(fig["speedup"][row["solver"]], 2) for fig in per_round]
+        _medians(row, [times[row["solver"]] for times in per_round], reps)
+    best = min(mine, key=lambda row: row["ms_per_instance"])  # the faster form by its median
+    for row in theirs:
+        ratios = [peer / ours for peer, ours in zip(row["ms_per_round"], best["ms_per_round"], strict=True)]
+        row["ours_speedup"] = float(np.median(ratios))
+        row["speedup_per_round"] = [round(ratio, 2) for ratio in ratios]
     return {"norm": norm, "method": key, "instances": reps, "ours": mine, "peers": theirs, "best": best["form"]}
 
 
-def _round_figures(mine, theirs) -> dict:
-    """One round's times (ms per instance) and each peer's ratio to our faster form in that round."""
-    best = min(row["ms_per_instance"] for row in mine)
-    return {
-        "ours": {row["form"]: row["ms_per_instance"] for row in mine},
-        "peers": {row["solver"]: row["ms_per_instance"] for row in theirs},
-        "speedup": {row["solver"]: row["ms_per_instance"] / best for row in theirs},
+def _medians(row: dict, per_round: list, reps: int) -> None:
+    """``row``'s time per round, its median (ms per instance) and the median total (s)."""
+    row["ms_per_round"] = per_round
+    row["ms_per_instance"] = float(np.median(per_round))
+    row["total_s"] = row["ms_per_instance"] * reps / 1e3
+
+
+def _round_times(mine, theirs) -> dict:
+    """One round's times, ms per instance, by our form and by peer."""
+    return {row["form"]: row["ms_per_instance"] for row in mine} | {
+        row["solver"]: row["ms_per_instance"] for row in theirs
     }
 
 

@@ -5,6 +5,7 @@ one summary row per solver, machine notes and Markdown tables. Imported by the s
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import os
 import platform
 import subprocess
@@ -79,8 +80,8 @@ def machine_notes(modules=()) -> dict:
         pass
     for name in modules:
         try:
-            notes[name] = importlib.import_module(name).__version__
-        except (ImportError, AttributeError):
+            notes[name] = importlib.metadata.version(name)  # highspy has no __version__
+        except importlib.metadata.PackageNotFoundError:
             notes[name] = None
     return notes
 

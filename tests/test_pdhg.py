@@ -378,3 +378,19 @@ def test_coupled_projection_is_the_euclidean_projection():
 def test_sparse_l2_matches_exact(program):
     pdhg, _ = check_against_exact(with_norm(sparse_problem(2), "l2"), program)
     assert "exact KKT finish" in pdhg.message
+
+
+def test_host_backend_keeps_its_own_defaults_unless_the_settings_name_others():
+    """The host backend screens at HOST_SCREEN_TOL and warm-finishes with HOST_WARM_FINISH_PIVOTS (the traced
+    solver's defaults differ); from_settings keeps the host's where the settings are the traced defaults and
+    passes on what a caller set."""
+    from dualoutlier_jax.solvers.backend import HOST_SCREEN_TOL, HOST_WARM_FINISH_PIVOTS
+    from dualoutlier_jax.solvers.settings import PDHG as Settings
+
+    assert Settings().screen_tol != HOST_SCREEN_TOL and Settings().warm_finish_pivots != HOST_WARM_FINISH_PIVOTS
+    plain = PDHGBackend()
+    assert (plain.screen_tol, plain.warm_finish_pivots) == (HOST_SCREEN_TOL, HOST_WARM_FINISH_PIVOTS)
+    derived = PDHGBackend.from_settings(Settings())
+    assert (derived.screen_tol, derived.warm_finish_pivots) == (HOST_SCREEN_TOL, HOST_WARM_FINISH_PIVOTS)
+    named = PDHGBackend.from_settings(Settings(screen_tol=0.05, warm_finish_pivots=6, tol=1e-7))
+    assert (named.screen_tol, named.warm_finish_pivots, named.tol) == (0.05, 6, 1e-7)

@@ -40,3 +40,12 @@ def test_top_k_under_vmap():
 def test_top_k_count_out_of_range():
     with pytest.raises(ValueError, match="count must be in"):
         top_k(jax.numpy.zeros(3), 4)
+
+
+def test_top_k_puts_nan_first_as_lax_top_k_does():
+    key = jax.numpy.asarray([1.0, np.nan, 2.0, -np.inf, 0.5, np.nan])
+    for count in (1, 2, 3, 6):
+        values, index = top_k(key, count)
+        expected_values, expected_index = jax.lax.top_k(key, count)
+        np.testing.assert_array_equal(np.asarray(index), np.asarray(expected_index))
+        np.testing.assert_array_equal(np.asarray(values), np.asarray(expected_values))

@@ -161,7 +161,8 @@ def iterated_dual(
             floats enabled.
         solver: the :class:`~dualoutlier_jax.solvers.settings.PDHG` settings (default ``PDHG()``).
         max_programs: cap on the programs solved (default: the number of measurements plus one; may be traced, so
-            changing it does not recompile).
+            changing it does not recompile). A program solved again at a later tier (its finish gave up) counts
+            again.
         dual_tol: a measurement is in a program's support when its dual mass exceeds ``dual_tol`` times the total.
         feasible_tol: the active set is consistent when ``s* <= feasible_tol * delta``.
         rtol: relative tolerance of the kept set's residual check.

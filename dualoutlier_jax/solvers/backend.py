@@ -80,18 +80,20 @@ def _rows_of(value, name: str, B: int) -> list:
 
 
 HOST_SCREEN_TOL = 1e-3
+HOST_WARM_FINISH_PIVOTS = 4
 
 
 @dataclasses.dataclass(frozen=True)
 class PDHGBackend:
     """Restarted PDHG (JAX) with the exact finish on the host; see the module docstring.
 
-    The PDHG settings shared with the traced solver have its meaning and, but for ``screen_tol``, its defaults
-    (:class:`~dualoutlier_jax.solvers.settings.PDHG`: ``tol``, ``screen_tol``, ``feasibility_screen_tol``,
-    ``socp_screen_tol``, ``max_iterations``, ``check_every``, ``max_pivots``, ``warm_finish_pivots``,
-    ``batch_mode``); :meth:`from_settings` builds a backend from such settings. ``screen_tol`` defaults to
-    ``HOST_SCREEN_TOL`` here: the host's simplex pivots in numpy and gains more from a closer start than the extra
-    PDHG iterations cost, where the compiled finish does not. The host's own:
+    The PDHG settings shared with the traced solver have its meaning and, but for ``screen_tol`` and
+    ``warm_finish_pivots``, its defaults (:class:`~dualoutlier_jax.solvers.settings.PDHG`: ``tol``, ``screen_tol``,
+    ``feasibility_screen_tol``, ``socp_screen_tol``, ``max_iterations``, ``check_every``, ``max_pivots``,
+    ``warm_finish_pivots``, ``batch_mode``); :meth:`from_settings` builds a backend from such settings. Those two
+    default to ``HOST_SCREEN_TOL`` and ``HOST_WARM_FINISH_PIVOTS`` here: the host's simplex pivots in numpy and
+    gains more from a closer start than the extra PDHG iterations cost, where the compiled finish does not (a
+    screen of 1e-2 measured slower on the host, 1e-3 slower in the trace). The host's own:
 
     Attributes:
         finish: run the exact finish (``linf``; ``l2`` without depth rows).
@@ -112,7 +114,7 @@ class PDHGBackend:
     max_iterations: int = PDHG.max_iterations
     check_every: int = PDHG.check_every
     max_pivots: int = PDHG.max_pivots
-    warm_finish_pivots: int = PDHG.warm_finish_pivots
+    warm_finish_pivots: int = HOST_WARM_FINISH_PIVOTS
     batch_mode: str = PDHG.batch_mode
     finish: bool = True
     finish_max_n: int = 400
@@ -137,10 +139,16 @@ class PDHGBackend:
 
     @classmethod
     def from_settings(cls, settings: PDHG, **host) -> PDHGBackend:
-        """The backend with the traced solver's ``settings`` (and the host options ``host``)."""
+        """The backend with the traced solver's ``settings`` (and the host options ``host``); a setting left at the
+        traced solver's default whose host default differs (``screen_tol``, ``warm_finish_pivots``) takes the
+        host's."""
         shared = ("tol", "screen_tol", "feasibility_screen_tol", "socp_screen_tol", "max_iterations", "check_every")
         shared += ("max_pivots", "warm_finish_pivots", "batch_mode")
-        return cls(**{name: getattr(settings, name) for name in shared}, **host)
+        values = {name: getattr(settings, name) for name in shared}
+        for name, own in (("screen_tol", HOST_SCREEN_TOL), ("warm_finish_pivots", HOST_WARM_FINISH_PIVOTS)):
+            if values[name] == getattr(PDHG, name):
+                values[name] = own
+        return cls(**values, **host)
 
     @property
     def iteration_dtype(self):

@@ -15,9 +15,9 @@ PASSES_UP_TO = 32
 
 def top_k(key: jax.Array, count: int) -> tuple[jax.Array, jax.Array]:
     """``(values, indices)`` of the ``count`` largest entries of the vector ``key``, largest first, equal entries
-    in increasing index order: ``jax.lax.top_k(key, count)`` (``key`` without NaN). Up to ``PASSES_UP_TO``
-    entries by ``count`` passes (each: the largest entry not yet taken, and the first index holding it);
-    beyond, ``jax.lax.top_k`` itself."""
+    in increasing index order, NaN above everything: ``jax.lax.top_k(key, count)``, but that ``-0.0`` and ``0.0``
+    count as equal here (``lax.top_k`` puts ``0.0`` first). Up to ``PASSES_UP_TO`` entries by ``count`` passes
+    (each: the largest entry not yet taken, and the first index holding it); beyond, ``jax.lax.top_k`` itself."""
     size = key.shape[0]
     if not 0 <= count <= size:
         raise ValueError(f"count must be in [0, {size}], got {count}")
@@ -26,8 +26,10 @@ def top_k(key: jax.Array, count: int) -> tuple[jax.Array, jax.Array]:
 
     def take(i, carry):
         taken, index = carry
-        largest = jnp.max(jnp.where(taken, -jnp.inf, key))
-        j = jnp.argmax(~taken & (key == largest)).astype(jnp.int32)
+        free = jnp.where(taken, -jnp.inf, key)
+        nan = jnp.isnan(free)
+        largest = jnp.max(jnp.where(nan, -jnp.inf, free))
+        j = jnp.argmax(jnp.where(jnp.any(nan), nan, ~taken & (key == largest))).astype(jnp.int32)
         return taken.at[j].set(True), index.at[i].set(j)
 
     start = (jnp.zeros(size, bool), jnp.zeros(count, jnp.int32))

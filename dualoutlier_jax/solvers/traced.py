@@ -177,7 +177,7 @@ def l1_program(problem: Problem, weights: jax.Array, settings: PDHG) -> Solved:
         return socp_l1_finish(problem, active, weights, x, z, settings.cone_rounds, settings.newton_steps)
 
     screen = _screen(problem, "l1", settings)
-    tols = (screen, max(screen / 100, settings.tol), max(screen / 10_000, settings.tol))
+    tols = tuple(sorted({screen, max(screen / 100, settings.tol), max(screen / 10_000, settings.tol)}, reverse=True))
     return _tiered(problem, problem.mask, weights, x0, "l1", settings, finish, tols)
 
 

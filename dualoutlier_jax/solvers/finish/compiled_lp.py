@@ -8,7 +8,7 @@ with dual ``max_y -g^T y`` s.t. ``G^T y = 0``, ``0 <= y <= u``. This is the simp
 :func:`~dualoutlier_jax.solvers.finish.host_l1.finish_l1` written with fixed shapes, so that it compiles and
 vectorises; the host method stays the fallback for every case this one gives up on.
 
-Working set: the method pivots on ``W = min(R, max(512, 16 n, R / 4))`` rows, those nearest to their breakpoint
+Working set: the method pivots on ``W = min(R, max(512, 16 n, R // 4))`` rows, those nearest to their breakpoint
 (relative to the classification tolerance ``1e-12 (|G| |x| + |g|)``, by powers of two). Every other row
 keeps its class (violated or satisfied) and enters as the constant gradient ``c = sum_{violated} u_r G_r``.
 
@@ -24,7 +24,8 @@ keeps its class (violated or satisfied) and enters as the constant gradient ``c 
   active rows and the rows that changed class first) and the pivots go on, up to ``max_rounds`` rounds.
 
 * Long steps: where the working rows alone leave an edge (or a crash line) without a minimum, the line is
-  minimised on all rows (one sort), and the next round starts from the vertex reached.
+  minimised on all rows (up to ``LONG_STEP_PASSES`` breakpoints one at a time, then one sort), and the next
+  round starts from the vertex reached.
 
 Termination and verification: the answer is accepted (``ok``) only when a round ended at an optimal
 vertex with no outside row changed, the basis rows are at their breakpoints to the classification
@@ -369,7 +370,7 @@ def _nearest_rows(closeness, first, promote, valid, W: int):
 
 
 def working_set_size(num_rows: int, n: int) -> int:
-    """``min(R, max(512, 16 n, R / 4))``: the number of rows the compiled finish pivots on. A pivot's cost grows
+    """``min(R, max(512, 16 n, R // 4))``: the number of rows the compiled finish pivots on. A pivot's cost grows
     with the working set, a round's (the check of every other row, a new working set) with ``R``; a working set
     too small for the rows that decide the vertex spends rounds, and gives up after ``max_rounds`` of them."""
     return min(num_rows, max(512, 16 * n, num_rows // 4))
