@@ -61,7 +61,7 @@ def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program
     prog, sizes = standard_form(problem_layout(sfm_problem), program, coef, rhs, np.ones((m, r)), live, 0.0)
     sizes = sizes._replace(camera_solver=camera_solver)
     D_obs = np.where(live, 10.0 ** rng.uniform(-6, 6, size=(m, r)), 0.0)
-    D = Rows(jnp.asarray(D_obs), jnp.full((sizes.extra,), 0.7))
+    D = Rows(jnp.asarray(D_obs.T), jnp.full((sizes.extra,), 0.7))  # observations last, as the program's rows
     G, P, C = dense_rows(sfm_problem)
     A = G.T
     d = D_obs.reshape(-1)
@@ -74,10 +74,10 @@ def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program
     rhs_vec = rng.normal(size=N.shape[0])
     rhs_vec[empty] = 0.0
     expected = np.linalg.solve(N, rhs_vec)
-    parts = (rhs_vec[: 3 * P].reshape(P, 3), rhs_vec[3 * P : 3 * P + 3 * C].reshape(C, 3), rhs_vec[3 * P + 3 * C :])
+    parts = (rhs_vec[: 3 * P].reshape(P, 3).T, rhs_vec[3 * P : 3 * P + 3 * C].reshape(C, 3).T, rhs_vec[3 * P + 3 * C :])
     solve = jax.jit(lambda prog, D, parts: normal_solver(prog, sizes, D, 0.0)(parts))
     X, T, theta = solve(prog, D, tuple(jnp.asarray(p) for p in parts))
-    got = np.concatenate([np.ravel(X), np.ravel(T), np.ravel(theta)])
+    got = np.concatenate([np.ravel(X.T), np.ravel(T.T), np.ravel(theta)])
     assert np.linalg.norm(got - expected) <= 1e-8 * np.linalg.norm(expected)
 
 

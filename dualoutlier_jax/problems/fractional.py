@@ -94,9 +94,10 @@ class Problem(eqx.Module):
     @property
     def delta_user(self) -> jax.Array:
         """The threshold in the user's units (pixels, or degrees for angular problems)."""
-        scale = jnp.max(jnp.where(self.mask, self.residual_scale, 0.0), axis=-1)
+        xp = _xp(self)
+        scale = xp.max(xp.where(self.mask, self.residual_scale, 0.0), axis=-1)
         if self.angular:
-            return jnp.degrees(jnp.arctan(self.delta)) * jnp.ones_like(scale)
+            return xp.degrees(xp.arctan(self.delta)) * xp.ones_like(scale)
         return self.delta * scale
 
 
@@ -305,49 +306,64 @@ def pad_measurements(problem: Problem, multiple: int) -> Problem:
     )
 
 
+def host_copy(problem: Problem) -> Problem:
+    """``problem`` with numpy leaves: the formulas below then run in numpy (float64 on the host, nothing compiled),
+    as the host's certificates want them."""
+    return jax.tree_util.tree_map(np.asarray, problem)
+
+
+def _xp(problem: Problem):
+    """The array namespace of ``problem``'s leaves: numpy for a :func:`host_copy`, ``jnp`` otherwise."""
+    return np if isinstance(problem.A, np.ndarray) else jnp
+
+
 def numerators(problem: Problem, x: jax.Array) -> jax.Array:
     """``A_i x + b_i`` for every measurement, shape ``(m, k)`` (single problem)."""
+    xp = _xp(problem)
     if problem.dense:
-        return jnp.einsum("mkq,q->mk", problem.A, x) + problem.b
-    return jnp.einsum("mkq,mq->mk", problem.A, x[problem.cols]) + problem.b
+        return xp.einsum("mkq,q->mk", problem.A, x) + problem.b
+    return xp.einsum("mkq,mq->mk", problem.A, x[problem.cols]) + problem.b
 
 
 def denominators(problem: Problem, x: jax.Array) -> jax.Array:
     """``c_i^T x + d_i`` for every measurement, shape ``(m,)`` (single problem)."""
     if problem.dense:
         return problem.c @ x + problem.d
-    return jnp.sum(problem.c * x[problem.cols], axis=-1) + problem.d
+    return _xp(problem).sum(problem.c * x[problem.cols], axis=-1) + problem.d
 
 
 def residual_ratios(problem: Problem, x: jax.Array) -> jax.Array:
     """Residuals in internal units; ``inf`` where the denominator is not positive (point behind
     the camera, or on its principal plane), 0 for padding."""
+    xp = _xp(problem)
     num = numerators(problem, x)
     den = denominators(problem, x)
-    size = jnp.max(jnp.abs(num), axis=-1) if problem.norm == "linf" else jnp.linalg.norm(num, axis=-1)
-    ratio = jnp.where(den > 0, size / jnp.where(den > 0, den, 1.0), jnp.inf)
-    return jnp.where(problem.mask, ratio, 0.0)
+    size = xp.max(xp.abs(num), axis=-1) if problem.norm == "linf" else xp.linalg.norm(num, axis=-1)
+    ratio = xp.where(den > 0, size / xp.where(den > 0, den, 1.0), xp.inf)
+    return xp.where(problem.mask, ratio, 0.0)
 
 
 def residuals(problem: Problem, x: jax.Array) -> jax.Array:
     """Residuals in the user's units (pixels; degrees for angular problems), shape ``(m,)``.
 
     Padded measurements get 0; a measurement whose denominator is not positive gets ``inf``.
-    Works on a single problem; ``jax.vmap`` it for a batch.
+    Works on a single problem; ``jax.vmap`` it for a batch (numpy on a :func:`host_copy`).
     """
     ratio = residual_ratios(problem, x)
     if problem.angular:
-        return jnp.degrees(jnp.arctan(ratio))
+        xp = _xp(problem)
+        return xp.degrees(xp.arctan(ratio))
     return ratio * problem.residual_scale
 
 
 def depth_violations(problem: Problem, x: jax.Array) -> jax.Array:
     """``max(0, lower - depth, depth - upper)`` per measurement (0 without depth bounds)."""
+    xp = _xp(problem)
     if not problem.has_depth:
-        return jnp.zeros(problem.num_measurements)
+        return xp.zeros(problem.num_measurements)
     den = denominators(problem, x)
-    viol = jnp.maximum(0.0, jnp.maximum(problem.depth_lower - den, den - problem.depth_upper))
-    return jnp.where(problem.mask, viol, 0.0)
+    viol = xp.maximum(0.0, xp.maximum(problem.depth_lower - den, den - problem.depth_upper))
+    return xp.where(problem.mask, viol, 0.0)
 
 
 def num_rows_per_measurement(problem: Problem) -> int:

@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..problems.fractional import Problem, denominators, depth_violations, residuals
+from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals
 from ..problems.rows import local_program, row_positions
 from .results import ProgramSolution
 
@@ -163,6 +163,7 @@ def certify_infeasible(
 def certify_feasible(problem: Problem, inliers, x, *, rtol: float = 1e-6) -> FeasibilityCertificate:
     """Check that ``x`` has residual ``<= delta (1 + rtol)`` on every inlier (user's units), and that
     the depth bounds hold within ``rtol`` (times the bound's size) on the inliers."""
+    problem = host_copy(problem)  # numpy from here: float64, and nothing to compile for a new problem's shapes
     inliers = np.asarray(inliers, bool) & np.asarray(problem.mask, bool)
     x = np.asarray(x, dtype=np.float64)
     delta = float(np.asarray(problem.delta_user))

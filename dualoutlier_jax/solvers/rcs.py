@@ -158,28 +158,29 @@ class RCSBackend:
             max_iterations=self.max_iterations,
             regularisation=self.regularisation,
         )
-        X, T, _ = (np.asarray(part) for part in jax.device_get(solution.multipliers))
-        y_obs = np.asarray(jax.device_get(solution.y.obs))[: coef.shape[0]]
+        X, T, _ = (np.asarray(part).T for part in jax.device_get(solution.multipliers))
+        y_obs = np.asarray(jax.device_get(solution.y.obs)).T[: coef.shape[0]]
         upper = costs if program == "l1" else np.inf
         return solution, X, T, np.where(live, np.clip(y_obs, 0.0, upper), 0.0)
 
 
 def standard_form(structure, program, coef, rhs, costs, live, slack_lower) -> tuple[Program, Sizes]:
     """``(Program, Sizes)`` of the standard form of ``program`` on the rows ``coef (m, r, 6)``, ``rhs (m, r)`` of a
-    problem whose :func:`problem_layout` is ``structure``:
+    problem whose :func:`problem_layout` is ``structure``, moved to :mod:`.rcs_ipm`'s layout (observations last):
     costs ``rhs`` (and ``-slack_lower`` on the feasibility program's extra variable), upper bounds ``costs`` on the
     ``"l1"`` rows (unbounded otherwise), rows outside ``live (m, r)`` frozen."""
     layout, num_points, num_cameras = structure
     l1 = program == "l1"
     dtype = coef.dtype
     extra = 0 if l1 else 1
+    last = lambda rows: jnp.asarray(np.ascontiguousarray(rows.T))
     prog = Program(
-        coef=jnp.asarray(coef),
+        coef=jnp.asarray(np.ascontiguousarray(np.transpose(coef, (2, 1, 0)))),
         layout=layout,
-        c=Rows(jnp.asarray(rhs), jnp.full((extra,), -float(slack_lower), dtype)),
-        upper=Rows(jnp.asarray(np.where(live & l1, costs, 0.0)), jnp.zeros(extra, dtype)),
-        live=Rows(jnp.asarray(live), jnp.ones(extra, bool)),
-        bounded=Rows(jnp.asarray(live & l1), jnp.zeros(extra, bool)),
+        c=Rows(last(rhs), jnp.full((extra,), -float(slack_lower), dtype)),
+        upper=Rows(last(np.where(live & l1, costs, 0.0)), jnp.zeros(extra, dtype)),
+        live=Rows(last(live), jnp.ones(extra, bool)),
+        bounded=Rows(last(live & l1), jnp.zeros(extra, bool)),
     )
     return prog, Sizes(num_points, num_cameras, extra)
 
@@ -188,10 +189,10 @@ def shard_program(prog: Program, mesh: Mesh) -> Program:
     """``prog`` with its observation axis padded to a multiple of the mesh size (frozen rows on point 0 and camera
     0) and split over ``mesh``; the pairs of the camera system and the extra column are replicated."""
     axis = mesh.axis_names[0]
-    m = prog.coef.shape[0]
+    m = prog.coef.shape[-1]
     extra = (-m) % mesh.size
-    pad = lambda leaf, value=0: jnp.pad(leaf, [(0, extra)] + [(0, 0)] * (leaf.ndim - 1), constant_values=value)
-    split = lambda leaf: jax.device_put(leaf, NamedSharding(mesh, P(axis)))
+    pad = lambda leaf, value=0: jnp.pad(leaf, [(0, 0)] * (leaf.ndim - 1) + [(0, extra)], constant_values=value)
+    split = lambda leaf: jax.device_put(leaf, NamedSharding(mesh, P(*[None] * (leaf.ndim - 1), axis)))
     whole = lambda leaf: jax.device_put(leaf, NamedSharding(mesh, P()))
     rows = lambda r, value=0: Rows(split(pad(r.obs, value)), whole(r.extra))
     layout = prog.layout._replace(point=split(pad(prog.layout.point)), camera=split(pad(prog.layout.camera)))

@@ -4,9 +4,10 @@ The program is the host ``ipm``'s bounded standard form (see :mod:`dualoutlier_j
 
     min_y c^T y   s.t.   A y = b,   0 <= y <= u,
 
-with ``y`` one entry per row of every observation (``(N, r)``) plus, for ``"feasibility"``, the bound's
-multiplier ``y_0`` (``extra``, shape ``(E,)``, ``E`` = 0 or 1). ``A y = G^T y`` for ``"l1"`` and
-``(G^T y, 1^T y + y_0)`` for ``"feasibility"``; the multipliers ``lambda = (X (P, 3), T (C, 3), theta (E,))`` are
+with ``y`` one entry per row of every observation (``(r, N)``: observations on the last axis, as in
+:mod:`.schur`) plus, for ``"feasibility"``, the bound's multiplier ``y_0`` (``extra``, shape ``(E,)``, ``E`` = 0
+or 1). ``A y = G^T y`` for ``"l1"`` and
+``(G^T y, 1^T y + y_0)`` for ``"feasibility"``; the multipliers ``lambda = (X (3, P), T (3, C), theta (E,))`` are
 the program's primal unknowns. Rows that are not live (inactive or padded measurements, weight below the
 floor) are frozen: weight ``D = 0``, no step, and left out of every sum, so one compiled iteration serves every
 active set of a problem.
@@ -45,7 +46,7 @@ _tm = jax.tree_util.tree_map
 
 
 class Rows(NamedTuple):
-    """A vector over the standard form's variables: ``obs (N, r)`` rows and ``extra (E,)``."""
+    """A vector over the standard form's variables: ``obs (r, N)`` rows and ``extra (E,)``."""
 
     obs: jax.Array
     extra: jax.Array
@@ -55,7 +56,7 @@ class Program(NamedTuple):
     """The standard form on the rows of a known-rotation problem.
 
     Attributes:
-        coef: ``(N, r, 6)`` row coefficients on ``(X_point, T_camera)``; layout: :class:`~.schur.Layout`.
+        coef: ``(6, r, N)`` row coefficients on ``(X_point, T_camera)``; layout: :class:`~.schur.Layout`.
         c, upper: :class:`Rows` costs and upper bounds (``upper`` 0 where unbounded).
         live, bounded: :class:`Rows` of bools (frozen rows are not live; ``bounded``: a finite upper bound).
     """
@@ -113,7 +114,7 @@ def apply_AT(prog: Program, sizes: Sizes, lam: tuple) -> Rows:
 
 def _b(sizes: Sizes, dtype) -> tuple:
     P, C, E = sizes.points, sizes.cameras, sizes.extra
-    return jnp.zeros((P, 3), dtype), jnp.zeros((C, 3), dtype), jnp.ones((E,), dtype)
+    return jnp.zeros((3, P), dtype), jnp.zeros((3, C), dtype), jnp.ones((E,), dtype)
 
 
 def _norm(parts) -> jax.Array:

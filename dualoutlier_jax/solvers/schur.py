@@ -14,9 +14,10 @@ reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``) is solved by one of t
   preconditioner's camera blocks). Near an interior point's optimum ``S`` grows ill-conditioned and CG needs many
   more steps than early on: this solver is for camera systems too large to hold dense, not for speed.
 
-Every sum over observations is a ``jax.ops.segment_sum``.
+Every sum over observations is a scatter-add (``.at[:, index].add``); arrays hold the observations on their last
+axis (the layout comment below says why).
 
-Unknowns are held as ``(X (P, 3), T (C, 3))``; camera 0 (the gauge, no translation columns) and every block that
+Unknowns are held as ``(X (3, P), T (3, C))``; camera 0 (the gauge, no translation columns) and every block that
 no row with ``D > 0`` touches get an identity block, so their entries solve to 0 for a zero right-hand side (the
 columns the host ``ipm`` drops). The feasibility program's extra multiplier borders ``N`` with one column
 ``d = G^T D 1`` and a corner ``s``; :func:`bordered_solve` eliminates it with two reduced solves. Solves are
@@ -73,47 +74,73 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
     return Layout(as32(point), as32(camera), as32(pair_a), as32(pair_b), as32(block))
 
 
+# Layout: observations on the last axis ("structure of arrays"): rows ``(r, N)``, coefficients ``(6, r, N)``, 3x3
+# blocks ``(3, 3, K)``, unknowns ``(3, P)`` and ``(3, C)``. Every small contraction (over the rows of an observation,
+# or within a 3x3 block) is written out term by term on whole ``N``-long vectors: XLA's CPU code reduces a small
+# non-minor axis (``jnp.sum(..., axis=0)`` of a ``(6, N)`` array) 10-40x slower than the same sum unrolled.
+
+
+def _gather(v: jax.Array, index: jax.Array) -> jax.Array:
+    """``v[:, index]``: the columns of ``v (k, M)`` at ``index (N,)``."""
+    return v[:, index]
+
+
+def _scatter(v: jax.Array, index: jax.Array, size: int) -> jax.Array:
+    """``(k, size)``: the columns of ``v (k, N)`` summed by ``index`` (one scatter-add along the last axis, which
+    XLA's CPU code runs about 2x faster than a segment sum of the transpose)."""
+    return jnp.zeros((v.shape[0], size), v.dtype).at[:, index].add(v)
+
+
+def _blocks_scatter(blocks: jax.Array, index: jax.Array, size: int) -> jax.Array:
+    """``(3, 3, size)``: 3x3 blocks ``(3, 3, N)`` summed by ``index``."""
+    return _scatter(blocks.reshape(9, -1), index, size).reshape(3, 3, size)
+
+
+def _row_sum(terms) -> jax.Array:
+    """The sum of a sequence of arrays (a small contraction written out)."""
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    return total
+
+
 def forward(coef: jax.Array, layout: Layout, X: jax.Array, T: jax.Array) -> jax.Array:
-    """``G (X, T)`` as ``(N, r)``: ``coef[:, :, :3] X[point] + coef[:, :, 3:] T[camera]`` (``coef (N, r, 6)``)."""
-    local = jnp.concatenate([X[layout.point], T[layout.camera]], axis=1)
-    return jnp.sum(coef * local[:, None, :], axis=2)
+    """``G (X, T)`` as ``(r, N)``: ``sum_q coef[q] local[q]``, ``local = (X[:, point], T[:, camera])``
+    (``coef (6, r, N)``, ``X (3, P)``, ``T (3, C)``)."""
+    local = jnp.concatenate([_gather(X, layout.point), _gather(T, layout.camera)], axis=0)
+    return _row_sum([coef[q] * local[q][None] for q in range(6)])
 
 
 def adjoint(coef: jax.Array, layout: Layout, v: jax.Array, num_points: int, num_cameras: int):
-    """``G^T v`` as ``(X (P, 3), T (C, 3))`` for row values ``v (N, r)``: two segment sums."""
-    local = jnp.sum(v[:, :, None] * coef, axis=1)
-    X = jax.ops.segment_sum(local[:, :3], layout.point, num_points)
-    T = jax.ops.segment_sum(local[:, 3:], layout.camera, num_cameras)
-    return X, T
+    """``G^T v`` as ``(X (3, P), T (3, C))`` for row values ``v (r, N)``: two segment sums."""
+    R = v.shape[0]
+    local = jnp.stack([_row_sum([v[k] * coef[q, k] for k in range(R)]) for q in range(6)])
+    return _scatter(local[:3], layout.point, num_points), _scatter(local[3:], layout.camera, num_cameras)
 
 
 def _inverse3(M: jax.Array) -> jax.Array:
-    """Inverses of symmetric positive definite ``(..., 3, 3)`` blocks by the adjugate, after scaling each block to a
+    """Inverses of symmetric positive definite blocks ``(3, 3, K)`` by the adjugate, after scaling each block to a
     unit diagonal (so blocks of any scale, and diagonals spanning many orders, keep their digits)."""
-    s = 1.0 / jnp.sqrt(jnp.diagonal(M, axis1=-2, axis2=-1))
-    A = M * s[..., :, None] * s[..., None, :]
-    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
-    d, e, f = A[..., 1, 1], A[..., 1, 2], A[..., 2, 2]
-    cof = jnp.stack(
-        [
-            jnp.stack([d * f - e * e, c * e - b * f, b * e - c * d], -1),
-            jnp.stack([c * e - b * f, a * f - c * c, b * c - a * e], -1),
-            jnp.stack([b * e - c * d, b * c - a * e, a * d - b * b], -1),
-        ],
-        -2,
-    )
-    det = a * cof[..., 0, 0] + b * cof[..., 1, 0] + c * cof[..., 2, 0]
-    return cof / det[..., None, None] * s[..., :, None] * s[..., None, :]
+    s = [1.0 / jnp.sqrt(M[i, i]) for i in range(3)]
+    A = [[M[i, j] * s[i] * s[j] for j in range(3)] for i in range(3)]
+    (a, b, c), (_, d, e), (_, _, f) = A
+    cof = [
+        [d * f - e * e, c * e - b * f, b * e - c * d],
+        [c * e - b * f, a * f - c * c, b * c - a * e],
+        [b * e - c * d, b * c - a * e, a * d - b * b],
+    ]
+    inv_det = 1.0 / (a * cof[0][0] + b * cof[1][0] + c * cof[2][0])
+    return jnp.stack([jnp.stack([cof[i][j] * inv_det * s[i] * s[j] for j in range(3)]) for i in range(3)])
 
 
 class Factor(NamedTuple):
     """One factorisation of ``N = G^T D G`` (regularised): what every solve with it needs.
 
     Attributes:
-        D: ``(N, r)`` row weights; coef, layout: the rows.
-        U_inv: ``(P, 3, 3)`` inverses of the regularised point blocks; W: ``(N, 3, 3)`` observation blocks;
+        D: ``(r, N)`` row weights; coef, layout: the rows.
+        U_inv: ``(3, 3, P)`` inverses of the regularised point blocks; W: ``(3, 3, N)`` observation blocks;
         Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``3C x 3C``; ``0 x 0`` with ``"cg"``).
-        V_reg: ``(C, 3, 3)`` the regularised camera blocks; camera_inv: ``(C, 3, 3)`` inverses of ``S``'s diagonal
+        V_reg: ``(3, 3, C)`` the regularised camera blocks; camera_inv: ``(3, 3, C)`` inverses of ``S``'s diagonal
             blocks (the ``"cg"`` preconditioner; identities with ``"cholesky"``).
         empty_X, empty_T: ``(P,)``, ``(C,)`` True for identity blocks (no row with weight touches them).
         U, V: the unregularised point and camera blocks (identity where empty), for the refinement's products.
@@ -135,22 +162,33 @@ class Factor(NamedTuple):
 
 
 def _outer(a: jax.Array, b: jax.Array) -> jax.Array:
-    """``sum_r a[:, r, i] b[:, r, j]`` as ``(N, 3, 3)`` (broadcast and sum: XLA's CPU batched dot is slow on 3x3)."""
-    return jnp.sum(a[:, :, :, None] * b[:, :, None, :], axis=1)
+    """``sum_k a[i, k] b[j, k]`` as ``(3, 3, N)`` for ``a, b (3, r, N)``."""
+    R = a.shape[1]
+    return jnp.stack([jnp.stack([_row_sum([a[i, k] * b[j, k] for k in range(R)]) for j in range(3)]) for i in range(3)])
 
 
 def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Batched ``(K, 3, 3) @ (K, 3, 3)`` by broadcast and sum."""
-    return jnp.sum(a[:, :, :, None] * b[:, None, :, :], axis=2)
+    """Blockwise ``a @ b`` for ``(3, 3, K)`` blocks."""
+    return jnp.stack([jnp.stack([_row_sum([a[i, k] * b[k, j] for k in range(3)]) for j in range(3)]) for i in range(3)])
+
+
+def _transpose(a: jax.Array) -> jax.Array:
+    """Blockwise transpose of ``(3, 3, K)`` blocks."""
+    return jnp.swapaxes(a, 0, 1)
+
+
+def _eye_blocks(count: int, dtype) -> jax.Array:
+    return jnp.broadcast_to(jnp.eye(3, dtype=dtype)[:, :, None], (3, 3, count))
 
 
 def _regularised(blocks: jax.Array, relative: float, floor: jax.Array):
-    """``(blocks + relative diag + floor I, empty)``; blocks with a zero trace become identities (``empty``)."""
-    diagonal = jnp.diagonal(blocks, axis1=-2, axis2=-1)
-    empty = jnp.sum(diagonal, axis=-1) <= 0
-    eye = jnp.eye(3, dtype=blocks.dtype)
-    raised = blocks + eye * (relative * diagonal + floor)[..., None, :]
-    return jnp.where(empty[:, None, None], eye, raised), empty
+    """``(blocks + relative diag + floor I, empty)`` for ``(3, 3, K)`` blocks; blocks with a zero trace become
+    identities (``empty``)."""
+    diagonal = jnp.stack([blocks[i, i] for i in range(3)])
+    empty = _row_sum([diagonal[i] for i in range(3)]) <= 0
+    eye = jnp.eye(3, dtype=blocks.dtype)[:, :, None]
+    raised = blocks + eye * (relative * diagonal + floor)[None, :, :]
+    return jnp.where(empty[None, None, :], eye, raised), empty
 
 
 def factor(
@@ -159,51 +197,50 @@ def factor(
     """Factorise ``G^T D G + R``, ``R`` diagonal: ``relative`` times its own diagonal plus ``floor`` times its
     largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches.
     ``camera_solver`` (static): ``"cholesky"`` or ``"cg"`` (module docstring)."""
-    a, b = coef[:, :, :3], coef[:, :, 3:]
-    Da = D[:, :, None] * a
-    U = jax.ops.segment_sum(_outer(Da, a), layout.point, num_points)
-    V = jax.ops.segment_sum(_outer(D[:, :, None] * b, b), layout.camera, num_cameras)
+    a, b = coef[:3], coef[3:]
+    Da = D[None] * a
+    U = _blocks_scatter(_outer(Da, a), layout.point, num_points)
+    V = _blocks_scatter(_outer(D[None] * b, b), layout.camera, num_cameras)
     W = _outer(Da, b)
-    largest = jnp.maximum(jnp.max(jnp.diagonal(U, axis1=-2, axis2=-1)), jnp.max(jnp.diagonal(V, axis1=-2, axis2=-1)))
+    largest = jnp.max(jnp.stack([jnp.max(blocks[i, i]) for blocks in (U, V) for i in range(3)]))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
     U_reg, empty_X = _regularised(U, relative, scaled_floor)
     V_reg, empty_T = _regularised(V, relative, scaled_floor)
     U_inv = _inverse3(U_reg)
-    Y = _matmul(U_inv[layout.point], W)
-    pairs = _matmul(jnp.swapaxes(W[layout.pair_a], 1, 2), Y[layout.pair_b])
+    Y = _matmul(U_inv[:, :, layout.point], W)
+    pairs = _matmul(_transpose(W[:, :, layout.pair_a]), Y[:, :, layout.pair_b])
     C = num_cameras
-    eye = jnp.eye(3, dtype=U.dtype)
     if camera_solver == "cholesky":
-        coupling = jax.ops.segment_sum(pairs, layout.pair_block, C * C)
-        coupling = coupling.reshape(C, C, 3, 3).transpose(0, 2, 1, 3).reshape(3 * C, 3 * C)
+        coupling = _scatter(pairs.reshape(9, -1), layout.pair_block, C * C)  # (9, C * C): entry (i, j) of block (c, d)
+        coupling = coupling.reshape(3, 3, C, C).transpose(2, 0, 3, 1).reshape(3 * C, 3 * C)
         S = _block_diagonal(V_reg) - coupling
-        chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), jnp.broadcast_to(eye, (C, 3, 3))
+        chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), _eye_blocks(C, U.dtype)
     elif camera_solver == "cg":  # only S's camera blocks: the pairs of observations of one point in one camera
         same = (layout.pair_block // C) == (layout.pair_block % C)
-        diagonal = jax.ops.segment_sum(jnp.where(same[:, None, None], pairs, 0.0), layout.pair_block // C, C)
+        diagonal = _blocks_scatter(jnp.where(same[None, None], pairs, 0.0), layout.pair_block // C, C)
         blocks = V_reg - diagonal
-        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (blocks + jnp.swapaxes(blocks, 1, 2)))
+        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (blocks + _transpose(blocks)))
     else:
         raise ValueError(f"camera_solver must be one of {CAMERA_SOLVERS}, got {camera_solver!r}")
-    U = jnp.where(empty_X[:, None, None], eye, U)
-    V = jnp.where(empty_T[:, None, None], eye, V)
+    U = jnp.where(empty_X[None, None], _eye_blocks(num_points, U.dtype), U)
+    V = jnp.where(empty_T[None, None], _eye_blocks(C, U.dtype), V)
     return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V, V_reg, camera_inv)
 
 
 def _block_diagonal(blocks: jax.Array) -> jax.Array:
-    """The ``(3C, 3C)`` matrix with ``blocks (C, 3, 3)`` on its diagonal."""
-    C = blocks.shape[0]
+    """The ``(3C, 3C)`` matrix with ``blocks (3, 3, C)`` on its diagonal (camera ``c``'s rows ``3c .. 3c + 2``)."""
+    C = blocks.shape[2]
     eye = jnp.eye(C, dtype=blocks.dtype)
-    return (eye[:, None, :, None] * blocks[:, :, None, :]).reshape(3 * C, 3 * C)
+    return (eye[:, None, :, None] * jnp.transpose(blocks, (2, 0, 1))[:, :, None, :]).reshape(3 * C, 3 * C)
 
 
 def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
     """``(X, T)`` solving the regularised ``N (X, T) = (rX, rT)`` once (no refinement): the camera system
     ``S T = rT - W^T U^-1 rX``, then ``X = U^-1 (rX - W T)`` point by point."""
-    P, C = rX.shape[0], rT.shape[0]
-    rhs = rT - jax.ops.segment_sum(jnp.sum(f.Y * rX[f.layout.point][:, :, None], axis=1), f.layout.camera, C)
+    P, C = rX.shape[1], rT.shape[1]
+    rhs = rT - _scatter(_times(_transpose(f.Y), _gather(rX, f.layout.point)), f.layout.camera, C)
     if f.chol.shape[0]:
-        T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.reshape(-1)).reshape(C, 3)
+        T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.T.reshape(-1)).reshape(C, 3).T
     else:
         T = _camera_cg(f, rhs)
     X = _times(f.U_inv, rX - _apply_W(f, T, P))
@@ -211,24 +248,24 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
 
 
 def _times(blocks: jax.Array, v: jax.Array) -> jax.Array:
-    """``blocks (K, 3, 3) @ v (K, 3)`` block by block."""
-    return jnp.sum(blocks * v[:, None, :], axis=2)
+    """``blocks (3, 3, K) @ v (3, K)`` block by block."""
+    return jnp.stack([_row_sum([blocks[i, k] * v[k] for k in range(3)]) for i in range(3)])
 
 
 def _apply_W(f: Factor, T: jax.Array, num_points: int) -> jax.Array:
-    """``W T`` as ``(P, 3)``: each observation's block times its camera's ``T``, summed per point."""
-    return jax.ops.segment_sum(_times(f.W, T[f.layout.camera]), f.layout.point, num_points)
+    """``W T`` as ``(3, P)``: each observation's block times its camera's ``T``, summed per point."""
+    return _scatter(_times(f.W, _gather(T, f.layout.camera)), f.layout.point, num_points)
 
 
 def _apply_WT(f: Factor, X: jax.Array, num_cameras: int) -> jax.Array:
-    """``W^T X`` as ``(C, 3)``: each observation's block transposed times its point's ``X``, summed per camera."""
-    return jax.ops.segment_sum(jnp.sum(f.W * X[f.layout.point][:, :, None], axis=1), f.layout.camera, num_cameras)
+    """``W^T X`` as ``(3, C)``: each observation's block transposed times its point's ``X``, summed per camera."""
+    return _scatter(_times(_transpose(f.W), _gather(X, f.layout.point)), f.layout.camera, num_cameras)
 
 
 def camera_matvec(f: Factor, T: jax.Array) -> jax.Array:
-    """``S T = V_reg T - W^T U^-1 W T`` for ``T (C, 3)``, matrix-free: two segment sums over the observations."""
-    inner = _times(f.U_inv, _apply_W(f, T, f.U_inv.shape[0]))
-    return _times(f.V_reg, T) - _apply_WT(f, inner, T.shape[0])
+    """``S T = V_reg T - W^T U^-1 W T`` for ``T (3, C)``, matrix-free: two segment sums over the observations."""
+    inner = _times(f.U_inv, _apply_W(f, T, f.U_inv.shape[2]))
+    return _times(f.V_reg, T) - _apply_WT(f, inner, T.shape[1])
 
 
 def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
@@ -248,7 +285,7 @@ def _camera_cg(f: Factor, rhs: jax.Array) -> jax.Array:
 
 def normal_matvec(f: Factor, X: jax.Array, T: jax.Array):
     """The unregularised ``N (X, T) = (U X + W T, W^T X + V T)`` from its blocks (the identity on the empty ones)."""
-    P, C = X.shape[0], T.shape[0]
+    P, C = X.shape[1], T.shape[1]
     return _times(f.U, X) + _apply_W(f, T, P), _times(f.V, T) + _apply_WT(f, X, C)
 
 
@@ -267,7 +304,7 @@ class Bordered(NamedTuple):
 def bordered(f: Factor, corner, corner_regularised) -> Bordered:
     """Prepare solves with ``[[N, d], [d^T, corner]]``, ``d = G^T D 1``: ``z = N^-1 d`` and the scalar Schur
     complement ``corner_regularised - d^T z``, both once per factorisation."""
-    P, C = f.U_inv.shape[0], f.V_reg.shape[0]
+    P, C = f.U_inv.shape[2], f.V_reg.shape[2]
     dX, dT = adjoint(f.coef, f.layout, f.D, P, C)
     zX, zT = solve(f, dX, dT)
     schur = corner_regularised - jnp.vdot(dX, zX) - jnp.vdot(dT, zT)
