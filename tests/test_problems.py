@@ -9,6 +9,7 @@ from dualoutlier_jax import synthetic
 from dualoutlier_jax.problems.fractional import (
     denominators,
     depth_violations,
+    host_copy,
     residuals,
     stack_problems,
     unstack_problems,
@@ -339,3 +340,31 @@ def test_explicit_program_host_copies_are_per_problem_and_its_own():
     rows.host_rows(first)[1][:] = 0.0  # so are host_rows'
     assert np.any(explicit_program(first).g)
     assert not [name for name, value in vars(rows).items() if isinstance(value, dict) and not name.startswith("__")]
+
+
+def _formula_problems():
+    """One problem of each form the formulas branch on: dense (homography), sparse with depth bounds (known
+    rotation), angular (1D triangulation); both norms where the class has them."""
+    hs = synthetic.paper_homography_scene(0)
+    kr = synthetic.known_rotation_scene(0, num_cameras=5, num_points=40, outlier_fraction=0.1)
+    fig = synthetic.figure1_scene(0)
+    for norm in ("linf", "l2"):
+        yield homography_problem(hs.src, hs.dst, 5.0, norm=norm)
+        yield known_rotation_problem(kr.cameras, kr.cam_idx, kr.point_idx, kr.uv, 3.0, norm=norm)
+    yield triangulation_1d_problem(fig.centers, fig.bearings_deg, fig.delta_deg)
+
+
+@pytest.mark.parametrize("index", range(5))
+def test_host_copy_runs_the_same_formulas_in_numpy(index):
+    """The host's certificates evaluate residuals, denominators, depth violations and ``delta_user`` on a numpy
+    :func:`host_copy` of the problem (nothing compiled): the same values as the JAX formulas, and numpy arrays."""
+    problem = list(_formula_problems())[index]
+    host = host_copy(problem)
+    assert isinstance(host.A, np.ndarray) and host.kind == problem.kind and host.angular == problem.angular
+    x = np.random.default_rng(index).normal(size=problem.n) * 0.1
+    for formula in (residuals, denominators, depth_violations):
+        got = formula(host, x)
+        assert isinstance(got, np.ndarray)
+        expected = np.asarray(formula(problem, jnp.asarray(x)))
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    assert float(host.delta_user) == pytest.approx(float(problem.delta_user), rel=1e-14)

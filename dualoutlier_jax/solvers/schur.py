@@ -45,7 +45,8 @@ class Layout(NamedTuple):
 
     Attributes:
         point, camera: ``(N,)`` int32 point and camera of every observation.
-        pair_a, pair_b: ``(K,)`` int32 observations of one point (every ordered pair, both orders and ``a == b``).
+        pair_a, pair_b: ``(K,)`` int32 observations of one point, each unordered pair once (``a`` before ``b`` in
+            the point's list, and ``a == b``): ``S`` is symmetric, so the other order is the transposed block.
         pair_block: ``(K,)`` int32 ``camera[a] * C + camera[b]``, the block of ``S`` the pair adds to.
     """
 
@@ -57,16 +58,18 @@ class Layout(NamedTuple):
 
 
 def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layout:
-    """The :class:`Layout` of observations with host indices ``point``, ``camera`` (``O(sum_p n_p^2)`` pairs)."""
+    """The :class:`Layout` of observations with host indices ``point``, ``camera`` (``sum_p n_p (n_p + 1) / 2``
+    pairs)."""
     point = np.asarray(point, np.int64)
     camera = np.asarray(camera, np.int64)
     order = np.argsort(point, kind="stable")
     counts = np.bincount(point)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    # Every ordered pair (a, b) of one point's observations: for each observation a of the point, all b.
-    per_obs = counts[point[order]]
+    # For each observation a of a point, the point's observations b from a's own position on: rank(b) >= rank(a).
+    rank = np.arange(point.size) - starts[point[order]]
+    per_obs = counts[point[order]] - rank
     pair_a = np.repeat(order, per_obs)
-    first = np.repeat(starts[point[order]], per_obs)
+    first = np.repeat(starts[point[order]] + rank, per_obs)
     offset = np.arange(pair_a.size) - np.repeat(np.cumsum(per_obs) - per_obs, per_obs)
     pair_b = order[first + offset]
     block = camera[pair_a] * num_cameras + camera[pair_b]
@@ -208,17 +211,20 @@ def factor(
     V_reg, empty_T = _regularised(V, relative, scaled_floor)
     U_inv = _inverse3(U_reg)
     Y = _matmul(U_inv[:, :, layout.point], W)
-    pairs = _matmul(_transpose(W[:, :, layout.pair_a]), Y[:, :, layout.pair_b])
+    # Each unordered pair once, a pair of one observation with itself at half weight: the coupling W^T U^-1 W is
+    # H + H^T for the sum H of these blocks (the transposed blocks being the pairs' other order).
+    half = jnp.where(layout.pair_a == layout.pair_b, 0.5, 1.0)
+    pairs = _matmul(_transpose(W[:, :, layout.pair_a]), Y[:, :, layout.pair_b]) * half
     C = num_cameras
     if camera_solver == "cholesky":
-        coupling = _scatter(pairs.reshape(9, -1), layout.pair_block, C * C)  # (9, C * C): entry (i, j) of block (c, d)
-        coupling = coupling.reshape(3, 3, C, C).transpose(2, 0, 3, 1).reshape(3 * C, 3 * C)
-        S = _block_diagonal(V_reg) - coupling
+        H = _scatter(pairs.reshape(9, -1), layout.pair_block, C * C)  # (9, C * C): entry (i, j) of block (c, d)
+        H = H.reshape(3, 3, C, C).transpose(2, 0, 3, 1).reshape(3 * C, 3 * C)
+        S = _block_diagonal(V_reg) - (H + H.T)
         chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), _eye_blocks(C, U.dtype)
     elif camera_solver == "cg":  # only S's camera blocks: the pairs of observations of one point in one camera
         same = (layout.pair_block // C) == (layout.pair_block % C)
         diagonal = _blocks_scatter(jnp.where(same[None, None], pairs, 0.0), layout.pair_block // C, C)
-        blocks = V_reg - diagonal
+        blocks = V_reg - (diagonal + _transpose(diagonal))
         chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (blocks + _transpose(blocks)))
     else:
         raise ValueError(f"camera_solver must be one of {CAMERA_SOLVERS}, got {camera_solver!r}")
