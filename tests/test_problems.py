@@ -13,6 +13,7 @@ from dualoutlier_jax.problems.fractional import (
     residuals,
     stack_problems,
     unstack_problems,
+    user_delta,
 )
 from dualoutlier_jax.problems.homography import homography_from_x, homography_problem, x_from_homography
 from dualoutlier_jax.problems.known_rotation import (
@@ -356,15 +357,21 @@ def _formula_problems():
 
 @pytest.mark.parametrize("index", range(5))
 def test_host_copy_runs_the_same_formulas_in_numpy(index):
-    """The host's certificates evaluate residuals, denominators, depth violations and ``delta_user`` on a numpy
-    :func:`host_copy` of the problem (nothing compiled): the same values as the JAX formulas, and numpy arrays."""
+    """The host's certificates evaluate residuals, denominators, depth violations and the user's delta on a numpy
+    :func:`host_copy` with ``xp=np`` (nothing compiled): the same values as the JAX formulas, as numpy arrays. A
+    problem with numpy leaves stays ``jnp`` without ``xp=np``: it traces under ``jit`` and ``grad``."""
     problem = list(_formula_problems())[index]
     host = host_copy(problem)
     assert isinstance(host.A, np.ndarray) and host.kind == problem.kind and host.angular == problem.angular
     x = np.random.default_rng(index).normal(size=problem.n) * 0.1
     for formula in (residuals, denominators, depth_violations):
-        got = formula(host, x)
+        got = formula(host, x, np)
         assert isinstance(got, np.ndarray)
         expected = np.asarray(formula(problem, jnp.asarray(x)))
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
-    assert float(host.delta_user) == pytest.approx(float(problem.delta_user), rel=1e-14)
+        traced = jax.jit(lambda x, formula=formula: formula(host, x))(jnp.asarray(x))
+        np.testing.assert_allclose(np.asarray(traced), expected, rtol=1e-12, atol=1e-12)
+    assert float(user_delta(host, np)) == pytest.approx(float(problem.delta_user), rel=1e-14)
+    assert float(jax.grad(lambda x: jnp.sum(residuals(host, x) ** 2))(jnp.asarray(x))[0]) == pytest.approx(
+        float(jax.grad(lambda x: jnp.sum(residuals(problem, x) ** 2))(jnp.asarray(x))[0]), rel=1e-9, abs=1e-12
+    )

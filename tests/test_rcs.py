@@ -48,12 +48,38 @@ def dense_rows(problem):
     return G, P, C
 
 
+@pytest.fixture(scope="module")
+def repeated_views():
+    """The shared scene with ten observations seen twice (the same point in the same camera, another pixel): pairs
+    of distinct observations of one point in one camera, which add to a camera's own block of ``S``."""
+    from dualoutlier_jax.synthetic import known_rotation_scene
+
+    scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
+    again = np.arange(10)
+    uv = np.concatenate([scene.uv, scene.uv[again] + 0.5])
+    cam_idx = np.concatenate([scene.cam_idx, scene.cam_idx[again]])
+    point_idx = np.concatenate([scene.point_idx, scene.point_idx[again]])
+    return known_rotation_problem(scene.cameras, cam_idx, point_idx, uv, 3.0)
+
+
+@pytest.mark.parametrize("scene", ["sfm_problem", "repeated_views"])
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
 @pytest.mark.parametrize("program", ["l1", "feasibility"])
-def test_reduced_system_direction_equals_dense_normal_solve(sfm_problem, program, camera_solver):
+def test_reduced_system_direction_equals_dense_normal_solve(request, scene, program, camera_solver):
     """The Schur-complement solve of ``A D A^T v = r`` (bordered for the feasibility column) equals a dense solve of
     the full normal matrix, with weights spanning twelve orders of magnitude and a third of the rows frozen, for
-    both camera solvers (Cholesky of the dense ``S``, preconditioned CG on ``S`` matrix-free)."""
+    both camera solvers (Cholesky of the dense ``S``, preconditioned CG on ``S`` matrix-free), also where a point is
+    seen twice by one camera."""
+    if scene == "repeated_views" and camera_solver == "cg":
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                reason="known limit of the opt-in CG camera solver: with a third of the rows frozen, points left "
+                "with nearly singular blocks make the matrix-free product of S lose digits (3e-11 relative) and CG "
+                "stall or diverge (measured: 1,000 steps, errors of 6e-7 to 1e8 relative); Cholesky is exact here",
+            )
+        )
+    sfm_problem = request.getfixturevalue(scene)
     rng = np.random.default_rng(0)
     coef, rhs = host_rows(sfm_problem)
     m, r, _ = coef.shape

@@ -94,11 +94,7 @@ class Problem(eqx.Module):
     @property
     def delta_user(self) -> jax.Array:
         """The threshold in the user's units (pixels, or degrees for angular problems)."""
-        xp = _xp(self)
-        scale = xp.max(xp.where(self.mask, self.residual_scale, 0.0), axis=-1)
-        if self.angular:
-            return xp.degrees(xp.arctan(self.delta)) * xp.ones_like(scale)
-        return self.delta * scale
+        return user_delta(self)
 
 
 def make_problem(
@@ -307,61 +303,62 @@ def pad_measurements(problem: Problem, multiple: int) -> Problem:
 
 
 def host_copy(problem: Problem) -> Problem:
-    """``problem`` with numpy leaves: the formulas below then run in numpy (float64 on the host, nothing compiled),
-    as the host's certificates want them."""
+    """``problem`` with numpy leaves, for the formulas below with ``xp=np``: float64 on the host and nothing compiled,
+    as the host's certificates want them. (A problem with numpy leaves is still a :class:`Problem`: without
+    ``xp=np`` the formulas stay ``jnp``, as they must under ``jit``, ``vmap`` and ``grad``.)"""
     return jax.tree_util.tree_map(np.asarray, problem)
 
 
-def _xp(problem: Problem):
-    """The array namespace of ``problem``'s leaves: numpy for a :func:`host_copy`, ``jnp`` otherwise."""
-    return np if isinstance(problem.A, np.ndarray) else jnp
+def user_delta(problem: Problem, xp=jnp):
+    """The threshold in the user's units (:attr:`Problem.delta_user`), in the array namespace ``xp``."""
+    scale = xp.max(xp.where(problem.mask, problem.residual_scale, 0.0), axis=-1)
+    if problem.angular:
+        return xp.degrees(xp.arctan(problem.delta)) * xp.ones_like(scale)
+    return problem.delta * scale
 
 
-def numerators(problem: Problem, x: jax.Array) -> jax.Array:
-    """``A_i x + b_i`` for every measurement, shape ``(m, k)`` (single problem)."""
-    xp = _xp(problem)
+def numerators(problem: Problem, x: jax.Array, xp=jnp) -> jax.Array:
+    """``A_i x + b_i`` for every measurement, shape ``(m, k)`` (single problem; ``xp``: the array namespace,
+    ``np`` on a :func:`host_copy`, as for every formula below)."""
     if problem.dense:
         return xp.einsum("mkq,q->mk", problem.A, x) + problem.b
     return xp.einsum("mkq,mq->mk", problem.A, x[problem.cols]) + problem.b
 
 
-def denominators(problem: Problem, x: jax.Array) -> jax.Array:
+def denominators(problem: Problem, x: jax.Array, xp=jnp) -> jax.Array:
     """``c_i^T x + d_i`` for every measurement, shape ``(m,)`` (single problem)."""
     if problem.dense:
         return problem.c @ x + problem.d
-    return _xp(problem).sum(problem.c * x[problem.cols], axis=-1) + problem.d
+    return xp.sum(problem.c * x[problem.cols], axis=-1) + problem.d
 
 
-def residual_ratios(problem: Problem, x: jax.Array) -> jax.Array:
+def residual_ratios(problem: Problem, x: jax.Array, xp=jnp) -> jax.Array:
     """Residuals in internal units; ``inf`` where the denominator is not positive (point behind
     the camera, or on its principal plane), 0 for padding."""
-    xp = _xp(problem)
-    num = numerators(problem, x)
-    den = denominators(problem, x)
+    num = numerators(problem, x, xp)
+    den = denominators(problem, x, xp)
     size = xp.max(xp.abs(num), axis=-1) if problem.norm == "linf" else xp.linalg.norm(num, axis=-1)
     ratio = xp.where(den > 0, size / xp.where(den > 0, den, 1.0), xp.inf)
     return xp.where(problem.mask, ratio, 0.0)
 
 
-def residuals(problem: Problem, x: jax.Array) -> jax.Array:
+def residuals(problem: Problem, x: jax.Array, xp=jnp) -> jax.Array:
     """Residuals in the user's units (pixels; degrees for angular problems), shape ``(m,)``.
 
     Padded measurements get 0; a measurement whose denominator is not positive gets ``inf``.
-    Works on a single problem; ``jax.vmap`` it for a batch (numpy on a :func:`host_copy`).
+    Works on a single problem; ``jax.vmap`` it for a batch (``xp=np`` on a :func:`host_copy`).
     """
-    ratio = residual_ratios(problem, x)
+    ratio = residual_ratios(problem, x, xp)
     if problem.angular:
-        xp = _xp(problem)
         return xp.degrees(xp.arctan(ratio))
     return ratio * problem.residual_scale
 
 
-def depth_violations(problem: Problem, x: jax.Array) -> jax.Array:
+def depth_violations(problem: Problem, x: jax.Array, xp=jnp) -> jax.Array:
     """``max(0, lower - depth, depth - upper)`` per measurement (0 without depth bounds)."""
-    xp = _xp(problem)
     if not problem.has_depth:
         return xp.zeros(problem.num_measurements)
-    den = denominators(problem, x)
+    den = denominators(problem, x, xp)
     viol = xp.maximum(0.0, xp.maximum(problem.depth_lower - den, den - problem.depth_upper))
     return xp.where(problem.mask, viol, 0.0)
 

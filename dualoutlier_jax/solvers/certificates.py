@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals
+from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals, user_delta
 from ..problems.rows import local_program, row_positions
 from .results import ProgramSolution
 
@@ -166,15 +166,16 @@ def certify_feasible(problem: Problem, inliers, x, *, rtol: float = 1e-6) -> Fea
     problem = host_copy(problem)  # numpy from here: float64, and nothing to compile for a new problem's shapes
     inliers = np.asarray(inliers, bool) & np.asarray(problem.mask, bool)
     x = np.asarray(x, dtype=np.float64)
-    delta = float(np.asarray(problem.delta_user))
+    delta = float(user_delta(problem, np))
     if not np.all(np.isfinite(x)):
         return FeasibilityCertificate(False, float("inf"), float("inf"), delta, float("nan"))
-    res = np.asarray(residuals(problem, x))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # an inf residual is an answer, not a fault
+        res = residuals(problem, x, np)
+        depth = depth_violations(problem, x, np)
+        den = denominators(problem, x, np)
     max_res = float(res[inliers].max(initial=0.0))
-    depth = np.asarray(depth_violations(problem, x))
     max_depth = float(depth[inliers].max(initial=0.0))
-    depth_scale = float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)) if problem.has_depth else 1.0
+    depth_scale = float(np.abs(problem.depth_lower).max(initial=1.0)) if problem.has_depth else 1.0
     valid = max_res <= delta * (1.0 + rtol) and max_depth <= rtol * max(depth_scale, 1e-12)
-    den = np.asarray(denominators(problem, x))
     min_den = float(den[inliers].min(initial=np.inf))
     return FeasibilityCertificate(bool(valid), max_res, max_depth, delta, min_den)

@@ -6,11 +6,10 @@ The program is the host ``ipm``'s bounded standard form (see :mod:`dualoutlier_j
 
 with ``y`` one entry per row of every observation (``(r, N)``: observations on the last axis, as in
 :mod:`.schur`) plus, for ``"feasibility"``, the bound's multiplier ``y_0`` (``extra``, shape ``(E,)``, ``E`` = 0
-or 1). ``A y = G^T y`` for ``"l1"`` and
-``(G^T y, 1^T y + y_0)`` for ``"feasibility"``; the multipliers ``lambda = (X (3, P), T (3, C), theta (E,))`` are
-the program's primal unknowns. Rows that are not live (inactive or padded measurements, weight below the
-floor) are frozen: weight ``D = 0``, no step, and left out of every sum, so one compiled iteration serves every
-active set of a problem.
+or 1). ``A y = G^T y`` for ``"l1"`` and ``(G^T y, 1^T y + y_0)`` for ``"feasibility"``; the multipliers
+``lambda = (X (3, P), T (3, C), theta (E,))`` are the program's primal unknowns. Rows that are not live (inactive
+or padded measurements, weight below the floor) are frozen: weight ``D = 0``, no step, and left out of every sum,
+so one compiled iteration serves every active set of a problem.
 
 Each iteration is one jit-compiled function (:func:`iterate`); the host runs the loop, with the ``ipm``'s
 termination test (relative primal residual, dual residual and gap all ``<= tol``), stall test

@@ -7,7 +7,7 @@ observation. The points are eliminated in closed form (3x3 inverses after a symm
 reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``) is solved by one of two camera solvers:
 
 * ``"cholesky"``: ``S`` assembled dense (summed over the pairs of observations of one point) and factorised;
-* ``"cg"``: conjugate gradients (:class:`lineax.CG`) on ``S`` applied matrix-free (two segment sums per product),
+* ``"cg"``: conjugate gradients (:class:`lineax.CG`) on ``S`` applied matrix-free (two scatter-adds per product),
   preconditioned by the inverses of ``S``'s 3x3 camera blocks (block Jacobi, as iterative Schur solvers do in bundle
   adjustment), to a relative residual of ``CG_RTOL`` within ``CG_MAX_STEPS`` steps. ``S`` is never formed, so its
   memory is linear in the cameras, not quadratic (the observation pairs of one point are still summed, for the
@@ -45,9 +45,11 @@ class Layout(NamedTuple):
 
     Attributes:
         point, camera: ``(N,)`` int32 point and camera of every observation.
-        pair_a, pair_b: ``(K,)`` int32 observations of one point, each unordered pair once (``a`` before ``b`` in
-            the point's list, and ``a == b``): ``S`` is symmetric, so the other order is the transposed block.
-        pair_block: ``(K,)`` int32 ``camera[a] * C + camera[b]``, the block of ``S`` the pair adds to.
+        pair_a, pair_b: ``(K,)`` int32 observations of one point, each unordered pair once (``a`` at or before
+            ``b`` in the point's stably sorted list, so ``a == b`` too): ``S`` is symmetric, and the other order's
+            block is this one's transpose.
+        pair_block: ``(K,)`` int32 ``camera[a] * C + camera[b]``: the block of ``S`` the pair adds to (and its
+            transpose to block ``camera[b] * C + camera[a]``, through ``H + H^T`` in :func:`factor`).
     """
 
     point: jax.Array
@@ -115,7 +117,7 @@ def forward(coef: jax.Array, layout: Layout, X: jax.Array, T: jax.Array) -> jax.
 
 
 def adjoint(coef: jax.Array, layout: Layout, v: jax.Array, num_points: int, num_cameras: int):
-    """``G^T v`` as ``(X (3, P), T (3, C))`` for row values ``v (r, N)``: two segment sums."""
+    """``G^T v`` as ``(X (3, P), T (3, C))`` for row values ``v (r, N)``: two scatter-adds."""
     R = v.shape[0]
     local = jnp.stack([_row_sum([v[k] * coef[q, k] for k in range(R)]) for q in range(6)])
     return _scatter(local[:3], layout.point, num_points), _scatter(local[3:], layout.camera, num_cameras)
@@ -269,7 +271,7 @@ def _apply_WT(f: Factor, X: jax.Array, num_cameras: int) -> jax.Array:
 
 
 def camera_matvec(f: Factor, T: jax.Array) -> jax.Array:
-    """``S T = V_reg T - W^T U^-1 W T`` for ``T (3, C)``, matrix-free: two segment sums over the observations."""
+    """``S T = V_reg T - W^T U^-1 W T`` for ``T (3, C)``, matrix-free: two scatter-adds over the observations."""
     inner = _times(f.U_inv, _apply_W(f, T, f.U_inv.shape[2]))
     return _times(f.V_reg, T) - _apply_WT(f, inner, T.shape[1])
 
