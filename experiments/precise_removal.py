@@ -3,7 +3,8 @@
 For each data set and planted fraction: ``plant_uniform_outliers`` replaces that share of the observations by pixels
 uniform in the image; then Algorithm 2 (``l1``), ``l1-readmit`` (both on the sparse interior point ``ipm``, the
 ``sfm`` default when the study ran; since then ``sfm`` uses ``rcs`` from 100,000 observations, with the same removed
-sets) and, where asked, Algorithm 1 (``iterated-dual`` on ``ipm``, under a wall-time cap) run on the same
+sets) and, where asked, Algorithm 1 (``iterated-dual`` on ``ipm`` or ``--alg1-backend rcs``, whose compile then
+counts in its time, under a wall-time cap) run on the same
 problem in the same process, one after another. Reported per run: planted-outlier recall, the share of the good
 (not planted) observations removed, the time, the time relative to Algorithm 2 in the same run, the certificate
 status, the RMS after bundle adjustment of the kept set (``pipeline.bundle_adjust_known_rotation``), and, for
@@ -109,7 +110,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
         elif method == "l1-readmit":
             result = l1_readmit(problem, "ipm")
         else:
-            backend = TimeCappedBackend("ipm", args.alg1_cap)
+            backend = TimeCappedBackend(args.alg1_backend, args.alg1_cap)
             result = remove_outliers(problem, "iterated-dual", backend)
         seconds = time.perf_counter() - start
         l1_seconds = seconds if method == "l1" else l1_seconds
@@ -140,6 +141,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             row["stages"] = result.stages
         if method == "iterated-dual":
             row["capped"] = bool(backend.capped)
+            row["backend"] = args.alg1_backend
         print(json.dumps({k: v for k, v in row.items() if k not in ("message",)}), flush=True)
         rows.append(row)
     return rows
@@ -205,6 +207,9 @@ def main() -> None:
     parser.add_argument("--fractions", nargs="+", type=float, default=[0.01, 0.03, 0.10])
     parser.add_argument("--alg1-sets", nargs="*", default=[], help="data sets on which Algorithm 1 also runs")
     parser.add_argument("--alg1-cap", type=float, default=300.0, help="Algorithm 1's wall-time cap (s)")
+    parser.add_argument(
+        "--alg1-backend", default="ipm", choices=["ipm", "rcs"], help="Algorithm 1's backend (rcs: its compile counts)"
+    )
     parser.add_argument("--ba-max", type=int, default=30000, help="bundle adjustment only up to this many observations")
     parser.add_argument("--data", default=str(ROOT.parent / "shared/data/oxford_dinosaur"))
     parser.add_argument("--out", default=str(ROOT / "experiments/results/precise_removal"))
