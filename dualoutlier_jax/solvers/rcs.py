@@ -185,6 +185,7 @@ def standard_form(structure, program, coef, rhs, costs, live, slack_lower) -> tu
         upper=Rows(last(np.where(live & l1, costs, 0.0)), jnp.zeros(extra, dtype)),
         live=Rows(last(live), jnp.ones(extra, bool)),
         bounded=Rows(last(live & l1), jnp.zeros(extra, bool)),
+        count=jnp.asarray(float(np.sum(live) + np.sum(live & l1) + extra), dtype),
     )
     return prog, Sizes(num_points, num_cameras, extra)
 
@@ -209,6 +210,7 @@ def shard_program(prog: Program, mesh: Mesh) -> Program:
         upper=rows(prog.upper),
         live=rows(prog.live, False),
         bounded=rows(prog.bounded, False),
+        count=whole(prog.count),
     )
 
 

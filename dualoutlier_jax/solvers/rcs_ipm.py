@@ -58,6 +58,8 @@ class Program(NamedTuple):
         coef: ``(6, r, N)`` row coefficients on ``(X_point, T_camera)``; layout: :class:`~.schur.Layout`.
         c, upper: :class:`Rows` costs and upper bounds (``upper`` 0 where unbounded).
         live, bounded: :class:`Rows` of bools (frozen rows are not live; ``bounded``: a finite upper bound).
+        count: the number of complementarity pairs, live rows plus bounded rows (the divisor of ``mu``; a
+            program's constant, so the iteration does not count the masks again).
     """
 
     coef: jax.Array
@@ -66,6 +68,7 @@ class Program(NamedTuple):
     upper: Rows
     live: Rows
     bounded: Rows
+    count: jax.Array
 
 
 class Sizes(NamedTuple):
@@ -186,10 +189,7 @@ def measures(prog: Program, sizes: Sizes, state: State) -> jax.Array:
 def _mu(prog: Program, y, z, w, v) -> jax.Array:
     products = _sum(_where(prog.live, _tm(jnp.multiply, y, z), 0.0))
     products += _sum(_where(prog.bounded, _tm(jnp.multiply, v, w), 0.0))
-    count = _sum(_tm(lambda a: a.astype(y.obs.dtype), prog.live)) + _sum(
-        _tm(lambda a: a.astype(y.obs.dtype), prog.bounded)
-    )
-    return products / count
+    return products / prog.count
 
 
 def _direction(prog, sizes, solve_normal, D, r_p, r_d, point, r_yz, r_vw):
@@ -209,9 +209,7 @@ def _direction(prog, sizes, solve_normal, D, r_p, r_d, point, r_yz, r_vw):
 
 def _max_step(mask: Rows, value: Rows, direction: Rows) -> jax.Array:
     """Largest ``alpha <= 1`` with ``value + alpha direction >= 0`` on the ``mask`` rows."""
-    ratios = _tm(
-        lambda m, x, d: jnp.where(m & (d < 0), -x / jnp.where(d < 0, d, -1.0), jnp.inf), mask, value, direction
-    )
+    ratios = _tm(lambda m, x, d: jnp.where(m & (d < 0), x / jnp.where(d < 0, -d, 1.0), jnp.inf), mask, value, direction)
     return jnp.minimum(1.0, jnp.min(jnp.stack([jnp.min(r, initial=jnp.inf) for r in ratios])))
 
 
