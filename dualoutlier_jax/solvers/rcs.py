@@ -41,7 +41,7 @@ from ..problems.rows import host_rows
 from . import schur
 from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution, checked_weights, interior_solution
 from .precision import require_float64
-from .rcs_ipm import Program, Rows, Sizes, solve_program
+from .rcs_ipm import Program, Rows, Sizes, solve_program, with_constants
 from .results import PROGRAMS, ProgramSolution, Status
 
 # A program on fewer than 1 / SMALL_FRACTION of the problem's measurements (Algorithm 1's certification solves on a
@@ -185,9 +185,8 @@ def standard_form(structure, program, coef, rhs, costs, live, slack_lower) -> tu
         upper=Rows(last(np.where(live & l1, costs, 0.0)), jnp.zeros(extra, dtype)),
         live=Rows(last(live), jnp.ones(extra, bool)),
         bounded=Rows(last(live & l1), jnp.zeros(extra, bool)),
-        count=jnp.asarray(float(np.sum(live) + np.sum(live & l1) + extra), dtype),
     )
-    return prog, Sizes(num_points, num_cameras, extra)
+    return with_constants(prog), Sizes(num_points, num_cameras, extra)
 
 
 def shard_program(prog: Program, mesh: Mesh) -> Program:
@@ -211,6 +210,8 @@ def shard_program(prog: Program, mesh: Mesh) -> Program:
         live=rows(prog.live, False),
         bounded=rows(prog.bounded, False),
         count=whole(prog.count),
+        cost_scale=whole(prog.cost_scale),
+        cost_norm=whole(prog.cost_norm),
     )
 
 

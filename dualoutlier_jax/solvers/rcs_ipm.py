@@ -58,8 +58,9 @@ class Program(NamedTuple):
         coef: ``(6, r, N)`` row coefficients on ``(X_point, T_camera)``; layout: :class:`~.schur.Layout`.
         c, upper: :class:`Rows` costs and upper bounds (``upper`` 0 where unbounded).
         live, bounded: :class:`Rows` of bools (frozen rows are not live; ``bounded``: a finite upper bound).
-        count: the number of complementarity pairs, live rows plus bounded rows (the divisor of ``mu``; a
-            program's constant, so the iteration does not count the masks again).
+        count, cost_scale, cost_norm: the program's constants (:func:`with_constants`): the number of
+            complementarity pairs (live rows plus bounded rows, the divisor of ``mu``), ``max(1, max |c|)`` and
+            ``1 + ||c||`` over the live rows; held here so that no iteration derives them again.
     """
 
     coef: jax.Array
@@ -68,7 +69,19 @@ class Program(NamedTuple):
     upper: Rows
     live: Rows
     bounded: Rows
-    count: jax.Array
+    count: jax.Array | None = None
+    cost_scale: jax.Array | None = None
+    cost_norm: jax.Array | None = None
+
+
+def with_constants(prog: Program) -> Program:
+    """``prog`` with its constants ``count``, ``cost_scale`` and ``cost_norm`` (see :class:`Program`)."""
+    dtype = prog.coef.dtype
+    as_float = lambda mask: _sum(_tm(lambda a: a.astype(dtype), mask))  # noqa: E731
+    live_c = _where(prog.live, prog.c, 0.0)
+    cost_scale = jnp.maximum(1.0, jnp.max(jnp.abs(live_c.obs), initial=0.0))
+    count = as_float(prog.live) + as_float(prog.bounded)
+    return prog._replace(count=count, cost_scale=cost_scale, cost_norm=1.0 + _norm(live_c))
 
 
 class Sizes(NamedTuple):
@@ -144,10 +157,6 @@ def normal_solver(prog: Program, sizes: Sizes, D: Rows, regularisation):
     return lambda r: (lambda X, T, theta: (X, T, jnp.reshape(theta, (1,))))(*schur.bordered_solve(b, *r[:2], r[2][0]))
 
 
-def _cost_scale(prog: Program) -> jax.Array:
-    return jnp.maximum(1.0, jnp.max(jnp.abs(_where(prog.live, prog.c, 0.0).obs), initial=0.0))
-
-
 @functools.partial(jax.jit, static_argnames=("sizes",))
 def start(prog: Program, sizes: Sizes, regularisation) -> State:
     """The host ``ipm``'s start: ``y`` in the middle of its box (``1 / #live`` when unbounded), the least-squares
@@ -159,7 +168,7 @@ def start(prog: Program, sizes: Sizes, regularisation) -> State:
     y = _where(prog.live, y, 1.0)
     lam = normal_solver(prog, sizes, ones, regularisation)(apply_A(prog, sizes, prog.c))
     fit = _where(prog.live, _tm(jnp.subtract, prog.c, apply_AT(prog, sizes, lam)), 0.0)
-    margin = START_MARGIN * jnp.maximum(_sum(_tm(jnp.abs, fit)) / count, 1e-12 * _cost_scale(prog))
+    margin = START_MARGIN * jnp.maximum(_sum(_tm(jnp.abs, fit)) / count, 1e-12 * prog.cost_scale)
     z = _where(prog.live, _tm(lambda f: jnp.maximum(f, 0.0) + margin, fit), 1.0)
     w = _where(prog.bounded, _tm(lambda f: jnp.maximum(-f, 0.0) + margin, fit), 0.0)
     return State(y, z, w, lam)
@@ -181,9 +190,8 @@ def measures(prog: Program, sizes: Sizes, state: State) -> jax.Array:
     r_d = _where(prog.live, _tm(lambda c, a, z, w: c - a - z + w, prog.c, apply_AT(prog, sizes, lam), z, w), 0.0)
     primal = _sum(_where(prog.live, _tm(jnp.multiply, prog.c, y), 0.0))
     dual = jnp.sum(b[2] * lam[2]) - _sum(_where(prog.bounded, _tm(jnp.multiply, prog.upper, w), 0.0))
-    norm_c = 1.0 + _norm(_where(prog.live, prog.c, 0.0))
     gap = jnp.abs(primal - dual) / (1.0 + jnp.abs(primal))
-    return jnp.stack([_norm(r_p) / (1.0 + _norm(b)), _norm(r_d) / norm_c, gap, _mu(prog, y, z, w, v)])
+    return jnp.stack([_norm(r_p) / (1.0 + _norm(b)), _norm(r_d) / prog.cost_norm, gap, _mu(prog, y, z, w, v)])
 
 
 def _mu(prog: Program, y, z, w, v) -> jax.Array:
@@ -262,7 +270,7 @@ def iterate(prog: Program, sizes: Sizes, state: State, regularisation, cautious:
     r_d = _where(prog.live, _tm(lambda c, a, z, w: c - a - z + w, prog.c, apply_AT(prog, sizes, lam), z, w), 0.0)
     mu = _mu(prog, y, z, w, v)
     inv_D = _tm(lambda z, y, bd, w, v: z / y + jnp.where(bd, w / v, 0.0), z, y, prog.bounded, w, v)
-    D = _where(prog.live, _tm(lambda i: 1.0 / (i + PRIMAL_REG * _cost_scale(prog)), inv_D), 0.0)
+    D = _where(prog.live, _tm(lambda i: 1.0 / (i + PRIMAL_REG * prog.cost_scale), inv_D), 0.0)
     solve_normal = normal_solver(prog, sizes, D, regularisation)
     direction = functools.partial(_direction, prog, sizes, solve_normal, D, r_p, r_d, point)
     r_yz = _where(prog.live, _tm(lambda y, z: -y * z, y, z), 0.0)

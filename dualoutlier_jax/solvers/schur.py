@@ -71,9 +71,8 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
     rank = np.arange(point.size) - starts[point[order]]
     per_obs = counts[point[order]] - rank
     pair_a = np.repeat(order, per_obs)
-    first = np.repeat(starts[point[order]] + rank, per_obs)
     offset = np.arange(pair_a.size) - np.repeat(np.cumsum(per_obs) - per_obs, per_obs)
-    pair_b = order[first + offset]
+    pair_b = order[np.repeat(np.arange(point.size), per_obs) + offset]  # a's own sorted position, then onwards
     block = camera[pair_a] * num_cameras + camera[pair_b]
     as32 = lambda v: jnp.asarray(v, jnp.int32)
     return Layout(as32(point), as32(camera), as32(pair_a), as32(pair_b), as32(block))
