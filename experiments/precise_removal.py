@@ -17,6 +17,9 @@ Data sets: ``seq20k`` = ``sequence_scene(0, 12 cameras, 3000 points)`` (21,022 o
 (16,432 observations; its own real outliers count as good here, so fraction 0 is run as its baseline).
 delta 5 px, depth bounds [0.1, 100], planting seed 1.
 
+``--alg1-groups K ...`` runs Algorithm 1 once per ``K``, in ``K`` groups of tracks first
+(:mod:`dualoutlier_jax.algorithms.groups`; 1, the default, is the paper's Algorithm 1).
+
 Run (repository root): ``python experiments/precise_removal.py --sets seq20k dino`` (then ``--report`` to rebuild the
 table and the plot from every ``results_*.json`` of ``--out``).
 """
@@ -101,9 +104,11 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
     base, image_size = load_set(name, data_dir)
     scene, planted = plant_uniform_outliers(base, fraction, seed=1, image_size=image_size)
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, DELTA)
-    methods = ["l1", "l1-readmit"] + (["iterated-dual"] if name in args.alg1_sets else [])
+    alg1 = [("iterated-dual", k) for k in args.alg1_groups] if name in args.alg1_sets else []
+    methods = ["l1", "l1-readmit", *alg1]
     rows, l1_seconds = [], None
     for method in methods:
+        method, groups = method if isinstance(method, tuple) else (method, 1)
         start = time.perf_counter()
         if method == "l1":
             result = remove_outliers(problem, "l1", "ipm")
@@ -111,7 +116,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             result = l1_readmit(problem, "ipm")
         else:
             backend = TimeCappedBackend(args.alg1_backend, args.alg1_cap)
-            result = remove_outliers(problem, "iterated-dual", backend)
+            result = remove_outliers(problem, "iterated-dual", backend, **({"groups": groups} if groups > 1 else {}))
         seconds = time.perf_counter() - start
         l1_seconds = seconds if method == "l1" else l1_seconds
         removed = ~np.asarray(result.inliers, bool)
@@ -121,7 +126,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             "observations": int(len(planted)),
             "planted_fraction": fraction,
             "planted": int(planted.sum()),
-            "method": method,
+            "method": method if groups == 1 else f"{method}, {groups} groups",
             "removed": int(removed.sum()),
             "recall": float(removed[planted].mean()) if planted.any() else None,
             "good_removed": int(removed[~planted].sum()),
@@ -142,6 +147,8 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
         if method == "iterated-dual":
             row["capped"] = bool(backend.capped)
             row["backend"] = args.alg1_backend
+            row["groups"] = groups
+            row["phases"] = result.stages.get("groups")
         print(json.dumps({k: v for k, v in row.items() if k not in ("message",)}), flush=True)
         rows.append(row)
     return rows
@@ -171,6 +178,7 @@ def plot(rows: list[dict], path: Path) -> None:
     sets = sorted({r["set"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     markers = {"l1": "o", "l1-readmit": "s", "iterated-dual": "^"}
+    markers.update({r["method"]: "v" for r in rows if r.get("groups", 1) > 1})
     for name in sets:
         for method, marker in markers.items():
             sel = [r for r in rows if r["set"] == name and r["method"] == method and r["planted_fraction"] > 0]
@@ -195,7 +203,9 @@ def report(out: Path) -> None:
         rows += json.loads(path.read_text())["rows"]
     order = {"seq20k": 0, "seq100k": 1, "dino": 2}
     methods = {"l1": 0, "iterated-dual": 1, "l1-readmit": 2}
-    rows.sort(key=lambda r: (order.get(r["set"], 9), r["planted_fraction"], methods.get(r["method"], 9)))
+    rows.sort(
+        key=lambda r: (order.get(r["set"], 9), r["planted_fraction"], methods.get(r["method"], 9), r.get("groups", 1))
+    )
     (out / "precise_removal.md").write_text(table(rows) + "\n")
     plot(rows, out / "precise_removal.png")
     print(table(rows))
@@ -209,6 +219,13 @@ def main() -> None:
     parser.add_argument("--alg1-cap", type=float, default=300.0, help="Algorithm 1's wall-time cap (s)")
     parser.add_argument(
         "--alg1-backend", default="ipm", choices=["ipm", "rcs"], help="Algorithm 1's backend (rcs: its compile counts)"
+    )
+    parser.add_argument(
+        "--alg1-groups",
+        nargs="+",
+        type=int,
+        default=[1],
+        help="Algorithm 1's groups (one run per value; 1 = the paper's Algorithm 1, K > 1 its grouped schedule)",
     )
     parser.add_argument("--ba-max", type=int, default=30000, help="bundle adjustment only up to this many observations")
     parser.add_argument("--data", default=str(ROOT.parent / "shared/data/oxford_dinosaur"))

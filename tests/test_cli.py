@@ -272,6 +272,9 @@ def _write(path, text):
             1,
             "c.mat",
         ),
+        (lambda d: ["sfm", "--cameras", "x.npz", "--tracks", "a", "--groups", "0"], 2, "--groups"),
+        (lambda d: ["sfm", "--cameras", "x.npz", "--tracks", "a", "--groups", "4"], 2, "--groups"),
+        (lambda d: ["sfm", "--cameras", "x.npz", "--tracks", "a", "--groups", "4", "--all-methods"], 2, "--groups"),
     ],
 )
 def test_bad_input_is_one_line(tmp_path, capsys, make_argv, code, needle):
@@ -279,6 +282,24 @@ def test_bad_input_is_one_line(tmp_path, capsys, make_argv, code, needle):
     rc = cli.main([*argv, "--backend", "exact", "--quiet"])
     line = _assert_one_line_error(capsys, code, rc)
     assert needle in line
+
+
+def test_sfm_iterated_dual_in_groups(known_rotation_files, tmp_path, capsys):
+    """``--method iterated-dual --groups K``: the phases in the JSON and the table, every removal certified."""
+    scene, npz, csv = known_rotation_files
+    out = tmp_path / "grouped.json"
+    argv = ["sfm", "--cameras", str(npz), "--observations", str(csv), "--delta", "3", "--no-ba", "--quiet"]
+    rc = cli.main([*argv, "--backend", "ipm", "--method", "iterated-dual", "--groups", "3", "--json", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    data = json.loads(out.read_text())
+    assert data["status"] == "certified" and all(c["valid"] for c in data["certificates"])
+    phases = data["stages"]["groups"]
+    assert phases[0]["groups"] == 3 and phases[-1]["groups"] == 1
+    assert sum(p["removed"] for p in phases) == data["n_removed"] > 0
+    assert sum(p["programs"] for p in phases) == data["n_solves"]
+    assert not np.asarray(data["inliers"])[scene.is_outlier].any()
+    assert _kv(captured.out)["groups"].startswith("3: ")
 
 
 def test_sfm_builder_value_error(known_rotation_files, tmp_path, capsys):

@@ -34,7 +34,7 @@ from .status import HOST_RETRY, status_names
 METHODS = ("l1", "iterated-dual")
 OPTIONS = {
     "l1": ("weights", "slack_tol", "rtol"),
-    "iterated-dual": ("max_programs", "dual_tol", "feasible_tol", "rtol"),
+    "iterated-dual": ("max_programs", "dual_tol", "feasible_tol", "rtol", "groups"),
 }
 
 
@@ -101,7 +101,8 @@ def remove_outliers(
         progress: optional ``progress(programs, n_removed)``, called by Algorithm 1 after each program on the host
             path and once per problem on the traced one.
         **options: passed to the algorithm: ``weights``, ``slack_tol`` (Algorithm 2), ``max_programs``,
-            ``dual_tol``, ``feasible_tol`` (Algorithm 1), ``rtol`` (both).
+            ``dual_tol``, ``feasible_tol``, ``groups`` (Algorithm 1; ``groups > 1`` runs the host loop's grouped
+            schedule, :mod:`~dualoutlier_jax.algorithms.groups`), ``rtol`` (both).
 
     Returns:
         An :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult` (a list of them for a batch), with the
@@ -111,7 +112,7 @@ def remove_outliers(
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     options = _checked_options(method, options)
     require_float64(problem, "dualoutlier_jax.remove_outliers")
-    if not _traced(problem, backend):
+    if not _traced(problem, backend) or options.get("groups", 1) != 1:  # the traced Algorithm 1 has no groups
         return _host(problem, method, backend, options, progress)
     solver = PDHG() if solver is None else solver
     start = time.perf_counter()

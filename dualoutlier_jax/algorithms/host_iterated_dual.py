@@ -7,7 +7,8 @@ is ``s* = 0`` the active set is outlier-free: stop. Otherwise remove every measu
 infeasible, so it holds at least one outlier. Each removed set is certified infeasible by its own duals
 (:func:`~dualoutlier_jax.solvers.certificates.certify_infeasible`); the final set is certified by its
 residuals at the returned x (when the last program stops on the boundary of the consistent set, one
-more program finds its deepest point, see :mod:`~dualoutlier_jax.algorithms.interior`).
+more program finds its deepest point, see :mod:`~dualoutlier_jax.algorithms.interior`). With ``groups > 1`` the
+programs run on groups of the measurements first (:mod:`~dualoutlier_jax.algorithms.groups`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from ..problems.fractional import Problem, map_over_batch
 from ..solvers.certificates import certify_feasible
 from ..solvers.results import Status
 from .backends import resolve_backend
+from .groups import GroupSchedule
 from .interior import deepest_point
 from .result import OutlierRemovalResult, RemovalStatus, checked_status
 from .support import CountedResolve, certified_support
@@ -33,6 +35,7 @@ def iterated_dual_host(
     dual_tol: float = 1e-6,
     feasible_tol: float = 1e-9,
     rtol: float = 1e-6,
+    groups: int = 1,
     progress=None,
 ) -> OutlierRemovalResult:
     """Run Algorithm 1 on one problem.
@@ -48,6 +51,9 @@ def iterated_dual_host(
             1e-12 are tried (wrong-sign noise is always discarded).
         feasible_tol: the active set is taken as feasible when ``s* <= feasible_tol * delta``.
         rtol: relative tolerance of the final residual check.
+        groups: ``K``: the programs run on ``K`` groups of the measurements, each alone, merged in pairs when every
+            group is feasible, down to one (:mod:`~dualoutlier_jax.algorithms.groups`); 1 (default) is Algorithm 1
+            as the paper states it. Each group's removal is certified as any other.
         progress: optional callable ``progress(iteration, n_removed_total)`` called after each step.
 
     Returns:
@@ -65,8 +71,10 @@ def iterated_dual_host(
             dual_tol=dual_tol,
             feasible_tol=feasible_tol,
             rtol=rtol,
+            groups=groups,
             progress=progress,
         )
+    schedule = GroupSchedule(problem, groups)
     solver = resolve_backend(backend)
     start = time.perf_counter()
     mask = np.asarray(problem.mask, bool)
@@ -84,14 +92,16 @@ def iterated_dual_host(
         if not active.any():
             status, message = RemovalStatus.CERTIFIED, "every measurement was removed"
             break
-        solution = solver.solve(problem, "feasibility", active=active, warm_start=warm)
+        subset, began = schedule.subset(active), time.perf_counter()
+        solution = solver.solve(problem, "feasibility", active=subset, warm_start=warm)
         n_solves += 1
         iterations.append(int(solution.iterations))
         if solution.status != Status.OPTIMAL and warm is not None:
             # A warm start from the previous step's point can stall a first-order method; start cold once.
-            solution = solver.solve(problem, "feasibility", active=active)
+            solution = solver.solve(problem, "feasibility", active=subset)
             n_solves += 1
             iterations.append(int(solution.iterations))
+        schedule.solved(time.perf_counter() - began)
         if solution.status != Status.OPTIMAL:
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: {solution.status.name}: {solution.status.message} {solution.message}"
@@ -99,15 +109,20 @@ def iterated_dual_host(
         x = np.asarray(solution.x)
         warm = solution
         if solution.value <= feasible_tol * delta_internal:
-            status = RemovalStatus.CERTIFIED
-            break
-        support, certificate = certified_support(problem, solution, active, dual_tol, resolve=own_program)
+            if schedule.whole:
+                status = RemovalStatus.CERTIFIED
+                break
+            schedule.feasible()
+            warm = None  # the next program is another group's
+            continue
+        support, certificate = certified_support(problem, solution, subset, dual_tol, resolve=own_program)
         if not support.any():
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: s* = {solution.value:.3e} > 0 but no dual is positive"
             break
         certificates.append(certificate)
         removed.append(np.flatnonzero(support))
+        schedule.removed(int(support.sum()))
         active &= ~support
         if progress is not None:
             progress(n_solves, int(sum(len(r) for r in removed)))
@@ -138,4 +153,5 @@ def iterated_dual_host(
         message=message,
         solver_iterations=iterations,
         certification_solves=own_program.count,
+        stages={"groups": schedule.phases} if groups > 1 else {},
     )

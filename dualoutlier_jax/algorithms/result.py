@@ -80,7 +80,8 @@ class OutlierRemovalResult:
             program's duals did not (interior-point duals; see
             :func:`~dualoutlier_jax.algorithms.support.certified_support`); not counted in ``n_solves``.
         stages: per-stage counts and times of a composite method (``l1-readmit``: see
-            :func:`~dualoutlier_jax.sfm.readmit.l1_readmit`); empty for the paper's algorithms.
+            :func:`~dualoutlier_jax.sfm.readmit.l1_readmit`; Algorithm 1 with ``groups > 1``: ``"groups"``, the
+            programs and removals of each phase); empty for the paper's algorithms as stated.
     """
 
     method: str

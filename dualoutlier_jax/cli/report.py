@@ -70,11 +70,11 @@ def exit_code(results) -> int:
     return EXIT_NOT_CERTIFIED
 
 
-def run_method(args, method: str, problem, backend: str, progress=None):
+def run_method(args, method: str, problem, backend: str, progress=None, **options):
     from ..algorithms.entry import remove_outliers
 
     with solver_output_to_stderr(args.quiet):
-        return remove_outliers(problem, method, backend, progress=progress)
+        return remove_outliers(problem, method, backend, progress=progress, **options)
 
 
 def _isatty(stream) -> bool:

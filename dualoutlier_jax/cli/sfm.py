@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from ..io.output import fmt
-from .arguments import NORMS, positive_float
+from .arguments import NORMS, positive_float, positive_int
 from .backends import check_backend, exact_missing, resolve_backend_name
 from .report import (
     EXIT_USAGE,
@@ -50,6 +50,14 @@ def add_parser(sub, common, single) -> None:
     )
     group.add_argument(
         "--norm", choices=NORMS, default="linf", help="residual norm: 'linf' (LP, default) or 'l2' (SOCP)"
+    )
+    group.add_argument(
+        "--groups",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="with --method iterated-dual: run its programs on K groups of whole tracks first, each alone, merged "
+        "in pairs down to one (default 1: Algorithm 1 as the paper states it; see the README)",
     )
     sfm.add_argument(
         "--cameras",
@@ -145,9 +153,12 @@ def _bundle_adjust(args, data, points, translations, inliers):
 
 
 def _stage_rows(stages) -> tuple:
-    """The table rows of ``l1-readmit``'s stages (none for the paper's methods)."""
+    """The table rows of ``l1-readmit``'s stages, or of Algorithm 1's grouped phases (none for the paper's methods)."""
     if not stages:
         return ()
+    if "groups" in stages:
+        phases = "; ".join(f"{p['groups']}: {p['programs']} programs, {p['removed']} removed" for p in stages["groups"])
+        return (("groups", phases),)
     return (
         ("removed by Algorithm 2", str(stages["algorithm2"]["removed"])),
         ("re-admitted", str(stages["readmission"]["readmitted"])),
@@ -159,6 +170,8 @@ def run(args) -> int:
     from ..problems.fractional import residuals, with_norm
     from ..problems.known_rotation import decode_known_rotation, known_rotation_problem
 
+    if args.groups != 1 and (args.all_methods or args.method != "iterated-dual"):
+        raise CLIError("--groups applies to --method iterated-dual (without --all-methods)", EXIT_USAGE)
     if args.backend is not None:  # a backend that cannot run fails before the data are read
         check_backend(args.backend, {args.norm}, known_rotation=True)
     data, source = _load_data(args)
@@ -191,7 +204,8 @@ def run(args) -> int:
         with solver_output_to_stderr(args.quiet):
             result = l1_readmit(problem, solver)
     else:
-        result = run_method(args, args.method, problem, solver, progress=program_progress(args))
+        options = {"groups": args.groups} if args.groups != 1 else {}
+        result = run_method(args, args.method, problem, solver, progress=program_progress(args), **options)
     payload = result.to_dict()
     payload["backend"] = backend
     inliers = np.asarray(result.inliers, bool)
