@@ -17,6 +17,8 @@ Data sets: ``seq20k`` = ``sequence_scene(0, 12 cameras, 3000 points)`` (21,022 o
 (16,432 observations; its own real outliers count as good here, so fraction 0 is run as its baseline).
 delta 5 px, depth bounds [0.1, 100], planting seed 1.
 
+``--reweight-rounds N`` adds ``l1-reweighted``: Algorithm 2 solved ``1 + N`` times, each time with the slacks
+weighted by ``1 / depth`` at the previous solution (the issue's "slacks measured in pixels").
 ``--alg1-groups K ...`` runs Algorithm 1 once per ``K``, in ``K`` groups of tracks first
 (:mod:`dualoutlier_jax.algorithms.groups`; 1, the default, is the paper's Algorithm 1).
 
@@ -94,6 +96,24 @@ def rms_after_ba(scene, problem, result) -> tuple[float | None, float]:
     return float(refined.rms_after), time.perf_counter() - start
 
 
+def l1_reweighted(problem, rounds: int):
+    """Algorithm 2 with its slacks measured in pixels (issue 22's first candidate): the program solved again
+    ``rounds`` times, each observation's slack weighted by ``1 / den`` at the previous solution's ``x`` (its depth,
+    clipped to the depth bounds, weights normalised to mean 1); returns the last result and each round's removals."""
+    from dualoutlier_jax.algorithms.entry import remove_outliers
+    from dualoutlier_jax.problems.fractional import denominators
+
+    result = remove_outliers(problem, "l1", "ipm")
+    removed = [int(result.n_removed)]
+    lower, upper = np.asarray(problem.depth_lower), np.asarray(problem.depth_upper)
+    for _ in range(rounds):
+        den = np.clip(np.asarray(denominators(problem, result.x)), np.maximum(lower, 1e-12), upper)
+        weights = 1.0 / den
+        result = remove_outliers(problem, "l1", "ipm", weights=weights / weights.mean())
+        removed.append(int(result.n_removed))
+    return result, removed
+
+
 def run_one(name, fraction, args, data_dir) -> list[dict]:
     from dualoutlier_jax.algorithms.entry import remove_outliers
     from dualoutlier_jax.pipeline import TimeCappedBackend
@@ -105,7 +125,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
     scene, planted = plant_uniform_outliers(base, fraction, seed=1, image_size=image_size)
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, DELTA)
     alg1 = [("iterated-dual", k) for k in args.alg1_groups] if name in args.alg1_sets else []
-    methods = ["l1", "l1-readmit", *alg1]
+    methods = ["l1", "l1-readmit", *alg1] + (["l1-reweighted"] if args.reweight_rounds else [])
     rows, l1_seconds = [], None
     for method in methods:
         method, groups = method if isinstance(method, tuple) else (method, 1)
@@ -114,6 +134,8 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             result = remove_outliers(problem, "l1", "ipm")
         elif method == "l1-readmit":
             result = l1_readmit(problem, "ipm")
+        elif method == "l1-reweighted":
+            result, per_round = l1_reweighted(problem, args.reweight_rounds)
         else:
             backend = TimeCappedBackend(args.alg1_backend, args.alg1_cap)
             result = remove_outliers(problem, "iterated-dual", backend, **({"groups": groups} if groups > 1 else {}))
@@ -144,6 +166,8 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             row["mechanism"] = mechanism(problem, scene, planted, result)
         if method == "l1-readmit":
             row["stages"] = result.stages
+        if method == "l1-reweighted":
+            row["removed_per_round"], row["programs"] = per_round, len(per_round)
         if method == "iterated-dual":
             row["capped"] = bool(backend.capped)
             row["backend"] = args.alg1_backend
@@ -177,7 +201,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
     sets = sorted({r["set"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    markers = {"l1": "o", "l1-readmit": "s", "iterated-dual": "^"}
+    markers = {"l1": "o", "l1-readmit": "s", "iterated-dual": "^", "l1-reweighted": "D"}
     markers.update({r["method"]: "v" for r in rows if r.get("groups", 1) > 1})
     for name in sets:
         for method, marker in markers.items():
@@ -202,7 +226,7 @@ def report(out: Path) -> None:
     for path in sorted(out.glob("results_*.json")):
         rows += json.loads(path.read_text())["rows"]
     order = {"seq20k": 0, "seq100k": 1, "dino": 2}
-    methods = {"l1": 0, "iterated-dual": 1, "l1-readmit": 2}
+    methods = {"l1": 0, "l1-reweighted": 1, "iterated-dual": 2, "l1-readmit": 3}
     rows.sort(
         key=lambda r: (order.get(r["set"], 9), r["planted_fraction"], methods.get(r["method"], 9), r.get("groups", 1))
     )
@@ -226,6 +250,12 @@ def main() -> None:
         type=int,
         default=[1],
         help="Algorithm 1's groups (one run per value; 1 = the paper's Algorithm 1, K > 1 its grouped schedule)",
+    )
+    parser.add_argument(
+        "--reweight-rounds",
+        type=int,
+        default=0,
+        help="also run Algorithm 2 reweighted by 1 / depth this many times (l1-reweighted; 0: not run)",
     )
     parser.add_argument("--ba-max", type=int, default=30000, help="bundle adjustment only up to this many observations")
     parser.add_argument("--data", default=str(ROOT.parent / "shared/data/oxford_dinosaur"))

@@ -274,7 +274,14 @@ def _write(path, text):
         ),
         (lambda d: ["sfm", "--cameras", "x.npz", "--tracks", "a", "--groups", "0"], 2, "--groups"),
         (lambda d: ["sfm", "--cameras", "x.npz", "--tracks", "a", "--groups", "4"], 2, "--groups"),
-        (lambda d: ["sfm", "--cameras", "x.npz", "--tracks", "a", "--groups", "4", "--all-methods"], 2, "--groups"),
+        (
+            lambda d: (
+                ["sfm", "--cameras", "x.npz", "--tracks", "a", "--method", "iterated-dual", "--groups", "4"]
+                + ["--all-methods"]
+            ),
+            2,
+            "--groups",
+        ),
     ],
 )
 def test_bad_input_is_one_line(tmp_path, capsys, make_argv, code, needle):

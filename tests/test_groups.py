@@ -6,7 +6,7 @@ import pytest
 
 from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host
 from dualoutlier_jax.algorithms.entry import remove_outliers
-from dualoutlier_jax.algorithms.groups import group_labels
+from dualoutlier_jax.algorithms.groups import GroupSchedule, group_labels
 from dualoutlier_jax.problems.fractional import with_mask
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.synthetic import triangulation_scene
@@ -75,3 +75,41 @@ def test_bad_groups_name_the_field(sfm_problem, groups):
         remove_outliers(sfm_problem, "iterated-dual", "ipm", groups=groups)
     with pytest.raises(ValueError, match="groups"):
         remove_outliers(sfm_problem, "l1", "ipm", groups=2)
+
+
+def test_schedule_visits_every_group_then_merges_them(sfm_problem):
+    """Each group alone until it is feasible, then K -> K // 2 with labels modulo K, down to all of them."""
+    schedule = GroupSchedule(sfm_problem, 4)
+    labels = group_labels(sfm_problem, 4)
+    active = np.asarray(sfm_problem.mask, bool)
+    visited = []
+    while not schedule.whole:
+        subset = schedule.subset(active)
+        visited.append(schedule.current)
+        np.testing.assert_array_equal(subset, active & (labels % schedule.groups == schedule.current[1]))
+        schedule.solved(0.0)
+        schedule.feasible()
+    np.testing.assert_array_equal(schedule.subset(active), active)
+    assert visited == [(4, 0), (4, 1), (4, 2), (4, 3), (2, 0), (2, 1), (1, 0)] and schedule.current == (1, 0)
+    assert [(p["groups"], p["programs"]) for p in schedule.phases] == [(4, 4), (2, 2), (1, 1)]
+    assert schedule.extra_programs == 6
+
+
+def test_more_groups_than_points(sfm_problem):
+    points = np.unique(point_of(sfm_problem)).size
+    assert GroupSchedule(sfm_problem, 10 * points).groups == points
+    result = iterated_dual_host(sfm_problem, "ipm", groups=10 * points)
+    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert all(c.valid for c in result.certificates) and result.feasibility.valid
+    assert all(p["programs"] <= p["groups"] + p["removed"] for p in result.stages["groups"])
+    assert result.stages["groups"][0]["groups"] == points and not np.any(result.inliers & ~sfm_problem.mask)
+
+
+@pytest.mark.parametrize("one", [1, np.int64(1)])
+def test_one_group_keeps_the_traced_path(one):
+    scene = triangulation_scene(2, num_cameras=12, outlier_fraction=0.25)
+    problem = triangulation_problem(scene.cameras, scene.points, 2.0)
+    plain = remove_outliers(problem, "iterated-dual", "pdhg")
+    ours = remove_outliers(problem, "iterated-dual", "pdhg", groups=one)
+    np.testing.assert_array_equal(ours.inliers, plain.inliers)
+    assert ours.stages == {} and ours.n_solves == plain.n_solves

@@ -23,6 +23,7 @@ from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import finish_kind
 from .certify import Certification, certify
+from .groups import checked_groups
 from .host_iterated_dual import iterated_dual_host
 from .host_l1 import l1_host
 from .iterated_dual import iterated_dual
@@ -111,8 +112,10 @@ def remove_outliers(
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     options = _checked_options(method, options)
+    if "groups" in options and checked_groups(options["groups"]) == 1:
+        del options["groups"]  # the paper's Algorithm 1, on whichever path applies
     require_float64(problem, "dualoutlier_jax.remove_outliers")
-    if not _traced(problem, backend) or options.get("groups", 1) != 1:  # the traced Algorithm 1 has no groups
+    if not _traced(problem, backend) or "groups" in options:  # the traced Algorithm 1 has no groups
         return _host(problem, method, backend, options, progress)
     solver = PDHG() if solver is None else solver
     start = time.perf_counter()

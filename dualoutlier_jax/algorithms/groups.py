@@ -3,18 +3,19 @@
 A set of measurements that is infeasible on its own is infeasible inside every larger set, and its certificate
 (:func:`~dualoutlier_jax.solvers.certificates.certify_infeasible`) uses its own rows only. So Algorithm 1 may run on
 a partition of the active measurements into ``K`` groups: each program is the feasibility program of one group
-alone, and its dual support, certified as usual, is removed. A round over the groups costs about one program over
-every measurement where a program's cost grows with its rows (the host ``ipm``, whose programs hold the active rows
-only), and removes up to ``K`` sets. When every group's program is feasible, the groups are merged (``K -> K // 2``,
-labels taken modulo the new ``K``) and the loop goes on; at ``K = 1`` it is Algorithm 1 itself, so the final set is
-certified by a program over all of it, as without groups.
+alone, and its dual support, certified as usual, is removed. A round over the groups removes up to ``K`` sets, and
+where a program's cost grows with its rows (the host ``ipm``, whose programs hold the active rows only) it costs a
+small multiple of one program over every measurement. When every group's program is feasible, the groups are merged
+(``K -> K // 2``, labels taken modulo the new ``K``) and the loop goes on; at ``K = 1`` it is Algorithm 1 itself, so
+the final set is certified by a program over all of it, as without groups. ``K`` is capped at the number of points
+(measurements), beyond which groups would be empty.
 
 Known-rotation problems are split by point (a track's observations stay in one group, so each group's program holds
 whole tracks and every camera); other problems by measurement. The split is a random permutation (seed 0) dealt out
 in turn, so group sizes differ by at most one point or measurement.
 
 Measured (``experiments/results/precise_removal/README.md``): groups make Algorithm 1 faster and remove more good
-measurements, since a group's program constrains the shared unknowns (the cameras) with fewer observations.
+measurements (likely because a group's program constrains the shared unknowns, the cameras, with fewer tracks).
 """
 
 from __future__ import annotations
@@ -26,14 +27,21 @@ from ..problems.fractional import Problem
 
 def group_labels(problem: Problem, groups: int, seed: int = 0) -> np.ndarray:
     """``(m,)`` int labels in ``[0, groups)``: by point for known-rotation problems, by measurement otherwise."""
-    m = problem.num_measurements
-    if problem.kind == "known_rotation":
-        owner = np.asarray(problem.cols)[:, 0] // 3
-    else:
-        owner = np.arange(m)
-    deal = np.empty(int(owner.max()) + 1, np.int64)
+    owner = _owner(problem)
+    deal = np.empty(_owners(problem), np.int64)
     deal[np.random.default_rng(seed).permutation(deal.size)] = np.arange(deal.size) % groups
     return deal[owner]
+
+
+def _owner(problem: Problem) -> np.ndarray:
+    """``(m,)``: the point of each observation (known rotation), else the measurement itself."""
+    if problem.kind == "known_rotation":
+        return np.asarray(problem.cols)[:, 0] // 3
+    return np.arange(problem.num_measurements)
+
+
+def _owners(problem: Problem) -> int:
+    return int(_owner(problem).max()) + 1
 
 
 def checked_groups(groups) -> int:
@@ -46,16 +54,19 @@ def checked_groups(groups) -> int:
 class GroupSchedule:
     """Which measurements the next program of a grouped run covers (module docstring); host state of one run.
 
-    ``subset(active)`` is the next group's active measurements (all of ``active`` once ``K = 1``); ``feasible()``
-    records that the group's program was feasible and moves on; ``phases`` counts the programs and their seconds
-    (``solved(seconds)``) and the removed measurements (``removed(count)``) of each ``K``.
+    ``subset(active)`` is the next group's active measurements (all of ``active`` once ``K = 1``) and ``current`` its
+    ``(K, group)``; ``feasible()`` records that the group's program was feasible and moves on; ``phases`` counts the
+    programs and their seconds (``solved(seconds)``) and the removed measurements (``removed(count)``) of each ``K``.
+    ``extra_programs = 2 (K - 1)`` bounds the feasible programs the schedule adds to Algorithm 1's.
     """
 
     def __init__(self, problem: Problem, groups: int):
-        self.groups = checked_groups(groups)
+        self.groups = min(checked_groups(groups), _owners(problem))
         self.labels = group_labels(problem, self.groups) if self.groups > 1 else None
         self.pending = list(range(self.groups))
         self.phases = [self._phase()]
+        self.extra_programs = 2 * (self.groups - 1)
+        self.current = (self.groups, 0)
 
     @property
     def whole(self) -> bool:
@@ -72,8 +83,10 @@ class GroupSchedule:
                 continue
             subset = active & (self.labels % self.groups == self.pending[0])
             if subset.any():
+                self.current = (self.groups, self.pending[0])
                 return subset
             self.pending.pop(0)
+        self.current = (1, 0)
         return active
 
     def _phase(self) -> dict:

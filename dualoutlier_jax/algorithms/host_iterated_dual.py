@@ -43,7 +43,8 @@ def iterated_dual_host(
     Args:
         problem: a single :class:`~dualoutlier_jax.problems.fractional.Problem` (``linf`` or ``l2``).
         backend: ``"pdhg"`` (default; JAX), ``"ipm"`` (LPs), ``"exact"`` (needs the test extra) or a backend object.
-        max_iterations: cap on the number of programs (default: number of measurements). Each step is
+        max_iterations: cap on the number of programs (default: number of measurements plus one, plus
+            ``2 (groups - 1)`` for the grouped schedule's feasible programs). Each step is
             warm-started from the previous one; a program that fails from the warm start is solved once
             more from a cold start (both count as programs).
         dual_tol: a measurement counts as dual-supported when its mass exceeds ``dual_tol`` times the
@@ -51,9 +52,9 @@ def iterated_dual_host(
             1e-12 are tried (wrong-sign noise is always discarded).
         feasible_tol: the active set is taken as feasible when ``s* <= feasible_tol * delta``.
         rtol: relative tolerance of the final residual check.
-        groups: ``K``: the programs run on ``K`` groups of the measurements, each alone, merged in pairs when every
-            group is feasible, down to one (:mod:`~dualoutlier_jax.algorithms.groups`); 1 (default) is Algorithm 1
-            as the paper states it. Each group's removal is certified as any other.
+        groups: ``K``: the programs run on ``K`` groups of the measurements, each alone, merged
+            (``K -> K // 2``) when every group is feasible, down to one (:mod:`~dualoutlier_jax.algorithms.groups`);
+            1 (default) is Algorithm 1 as the paper states it. Each group's removal is certified as any other.
         progress: optional callable ``progress(iteration, n_removed_total)`` called after each step.
 
     Returns:
@@ -79,7 +80,8 @@ def iterated_dual_host(
     start = time.perf_counter()
     mask = np.asarray(problem.mask, bool)
     active = mask.copy()
-    max_iterations = int(mask.sum()) + 1 if max_iterations is None else int(max_iterations)
+    default_cap = int(mask.sum()) + 1 + schedule.extra_programs
+    max_iterations = default_cap if max_iterations is None else int(max_iterations)
     delta_internal = float(problem.delta)
     removed, certificates, iterations = [], [], []
     status, message = RemovalStatus.ITERATION_LIMIT, ""
@@ -92,16 +94,20 @@ def iterated_dual_host(
         if not active.any():
             status, message = RemovalStatus.CERTIFIED, "every measurement was removed"
             break
-        subset, began = schedule.subset(active), time.perf_counter()
+        group, subset = schedule.current, schedule.subset(active)
+        warm = warm if schedule.current == group else None  # another group's point is no start for this one
+        began = time.perf_counter()
         solution = solver.solve(problem, "feasibility", active=subset, warm_start=warm)
         n_solves += 1
         iterations.append(int(solution.iterations))
+        schedule.solved(time.perf_counter() - began)
         if solution.status != Status.OPTIMAL and warm is not None:
             # A warm start from the previous step's point can stall a first-order method; start cold once.
+            began = time.perf_counter()
             solution = solver.solve(problem, "feasibility", active=subset)
             n_solves += 1
             iterations.append(int(solution.iterations))
-        schedule.solved(time.perf_counter() - began)
+            schedule.solved(time.perf_counter() - began)
         if solution.status != Status.OPTIMAL:
             status = RemovalStatus.SOLVER_FAILED
             message = f"program {n_solves}: {solution.status.name}: {solution.status.message} {solution.message}"
@@ -113,7 +119,6 @@ def iterated_dual_host(
                 status = RemovalStatus.CERTIFIED
                 break
             schedule.feasible()
-            warm = None  # the next program is another group's
             continue
         support, certificate = certified_support(problem, solution, subset, dual_tol, resolve=own_program)
         if not support.any():
@@ -129,8 +134,10 @@ def iterated_dual_host(
     feasibility = certify_feasible(problem, active, x, rtol=rtol)
     if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
         # s* = 0 on the boundary of the consistent set (e.g. a denominator at 0): take its deepest point.
+        began = time.perf_counter()
         found = deepest_point(solver, problem, active, warm, rtol)
         if found is not None:
+            schedule.solved(time.perf_counter() - began)
             n_solves += 1
             iterations.append(found[2])
             if found[1].valid:

@@ -57,7 +57,7 @@ def add_parser(sub, common, single) -> None:
         default=1,
         metavar="K",
         help="with --method iterated-dual: run its programs on K groups of whole tracks first, each alone, merged "
-        "in pairs down to one (default 1: Algorithm 1 as the paper states it; see the README)",
+        "(K -> K // 2) down to one (default 1: Algorithm 1 as the paper states it; see the README)",
     )
     sfm.add_argument(
         "--cameras",
