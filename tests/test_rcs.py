@@ -62,14 +62,19 @@ def repeated_views():
     return known_rotation_problem(scene.cameras, cam_idx, point_idx, uv, 3.0)
 
 
+@pytest.mark.parametrize("pair_chunk", [None, 7])
 @pytest.mark.parametrize("scene", ["sfm_problem", "repeated_views"])
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
 @pytest.mark.parametrize("program", ["l1", "feasibility"])
-def test_reduced_system_direction_equals_dense_normal_solve(request, scene, program, camera_solver):
+def test_reduced_system_direction_equals_dense_normal_solve(
+    request, monkeypatch, scene, program, camera_solver, pair_chunk
+):
     """The Schur-complement solve of ``A D A^T v = r`` (bordered for the feasibility column) equals a dense solve of
     the full normal matrix, with weights spanning twelve orders of magnitude and a third of the rows frozen, for
     both camera solvers (Cholesky of the dense ``S``, preconditioned CG on ``S`` matrix-free), also where a point is
-    seen twice by one camera."""
+    seen twice by one camera, and with the observation pairs summed in many padded chunks (``pair_chunk``)."""
+    if pair_chunk is not None:
+        monkeypatch.setattr(schur, "PAIR_CHUNK", pair_chunk)
     if scene == "repeated_views" and camera_solver == "cg":
         request.applymarker(
             pytest.mark.xfail(
@@ -86,6 +91,9 @@ def test_reduced_system_direction_equals_dense_normal_solve(request, scene, prog
     live = rng.uniform(size=(m, r)) > 0.3
     prog, sizes = standard_form(problem_layout(sfm_problem), program, coef, rhs, np.ones((m, r)), live, 0.0)
     sizes = sizes._replace(camera_solver=camera_solver)
+    C = sizes.cameras
+    padding = int(np.sum(np.asarray(prog.layout.pair_block) == C * C))
+    assert (prog.layout.pair_a.shape[0] > 1 and padding > 0) if pair_chunk else prog.layout.pair_a.shape[0] == 1
     D_obs = np.where(live, 10.0 ** rng.uniform(-6, 6, size=(m, r)), 0.0)
     D = Rows(jnp.asarray(D_obs.T), jnp.full((sizes.extra,), 0.7))  # observations last, as the program's rows
     G, P, C = dense_rows(sfm_problem)

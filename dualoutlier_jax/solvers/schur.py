@@ -38,6 +38,9 @@ REFINE_TOL = 1e-14  # relative residual at which the refinement stops (the host 
 CAMERA_SOLVERS = ("cholesky", "cg")
 CG_RTOL = 1e-12  # residual of the camera system, relative to its right-hand side (max norm), at which CG stops
 CG_MAX_STEPS = 1000  # conjugate-gradient steps per solve, at most (the refinement corrects what is left)
+# Observation pairs per chunk of the coupling sum, at most: the pairs' 3x3 blocks are formed one chunk at a time, so
+# XLA's temporaries for them are this size instead of the number of pairs (2.75M at a million observations).
+PAIR_CHUNK = 1 << 18
 
 
 class Layout(NamedTuple):
@@ -45,11 +48,13 @@ class Layout(NamedTuple):
 
     Attributes:
         point, camera: ``(N,)`` int32 point and camera of every observation.
-        pair_a, pair_b: ``(K,)`` int32 observations of one point, each unordered pair once (``a`` at or before
-            ``b`` in the point's stably sorted list, so ``a == b`` too): ``S`` is symmetric, and the other order's
-            block is this one's transpose.
-        pair_block: ``(K,)`` int32 ``camera[a] * C + camera[b]``: the block of ``S`` the pair adds to (and its
-            transpose to block ``camera[b] * C + camera[a]``, through ``H + H^T`` in :func:`factor`).
+        pair_a, pair_b: ``(chunks, size)`` int32 observations of one point, each unordered pair once (``a`` at or
+            before ``b`` in the point's stably sorted list, so ``a == b`` too): ``S`` is symmetric, and the other
+            order's block is this one's transpose. The ``K`` pairs fill ``chunks = ceil(K / PAIR_CHUNK)`` rows of
+            ``size = ceil(K / chunks)``; the last row is padded with pairs ``(0, 0)`` whose block is out of range.
+        pair_block: ``(chunks, size)`` int32 ``camera[a] * C + camera[b]``: the block of ``S`` the pair adds to (and
+            its transpose to block ``camera[b] * C + camera[a]``, through ``H + H^T`` in :func:`factor`); ``C * C``
+            on the padding, which the scatter-adds drop.
     """
 
     point: jax.Array
@@ -74,8 +79,12 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
     offset = np.arange(pair_a.size) - np.repeat(np.cumsum(per_obs) - per_obs, per_obs)
     pair_b = order[np.repeat(np.arange(point.size), per_obs) + offset]  # a's own sorted position, then onwards
     block = camera[pair_a] * num_cameras + camera[pair_b]
+    chunks = max(1, -(-pair_a.size // PAIR_CHUNK))
+    size = -(-pair_a.size // chunks)
+    padded = lambda v, fill: np.pad(v, (0, chunks * size - v.size), constant_values=fill).reshape(chunks, size)
     as32 = lambda v: jnp.asarray(v, jnp.int32)
-    return Layout(as32(point), as32(camera), as32(pair_a), as32(pair_b), as32(block))
+    pairs = (padded(pair_a, 0), padded(pair_b, 0), padded(block, num_cameras * num_cameras))
+    return Layout(as32(point), as32(camera), *(as32(v) for v in pairs))
 
 
 # Layout: observations on the last axis ("structure of arrays"): rows ``(r, N)``, coefficients ``(6, r, N)``, 3x3
@@ -165,10 +174,13 @@ class Factor(NamedTuple):
     camera_inv: jax.Array
 
 
-def _outer(a: jax.Array, b: jax.Array) -> jax.Array:
-    """``sum_k a[i, k] b[j, k]`` as ``(3, 3, N)`` for ``a, b (3, r, N)``."""
+def _outer(a: jax.Array, b: jax.Array, weight: jax.Array) -> jax.Array:
+    """``sum_k weight[k] a[i, k] b[j, k]`` as ``(3, 3, N)`` for ``a, b (3, r, N)``, ``weight (r, N)`` (the weight
+    applied inside each term: a weighted copy of ``a`` would be a ``(3, r, N)`` temporary, 144 MB at a million
+    observations)."""
     R = a.shape[1]
-    return jnp.stack([jnp.stack([_row_sum([a[i, k] * b[j, k] for k in range(R)]) for j in range(3)]) for i in range(3)])
+    term = lambda i, j, k: weight[k] * a[i, k] * b[j, k]  # noqa: E731
+    return jnp.stack([jnp.stack([_row_sum([term(i, j, k) for k in range(R)]) for j in range(3)]) for i in range(3)])
 
 
 def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -202,29 +214,24 @@ def factor(
     largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches.
     ``camera_solver`` (static): ``"cholesky"`` or ``"cg"`` (module docstring)."""
     a, b = coef[:3], coef[3:]
-    Da = D[None] * a
-    U = _blocks_scatter(_outer(Da, a), layout.point, num_points)
-    V = _blocks_scatter(_outer(D[None] * b, b), layout.camera, num_cameras)
-    W = _outer(Da, b)
+    U = _blocks_scatter(_outer(a, a, D), layout.point, num_points)
+    V = _blocks_scatter(_outer(b, b, D), layout.camera, num_cameras)
+    W = _outer(a, b, D)
     largest = jnp.max(jnp.stack([jnp.max(blocks[i, i]) for blocks in (U, V) for i in range(3)]))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
     U_reg, empty_X = _regularised(U, relative, scaled_floor)
     V_reg, empty_T = _regularised(V, relative, scaled_floor)
     U_inv = _inverse3(U_reg)
     Y = _matmul(U_inv[:, :, layout.point], W)
-    # Each unordered pair once, a pair of one observation with itself at half weight: the coupling W^T U^-1 W is
-    # H + H^T for the sum H of these blocks (the transposed blocks being the pairs' other order).
-    half = jnp.where(layout.pair_a == layout.pair_b, 0.5, 1.0)
-    pairs = _matmul(_transpose(W[:, :, layout.pair_a]), Y[:, :, layout.pair_b]) * half
     C = num_cameras
     if camera_solver == "cholesky":
-        H = _scatter(pairs.reshape(9, -1), layout.pair_block, C * C)  # (9, C * C): entry (i, j) of block (c, d)
+        H = _pair_sums(W, Y, layout, lambda block: block, C * C)  # (9, C * C): entry (i, j) of block (c, d)
         H = H.reshape(3, 3, C, C).transpose(2, 0, 3, 1).reshape(3 * C, 3 * C)
         S = _block_diagonal(V_reg) - (H + H.T)
         chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), _eye_blocks(C, U.dtype)
     elif camera_solver == "cg":  # only S's camera blocks: the pairs of observations of one point in one camera
-        same = (layout.pair_block // C) == (layout.pair_block % C)
-        diagonal = _blocks_scatter(jnp.where(same[None, None], pairs, 0.0), layout.pair_block // C, C)
+        diagonal = _pair_sums(W, Y, layout, lambda block: jnp.where(block // C == block % C, block // C, C), C)
+        diagonal = diagonal.reshape(3, 3, C)
         blocks = V_reg - (diagonal + _transpose(diagonal))
         chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (blocks + _transpose(blocks)))
     else:
@@ -232,6 +239,21 @@ def factor(
     U = jnp.where(empty_X[None, None], _eye_blocks(num_points, U.dtype), U)
     V = jnp.where(empty_T[None, None], _eye_blocks(C, U.dtype), V)
     return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V, V_reg, camera_inv)
+
+
+def _pair_sums(W: jax.Array, Y: jax.Array, layout: Layout, target, size: int) -> jax.Array:
+    """``(9, size)``: the pairs' blocks ``W_a^T Y_b`` (a pair of one observation with itself at half weight) summed
+    by ``target(pair_block)``, one chunk of pairs at a time; out-of-range targets are dropped.
+
+    Each unordered pair once: the coupling ``W^T U^-1 W`` is ``H + H^T`` for the sum ``H`` of these blocks (the
+    transposed blocks being the pairs' other order)."""
+
+    def chunk(k, total):
+        a, b = layout.pair_a[k], layout.pair_b[k]
+        pairs = _matmul(_transpose(W[:, :, a]), Y[:, :, b]) * jnp.where(a == b, 0.5, 1.0)
+        return total.at[:, target(layout.pair_block[k])].add(pairs.reshape(9, -1), mode="drop")
+
+    return jax.lax.fori_loop(0, layout.pair_a.shape[0], chunk, jnp.zeros((9, size), W.dtype))
 
 
 def _block_diagonal(blocks: jax.Array) -> jax.Array:
