@@ -19,6 +19,8 @@ delta 5 px, depth bounds [0.1, 100], planting seed 1.
 
 ``--reweight-rounds N`` adds ``l1-reweighted``: Algorithm 2 solved ``1 + N`` times, each time with the slacks
 weighted by ``1 / depth`` at the previous solution (the issue's "slacks measured in pixels").
+``--screen`` adds ``screen-l1``: the issue's per-track screen at the given cameras, before Algorithm 2
+(:func:`track_screen`).
 ``--alg1-groups K ...`` runs Algorithm 1 once per ``K``, in ``K`` groups of tracks first
 (:mod:`dualoutlier_jax.algorithms.groups`; 1, the default, is the paper's Algorithm 1).
 
@@ -114,6 +116,95 @@ def l1_reweighted(problem, rounds: int):
     return result, removed
 
 
+def given_camera_x(problem, cameras, point_idx) -> np.ndarray:
+    """The known-rotation ``x`` of the given cameras' translations (points 0), its sign chosen so that the tracks'
+    least-squares points (of their numerators, at those translations) lie in front of the cameras: ``x`` and ``-x``
+    have the same residuals, and only one of them has positive depths."""
+    from dualoutlier_jax.problems.known_rotation import known_rotation_x
+    from dualoutlier_jax.sfm.tracks import track_batch
+
+    num_points = int(problem.aux["num_points"])
+    x = np.asarray(known_rotation_x(problem, np.zeros((num_points, 3)), np.asarray(cameras)[:, :, 3]))
+    tracks = track_batch(problem, x, point_idx, np.arange(num_points))
+    w = tracks.mask[:, :, None, None] * tracks.A
+    M = np.einsum("blkq,blkr->bqr", w, tracks.A)
+    X = -np.einsum("bqr,br->bq", np.linalg.pinv(M), np.einsum("blkq,blk->bq", w, tracks.b))
+    depth = (np.einsum("blq,bq->bl", tracks.c, X) + tracks.d)[tracks.mask]
+    return x if np.median(depth) >= 0 else -x
+
+
+def label(method: str, groups: int, noise: float) -> str:
+    """The table's name of a run: the method, with its groups or its translation noise where set."""
+    if groups > 1:
+        return f"{method}, {groups} groups"
+    return f"{method}, translations +{100 * noise:g}% noise" if noise else method
+
+
+def noisy_translations(cameras, share: float, seed: int = 0) -> np.ndarray:
+    """``cameras`` with Gaussian noise of ``share`` times the median translation entry added to ``P[:, :, 3]``."""
+    cameras = np.array(cameras, dtype=np.float64)
+    if share:
+        scale = float(np.median(np.abs(cameras[:, :, 3])))
+        cameras[:, :, 3] += share * scale * np.random.default_rng(seed).normal(size=cameras[:, :, 3].shape)
+    return cameras
+
+
+def track_screen(problem, cameras):
+    """The issue's per-track screen: every track's triangulation at the given cameras (``cameras[:, :, 3]`` as the
+    translations; the depth rows keep only ``depth >= 0``, the given cameras fixing the scale) by Algorithm 2, all
+    tracks as one block-sparse program on ``ipm``; then Algorithm 2 on the survivors, and the final set every
+    observation consistent at its ``x``, certified by ``certify_readmission`` (every kept observation consistent at
+    that ``x``, every removed one not). Returns ``(stages, inliers, x, certified, message)``."""
+    from dualoutlier_jax.algorithms.entry import remove_outliers
+    from dualoutlier_jax.problems.fractional import with_mask
+    from dualoutlier_jax.sfm.readmit import certify_readmission, consistent
+    from dualoutlier_jax.sfm.tracks import joint_problem, track_batch
+
+    point_idx = np.asarray(problem.cols)[:, 0] // 3
+    num_points = int(problem.aux["num_points"])
+    tracks = track_batch(problem, given_camera_x(problem, cameras, point_idx), point_idx, np.arange(num_points))
+    upper = 1e3 * float(np.abs(tracks.d[tracks.mask]).max(initial=1.0))
+    tracks = tracks._replace(
+        depth_lower=np.zeros_like(tracks.depth_lower), depth_upper=np.full_like(tracks.depth_upper, upper)
+    )
+    screen = remove_outliers(joint_problem(problem, tracks), "l1", "ipm")
+    row, slot = np.nonzero(tracks.mask)
+    survivors = np.zeros(problem.num_measurements, bool)
+    survivors[tracks.obs[row, slot][np.asarray(screen.inliers, bool)]] = True
+    second = remove_outliers(with_mask(problem, survivors), "l1", "ipm")
+    x = np.asarray(second.x, np.float64)
+    inliers = consistent(problem, x)
+    certified, _, message = certify_readmission(problem, inliers, x)
+    stages = {"screen_removed": int((~survivors).sum()), "screen_status": screen.status.value}
+    stages.update(algorithm2_removed=int(survivors.sum() - np.sum(second.inliers)), algorithm2=second.status.value)
+    return stages, inliers, x, certified and second.certified, message
+
+
+def _screen_result(problem, stages, inliers, x, certified, message):
+    """``track_screen``'s outcome as an :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult`."""
+    from dualoutlier_jax.algorithms.result import OutlierRemovalResult, RemovalStatus
+    from dualoutlier_jax.solvers.certificates import certify_feasible
+
+    feasibility = certify_feasible(problem, inliers, x)
+    return OutlierRemovalResult(
+        method="screen-l1",
+        norm=problem.norm,
+        backend="ipm",
+        inliers=inliers,
+        x=x,
+        removed_per_iteration=[np.flatnonzero(np.asarray(problem.mask, bool) & ~inliers)],
+        n_solves=2,
+        max_inlier_residual=feasibility.max_residual,
+        delta=feasibility.delta,
+        status=RemovalStatus.CERTIFIED if certified else RemovalStatus.NOT_CERTIFIED,
+        certificates=[],
+        feasibility=feasibility,
+        seconds=0.0,
+        message=message,
+        stages=stages,
+    )
+
+
 def run_one(name, fraction, args, data_dir) -> list[dict]:
     from dualoutlier_jax.algorithms.entry import remove_outliers
     from dualoutlier_jax.pipeline import TimeCappedBackend
@@ -124,11 +215,13 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
     base, image_size = load_set(name, data_dir)
     scene, planted = plant_uniform_outliers(base, fraction, seed=1, image_size=image_size)
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, DELTA)
-    alg1 = [("iterated-dual", k) for k in args.alg1_groups] if name in args.alg1_sets else []
-    methods = ["l1", "l1-readmit", *alg1] + (["l1-reweighted"] if args.reweight_rounds else [])
+    methods = [("l1", {}), ("l1-readmit", {})]
+    methods += [("iterated-dual", {"groups": k}) for k in args.alg1_groups] if name in args.alg1_sets else []
+    methods += [("l1-reweighted", {})] if args.reweight_rounds else []
+    methods += [("screen-l1", {"noise": share}) for share in args.screen_noise] if args.screen else []
     rows, l1_seconds = [], None
-    for method in methods:
-        method, groups = method if isinstance(method, tuple) else (method, 1)
+    for method, options in methods:
+        groups, noise = options.get("groups", 1), options.get("noise", 0.0)
         start = time.perf_counter()
         if method == "l1":
             result = remove_outliers(problem, "l1", "ipm")
@@ -136,6 +229,9 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             result = l1_readmit(problem, "ipm")
         elif method == "l1-reweighted":
             result, per_round = l1_reweighted(problem, args.reweight_rounds)
+        elif method == "screen-l1":
+            stages, inliers, x, certified, message = track_screen(problem, noisy_translations(scene.cameras, noise))
+            result = _screen_result(problem, stages, inliers, x, certified, message)
         else:
             backend = TimeCappedBackend(args.alg1_backend, args.alg1_cap)
             result = remove_outliers(problem, "iterated-dual", backend, **({"groups": groups} if groups > 1 else {}))
@@ -148,7 +244,8 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             "observations": int(len(planted)),
             "planted_fraction": fraction,
             "planted": int(planted.sum()),
-            "method": method if groups == 1 else f"{method}, {groups} groups",
+            "method": label(method, groups, noise),
+            "translation_noise": noise,
             "removed": int(removed.sum()),
             "recall": float(removed[planted].mean()) if planted.any() else None,
             "good_removed": int(removed[~planted].sum()),
@@ -164,7 +261,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
         }
         if method == "l1":
             row["mechanism"] = mechanism(problem, scene, planted, result)
-        if method == "l1-readmit":
+        if method in ("l1-readmit", "screen-l1"):
             row["stages"] = result.stages
         if method == "l1-reweighted":
             row["removed_per_round"], row["programs"] = per_round, len(per_round)
@@ -201,7 +298,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
     sets = sorted({r["set"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    markers = {"l1": "o", "l1-readmit": "s", "iterated-dual": "^", "l1-reweighted": "D"}
+    markers = {"l1": "o", "l1-readmit": "s", "iterated-dual": "^", "l1-reweighted": "D", "screen-l1": "P"}
     markers.update({r["method"]: "v" for r in rows if r.get("groups", 1) > 1})
     for name in sets:
         for method, marker in markers.items():
@@ -226,7 +323,7 @@ def report(out: Path) -> None:
     for path in sorted(out.glob("results_*.json")):
         rows += json.loads(path.read_text())["rows"]
     order = {"seq20k": 0, "seq100k": 1, "dino": 2}
-    methods = {"l1": 0, "l1-reweighted": 1, "iterated-dual": 2, "l1-readmit": 3}
+    methods = {"l1": 0, "l1-reweighted": 1, "iterated-dual": 2, "l1-readmit": 3, "screen-l1": 4}
     rows.sort(
         key=lambda r: (order.get(r["set"], 9), r["planted_fraction"], methods.get(r["method"], 9), r.get("groups", 1))
     )
@@ -256,6 +353,16 @@ def main() -> None:
         type=int,
         default=0,
         help="also run Algorithm 2 reweighted by 1 / depth this many times (l1-reweighted; 0: not run)",
+    )
+    parser.add_argument(
+        "--screen", action="store_true", help="also run the per-track screen at the given cameras (screen-l1)"
+    )
+    parser.add_argument(
+        "--screen-noise",
+        nargs="+",
+        type=float,
+        default=[0.0],
+        help="screen-l1 once per value, the given translations perturbed by this share of their median size",
     )
     parser.add_argument("--ba-max", type=int, default=30000, help="bundle adjustment only up to this many observations")
     parser.add_argument("--data", default=str(ROOT.parent / "shared/data/oxford_dinosaur"))
