@@ -367,8 +367,8 @@ def solve(f: Factor, rX, rT):
 
 def _refined(*rhs, solver, matvec):
     """Solve by ``solver`` and refine against ``matvec``: at most ``REFINE_STEPS`` steps (the host ``ipm``'s), stopping
-    once the residual is ``<= REFINE_TOL`` of the right-hand side (the host ``ipm``'s) or a step does not halve it
-    (the residual is then at the level of rounding; a step that does not lower it is not taken)."""
+    once the residual is ``<= REFINE_TOL`` of the right-hand side (the host ``ipm``'s) or a step does not lower it
+    (the residual is then at the level of rounding; such a step is not taken)."""
     norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
     residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
     target = REFINE_TOL * jnp.maximum(norm(rhs), 1e-300)
