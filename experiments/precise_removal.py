@@ -121,14 +121,13 @@ def given_camera_x(problem, cameras, point_idx) -> np.ndarray:
     least-squares points (of their numerators, at those translations) lie in front of the cameras: ``x`` and ``-x``
     have the same residuals, and only one of them has positive depths."""
     from dualoutlier_jax.problems.known_rotation import known_rotation_x
+    from dualoutlier_jax.sfm.readmit import track_least_squares
     from dualoutlier_jax.sfm.tracks import track_batch
 
     num_points = int(problem.aux["num_points"])
     x = np.asarray(known_rotation_x(problem, np.zeros((num_points, 3)), np.asarray(cameras)[:, :, 3]))
     tracks = track_batch(problem, x, point_idx, np.arange(num_points))
-    w = tracks.mask[:, :, None, None] * tracks.A
-    M = np.einsum("blkq,blkr->bqr", w, tracks.A)
-    X = -np.einsum("bqr,br->bq", np.linalg.pinv(M), np.einsum("blkq,blk->bq", w, tracks.b))
+    X = track_least_squares(tracks, tracks.mask.astype(np.float64))
     depth = (np.einsum("blq,bq->bl", tracks.c, X) + tracks.d)[tracks.mask]
     return x if np.median(depth) >= 0 else -x
 

@@ -116,6 +116,14 @@ def _with_points(x: np.ndarray, points: np.ndarray, X: np.ndarray) -> np.ndarray
     return out
 
 
+def track_least_squares(tracks: TrackBatch, w: np.ndarray) -> np.ndarray:
+    """``(B, 3)``: every track's ``argmin_X sum_k w_k ||A_k X + b_k||^2`` (``w (B, L)``; pseudo-inverse where the
+    weighted observations do not fix ``X``)."""
+    M = np.einsum("bl,blkq,blkr->bqr", w, tracks.A, tracks.A)
+    r = np.einsum("bl,blkq,blk->bq", w, tracks.A, tracks.b)
+    return -np.einsum("bqr,br->bq", np.linalg.pinv(M), r)
+
+
 def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> np.ndarray:
     """Step 3 for every track: ``argmin_X sum_{k in keep} ||A_k X + b_k||^2 / den_k^2`` with ``den_k`` from the
     previous iterate (``steps`` times); a track with fewer than 2 kept observations keeps ``X``."""
@@ -123,10 +131,7 @@ def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> n
     usable = keep.sum(axis=1) >= 2
     for _ in range(steps):
         den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
-        w = np.where(keep & (den > 0), 1.0 / np.where(den > 0, den, 1.0) ** 2, 0.0)
-        M = np.einsum("bl,blkq,blkr->bqr", w, tracks.A, tracks.A)
-        r = np.einsum("bl,blkq,blk->bq", w, tracks.A, tracks.b)
-        new = -np.einsum("bqr,br->bq", np.linalg.pinv(M), r)
+        new = track_least_squares(tracks, np.where(keep & (den > 0), 1.0 / np.where(den > 0, den, 1.0) ** 2, 0.0))
         X = np.where((usable & np.all(np.isfinite(new), axis=1))[:, None], new, X)
     return X
 
