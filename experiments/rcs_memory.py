@@ -2,8 +2,9 @@
 scaling_sfm sequence, and XLA's own account of one compiled iteration (``memory_analysis``).
 
 Run: ``python experiments/rcs_memory.py 1000000`` (one size per process: ``ru_maxrss`` is the process's peak).
-Stages: the scene, the problem, the host rows and the observation layout, the device program, the starting point,
-the compile of one iteration (XLA's temporaries, arguments and outputs reported apart), one iteration run.
+Stages: the scene, the problem, the rows (derived on the device) and the observation layout, the device program, the
+starting point, the compile of one iteration (XLA's temporaries, arguments and outputs reported apart), one iteration
+run.
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ def main() -> None:
     from bench_rcs import scene_size
 
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
-    from dualoutlier_jax.problems.rows import host_rows
     from dualoutlier_jax.solvers import rcs, rcs_ipm
     from dualoutlier_jax.synthetic import known_rotation_scene
 
@@ -39,15 +39,15 @@ def main() -> None:
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
     del scene
     print(f"problem ({problem.num_measurements} observations): peak {peak_mb():.0f} MB")
-    coef, rhs = host_rows(problem)
+    coef, rhs = rcs.program_rows(problem)
     structure = rcs.problem_layout(problem)
-    print(f"host rows and layout ({structure[0].pair_a.size} observation pairs): peak {peak_mb():.0f} MB")
-    m, r, _ = coef.shape
+    print(f"device rows and layout ({structure[0].pair_a.size} observation pairs): peak {peak_mb():.0f} MB")
+    r, m = rhs.shape
     prog, sizes = rcs.standard_form(structure, "l1", coef, rhs, np.ones((m, r)), np.ones((m, r), bool), 0.0)
     print(f"device program: peak {peak_mb():.0f} MB")
     state = rcs_ipm.start(prog, sizes, 1e-15)
     print(f"start: peak {peak_mb():.0f} MB")
-    analysis = rcs_ipm.iterate.lower(prog, sizes, state, 1e-15, False).compile().memory_analysis()
+    analysis = rcs_ipm.iterate.lower(prog, sizes, state, 1e-15, 1e-10, False).compile().memory_analysis()
     mb = lambda n: n / 2**20  # noqa: E731
     print(
         f"compiled iteration: XLA temporaries {mb(analysis.temp_size_in_bytes):.0f} MB, arguments "
@@ -55,7 +55,7 @@ def main() -> None:
         f"peak {peak_mb():.0f} MB"
     )
     begin = time.perf_counter()
-    jax.block_until_ready(rcs_ipm.iterate(prog, sizes, state, 1e-15, False))
+    jax.block_until_ready(rcs_ipm.iterate(prog, sizes, state, 1e-15, 1e-10, False))
     print(f"one iteration: {time.perf_counter() - begin:.2f} s; peak {peak_mb():.0f} MB")
 
 

@@ -7,22 +7,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host, resolve_backend
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
 from dualoutlier_jax.solvers import schur
-from dualoutlier_jax.solvers.ipm import IPMBackend
+from dualoutlier_jax.solvers.ipm import REFINE_SHARE, IPMBackend, _NormalSolver, refinement_floor
 from dualoutlier_jax.solvers.precision import Float64Required
-from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, standard_form
-from dualoutlier_jax.solvers.rcs_ipm import Rows, normal_solver
+from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, standard_form
+from dualoutlier_jax.solvers.rcs_ipm import Rows, apply_A, apply_AT, iterate, measures, normal_solver, start
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
 
+_tm = jax.tree_util.tree_map
 DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
 RCS = RCSBackend()
 CAMERA_SOLVERS = list(schur.CAMERA_SOLVERS)
@@ -86,8 +88,8 @@ def test_reduced_system_direction_equals_dense_normal_solve(
         )
     sfm_problem = request.getfixturevalue(scene)
     rng = np.random.default_rng(0)
-    coef, rhs = host_rows(sfm_problem)
-    m, r, _ = coef.shape
+    coef, rhs = program_rows(sfm_problem)
+    r, m = rhs.shape
     live = rng.uniform(size=(m, r)) > 0.3
     prog, sizes = standard_form(problem_layout(sfm_problem), program, coef, rhs, np.ones((m, r)), live, 0.0)
     sizes = sizes._replace(camera_solver=camera_solver)
@@ -113,6 +115,69 @@ def test_reduced_system_direction_equals_dense_normal_solve(
     X, T, theta = solve(prog, D, tuple(jnp.asarray(p) for p in parts))
     got = np.concatenate([np.ravel(X.T), np.ravel(T.T), np.ravel(theta)])
     assert np.linalg.norm(got - expected) <= 1e-8 * np.linalg.norm(expected)
+
+
+def test_refinement_floor_is_a_tenth_of_the_larger_of_the_primal_residual_and_tol():
+    """One formula for numpy floats and traced scalars: ``REFINE_SHARE (1 + ||b||) max(primal residual, tol)``."""
+    assert REFINE_SHARE == 0.1
+    assert refinement_floor(1e-3, 2.0, 1e-10) == pytest.approx(2e-4, rel=1e-12)
+    assert refinement_floor(1e-12, 2.0, 1e-10) == pytest.approx(2e-11, rel=1e-12)
+    traced = jax.jit(refinement_floor)(jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(1e-10))
+    assert float(traced) == pytest.approx(2e-4, rel=1e-12)
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
+def test_refinement_stops_below_the_floor(sfm_problem, program):
+    """A solve refines until its residual is at most ``stop_below``: with an infinite floor it is the single reduced
+    solve, unrefined; with none its residual is far smaller (the rows' weights span twelve orders, so one solve is
+    not exact); the host ``ipm``'s solver follows the same rule."""
+    prog, sizes = _program(sfm_problem, program)
+    rng = np.random.default_rng(3)
+    live = np.asarray(prog.live.obs)
+    D = Rows(jnp.asarray(np.where(live, 10.0 ** rng.uniform(-6, 6, live.shape), 0.0)), jnp.full((sizes.extra,), 0.7))
+    rT = rng.normal(size=(3, sizes.cameras))
+    rT[:, 0] = 0.0  # the gauge camera has no columns
+    r = (jnp.asarray(rng.normal(size=(3, sizes.points))), jnp.asarray(rT), jnp.ones((sizes.extra,)))
+
+    @jax.jit
+    def residual(D, r, stop_below):
+        solve = normal_solver(prog, sizes, D, 1e-15)
+        solution = solve(r, stop_below)
+        applied = apply_A(prog, sizes, _tm(jnp.multiply, D, apply_AT(prog, sizes, solution)))
+        return jnp.sqrt(sum(jnp.sum((a - b) ** 2) for a, b in zip(applied, r)))
+
+    refined, unrefined = float(residual(D, r, 0.0)), float(residual(D, r, jnp.inf))
+    assert refined < 1e-3 * unrefined  # measured: 2e-12 against 8e-9
+
+    G, _, _ = dense_rows(sfm_problem)
+    A = sp.csr_matrix(G[:, np.abs(G).sum(axis=0) > 0].T)
+    d = 10.0 ** rng.uniform(-6, 6, A.shape[1])
+    normal = _NormalSolver(A, d, 1e-15)
+    rhs = rng.normal(size=A.shape[0])
+    assert np.array_equal(normal.solve(rhs, np.inf), normal.factor.solve(rhs))
+    host_residual = lambda floor: np.linalg.norm(rhs - normal.matrix @ normal.solve(rhs, floor))  # noqa: E731
+    assert host_residual(0.0) <= host_residual(np.inf)
+
+
+def _program(problem, program):
+    coef, rhs = program_rows(problem)
+    r, m = rhs.shape
+    costs, live = np.ones((m, r)), np.ones((m, r), bool)
+    return standard_form(problem_layout(problem), program, coef, rhs, costs, live, 0.0)
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
+def test_iterate_reports_the_measures_of_the_state_it_steps_from(sfm_problem, program):
+    """The host judges an iterate by the measures :func:`iterate` returns with the step from it: those of the given
+    state (from the residuals of its own step), not of the new one."""
+    prog, sizes = _program(sfm_problem, program)
+    state = start(prog, sizes, 1e-15)
+    for _ in range(3):
+        new, values, finite = iterate(prog, sizes, state, 1e-15, 1e-10, False)
+        assert bool(finite)
+        np.testing.assert_allclose(values, measures(prog, sizes, state), rtol=1e-10, atol=1e-300)
+        assert not np.allclose(values, measures(prog, sizes, new), rtol=1e-3)
+        state = new
 
 
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
@@ -221,16 +286,16 @@ jax.config.update("jax_enable_x64", True)
 from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.sharding import device_mesh
-from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, shard_program, standard_form
-from dualoutlier_jax.problems.rows import host_rows
+from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, shard_program, standard_form
 from dualoutlier_jax.synthetic import known_rotation_scene
 
 scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
 problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
 mesh = device_mesh("obs")
 four = RCSBackend(mesh=mesh)
-coef, rhs = host_rows(problem)
-prog, _ = standard_form(problem_layout(problem), "l1", coef, rhs, np.ones(rhs.shape), np.ones(rhs.shape, bool), 0.0)
+coef, rhs = program_rows(problem)
+rows = rhs.T.shape
+prog, _ = standard_form(problem_layout(problem), "l1", coef, rhs, np.ones(rows), np.ones(rows, bool), 0.0)
 report = {"devices": len(jax.devices()), "shards": len(shard_program(prog, mesh).coef.sharding.device_set)}
 for program in ("l1", "feasibility"):
     b = four.solve(problem, program)

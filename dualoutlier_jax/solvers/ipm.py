@@ -79,6 +79,7 @@ PRIMAL_REG = 1e-10  # D = 1 / (z / y + w / (u - y) + PRIMAL_REG max(1, max|c|)):
 REGULARISATION_FLOOR = 1e-20  # of the largest diagonal entry, added to every diagonal entry of A D A^T
 REFINE_STEPS = 5  # iterative refinement steps per normal-equation solve, at most
 REFINE_TOL = 1e-14  # relative residual at which the refinement stops
+REFINE_SHARE = 0.1  # ... or once the residual is this share of the primal residual's (see refinement_floor)
 WEIGHT_FLOOR = 1e-12  # "l1" rows whose weight is at most this times the largest leave the program
 
 
@@ -123,16 +124,17 @@ class _NormalSolver:
             self.factor = factor
             break
 
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
+    def solve(self, rhs: np.ndarray, floor: float = 0.0) -> np.ndarray:
         """The solution, refined against the unregularised matrix while that lowers the residual (an LU
         without pivoting loses digits when ``D`` spans many orders of magnitude, and the primal residual would
-        inherit the error; a regularised solve alone leaves an error of the regularisation's size).
+        inherit the error; a regularised solve alone leaves an error of the regularisation's size), until the
+        residual is ``REFINE_TOL`` of ``rhs`` or below ``floor`` (:func:`refinement_floor`).
 
         One function on purpose: it assembles one standard form and maps its solution back (x, duals, status) for
         both programs, which share the row layout.
         """
         solution = self.factor.solve(rhs)
-        target = REFINE_TOL * max(float(np.linalg.norm(rhs)), 1e-300)
+        target = max(REFINE_TOL * max(float(np.linalg.norm(rhs)), 1e-300), floor)
         best, best_norm = solution, float(np.linalg.norm(rhs - self.matrix @ solution))
         for _ in range(REFINE_STEPS):
             if best_norm <= target:
@@ -143,6 +145,17 @@ class _NormalSolver:
                 break
             best, best_norm = solution, norm
         return best
+
+
+def refinement_floor(primal_residual, norm_b, tol):
+    """The residual at which a Newton direction's normal-equation solve stops refining:
+    ``REFINE_SHARE (1 + ||b||) max(primal residual, tol)`` (``norm_b = 1 + ||b||``; the relative primal residual and
+    ``tol`` as in the termination test). The solve's residual ``e`` is exactly the error of ``A dy = r_p``, so a full
+    step leaves a primal residual of ``||e||``: this keeps it a tenth of the current one, and of the tolerance's,
+    where refining to ``REFINE_TOL`` would spend steps on digits the next iterate does not need. Written with
+    ``abs`` for the maximum, so numpy floats and traced JAX scalars take the same formula."""
+    larger = 0.5 * (primal_residual + tol + abs(primal_residual - tol))
+    return REFINE_SHARE * norm_b * larger
 
 
 def _centred_step(alpha, point, d_y, d_z, d_w, n_comp, neighbourhood) -> float:
@@ -269,13 +282,14 @@ class _Newton(NamedTuple):
     D: np.ndarray
     r_p: np.ndarray
     r_d: np.ndarray
+    floor: float
 
 
 def _direction(newton: _Newton, point: _Point, r_yz: np.ndarray, r_vw: np.ndarray):
     """``(dy, dlambda, dz, dw)`` for the complementarity targets ``r_yz``, ``r_vw`` (normal equations)."""
     y, z, w, v, bounded = point
     rho = newton.r_d - r_yz / y + np.where(bounded, r_vw / v, 0.0)
-    d_lam = newton.normal.solve(newton.r_p + newton.A @ (newton.D * rho))
+    d_lam = newton.normal.solve(newton.r_p + newton.A @ (newton.D * rho), newton.floor)
     d_y = newton.D * (newton.AT @ d_lam - rho)
     d_z = (r_yz - z * d_y) / y
     d_w = np.where(bounded, (r_vw + w * d_y) / v, 0.0)
@@ -406,7 +420,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
             break
 
         point = _Point(y, z, w, v, bounded)
-        newton = _Newton(A, AT, normal, D, r_p, r_d)
+        newton = _Newton(A, AT, normal, D, r_p, r_d, refinement_floor(primal_residual, norm_b, tol))
         d_y, d_lam, d_z, d_w = _direction(newton, point, -y * z, np.where(bounded, -v * w, 0.0))
         alpha_p, alpha_d = _step_lengths(point, d_y, d_z, d_w)
         y_a, z_a, w_a = y + alpha_p * d_y, z + alpha_d * d_z, w + alpha_d * d_w

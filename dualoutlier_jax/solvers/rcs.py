@@ -37,7 +37,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from ..problems.fractional import Problem
-from ..problems.rows import host_rows
+from ..problems.rows import linear_rows
 from . import schur
 from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution, checked_weights, interior_solution
 from .precision import require_float64
@@ -127,26 +127,22 @@ class RCSBackend:
         if active.sum() * SMALL_FRACTION < int(np.sum(problem.mask)):
             host = IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)
             return host.solve(problem, program, active=active, weights=weights, slack_lower=slack_lower)
-        coef, rhs = host_rows(problem)
+        coef, rhs = program_rows(problem)
         structure = problem_layout(problem)
         r = coef.shape[1]
         costs = np.repeat(weights[:, None], r, axis=1) if program == "l1" else np.ones((m, r))
         active_rows = np.repeat(active[:, None], r, axis=1)
         largest = float(costs[active_rows].max(initial=0.0))
         live = active_rows & (costs > WEIGHT_FLOOR * largest)
+        _, num_points, num_cameras = structure
         if not live.any():  # every weight is 0: any x is optimal, with value 0
             solution = StandardFormSolution(None, None, Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
-            _, num_points, num_cameras = structure
             X, T, y_rows = np.zeros((num_points, 3)), np.zeros((num_cameras, 3)), np.zeros((m, r))
         else:
             prog, sizes = standard_form(structure, program, coef, rhs, costs, live, slack_lower)
-            del coef, rhs  # the device program holds the rows; not keeping the host's copy through the solve saves
-            # 336 MB at a million observations, and deriving it again for the packaging costs about 1% of the time
             solution, X, T, y_rows = self._solve(prog, sizes, program, costs, live)
-            coef, rhs = host_rows(problem)
-        return _packaged(
-            problem, structure, program, solution, (X, T, y_rows), (coef, rhs, costs, active_rows), slack_lower, begin
-        )
+        residual = np.asarray(_row_residuals(coef, structure[0], jnp.asarray(X.T), jnp.asarray(T.T), rhs)).T
+        return _packaged(problem, program, solution, (X, T, y_rows), (residual, costs, active_rows), slack_lower, begin)
 
     def _solve(self, prog, sizes, program, costs, live):
         """The interior-point solve of ``prog`` on the device(s): ``(solution, X, T, row duals (m, r))`` on the
@@ -168,20 +164,36 @@ class RCSBackend:
         return solution, X, T, np.where(live, np.clip(y_obs, 0.0, upper), 0.0)
 
 
+@jax.jit
+def program_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """The problem's :func:`~dualoutlier_jax.problems.rows.linear_rows` in :mod:`.rcs_ipm`'s layout (observations
+    last): coefficients ``(6, r, m)`` and right-hand sides ``(r, m)``, derived on the device (one fused pass, where
+    a host copy and its transpose would hold several ``(m, r, 6)`` temporaries: 288 MB each at a million
+    observations)."""
+    coef, rhs = linear_rows(problem)
+    return jnp.transpose(coef, (2, 1, 0)), rhs.T
+
+
+@jax.jit
+def _row_residuals(coef, layout, X, T, rhs) -> jax.Array:
+    """``G_r x - g_r`` of every row as ``(r, m)``, for ``x = (X (3, P), T (3, C))`` and :func:`program_rows`."""
+    return schur.forward(coef, layout, X, T) - rhs
+
+
 def standard_form(structure, program, coef, rhs, costs, live, slack_lower) -> tuple[Program, Sizes]:
-    """``(Program, Sizes)`` of the standard form of ``program`` on the rows ``coef (m, r, 6)``, ``rhs (m, r)`` of a
-    problem whose :func:`problem_layout` is ``structure``, moved to :mod:`.rcs_ipm`'s layout (observations last):
-    costs ``rhs`` (and ``-slack_lower`` on the feasibility program's extra variable), upper bounds ``costs`` on the
-    ``"l1"`` rows (unbounded otherwise), rows outside ``live (m, r)`` frozen."""
+    """``(Program, Sizes)`` of the standard form of ``program`` on the rows ``coef (6, r, m)``, ``rhs (r, m)``
+    (:func:`program_rows`) of a problem whose :func:`problem_layout` is ``structure``: costs ``rhs`` (and
+    ``-slack_lower`` on the feasibility program's extra variable), upper bounds ``costs (m, r)`` on the ``"l1"`` rows
+    (unbounded otherwise), rows outside ``live (m, r)`` frozen."""
     layout, num_points, num_cameras = structure
     l1 = program == "l1"
     dtype = coef.dtype
     extra = 0 if l1 else 1
     last = lambda rows: jnp.asarray(np.ascontiguousarray(rows.T))
     prog = Program(
-        coef=jnp.asarray(np.ascontiguousarray(np.transpose(coef, (2, 1, 0)))),
+        coef=coef,
         layout=layout,
-        c=Rows(last(rhs), jnp.full((extra,), -float(slack_lower), dtype)),
+        c=Rows(rhs, jnp.full((extra,), -float(slack_lower), dtype)),
         upper=Rows(last(np.where(live & l1, costs, 0.0)), jnp.zeros(extra, dtype)),
         live=Rows(last(live), jnp.ones(extra, bool)),
         bounded=Rows(last(live & l1), jnp.zeros(extra, bool)),
@@ -215,14 +227,11 @@ def shard_program(prog: Program, mesh: Mesh) -> Program:
     )
 
 
-def _packaged(problem, structure, program, solution, duals, rows, slack_lower, begin):
+def _packaged(problem, program, solution, duals, rows, slack_lower, begin):
     """The :class:`ProgramSolution` of ``ipm``'s layout: ``x = (X, T[1:])``, slacks and value from ``x``, for
-    ``duals = (X, T, y_rows)`` on ``rows = (coef, rhs, costs, active_rows)``."""
-    (X, T, y_rows), (coef, rhs, costs, active_rows) = duals, rows
-    layout = structure[0]
+    ``duals = (X, T, y_rows)`` and ``rows = (residual, costs, active_rows)`` (``residual (m, r)``: ``G_r x - g_r``)."""
+    (X, T, y_rows), (residual, costs, active_rows) = duals, rows
     x = np.concatenate([X.reshape(-1), T[1:].reshape(-1)])
-    residual = np.einsum("mrq,mq->mr", coef[:, :, :3], X[np.asarray(layout.point)])
-    residual += np.einsum("mrq,mq->mr", coef[:, :, 3:], T[np.asarray(layout.camera)]) - rhs
     row_slack = np.where(active_rows, np.maximum(0.0, residual), 0.0)
     if program == "l1":
         value = float(np.sum(costs * row_slack))

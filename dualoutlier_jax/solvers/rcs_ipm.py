@@ -36,6 +36,7 @@ from .ipm import (
     STEP_FRACTION,
     StandardFormSolution,
     combine_passes,
+    refinement_floor,
     stall_message,
     stalled,
 )
@@ -137,7 +138,8 @@ def _norm(parts) -> jax.Array:
 
 
 def normal_solver(prog: Program, sizes: Sizes, D: Rows, regularisation):
-    """A function ``r -> (A D A^T)^-1 r`` (``r = (X, T, theta)``) through the reduced camera system, bordered by
+    """A function ``(r, stop_below=0) -> (A D A^T)^-1 r`` (``r = (X, T, theta)``; refined until the residual is
+    ``<= stop_below`` or :func:`~.schur.solve`'s own test holds) through the reduced camera system, bordered by
     the extra column when ``E == 1``; the regularisation is the host ``ipm``'s (``regularisation`` times the
     diagonal plus ``REGULARISATION_FLOOR`` times its largest entry)."""
     f = schur.factor(
@@ -151,10 +153,12 @@ def normal_solver(prog: Program, sizes: Sizes, D: Rows, regularisation):
         sizes.camera_solver,
     )
     if not sizes.extra:
-        return lambda r: (*schur.solve(f, r[0], r[1]), r[2])
+        return lambda r, stop_below=0.0: (*schur.solve(f, r[0], r[1], stop_below), r[2])
     corner = jnp.sum(D.obs) + jnp.sum(D.extra)
     b = schur.bordered(f, corner, corner * (1.0 + regularisation) + REGULARISATION_FLOOR * corner)
-    return lambda r: (lambda X, T, theta: (X, T, jnp.reshape(theta, (1,))))(*schur.bordered_solve(b, *r[:2], r[2][0]))
+    return lambda r, stop_below=0.0: (lambda X, T, theta: (X, T, jnp.reshape(theta, (1,))))(
+        *schur.bordered_solve(b, *r[:2], r[2][0], stop_below)
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("sizes",))
@@ -183,15 +187,27 @@ def _gap_slack(prog: Program, y: Rows) -> Rows:
 def measures(prog: Program, sizes: Sizes, state: State) -> jax.Array:
     """``(primal residual, dual residual, gap, mu)``: the relative measures of the termination test and the mean
     complementarity product, over the live rows."""
+    r_p, r_d = _residuals(prog, sizes, state)
+    return _measures(prog, sizes, state, r_p, r_d)
+
+
+def _residuals(prog: Program, sizes: Sizes, state: State) -> tuple:
+    """``(b - A y, c - A^T lambda - z + w)``, the latter 0 on the frozen rows."""
     y, z, w, lam = state
-    v = _gap_slack(prog, y)
-    b = _b(sizes, prog.coef.dtype)
-    r_p = _tm(jnp.subtract, b, apply_A(prog, sizes, y))
+    r_p = _tm(jnp.subtract, _b(sizes, prog.coef.dtype), apply_A(prog, sizes, y))
     r_d = _where(prog.live, _tm(lambda c, a, z, w: c - a - z + w, prog.c, apply_AT(prog, sizes, lam), z, w), 0.0)
+    return r_p, r_d
+
+
+def _measures(prog: Program, sizes: Sizes, state: State, r_p, r_d) -> jax.Array:
+    """:func:`measures` from the state's residuals ``r_p``, ``r_d`` (:func:`_residuals`)."""
+    y, z, w, lam = state
+    b = _b(sizes, prog.coef.dtype)
     primal = _sum(_where(prog.live, _tm(jnp.multiply, prog.c, y), 0.0))
     dual = jnp.sum(b[2] * lam[2]) - _sum(_where(prog.bounded, _tm(jnp.multiply, prog.upper, w), 0.0))
     gap = jnp.abs(primal - dual) / (1.0 + jnp.abs(primal))
-    return jnp.stack([_norm(r_p) / (1.0 + _norm(b)), _norm(r_d) / prog.cost_norm, gap, _mu(prog, y, z, w, v)])
+    mu = _mu(prog, y, z, w, _gap_slack(prog, y))
+    return jnp.stack([_norm(r_p) / (1.0 + _norm(b)), _norm(r_d) / prog.cost_norm, gap, mu])
 
 
 def _mu(prog: Program, y, z, w, v) -> jax.Array:
@@ -200,19 +216,25 @@ def _mu(prog: Program, y, z, w, v) -> jax.Array:
     return products / prog.count
 
 
-def _direction(prog, sizes, solve_normal, D, r_p, r_d, point, r_yz, r_vw):
-    """``(dy, dlambda, dz, dw)`` for the complementarity targets ``r_yz``, ``r_vw`` (the host ``ipm``'s normal
-    equations; frozen rows do not move)."""
+def _direction(prog, sizes, solve_normal, D, r_p, r_d, floor, point, r_yz, r_vw):
+    """``(dy, dlambda)`` for the complementarity targets ``r_yz``, ``r_vw`` (the host ``ipm``'s normal equations,
+    refined down to ``floor``; frozen rows do not move); :func:`_dual_steps` gives ``(dz, dw)``."""
     y, z, w, v = point
     rho = _tm(
         lambda rd, ryz, y, rvw, v, bd: rd - ryz / y + jnp.where(bd, rvw / v, 0.0), r_d, r_yz, y, r_vw, v, prog.bounded
     )
     rhs = _tm(jnp.add, r_p, apply_A(prog, sizes, _tm(jnp.multiply, D, rho)))
-    d_lam = solve_normal(rhs)
+    d_lam = solve_normal(rhs, floor)
     d_y = _tm(lambda D, a, rho: D * (a - rho), D, apply_AT(prog, sizes, d_lam), rho)
+    return d_y, d_lam
+
+
+def _dual_steps(prog, point, d_y, r_yz, r_vw):
+    """``(dz, dw)`` of the direction ``dy`` for the complementarity targets ``r_yz``, ``r_vw``."""
+    y, z, w, v = point
     d_z = _where(prog.live, _tm(lambda ryz, z, dy, y: (ryz - z * dy) / y, r_yz, z, d_y, y), 0.0)
     d_w = _where(prog.bounded, _tm(lambda rvw, w, dy, v: (rvw + w * dy) / v, r_vw, w, d_y, v), 0.0)
-    return d_y, d_lam, d_z, d_w
+    return d_z, d_w
 
 
 def _max_step(mask: Rows, value: Rows, direction: Rows) -> jax.Array:
@@ -259,40 +281,51 @@ def _centred_step(prog, alpha, point, d_y, d_z, d_w):
 
 
 @functools.partial(jax.jit, static_argnames=("sizes", "cautious"))
-def iterate(prog: Program, sizes: Sizes, state: State, regularisation, cautious: bool):
-    """One predictor-corrector iteration of the host ``ipm`` (``cautious``: its second pass, one step length kept
-    in the neighbourhood of the path); returns ``(state, measures(state), finite)``, ``finite`` False when the
-    normal matrix could not be factorised or the step is not finite (the state is then unusable)."""
+def iterate(prog: Program, sizes: Sizes, state: State, regularisation, tol, cautious: bool):
+    """One predictor-corrector iteration of the host ``ipm`` from ``state`` (``cautious``: its second pass, one step
+    length kept in the neighbourhood of the path; ``tol``: the termination test's, for the solves'
+    :func:`~dualoutlier_jax.solvers.ipm.refinement_floor`); returns ``(new state, measures(state), finite)``: the
+    measures are those of the given state, from the residuals its step needs anyway (so the host judges each
+    iterate from the call that steps from it, and a converged one costs a step that is discarded); ``finite`` False
+    when the normal matrix could not be factorised or the step is not finite (the new state is then unusable)."""
     y, z, w, lam = state
     v = _gap_slack(prog, y)
     point = (y, z, w, v)
-    r_p = _tm(jnp.subtract, _b(sizes, prog.coef.dtype), apply_A(prog, sizes, y))
-    r_d = _where(prog.live, _tm(lambda c, a, z, w: c - a - z + w, prog.c, apply_AT(prog, sizes, lam), z, w), 0.0)
+    r_p, r_d = _residuals(prog, sizes, state)
     mu = _mu(prog, y, z, w, v)
     inv_D = _tm(lambda z, y, bd, w, v: z / y + jnp.where(bd, w / v, 0.0), z, y, prog.bounded, w, v)
     D = _where(prog.live, _tm(lambda i: 1.0 / (i + PRIMAL_REG * prog.cost_scale), inv_D), 0.0)
     solve_normal = normal_solver(prog, sizes, D, regularisation)
-    direction = functools.partial(_direction, prog, sizes, solve_normal, D, r_p, r_d, point)
+    norm_b = 1.0 + _norm(_b(sizes, prog.coef.dtype))
+    floor = refinement_floor(_norm(r_p) / norm_b, norm_b, tol)
+    direction = functools.partial(_direction, prog, sizes, solve_normal, D, r_p, r_d, floor, point)
     r_yz = _where(prog.live, _tm(lambda y, z: -y * z, y, z), 0.0)
     r_vw = _where(prog.bounded, _tm(lambda v, w: -v * w, v, w), 0.0)
-    zeros = _tm(jnp.zeros_like, (y, lam, z, w))
 
-    def predict_correct(_, carry):
-        """Pass 0: the affine direction, and from it the corrector's targets; pass 1: the corrected direction
-        (a loop of two, so the direction compiles once)."""
-        r_yz, r_vw, _ = carry
-        d_y, d_lam, d_z, d_w = direction(r_yz, r_vw)
-        alpha_p, alpha_d = _step_lengths(prog, point, d_y, d_z, d_w)
-        y_a = _tm(lambda y, d: y + alpha_p * d, y, d_y)
-        z_a = _tm(lambda z, d: z + alpha_d * d, z, d_z)
-        w_a = _tm(lambda w, d: w + alpha_d * d, w, d_w)
-        mu_affine = _mu(prog, y_a, z_a, w_a, _gap_slack(prog, y_a))
-        sigma = jnp.where(mu > 0, jnp.minimum(1.0, (mu_affine / jnp.where(mu > 0, mu, 1.0)) ** 3), 0.0)
-        r_yz = _where(prog.live, _tm(lambda y, z, dy, dz: sigma * mu - y * z - dy * dz, y, z, d_y, d_z), 0.0)
-        r_vw = _where(prog.bounded, _tm(lambda v, w, dy, dw: sigma * mu - v * w + dy * dw, v, w, d_y, d_w), 0.0)
-        return r_yz, r_vw, (d_y, d_lam, d_z, d_w)
+    def predict_correct(k, carry):
+        """Pass 0: the affine direction, and from it the corrector's targets; pass 1: the corrected direction, its
+        targets kept (a loop of two, so the direction compiles once; ``dz``, ``dw`` are derived after it)."""
+        r_yz, r_vw, _, _ = carry
+        d_y, d_lam = direction(r_yz, r_vw)
 
-    _, _, (d_y, d_lam, d_z, d_w) = jax.lax.fori_loop(0, 2, predict_correct, (r_yz, r_vw, zeros))
+        def corrector_targets(_):
+            d_z, d_w = _dual_steps(prog, point, d_y, r_yz, r_vw)
+            alpha_p, alpha_d = _step_lengths(prog, point, d_y, d_z, d_w)
+            y_a = _tm(lambda y, d: y + alpha_p * d, y, d_y)
+            z_a = _tm(lambda z, d: z + alpha_d * d, z, d_z)
+            w_a = _tm(lambda w, d: w + alpha_d * d, w, d_w)
+            mu_affine = _mu(prog, y_a, z_a, w_a, _gap_slack(prog, y_a))
+            sigma = jnp.where(mu > 0, jnp.minimum(1.0, (mu_affine / jnp.where(mu > 0, mu, 1.0)) ** 3), 0.0)
+            r_yz_c = _where(prog.live, _tm(lambda y, z, dy, dz: sigma * mu - y * z - dy * dz, y, z, d_y, d_z), 0.0)
+            r_vw_c = _where(prog.bounded, _tm(lambda v, w, dy, dw: sigma * mu - v * w + dy * dw, v, w, d_y, d_w), 0.0)
+            return r_yz_c, r_vw_c
+
+        r_yz, r_vw = jax.lax.cond(k == 0, corrector_targets, lambda _: (r_yz, r_vw), None)
+        return r_yz, r_vw, d_y, d_lam
+
+    zeros = (_tm(jnp.zeros_like, y), _tm(jnp.zeros_like, lam))
+    r_yz, r_vw, d_y, d_lam = jax.lax.fori_loop(0, 2, predict_correct, (r_yz, r_vw, *zeros))
+    d_z, d_w = _dual_steps(prog, point, d_y, r_yz, r_vw)
     alpha_p, alpha_d = _step_lengths(prog, point, d_y, d_z, d_w)
     if cautious:
         alpha = _centred_step(prog, CAUTIOUS_STEP_FRACTION * jnp.minimum(alpha_p, alpha_d), point, d_y, d_z, d_w)
@@ -301,7 +334,7 @@ def iterate(prog: Program, sizes: Sizes, state: State, regularisation, cautious:
         alpha_p, alpha_d = STEP_FRACTION * alpha_p, STEP_FRACTION * alpha_d
     new = _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]))
-    return new, measures(prog, sizes, new), finite
+    return new, _measures(prog, sizes, state, r_p, r_d), finite
 
 
 def _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w) -> State:
@@ -315,12 +348,16 @@ def _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w) -> State:
     return State(y, z, w, lam)
 
 
-def _one_pass(prog, sizes, first: State, regularisation, tol, max_iterations, cautious) -> StandardFormSolution:
-    """One pass from ``first`` with the host ``ipm``'s termination and stall tests (host loop over :func:`iterate`)."""
-    state, values = first, np.asarray(measures(prog, sizes, first))
+def _one_pass(prog, sizes, state: State, regularisation, tol, max_iterations, cautious) -> StandardFormSolution:
+    """One pass from ``state`` with the host ``ipm``'s termination and stall tests (host loop over :func:`iterate`,
+    each iterate judged by the measures of the call that steps from it; no earlier iterate is held)."""
     status, message = Status.ITERATION_LIMIT, f"no convergence to {tol:g} in {max_iterations} iterations"
     history, iteration = [], 0
     for iteration in range(max_iterations + 1):
+        if iteration < max_iterations:
+            values, stepped = _regularised_step(prog, sizes, state, regularisation, tol, cautious)
+        else:
+            values, stepped = np.asarray(measures(prog, sizes, state)), None
         primal_residual, dual_residual, gap, mu = (float(v) for v in values)
         if not all(np.isfinite((primal_residual, dual_residual, gap))):
             status, message = Status.NUMERICAL_ERROR, f"non-finite iterate at iteration {iteration}"
@@ -335,31 +372,34 @@ def _one_pass(prog, sizes, first: State, regularisation, tol, max_iterations, ca
             break
         if iteration == max_iterations:
             break
-        stepped = _regularised_step(prog, sizes, state, regularisation, cautious)
         if stepped is None:
             status, message = Status.NUMERICAL_ERROR, f"singular normal matrix at iteration {iteration}"
             break
-        state, values = stepped
+        state = stepped
     return StandardFormSolution(state.y, state.lam, status, iteration, primal_residual, dual_residual, gap, message)
 
 
-def _regularised_step(prog, sizes, state, regularisation, cautious):
-    """:func:`iterate` with the regularisation, then 1e3 and 1e6 times it where the step is not finite (the host
-    ``ipm``'s retries of a failed factorisation); ``None`` when all three fail."""
+def _regularised_step(prog, sizes, state, regularisation, tol, cautious):
+    """``(measures(state), new state)`` by :func:`iterate` with the regularisation, then 1e3 and 1e6 times it where
+    the step is not finite (the host ``ipm``'s retries of a failed factorisation); the new state is ``None`` when
+    all three fail."""
     for reg in (regularisation, 1e3 * regularisation, 1e6 * regularisation):
-        new, values, finite = iterate(prog, sizes, state, reg, cautious)
+        new, values, finite = iterate(prog, sizes, state, reg, tol, cautious)
         if bool(finite):
-            return new, np.asarray(values)
-    return None
+            return np.asarray(values), new
+    return np.asarray(values), None
 
 
 def solve_program(prog: Program, sizes: Sizes, *, tol, acceptable_tol, max_iterations, regularisation):
     """Both passes of the predictor-corrector on ``prog`` (statuses and messages of
     :func:`~dualoutlier_jax.solvers.ipm.solve_standard_form`); ``y`` is :class:`Rows`, ``multipliers``
     ``(X, T, theta)``."""
-    first = start(prog, sizes, regularisation)
+
+    def run_pass(cautious, iterations):  # each pass derives the start again rather than hold it through the first
+        return _one_pass(prog, sizes, start(prog, sizes, regularisation), regularisation, tol, iterations, cautious)
+
     return combine_passes(
-        lambda cautious, iterations: _one_pass(prog, sizes, first, regularisation, tol, iterations, cautious),
+        run_pass,
         tol=tol,
         acceptable_tol=acceptable_tol,
         max_iterations=max_iterations,

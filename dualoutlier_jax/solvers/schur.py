@@ -346,32 +346,34 @@ def _bordered_once(b: Bordered, rX, rT, r0):
     return vX - theta * b.zX, vT - theta * b.zT, theta
 
 
-def bordered_solve(b: Bordered, rX, rT, r0):
-    """``(X, T, theta)`` solving ``[[N, d], [d^T, corner]] (X, T, theta) = (rX, rT, r0)`` (refined)."""
+def bordered_solve(b: Bordered, rX, rT, r0, stop_below=0.0):
+    """``(X, T, theta)`` solving ``[[N, d], [d^T, corner]] (X, T, theta) = (rX, rT, r0)`` (refined; ``stop_below``
+    as in :func:`solve`)."""
 
     def matvec(X, T, theta):
         NX, NT = normal_matvec(b.factor, X, T)
         return NX + theta * b.dX, NT + theta * b.dT, jnp.vdot(b.dX, X) + jnp.vdot(b.dT, T) + b.corner * theta
 
-    return _refined(rX, rT, r0, solver=lambda *r: _bordered_once(b, *r), matvec=matvec)
+    return _refined(rX, rT, r0, solver=lambda *r: _bordered_once(b, *r), matvec=matvec, stop_below=stop_below)
 
 
 def _plain_solver(f: Factor):
     return lambda rX, rT: reduced_solve(f, rX, rT)
 
 
-def solve(f: Factor, rX, rT):
-    """``(X, T)`` solving ``N (X, T) = (rX, rT)``, refined against the unregularised ``N``."""
-    return _refined(rX, rT, solver=_plain_solver(f), matvec=lambda X, T: normal_matvec(f, X, T))
+def solve(f: Factor, rX, rT, stop_below=0.0):
+    """``(X, T)`` solving ``N (X, T) = (rX, rT)``, refined against the unregularised ``N`` (the refinement also stops
+    once the residual's norm is at most ``stop_below``)."""
+    return _refined(rX, rT, solver=_plain_solver(f), matvec=lambda X, T: normal_matvec(f, X, T), stop_below=stop_below)
 
 
-def _refined(*rhs, solver, matvec):
+def _refined(*rhs, solver, matvec, stop_below=0.0):
     """Solve by ``solver`` and refine against ``matvec``: at most ``REFINE_STEPS`` steps (the host ``ipm``'s), stopping
-    once the residual is ``<= REFINE_TOL`` of the right-hand side (the host ``ipm``'s) or a step does not lower it
-    (the residual is then at the level of rounding; such a step is not taken)."""
+    once the residual is ``<= REFINE_TOL`` of the right-hand side (the host ``ipm``'s) or ``<= stop_below``, or a step
+    does not lower it (the residual is then at the level of rounding; such a step is not taken)."""
     norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
     residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
-    target = REFINE_TOL * jnp.maximum(norm(rhs), 1e-300)
+    target = jnp.maximum(REFINE_TOL * jnp.maximum(norm(rhs), 1e-300), stop_below)
     first = solver(*rhs)
     first_residual = residual(first)
 
