@@ -82,8 +82,9 @@ def test_reduced_system_direction_equals_dense_normal_solve(
             pytest.mark.xfail(
                 strict=True,
                 reason="known limit of the opt-in CG camera solver: with a third of the rows frozen, points left "
-                "with nearly singular blocks make the matrix-free product of S lose digits (3e-11 relative) and CG "
-                "stall or diverge (measured: 1,000 steps, errors of 6e-7 to 1e8 relative); Cholesky is exact here",
+                "with nearly singular blocks make the matrix-free product of S lose digits (3e-11 relative) and its "
+                "symmetry, and CG diverges (measured: errors of 1e76 to 1e80 relative after the refinement); "
+                "Cholesky is exact here",
             )
         )
     sfm_problem = request.getfixturevalue(scene)
@@ -156,7 +157,7 @@ def test_refinement_stops_below_the_floor(sfm_problem, program):
     rhs = rng.normal(size=A.shape[0])
     assert np.array_equal(normal.solve(rhs, np.inf), normal.factor.solve(rhs))
     host_residual = lambda floor: np.linalg.norm(rhs - normal.matrix @ normal.solve(rhs, floor))  # noqa: E731
-    assert host_residual(0.0) <= host_residual(np.inf)
+    assert host_residual(0.0) < 0.5 * host_residual(np.inf)  # measured: 3.5e-10 against 2.7e-9
 
 
 def _program(problem, program):
