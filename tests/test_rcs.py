@@ -82,9 +82,8 @@ def test_reduced_system_direction_equals_dense_normal_solve(
             pytest.mark.xfail(
                 strict=True,
                 reason="known limit of the opt-in CG camera solver: with a third of the rows frozen, points left "
-                "with nearly singular blocks make the matrix-free product of S lose digits (3e-11 relative) and its "
-                "symmetry, and CG diverges (measured: errors of 1e76 to 1e80 relative after the refinement); "
-                "Cholesky is exact here",
+                "with nearly singular blocks make the matrix-free product of S lose digits (3e-11 relative) and CG "
+                "stall or diverge (measured: 1,000 steps, errors of 6e-7 to 1e8 relative); Cholesky is exact here",
             )
         )
     sfm_problem = request.getfixturevalue(scene)
@@ -149,6 +148,8 @@ def test_refinement_stops_below_the_floor(sfm_problem, program):
 
     refined, unrefined = float(residual(D, r, 0.0)), float(residual(D, r, jnp.inf))
     assert refined < 1e-3 * unrefined  # measured: 2e-12 against 8e-9
+    between = float(np.sqrt(refined * unrefined))
+    assert float(residual(D, r, between)) <= between  # a floor between the two is met
 
     G, _, _ = dense_rows(sfm_problem)
     A = sp.csr_matrix(G[:, np.abs(G).sum(axis=0) > 0].T)

@@ -21,9 +21,8 @@ whose own dual multipliers ``lambda`` (of ``A y = b``) are the primal ``x`` of t
 The method is Mehrotra's predictor-corrector on the KKT conditions of the standard form (``A y = b``,
 ``A^T lambda + z - w = c``, ``y z = mu``, ``(u - y) w = mu``), started from the least-squares multipliers.
 The normal equations ``A D A^T dlambda = r`` (``D = (z / y + w / (u - y))^-1``, capped by a small primal
-regularisation) are regularised by ``1e-15`` of their diagonal and solved by the LU, refined by conjugate
-gradients against the unregularised matrix (the LU their preconditioner) down to a tenth of the primal residual
-(:func:`refinement_floor`). A first pass takes long separate primal and dual steps; when it stalls
+regularisation) are regularised by ``1e-15`` of their diagonal and solved by the LU plus iterative refinement
+against the unregularised matrix. A first pass takes long separate primal and dual steps; when it stalls
 (nearly degenerate programs), a cautious pass with one shorter step kept near the central path starts over.
 It stops when the relative primal residual ``||A y - b|| / (1 + ||b||)``, the relative dual residual
 ``||c - A^T lambda - z + w|| / (1 + ||c||)`` and the relative gap
@@ -126,32 +125,25 @@ class _NormalSolver:
             break
 
     def solve(self, rhs: np.ndarray, floor: float = 0.0) -> np.ndarray:
-        """The solution, refined against the unregularised matrix by conjugate gradients preconditioned by the LU
-        (an LU without pivoting loses digits when ``D`` spans many orders of magnitude, and the primal residual would
-        inherit the error; a regularised solve alone leaves an error of the regularisation's size): at most
-        ``REFINE_STEPS`` steps, until the residual is ``REFINE_TOL`` of ``rhs`` or below ``floor``
-        (:func:`refinement_floor`), or a step's curvature is not positive; the iterate with the smallest residual is
-        returned. (The same steps as the ``rcs`` backend's, :func:`~dualoutlier_jax.solvers.schur._refined`.)
+        """The solution, refined against the unregularised matrix while that lowers the residual (an LU
+        without pivoting loses digits when ``D`` spans many orders of magnitude, and the primal residual would
+        inherit the error; a regularised solve alone leaves an error of the regularisation's size), until the
+        residual is ``REFINE_TOL`` of ``rhs`` or below ``floor`` (:func:`refinement_floor`).
+
+        One function on purpose: it assembles one standard form and maps its solution back (x, duals, status) for
+        both programs, which share the row layout.
         """
-        x = self.factor.solve(rhs)
-        r = rhs - self.matrix @ x
+        solution = self.factor.solve(rhs)
         target = max(REFINE_TOL * max(float(np.linalg.norm(rhs)), 1e-300), floor)
-        best, best_norm = x, float(np.linalg.norm(r))
-        p, rz = np.zeros_like(r), 0.0
-        for step in range(REFINE_STEPS):
+        best, best_norm = solution, float(np.linalg.norm(rhs - self.matrix @ solution))
+        for _ in range(REFINE_STEPS):
             if best_norm <= target:
                 break
-            z = self.factor.solve(r)
-            rz_new = float(r @ z)
-            p = z if step == 0 else z + (rz_new / rz) * p
-            Np = self.matrix @ p
-            curvature = float(p @ Np)
-            if not (curvature > 0 and np.isfinite(curvature) and rz_new > 0):
+            solution = best + self.factor.solve(rhs - self.matrix @ best)
+            norm = float(np.linalg.norm(rhs - self.matrix @ solution))
+            if not norm < best_norm:
                 break
-            alpha = rz_new / curvature
-            x, r, rz = x + alpha * p, r - alpha * Np, rz_new
-            if np.linalg.norm(r) < best_norm:
-                best, best_norm = x, float(np.linalg.norm(r))
+            best, best_norm = solution, norm
         return best
 
 

@@ -21,8 +21,7 @@ Unknowns are held as ``(X (3, P), T (3, C))``; camera 0 (the gauge, no translati
 no row with ``D > 0`` touches get an identity block, so their entries solve to 0 for a zero right-hand side (the
 columns the host ``ipm`` drops). The feasibility program's extra multiplier borders ``N`` with one column
 ``d = G^T D 1`` and a corner ``s``; :func:`bordered_solve` eliminates it with two reduced solves. Solves are
-refined by conjugate gradients against the unregularised matrix (applied as ``G^T D G v``, matrix-free), the
-factorisation their preconditioner (:func:`_refined`).
+refined against the unregularised matrix (applied as ``G^T D G v``, matrix-free) while that lowers the residual.
 """
 
 from __future__ import annotations
@@ -369,38 +368,33 @@ def solve(f: Factor, rX, rT, stop_below=0.0):
 
 
 def _refined(*rhs, solver, matvec, stop_below=0.0):
-    """Solve ``matvec(v) = rhs`` by ``solver``'s solution refined by conjugate gradients preconditioned by ``solver``
-    (the host ``ipm``'s refinement): at most ``REFINE_STEPS`` steps, stopping once the residual is ``<= REFINE_TOL`` of
-    the right-hand side or ``<= stop_below``, or when a step's curvature ``p^T N p`` is not positive (rounding); the
-    iterate with the smallest residual is returned. Each step costs one ``solver`` and one ``matvec``, as a plain
-    refinement step would; its direction is conjugate to the earlier ones, so the error (in ``N``'s norm) is the least
-    over all the steps taken, where a plain step uses the last residual only."""
-    dot = lambda a, b: sum(jnp.vdot(x, y) for x, y in zip(a, b))  # noqa: E731
-    norm = lambda parts: jnp.sqrt(dot(parts, parts))  # noqa: E731
-    axpy = lambda alpha, x, y: tuple(alpha * a + b for a, b in zip(x, y))  # noqa: E731
+    """Solve by ``solver`` and refine against ``matvec``: at most ``REFINE_STEPS`` steps (the host ``ipm``'s), stopping
+    once the residual is ``<= REFINE_TOL`` of the right-hand side (the host ``ipm``'s) or ``<= stop_below``, or a step
+    does not lower it (the residual is then at the level of rounding; such a step is not taken)."""
+    norm = lambda parts: jnp.sqrt(sum(jnp.vdot(p, p) for p in parts))
+    residual = lambda sol: tuple(r - m for r, m in zip(rhs, matvec(*sol)))
     target = jnp.maximum(REFINE_TOL * jnp.maximum(norm(rhs), 1e-300), stop_below)
     first = solver(*rhs)
-    residual = tuple(r - m for r, m in zip(rhs, matvec(*first)))
-    zero = tuple(jnp.zeros_like(r) for r in residual)
+    first_residual = residual(first)
 
     def more(carry):
-        _, _, _, _, best_norm, steps, healthy = carry[1:]
-        return (steps < REFINE_STEPS) & (best_norm > target) & healthy
+        _, best_norm, _, steps, improved = carry
+        return (steps < REFINE_STEPS) & (best_norm > target) & improved
 
     def step(carry):
-        x, r, p, rz, best, best_norm, steps, _ = carry
-        z = solver(*r)
-        rz_new = dot(r, z)
-        p = axpy(jnp.where(steps == 0, 0.0, rz_new / jnp.where(rz == 0, 1.0, rz)), p, z)
-        Np = matvec(*p)
-        curvature = dot(p, Np)
-        healthy = (curvature > 0) & jnp.isfinite(curvature) & (rz_new > 0)
-        alpha = jnp.where(healthy, rz_new / jnp.where(healthy, curvature, 1.0), 0.0)
-        x, r = axpy(alpha, p, x), axpy(-alpha, Np, r)
-        r_norm = norm(r)
-        better = healthy & (r_norm < best_norm)
-        best = tuple(jnp.where(better, a, b) for a, b in zip(x, best))
-        return x, r, p, rz_new, best, jnp.where(better, r_norm, best_norm), steps + 1, healthy
+        best, best_norm, best_residual, steps, _ = carry
+        trial = tuple(s + c for s, c in zip(best, solver(*best_residual)))
+        trial_residual = residual(trial)
+        trial_norm = norm(trial_residual)
+        better = trial_norm < best_norm
+        keep = lambda new, old: tuple(jnp.where(better, n, o) for n, o in zip(new, old))
+        return (
+            keep(trial, best),
+            jnp.minimum(trial_norm, best_norm),
+            keep(trial_residual, best_residual),
+            steps + 1,
+            better,
+        )
 
-    carry = (first, residual, zero, jnp.zeros((), residual[0].dtype), first, norm(residual), 0, jnp.asarray(True))
-    return jax.lax.while_loop(more, step, carry)[4]
+    carry = (first, norm(first_residual), first_residual, 0, jnp.asarray(True))
+    return jax.lax.while_loop(more, step, carry)[0]
