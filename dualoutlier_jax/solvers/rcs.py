@@ -140,16 +140,20 @@ class RCSBackend:
             X, T, y_rows = np.zeros((num_points, 3)), np.zeros((num_cameras, 3)), np.zeros((m, r))
         else:
             prog, sizes = standard_form(structure, program, coef, rhs, costs, live, slack_lower)
+            if self.mesh is not None:  # the sharded copy of the rows is the program's: this one is not held
+                prog = shard_program(prog, self.mesh)
+                del coef, rhs
             solution, X, T, y_rows = self._solve(prog, sizes, program, costs, live)
+            del prog
+            if self.mesh is not None:
+                coef, rhs = program_rows(problem)
         residual = np.asarray(_row_residuals(coef, structure[0], jnp.asarray(X.T), jnp.asarray(T.T), rhs)).T
         return _packaged(problem, program, solution, (X, T, y_rows), (residual, costs, active_rows), slack_lower, begin)
 
     def _solve(self, prog, sizes, program, costs, live):
-        """The interior-point solve of ``prog`` on the device(s): ``(solution, X, T, row duals (m, r))`` on the
-        host."""
+        """The interior-point solve of ``prog`` (sharded by the caller when there is a mesh) on the device(s):
+        ``(solution, X, T, row duals (m, r))`` on the host."""
         sizes = sizes._replace(camera_solver=self.camera_solver)
-        if self.mesh is not None:
-            prog = shard_program(prog, self.mesh)
         solution = solve_program(
             prog,
             sizes,
