@@ -18,6 +18,7 @@ from dualoutlier_jax.solvers.ipm import REFINE_SHARE, IPMBackend, _NormalSolver,
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, standard_form
 from dualoutlier_jax.solvers.rcs_ipm import Rows, apply_A, apply_AT, iterate, measures, normal_solver, start
+from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("cvxpy")
@@ -180,6 +181,18 @@ def test_iterate_reports_the_measures_of_the_state_it_steps_from(sfm_problem, pr
         np.testing.assert_allclose(values, measures(prog, sizes, state), rtol=1e-10, atol=1e-300)
         assert not np.allclose(values, measures(prog, sizes, new), rtol=1e-3)
         state = new
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
+def test_iteration_limit_matches_ipm_step_for_step(sfm_problem, program):
+    """Stopped at the iteration limit, ``rcs`` returns the iterate after that many steps, judged by its own measures
+    (the host loop's last pass measures the state it does not step from), as the host ``ipm`` does."""
+    ours = RCSBackend(max_iterations=3).solve(sfm_problem, program)
+    ipm = IPMBackend(max_iterations=3).solve(sfm_problem, program)
+    assert ours.status == ipm.status == Status.ITERATION_LIMIT
+    assert ours.iterations == ipm.iterations == 3
+    np.testing.assert_allclose(ours.row_dual, ipm.row_dual, rtol=1e-6, atol=1e-9)
+    assert ours.message == ipm.message
 
 
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
