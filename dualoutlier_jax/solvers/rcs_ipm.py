@@ -292,12 +292,12 @@ def iterate(prog: Program, sizes: Sizes, state: State, regularisation, tol, caut
     v = _gap_slack(prog, y)
     point = (y, z, w, v)
     r_p, r_d = _residuals(prog, sizes, state)
-    mu = _mu(prog, y, z, w, v)
+    values = _measures(prog, sizes, state, r_p, r_d)
+    mu = values[3]
     inv_D = _tm(lambda z, y, bd, w, v: z / y + jnp.where(bd, w / v, 0.0), z, y, prog.bounded, w, v)
     D = _where(prog.live, _tm(lambda i: 1.0 / (i + PRIMAL_REG * prog.cost_scale), inv_D), 0.0)
     solve_normal = normal_solver(prog, sizes, D, regularisation)
-    norm_b = 1.0 + _norm(_b(sizes, prog.coef.dtype))
-    floor = refinement_floor(_norm(r_p) / norm_b, norm_b, tol)
+    floor = refinement_floor(values[0], 1.0 + _norm(_b(sizes, prog.coef.dtype)), tol)
     direction = functools.partial(_direction, prog, sizes, solve_normal, D, r_p, r_d, floor, point)
     r_yz = _where(prog.live, _tm(lambda y, z: -y * z, y, z), 0.0)
     r_vw = _where(prog.bounded, _tm(lambda v, w: -v * w, v, w), 0.0)
@@ -334,7 +334,7 @@ def iterate(prog: Program, sizes: Sizes, state: State, regularisation, tol, caut
         alpha_p, alpha_d = STEP_FRACTION * alpha_p, STEP_FRACTION * alpha_d
     new = _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]))
-    return new, _measures(prog, sizes, state, r_p, r_d), finite
+    return new, values, finite
 
 
 def _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w) -> State:
