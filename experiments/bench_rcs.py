@@ -12,11 +12,14 @@ N / 4 points)``, 2-6 views per point, noise 0.5 px, 5% gross outliers, delta 5 p
 Oxford dinosaur at delta 5 px (``--dinosaur``, skipped when the data are absent). Backends: ``rcs`` =
 ``RCSBackend()``; ``ipm`` = ``IPMBackend()``; ``highs`` = ``ExactBackend(lp_options=(("solver", "ipm"),))`` (HiGHS
 interior point through highspy). Times are the algorithm end to end (``l1_host`` / ``iterated_dual_host``: the
-programs, the removal rule, the certificates); the problem build is timed apart. ``rcs`` compiles its iteration for
-the problem's shapes on the first solve: its worker first solves both programs with one iteration each
-(``compile_s``: compilation plus two iterations), then times the algorithm (``seconds``, warm); ``cold_s`` is their
-sum. (The dinosaur's rcs Algorithm 2 row of the first run timed a second run of the algorithm instead.) The exponent is
-the least-squares slope of log(seconds) against log(observations) over the sequence sizes reached.
+programs, the removal rule, the certificates); the problem build is timed apart. ``seconds`` is the median of up to
+``REPEATS`` runs of the algorithm in one worker, repeated while they total under ``REPEAT_BUDGET_S`` (``runs_s``: each
+run; the short cases vary between identical runs), the same rule for every backend. ``rcs`` compiles its iteration
+for the problem's shapes on the first solve: its worker first solves both programs with one iteration each
+(``compile_s``: compilation plus two iterations), then times the algorithm (``seconds``, warm); ``cold_s`` is
+``compile_s`` plus the first run. (The dinosaur's rcs Algorithm 2 row of the first run timed a second run of the
+algorithm instead.) The exponent is the least-squares slope of log(seconds) against log(observations) over the
+sequence sizes reached.
 """
 
 from __future__ import annotations
@@ -37,6 +40,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DINO = ROOT.parent / "shared" / "data" / "oxford_dinosaur"
 BACKENDS = ("ipm", "rcs", "highs")  # run order: ipm first, the others are compared with it
+# A run is repeated (the same algorithm on the same problem, in the same worker) while the runs so far total under
+# REPEAT_BUDGET_S seconds, REPEATS runs at most; its time is their median. The short cases vary between identical runs
+# (rcs on 10k: 0.130-0.358 s in run_c2d1c79), and one run of each would decide the fitted exponent by chance.
+REPEATS = 5
+REPEAT_BUDGET_S = 20.0
 
 
 def scene_size(observations: int) -> tuple[int, int]:
@@ -100,10 +108,13 @@ def worker(args) -> int:
         for program in ("l1", "feasibility"):
             RCSBackend(max_iterations=1).solve(problem, program)
         compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    result = algorithm(problem, backend)
-    seconds = time.perf_counter() - t
-    cold_s = seconds if compile_s is None else seconds + compile_s
+    runs = []
+    while not runs or (len(runs) < REPEATS and sum(runs) < REPEAT_BUDGET_S):
+        t = time.perf_counter()
+        result = algorithm(problem, backend)
+        runs.append(time.perf_counter() - t)
+    seconds = float(np.median(runs))
+    cold_s = runs[0] if compile_s is None else runs[0] + compile_s
     inliers = np.asarray(result.inliers, bool)
     np.save(args.worker_out + ".inliers.npy", inliers)
     row = {
@@ -113,6 +124,7 @@ def worker(args) -> int:
         "backend": args.backend,
         "algorithm": args.algorithm,
         "seconds": seconds,
+        "runs_s": runs,
         "cold_s": cold_s,
         "compile_s": compile_s,
         "build_s": build_s,
@@ -153,9 +165,9 @@ def markdown(result) -> str:
         "",
         f"Machine: {result['machine']}; load at start `{result['uptime_start']}`, at end `{result.get('uptime_end')}`",
         "",
-        "| case | observations | algorithm | backend | time s (warm) | compile s | cold s | peak RSS MB "
+        "| case | observations | algorithm | backend | time s (warm, median) | runs | compile s | cold s | peak RSS MB "
         "| RSS after imports MB | removed | programs | status | solver iterations | same inliers as ipm | note |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
 
@@ -168,6 +180,7 @@ def markdown(result) -> str:
             iterations = f"{sum(iterations)} in {len(iterations)} programs"
         lines.append(
             f"| {r['case']} | {f('observations')} | {r['algorithm']} | {r['backend']} | {f('seconds')} | "
+            f"{len(r['runs_s']) if r.get('runs_s') else '-'} | "
             f"{f('compile_s')} | {f('cold_s')} | {f('peak_rss_mb', '{:.0f}')} | "
             f"{f('rss_after_imports_mb', '{:.0f}')} | {f('removed')} | "
             f"{f('programs')} | {f('status')} | {iterations if iterations is not None else '-'} | "
