@@ -13,7 +13,7 @@ from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_hos
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
-from dualoutlier_jax.solvers import schur
+from dualoutlier_jax.solvers import rcs_ipm, schur
 from dualoutlier_jax.solvers.ipm import REFINE_SHARE, IPMBackend, _NormalSolver, refinement_floor
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, standard_form
@@ -193,6 +193,30 @@ def test_iteration_limit_matches_ipm_step_for_step(sfm_problem, program):
     assert ours.iterations == ipm.iterations == 3
     np.testing.assert_allclose(ours.row_dual, ipm.row_dual, rtol=1e-6, atol=1e-9)
     assert ours.message == ipm.message
+
+
+def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_problem, monkeypatch):
+    """Where the step is not finite at the regularisation, 1e3 and 1e6 times it (in that order, from the same state),
+    the pass stops with the host ipm's status and message, and returns the iterate it could not step from."""
+    prog, sizes = _program(sfm_problem, "l1")
+    first = start(prog, sizes, 1e-15)
+    expected = first
+    for _ in range(2):
+        expected = iterate(prog, sizes, expected, 1e-15, 1e-10, False)[0]
+    calls = []
+
+    def failing_from_the_third(prog, sizes, state, regularisation, tol, cautious):
+        calls.append(regularisation)
+        new, values, finite = iterate(prog, sizes, state, regularisation, tol, cautious)
+        return new, values, finite & (len(calls) <= 2)
+
+    monkeypatch.setattr(rcs_ipm, "iterate", failing_from_the_third)
+    solution = rcs_ipm._one_pass(prog, sizes, first, 1e-15, 1e-10, 50, False)
+    assert solution.status == Status.NUMERICAL_ERROR
+    assert solution.message == "singular normal matrix at iteration 2"
+    assert solution.iterations == 2
+    assert calls == [1e-15, 1e-15, 1e-15, 1e-12, 1e-9]
+    np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(expected.y.obs))
 
 
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)
