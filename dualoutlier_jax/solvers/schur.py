@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-REFINE_STEPS = 5  # iterative refinement steps per solve, at most (the host ipm's)
-REFINE_TOL = 1e-14  # relative residual at which the refinement stops (the host ipm's)
+from .ipm import REFINE_STEPS, REFINE_TOL  # the refinement's limits are the host ipm's (one source)
+
 CAMERA_SOLVERS = ("cholesky", "cg")
 CG_RTOL = 1e-12  # residual of the camera system, relative to its right-hand side (max norm), at which CG stops
 CG_MAX_STEPS = 1000  # conjugate-gradient steps per solve, at most (the refinement corrects what is left)
