@@ -13,7 +13,7 @@ from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_hos
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
-from dualoutlier_jax.solvers import rcs_ipm, schur
+from dualoutlier_jax.solvers import rcs, rcs_ipm, schur
 from dualoutlier_jax.solvers.ipm import REFINE_SHARE, IPMBackend, _NormalSolver, refinement_floor
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, standard_form
@@ -217,6 +217,27 @@ def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_probl
     assert solution.iterations == 2
     assert calls == [1e-15, 1e-15, 1e-15, 1e-12, 1e-9]
     np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(expected.y.obs))
+
+
+def test_auto_camera_solver_is_cholesky_up_to_the_threshold_and_cg_beyond(sfm_problem, monkeypatch):
+    """``camera_solver="auto"`` (the default) factorises the camera system of up to ``AUTO_CHOLESKY_CAMERAS`` cameras
+    and takes conjugate gradients beyond, with CG's own result."""
+    used, original = [], rcs.solve_program
+
+    def spy(prog, sizes, **options):
+        used.append(sizes.camera_solver)
+        return original(prog, sizes, **options)
+
+    monkeypatch.setattr(rcs, "solve_program", spy)
+    cameras = problem_layout(sfm_problem)[2]
+    monkeypatch.setattr(rcs, "AUTO_CHOLESKY_CAMERAS", cameras)
+    at = RCSBackend().solve(sfm_problem, "l1")
+    monkeypatch.setattr(rcs, "AUTO_CHOLESKY_CAMERAS", cameras - 1)
+    beyond = RCSBackend().solve(sfm_problem, "l1")
+    cg = RCSBackend(camera_solver="cg").solve(sfm_problem, "l1")
+    assert used == ["cholesky", "cg", "cg"]
+    assert at.status == beyond.status == 0
+    np.testing.assert_array_equal(beyond.row_dual, cg.row_dual)
 
 
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)

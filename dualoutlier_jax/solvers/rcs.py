@@ -9,7 +9,8 @@ in the relative interior of the optimal face (``interior_duals``), which Algorit
 certificates consume as they consume ``ipm``'s. Each iteration is jit-compiled (:mod:`.rcs_ipm`); its normal
 equations ``G^T D G`` are solved by eliminating the points (3x3 blocks) and factorising the ``3C x 3C`` camera
 system by Cholesky (:mod:`.schur`), so the work per iteration is linear in the observations plus ``O(C^3)``
-(``camera_solver="cg"``: preconditioned conjugate gradients on that system, matrix-free, instead).
+(``camera_solver="cg"``, the default beyond ``AUTO_CHOLESKY_CAMERAS`` cameras: preconditioned conjugate gradients
+on that system, matrix-free, instead).
 Only known-rotation problems with max-norm residuals (``kind == "known_rotation"``, ``norm == "linf"``) are
 solved; float64 must be enabled (:mod:`.precision`). Programs on fewer than ``1 / SMALL_FRACTION`` of the
 measurements (Algorithm 1's certification solves on a removed set alone) are handed to the host ``ipm`` (same
@@ -48,6 +49,10 @@ from .results import PROGRAMS, ProgramSolution, Status
 # removed set alone) goes to the host ipm: the same program and tolerances on the active rows only, where the
 # compiled iteration would carry every frozen row of the problem.
 SMALL_FRACTION = 16
+# camera_solver="auto" factorises the dense camera system up to this many cameras and takes conjugate gradients beyond:
+# S is (3C)^2 float64 (288 MB at 2,000 cameras) and its Cholesky (3C)^3 / 3 flops (7e10) every iteration.
+AUTO_CHOLESKY_CAMERAS = 2000
+CAMERA_SOLVER_CHOICES = ("auto", *schur.CAMERA_SOLVERS)
 
 
 def problem_layout(problem: Problem) -> tuple[schur.Layout, int, int]:
@@ -83,10 +88,12 @@ class RCSBackend:
         tol, acceptable_tol, max_iterations, regularisation: as :class:`~dualoutlier_jax.solvers.ipm.IPMBackend`
             (the same defaults and meaning).
         mesh: a 1-D :class:`jax.sharding.Mesh` to split the observations over (``None``: default device).
-        camera_solver: ``"cholesky"`` (default: the dense camera system, factorised) or ``"cg"`` (block-Jacobi
-            preconditioned conjugate gradients, matrix-free: ``S`` is not formed; :mod:`.schur`). CG needs
-            ever more steps as the interior point nears the optimum and its normal equations grow ill-conditioned:
-            it is for camera systems too large to hold dense, not for speed.
+        camera_solver: ``"auto"`` (default: ``"cholesky"`` up to ``AUTO_CHOLESKY_CAMERAS`` cameras, ``"cg"``
+            beyond), ``"cholesky"`` (the dense camera system, factorised) or ``"cg"`` (block-Jacobi preconditioned
+            conjugate gradients, matrix-free: ``S`` is not formed; :mod:`.schur`). CG needs ever more steps as the
+            interior point nears the optimum and its normal equations grow ill-conditioned, and it can fail where
+            points are seen by nearly parallel rays (``NUMERICAL_ERROR``, reported as such): it is for camera systems
+            too large to hold dense, not for speed.
     """
 
     tol: float = 1e-10
@@ -94,15 +101,15 @@ class RCSBackend:
     max_iterations: int = 200
     regularisation: float = 1e-15
     mesh: Mesh | None = None
-    camera_solver: str = "cholesky"
+    camera_solver: str = "auto"
     name: str = "rcs"
 
     def __post_init__(self):
         IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)  # the same checks
         if self.mesh is not None and len(self.mesh.axis_names) != 1:
             raise ValueError(f"mesh must be 1-D, got axes {self.mesh.axis_names}")
-        if self.camera_solver not in schur.CAMERA_SOLVERS:
-            raise ValueError(f"camera_solver must be one of {schur.CAMERA_SOLVERS}, got {self.camera_solver!r}")
+        if self.camera_solver not in CAMERA_SOLVER_CHOICES:
+            raise ValueError(f"camera_solver must be one of {CAMERA_SOLVER_CHOICES}, got {self.camera_solver!r}")
 
     def solves(self, problem: Problem) -> bool:
         """Whether this backend takes ``problem``: one known-rotation LP (``kind == "known_rotation"``, ``"linf"``)."""
@@ -153,7 +160,7 @@ class RCSBackend:
     def _solve(self, prog, sizes, program, costs, live):
         """The interior-point solve of ``prog`` (sharded by the caller when there is a mesh) on the device(s):
         ``(solution, X, T, row duals (m, r))`` on the host."""
-        sizes = sizes._replace(camera_solver=self.camera_solver)
+        sizes = sizes._replace(camera_solver=camera_solver_for(self.camera_solver, sizes.cameras))
         solution = solve_program(
             prog,
             sizes,
@@ -166,6 +173,14 @@ class RCSBackend:
         y_obs = np.asarray(jax.device_get(solution.y.obs)).T[: live.shape[0]]
         upper = costs if program == "l1" else np.inf
         return solution, X, T, np.where(live, np.clip(y_obs, 0.0, upper), 0.0)
+
+
+def camera_solver_for(choice: str, num_cameras: int) -> str:
+    """The camera solver ``choice`` names for a problem of ``num_cameras`` cameras (``"auto"``: ``"cholesky"`` up to
+    ``AUTO_CHOLESKY_CAMERAS``, ``"cg"`` beyond)."""
+    if choice != "auto":
+        return choice
+    return "cholesky" if num_cameras <= AUTO_CHOLESKY_CAMERAS else "cg"
 
 
 @jax.jit
