@@ -82,9 +82,10 @@ def test_reduced_system_direction_equals_dense_normal_solve(
         request.applymarker(
             pytest.mark.xfail(
                 strict=True,
-                reason="known limit of the opt-in CG camera solver: with a third of the rows frozen, points left "
-                "with nearly singular blocks make the matrix-free product of S lose digits (3e-11 relative) and CG "
-                "stall or diverge (measured: 1,000 steps, errors of 6e-7 to 1e8 relative); Cholesky is exact here",
+                reason="known limit of the CG camera solver (the default above 2,000 cameras): with a third of the "
+                "rows frozen, points left with nearly singular blocks make the matrix-free product of S lose digits "
+                "(3e-11 relative) and CG stall or diverge (measured: 1,000 steps, errors of 6e-7 to 1e8 relative); "
+                "Cholesky is exact here",
             )
         )
     sfm_problem = request.getfixturevalue(scene)
@@ -203,10 +204,11 @@ def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_probl
     expected = first
     for _ in range(2):
         expected = iterate(prog, sizes, expected, 1e-15, 1e-10, False)[0]
-    calls = []
+    calls, states = [], []
 
     def failing_from_the_third(prog, sizes, state, regularisation, tol, cautious):
         calls.append(regularisation)
+        states.append(state)
         new, values, finite = iterate(prog, sizes, state, regularisation, tol, cautious)
         return new, values, finite & (len(calls) <= 2)
 
@@ -216,6 +218,7 @@ def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_probl
     assert solution.message == "singular normal matrix at iteration 2"
     assert solution.iterations == 2
     assert calls == [1e-15, 1e-15, 1e-15, 1e-12, 1e-9]
+    assert states[2] is states[3] is states[4]  # every retry from the state it could not step from
     np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(expected.y.obs))
 
 
@@ -235,9 +238,17 @@ def test_auto_camera_solver_is_cholesky_up_to_the_threshold_and_cg_beyond(sfm_pr
     monkeypatch.setattr(rcs, "AUTO_CHOLESKY_CAMERAS", cameras - 1)
     beyond = RCSBackend().solve(sfm_problem, "l1")
     cg = RCSBackend(camera_solver="cg").solve(sfm_problem, "l1")
-    assert used == ["cholesky", "cg", "cg"]
+    cholesky = RCSBackend(camera_solver="cholesky").solve(sfm_problem, "l1")
+    assert used == ["cholesky", "cg", "cg", "cholesky"]
     assert at.status == beyond.status == 0
+    np.testing.assert_array_equal(at.row_dual, cholesky.row_dual)
     np.testing.assert_array_equal(beyond.row_dual, cg.row_dual)
+
+
+def test_auto_camera_solver_threshold():
+    """The documented threshold: Cholesky up to 2,000 cameras, CG from 2,001; an explicit choice is kept."""
+    assert rcs.camera_solver_for("auto", 2000) == "cholesky" and rcs.camera_solver_for("auto", 2001) == "cg"
+    assert rcs.camera_solver_for("cg", 10) == "cg" and rcs.camera_solver_for("cholesky", 10**5) == "cholesky"
 
 
 @pytest.mark.parametrize("camera_solver", CAMERA_SOLVERS)

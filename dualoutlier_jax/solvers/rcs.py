@@ -91,9 +91,11 @@ class RCSBackend:
         camera_solver: ``"auto"`` (default: ``"cholesky"`` up to ``AUTO_CHOLESKY_CAMERAS`` cameras, ``"cg"``
             beyond), ``"cholesky"`` (the dense camera system, factorised) or ``"cg"`` (block-Jacobi preconditioned
             conjugate gradients, matrix-free: ``S`` is not formed; :mod:`.schur`). CG needs ever more steps as the
-            interior point nears the optimum and its normal equations grow ill-conditioned, and it can fail where
-            points are seen by nearly parallel rays (``NUMERICAL_ERROR``, reported as such): it is for camera systems
-            too large to hold dense, not for speed.
+            interior point nears the optimum and its normal equations grow ill-conditioned, and where points are
+            left with nearly singular blocks (seen twice by one camera, the rest of their rows frozen) its
+            matrix-free products lose digits and it can stall short of the direction Cholesky finds (a known limit,
+            tested as such; the interior point's own measures then judge the iterate): it is for camera systems too
+            large to hold dense, not for speed.
     """
 
     tol: float = 1e-10

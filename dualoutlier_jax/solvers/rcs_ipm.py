@@ -87,7 +87,8 @@ def with_constants(prog: Program) -> Program:
 
 class Sizes(NamedTuple):
     """Static sizes: points, cameras and ``E`` (1 for the feasibility program's extra column, else 0), and the
-    solver of the camera system (:data:`~.schur.CAMERA_SOLVERS`)."""
+    solver of the camera system (:data:`~.schur.CAMERA_SOLVERS`: a resolved one; ``RCSBackend`` resolves
+    ``"auto"`` by :func:`~.rcs.camera_solver_for`)."""
 
     points: int
     cameras: int
