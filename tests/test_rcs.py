@@ -222,6 +222,22 @@ def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_probl
     np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(expected.y.obs))
 
 
+def test_an_indefinite_normal_matrix_is_reported_singular(sfm_problem):
+    """Unmocked: from a state whose duals ``z`` are all negative the weights ``D`` are negative, no regularisation
+    makes the normal matrix definite, and the pass stops with "singular normal matrix" at that iterate (its measures
+    being finite), returning it."""
+    prog, sizes = _program(sfm_problem, "l1")
+    state = start(prog, sizes, 1e-15)
+    state = state._replace(z=Rows(-state.z.obs, -state.z.extra))
+    assert np.all(np.isfinite(measures(prog, sizes, state)))
+    for reg in (1e-15, 1e-12, 1e-9):
+        assert not bool(iterate(prog, sizes, state, reg, 1e-10, False)[2])
+    solution = rcs_ipm._one_pass(prog, sizes, state, 1e-15, 1e-10, 50, False)
+    assert solution.status == Status.NUMERICAL_ERROR
+    assert solution.message == "singular normal matrix at iteration 0"
+    np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(state.y.obs))
+
+
 def test_auto_camera_solver_is_cholesky_up_to_the_threshold_and_cg_beyond(sfm_problem, monkeypatch):
     """``camera_solver="auto"`` (the default) factorises the camera system of up to ``AUTO_CHOLESKY_CAMERAS`` cameras
     and takes conjugate gradients beyond, with CG's own result."""
