@@ -42,7 +42,8 @@ DINO = ROOT.parent / "shared" / "data" / "oxford_dinosaur"
 BACKENDS = ("ipm", "rcs", "highs")  # run order: ipm first, the others are compared with it
 # A run is repeated (the same algorithm on the same problem, in the same worker) while the runs so far total under
 # REPEAT_BUDGET_S seconds, REPEATS runs at most; its time is their median. The short cases vary between identical runs
-# (rcs on 10k: 0.130-0.358 s in run_c2d1c79), and one run of each would decide the fitted exponent by chance.
+# (rcs on 10k: 0.358 s in run_c2d1c79, 0.130 s in a repeat after it), and one run of each would decide the fitted
+# exponent by chance. A case over REPEAT_BUDGET_S runs once, so its time includes the first run's one-off costs.
 REPEATS = 5
 REPEAT_BUDGET_S = 20.0
 
