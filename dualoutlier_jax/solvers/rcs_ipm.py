@@ -134,6 +134,12 @@ def _b(sizes: Sizes, dtype) -> tuple:
     return jnp.zeros((3, P), dtype), jnp.zeros((3, C), dtype), jnp.ones((E,), dtype)
 
 
+def _b_scale(sizes: Sizes) -> float:
+    """``1 + ||b||``, the primal residual's scale in the termination test: ``b`` is 0 but for the feasibility
+    program's ``E`` ones."""
+    return 1.0 + float(np.sqrt(sizes.extra))
+
+
 def _norm(parts) -> jax.Array:
     return jnp.sqrt(sum(jnp.vdot(p, p) for p in jax.tree_util.tree_leaves(parts)))
 
@@ -208,7 +214,7 @@ def _measures(prog: Program, sizes: Sizes, state: State, r_p, r_d) -> jax.Array:
     dual = jnp.sum(b[2] * lam[2]) - _sum(_where(prog.bounded, _tm(jnp.multiply, prog.upper, w), 0.0))
     gap = jnp.abs(primal - dual) / (1.0 + jnp.abs(primal))
     mu = _mu(prog, y, z, w, _gap_slack(prog, y))
-    return jnp.stack([_norm(r_p) / (1.0 + _norm(b)), _norm(r_d) / prog.cost_norm, gap, mu])
+    return jnp.stack([_norm(r_p) / _b_scale(sizes), _norm(r_d) / prog.cost_norm, gap, mu])
 
 
 def _mu(prog: Program, y, z, w, v) -> jax.Array:
@@ -298,7 +304,7 @@ def iterate(prog: Program, sizes: Sizes, state: State, regularisation, tol, caut
     inv_D = _tm(lambda z, y, bd, w, v: z / y + jnp.where(bd, w / v, 0.0), z, y, prog.bounded, w, v)
     D = _where(prog.live, _tm(lambda i: 1.0 / (i + PRIMAL_REG * prog.cost_scale), inv_D), 0.0)
     solve_normal = normal_solver(prog, sizes, D, regularisation)
-    floor = refinement_floor(values[0], 1.0 + _norm(_b(sizes, prog.coef.dtype)), tol)
+    floor = refinement_floor(values[0], _b_scale(sizes), tol)
     direction = functools.partial(_direction, prog, sizes, solve_normal, D, r_p, r_d, floor, point)
     r_yz = _where(prog.live, _tm(lambda y, z: -y * z, y, z), 0.0)
     r_vw = _where(prog.bounded, _tm(lambda v, w: -v * w, v, w), 0.0)
