@@ -185,6 +185,39 @@ def test_iterate_reports_the_measures_of_the_state_it_steps_from(sfm_problem, pr
 
 
 @pytest.mark.parametrize("program", ["l1", "feasibility"])
+def test_measures_equal_a_dense_evaluation(sfm_problem, program):
+    """The termination measures of an iterate, against the standard form evaluated with the dense rows ``G``:
+    ``||b - A y|| / (1 + ||b||)``, ``||c - A^T lambda - z + w|| / (1 + ||c||)``, the relative gap and ``mu``
+    (``b`` is 0 but for the feasibility program's 1, so its primal residual is scaled by 2)."""
+    prog, sizes = _program(sfm_problem, program)
+    state = start(prog, sizes, 1e-15)
+    for _ in range(2):  # an iterate off the start, where every residual is nonzero
+        state, _, _ = iterate(prog, sizes, state, 1e-15, 1e-10, False)
+    ours = np.asarray(measures(prog, sizes, state))
+
+    G, P, C = dense_rows(sfm_problem)
+    m, E = sfm_problem.num_measurements, sizes.extra
+    flat = lambda rows: np.concatenate([np.asarray(rows.obs)[:, :m].T.reshape(-1), np.asarray(rows.extra)])  # noqa: E731
+    y, z, w, c, u = (flat(v) for v in (state.y, state.z, state.w, prog.c, prog.upper))
+    bounded = flat(prog.bounded).astype(bool)
+    X, T, theta = (np.asarray(part) for part in state.lam)
+    lam = np.concatenate([X.T.reshape(-1), T.T.reshape(-1), theta])
+    A = np.block([[G.T, np.zeros((G.shape[1], E))], [np.ones((E, G.shape[0] + E))]])
+    b = np.concatenate([np.zeros(G.shape[1]), np.ones(E)])
+    primal = c @ y
+    gap = abs(primal - (b @ lam - u[bounded] @ w[bounded])) / (1.0 + abs(primal))
+    mu = (y @ z + (u - y)[bounded] @ w[bounded]) / (y.size + bounded.sum())
+    dense = [
+        np.linalg.norm(b - A @ y) / (1.0 + np.linalg.norm(b)),
+        np.linalg.norm(c - A.T @ lam - z + w) / (1.0 + np.linalg.norm(c)),
+        gap,
+        mu,
+    ]
+    assert dense[0] > 1e-6  # an iterate off the primal constraints, where the residual's scale shows
+    np.testing.assert_allclose(ours, dense, rtol=1e-9, atol=1e-13)
+
+
+@pytest.mark.parametrize("program", ["l1", "feasibility"])
 def test_iteration_limit_matches_ipm_step_for_step(sfm_problem, program):
     """Stopped at the iteration limit, ``rcs`` returns the iterate after that many steps, judged by its own measures
     (the host loop's last pass measures the state it does not step from), as the host ``ipm`` does."""
