@@ -1,10 +1,13 @@
 """Normal equations of known-rotation LPs through the reduced camera system (``jnp``, jit-able, float64).
 
-Every row of observation ``i`` touches the 3 columns of its point ``p_i`` and the 3 translation columns of its
-camera ``c_i``. With a row weight ``D >= 0`` the normal matrix ``N = G^T D G`` is ``[[U, W], [W^T, V]]``:
-``U`` block-diagonal over points (3x3), ``V`` block-diagonal over cameras (3x3) and ``W`` one 3x3 block per
-observation. The points are eliminated in closed form (3x3 inverses after a symmetric diagonal scaling), and the
-reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``) is solved by one of two camera solvers:
+Every row of observation ``i`` touches the 3 columns of its point ``p_i`` and the ``k`` columns of its camera
+``c_i``: ``k = 3`` translations in a known-rotation LP, ``k = 6`` or 11 camera parameters in bundle adjustment
+(:func:`dualoutlier_jax.refine.refine_structure_and_motion`, which takes its Levenberg-Marquardt steps here). With a
+row weight ``D >= 0`` the normal matrix ``N = G^T D G`` is ``[[U, W], [W^T, V]]``: ``U`` block-diagonal over points
+(3x3), ``V`` block-diagonal over cameras (``k x k``) and ``W`` one ``3 x k`` block per observation
+(:func:`normal_blocks`). The points are eliminated in closed form (3x3 inverses after a symmetric diagonal scaling),
+and the reduced camera system ``S = V - W^T U^-1 W`` (``kC x kC``) is solved by one of two camera solvers
+(:func:`eliminate`, from blocks regularised by the caller; :func:`factor` regularises as the interior point does):
 
 * ``"cholesky"``: ``S`` assembled dense (summed over the pairs of observations of one point) and factorised;
 * ``"cg"``: conjugate gradients (:class:`lineax.CG`) on ``S`` applied matrix-free (two scatter-adds per product),
@@ -17,7 +20,7 @@ reduced camera system ``S = V - W^T U^-1 W`` (``3C x 3C``) is solved by one of t
 Every sum over observations is a scatter-add (``.at[:, index].add``); arrays hold the observations on their last
 axis (the layout comment below says why).
 
-Unknowns are held as ``(X (3, P), T (3, C))``; camera 0 (the gauge, no translation columns) and every block that
+Unknowns are held as ``(X (3, P), T (k, C))``; camera 0 (the gauge, no translation columns) and every block that
 no row with ``D > 0`` touches get an identity block, so their entries solve to 0 for a zero right-hand side (the
 columns the host ``ipm`` drops). The feasibility program's extra multiplier borders ``N`` with one column
 ``d = G^T D 1`` and a corner ``s``; :func:`bordered_solve` eliminates it with two reduced solves. Solves are
@@ -87,10 +90,11 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
     return Layout(as32(point), as32(camera), *(as32(v) for v in pairs))
 
 
-# Layout: observations on the last axis ("structure of arrays"): rows ``(r, N)``, coefficients ``(6, r, N)``, 3x3
-# blocks ``(3, 3, K)``, unknowns ``(3, P)`` and ``(3, C)``. Every small contraction (over the rows of an observation,
-# or within a 3x3 block) is written out term by term on whole ``N``-long vectors: XLA's CPU code reduces a small
-# non-minor axis (``jnp.sum(..., axis=0)`` of a ``(6, N)`` array) 10-40x slower than the same sum unrolled.
+# Layout: observations on the last axis ("structure of arrays"): rows ``(r, N)``, coefficients ``(3 + k, r, N)``,
+# blocks ``(3, 3, P)``, ``(k, k, C)`` and ``(3, k, N)``, unknowns ``(3, P)`` and ``(k, C)``. Every small contraction
+# (over the rows of an observation, or within a block) is written out term by term on whole ``N``-long vectors: XLA's
+# CPU code reduces a small non-minor axis (``jnp.sum(..., axis=0)`` of a ``(6, N)`` array) 10-40x slower than the
+# same sum unrolled.
 
 
 def _gather(v: jax.Array, index: jax.Array) -> jax.Array:
@@ -105,8 +109,9 @@ def _scatter(v: jax.Array, index: jax.Array, size: int) -> jax.Array:
 
 
 def _blocks_scatter(blocks: jax.Array, index: jax.Array, size: int) -> jax.Array:
-    """``(3, 3, size)``: 3x3 blocks ``(3, 3, N)`` summed by ``index``."""
-    return _scatter(blocks.reshape(9, -1), index, size).reshape(3, 3, size)
+    """``(n, m, size)``: blocks ``(n, m, N)`` summed by ``index``."""
+    n, m = blocks.shape[:2]
+    return _scatter(blocks.reshape(n * m, -1), index, size).reshape(n, m, size)
 
 
 def _row_sum(terms) -> jax.Array:
@@ -119,16 +124,23 @@ def _row_sum(terms) -> jax.Array:
 
 def forward(coef: jax.Array, layout: Layout, X: jax.Array, T: jax.Array) -> jax.Array:
     """``G (X, T)`` as ``(r, N)``: ``sum_q coef[q] local[q]``, ``local = (X[:, point], T[:, camera])``
-    (``coef (6, r, N)``, ``X (3, P)``, ``T (3, C)``)."""
+    (``coef (3 + k, r, N)``, ``X (3, P)``, ``T (k, C)``)."""
     local = jnp.concatenate([_gather(X, layout.point), _gather(T, layout.camera)], axis=0)
-    return _row_sum([coef[q] * local[q][None] for q in range(6)])
+    return _row_sum([coef[q] * local[q][None] for q in range(coef.shape[0])])
 
 
 def adjoint(coef: jax.Array, layout: Layout, v: jax.Array, num_points: int, num_cameras: int):
-    """``G^T v`` as ``(X (3, P), T (3, C))`` for row values ``v (r, N)``: two scatter-adds."""
+    """``G^T v`` as ``(X (3, P), T (k, C))`` for row values ``v (r, N)``: two scatter-adds."""
     R = v.shape[0]
-    local = jnp.stack([_row_sum([v[k] * coef[q, k] for k in range(R)]) for q in range(6)])
+    local = jnp.stack([_row_sum([v[k] * coef[q, k] for k in range(R)]) for q in range(coef.shape[0])])
     return _scatter(local[:3], layout.point, num_points), _scatter(local[3:], layout.camera, num_cameras)
+
+
+def _inverse(M: jax.Array) -> jax.Array:
+    """Inverses of symmetric positive definite blocks ``(k, k, K)``: :func:`_inverse3` for ``k = 3``, else LU."""
+    if M.shape[0] == 3:
+        return _inverse3(M)
+    return jnp.transpose(jnp.linalg.inv(jnp.transpose(M, (2, 0, 1))), (1, 2, 0))
 
 
 def _inverse3(M: jax.Array) -> jax.Array:
@@ -151,9 +163,9 @@ class Factor(NamedTuple):
 
     Attributes:
         D: ``(r, N)`` row weights; coef, layout: the rows.
-        U_inv: ``(3, 3, P)`` inverses of the regularised point blocks; W: ``(3, 3, N)`` observation blocks;
-        Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``3C x 3C``; ``0 x 0`` with ``"cg"``).
-        V_reg: ``(3, 3, C)`` the regularised camera blocks; camera_inv: ``(3, 3, C)`` inverses of ``S``'s diagonal
+        U_inv: ``(3, 3, P)`` inverses of the regularised point blocks; W: ``(3, k, N)`` observation blocks;
+        Y: ``U_inv[point] W``; chol: lower Cholesky factor of ``S`` (``kC x kC``; ``0 x 0`` with ``"cg"``).
+        V_reg: ``(k, k, C)`` the regularised camera blocks; camera_inv: ``(k, k, C)`` inverses of ``S``'s diagonal
             blocks (the ``"cg"`` preconditioner; identities with ``"cholesky"``).
         empty_X, empty_T: ``(P,)``, ``(C,)`` True for identity blocks (no row with weight touches them).
         U, V: the unregularised point and camera blocks (identity where empty), for the refinement's products.
@@ -175,36 +187,57 @@ class Factor(NamedTuple):
 
 
 def _outer(a: jax.Array, b: jax.Array, weight: jax.Array) -> jax.Array:
-    """``sum_k weight[k] a[i, k] b[j, k]`` as ``(3, 3, N)`` for ``a, b (3, r, N)``, ``weight (r, N)`` (the weight
-    applied inside each term: a weighted copy of ``a`` would be a ``(3, r, N)`` temporary, 144 MB at a million
-    observations)."""
+    """``sum_k weight[k] a[i, k] b[j, k]`` as ``(n, m, N)`` for ``a (n, r, N)``, ``b (m, r, N)``, ``weight (r, N)``
+    (the weight applied inside each term: a weighted copy of ``a`` would be a ``(n, r, N)`` temporary, 144 MB at a
+    million observations)."""
     R = a.shape[1]
     term = lambda i, j, k: weight[k] * a[i, k] * b[j, k]  # noqa: E731
-    return jnp.stack([jnp.stack([_row_sum([term(i, j, k) for k in range(R)]) for j in range(3)]) for i in range(3)])
+    rows, cols = range(a.shape[0]), range(b.shape[0])
+    return jnp.stack([jnp.stack([_row_sum([term(i, j, k) for k in range(R)]) for j in cols]) for i in rows])
 
 
 def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Blockwise ``a @ b`` for ``(3, 3, K)`` blocks."""
-    return jnp.stack([jnp.stack([_row_sum([a[i, k] * b[k, j] for k in range(3)]) for j in range(3)]) for i in range(3)])
+    """Blockwise ``a @ b`` for ``(n, l, K)`` and ``(l, m, K)`` blocks."""
+    rows, inner, cols = range(a.shape[0]), range(a.shape[1]), range(b.shape[1])
+    return jnp.stack([jnp.stack([_row_sum([a[i, k] * b[k, j] for k in inner]) for j in cols]) for i in rows])
 
 
 def _transpose(a: jax.Array) -> jax.Array:
-    """Blockwise transpose of ``(3, 3, K)`` blocks."""
+    """Blockwise transpose of ``(n, m, K)`` blocks."""
     return jnp.swapaxes(a, 0, 1)
 
 
-def _eye_blocks(count: int, dtype) -> jax.Array:
-    return jnp.broadcast_to(jnp.eye(3, dtype=dtype)[:, :, None], (3, 3, count))
+def _eye_blocks(count: int, dtype, size: int = 3) -> jax.Array:
+    return jnp.broadcast_to(jnp.eye(size, dtype=dtype)[:, :, None], (size, size, count))
 
 
-def _regularised(blocks: jax.Array, relative: float, floor: jax.Array):
-    """``(blocks + relative diag + floor I, empty)`` for ``(3, 3, K)`` blocks; blocks with a zero trace become
-    identities (``empty``)."""
-    diagonal = jnp.stack([blocks[i, i] for i in range(3)])
-    empty = _row_sum([diagonal[i] for i in range(3)]) <= 0
-    eye = jnp.eye(3, dtype=blocks.dtype)[:, :, None]
-    raised = blocks + eye * (relative * diagonal + floor)[None, :, :]
-    return jnp.where(empty[None, None, :], eye, raised), empty
+def _diagonal(blocks: jax.Array) -> jax.Array:
+    """``(k, K)``: the diagonals of ``(k, k, K)`` blocks."""
+    return jnp.stack([blocks[i, i] for i in range(blocks.shape[0])])
+
+
+def _regularised(blocks: jax.Array, relative: float, floor: jax.Array) -> jax.Array:
+    """``blocks + relative diag + floor I`` for ``(k, k, K)`` blocks."""
+    eye = jnp.eye(blocks.shape[0], dtype=blocks.dtype)[:, :, None]
+    return blocks + eye * (relative * _diagonal(blocks) + floor)[None, :, :]
+
+
+class Blocks(NamedTuple):
+    """The blocks of ``N = G^T D G``: ``U (3, 3, P)`` per point, ``V (k, k, C)`` per camera, ``W (3, k, N)`` per
+    observation."""
+
+    U: jax.Array
+    V: jax.Array
+    W: jax.Array
+
+
+def normal_blocks(coef, layout: Layout, D, num_points: int, num_cameras: int) -> Blocks:
+    """The :class:`Blocks` of ``G^T D G`` for rows ``coef (3 + k, r, N)`` (point columns first) and weights
+    ``D (r, N)``: three sums of per-observation outer products, two of them scatter-added."""
+    a, b = coef[:3], coef[3:]
+    U = _blocks_scatter(_outer(a, a, D), layout.point, num_points)
+    V = _blocks_scatter(_outer(b, b, D), layout.camera, num_cameras)
+    return Blocks(U, V, _outer(a, b, D))
 
 
 def factor(
@@ -213,37 +246,46 @@ def factor(
     """Factorise ``G^T D G + R``, ``R`` diagonal: ``relative`` times its own diagonal plus ``floor`` times its
     largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches.
     ``camera_solver`` (static): ``"cholesky"`` or ``"cg"`` (module docstring)."""
-    a, b = coef[:3], coef[3:]
-    U = _blocks_scatter(_outer(a, a, D), layout.point, num_points)
-    V = _blocks_scatter(_outer(b, b, D), layout.camera, num_cameras)
-    W = _outer(a, b, D)
-    largest = jnp.max(jnp.stack([jnp.max(blocks[i, i]) for blocks in (U, V) for i in range(3)]))
+    blocks = normal_blocks(coef, layout, D, num_points, num_cameras)
+    largest = jnp.max(jnp.stack([jnp.max(_diagonal(b)) for b in blocks[:2]]))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
-    U_reg, empty_X = _regularised(U, relative, scaled_floor)
-    V_reg, empty_T = _regularised(V, relative, scaled_floor)
+    U_reg, V_reg = (_regularised(b, relative, scaled_floor) for b in blocks[:2])
+    return eliminate(coef, layout, D, blocks, U_reg, V_reg, camera_solver)
+
+
+def eliminate(coef, layout: Layout, D, blocks: Blocks, U_reg, V_reg, camera_solver="cholesky") -> Factor:
+    """Factorise ``[[U_reg, W], [W^T, V_reg]]`` (``blocks.W``; ``U_reg``, ``V_reg`` the caller's regularisation of
+    ``blocks.U``, ``blocks.V``) by eliminating the points. A block whose unregularised trace is 0 (no weighted row
+    touches it) is replaced by the identity in both, so its unknowns solve to 0 for a zero right-hand side.
+    ``coef``, ``D``: the rows and weights of ``blocks`` (for :func:`bordered` and the refinement's products);
+    ``camera_solver`` (static): ``"cholesky"`` or ``"cg"`` (module docstring)."""
+    if camera_solver not in CAMERA_SOLVERS:
+        raise ValueError(f"camera_solver must be one of {CAMERA_SOLVERS}, got {camera_solver!r}")
+    (U, V, W), (k, _, C) = blocks, blocks.V.shape
+    empty_X, empty_T = (_row_sum(list(_diagonal(b))) <= 0 for b in (U, V))
+
+    def identity(empty, b):
+        return jnp.where(empty[None, None], _eye_blocks(b.shape[2], b.dtype, b.shape[0]), b)
+
+    U_reg, V_reg, U, V = identity(empty_X, U_reg), identity(empty_T, V_reg), identity(empty_X, U), identity(empty_T, V)
     U_inv = _inverse3(U_reg)
     Y = _matmul(U_inv[:, :, layout.point], W)
-    C = num_cameras
     if camera_solver == "cholesky":
-        H = _pair_sums(W, Y, layout, lambda block: block, C * C)  # (9, C * C): entry (i, j) of block (c, d)
-        H = H.reshape(3, 3, C, C).transpose(2, 0, 3, 1).reshape(3 * C, 3 * C)
+        H = _pair_sums(W, Y, layout, lambda block: block, C * C)  # (k * k, C * C): entry (i, j) of block (c, d)
+        H = H.reshape(k, k, C, C).transpose(2, 0, 3, 1).reshape(k * C, k * C)
         S = _block_diagonal(V_reg) - (H + H.T)
-        chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), _eye_blocks(C, U.dtype)
-    elif camera_solver == "cg":  # only S's camera blocks: the pairs of observations of one point in one camera
+        chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), _eye_blocks(C, U.dtype, k)
+    else:  # "cg": only S's camera blocks, the pairs of observations of one point in one camera
         diagonal = _pair_sums(W, Y, layout, lambda block: jnp.where(block // C == block % C, block // C, C), C)
-        diagonal = diagonal.reshape(3, 3, C)
-        blocks = V_reg - (diagonal + _transpose(diagonal))
-        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (blocks + _transpose(blocks)))
-    else:
-        raise ValueError(f"camera_solver must be one of {CAMERA_SOLVERS}, got {camera_solver!r}")
-    U = jnp.where(empty_X[None, None], _eye_blocks(num_points, U.dtype), U)
-    V = jnp.where(empty_T[None, None], _eye_blocks(C, U.dtype), V)
+        diagonal = diagonal.reshape(k, k, C)
+        camera = V_reg - (diagonal + _transpose(diagonal))
+        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse(0.5 * (camera + _transpose(camera)))
     return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V, V_reg, camera_inv)
 
 
 def _pair_sums(W: jax.Array, Y: jax.Array, layout: Layout, target, size: int) -> jax.Array:
-    """``(9, size)``: the pairs' blocks ``W_a^T Y_b`` (a pair of one observation with itself at half weight) summed
-    by ``target(pair_block)``, one chunk of pairs at a time; out-of-range targets are dropped.
+    """``(k * k, size)``: the pairs' blocks ``W_a^T Y_b`` (a pair of one observation with itself at half weight)
+    summed by ``target(pair_block)``, one chunk of pairs at a time; out-of-range targets are dropped.
 
     Each unordered pair once: the coupling ``W^T U^-1 W`` is ``H + H^T`` for the sum ``H`` of these blocks (the
     transposed blocks being the pairs' other order)."""
@@ -251,16 +293,17 @@ def _pair_sums(W: jax.Array, Y: jax.Array, layout: Layout, target, size: int) ->
     def chunk(k, total):
         a, b = layout.pair_a[k], layout.pair_b[k]
         pairs = _matmul(_transpose(W[:, :, a]), Y[:, :, b]) * jnp.where(a == b, 0.5, 1.0)
-        return total.at[:, target(layout.pair_block[k])].add(pairs.reshape(9, -1), mode="drop")
+        return total.at[:, target(layout.pair_block[k])].add(pairs.reshape(pairs.shape[0] ** 2, -1), mode="drop")
 
-    return jax.lax.fori_loop(0, layout.pair_a.shape[0], chunk, jnp.zeros((9, size), W.dtype))
+    k = W.shape[1]
+    return jax.lax.fori_loop(0, layout.pair_a.shape[0], chunk, jnp.zeros((k * k, size), W.dtype))
 
 
 def _block_diagonal(blocks: jax.Array) -> jax.Array:
-    """The ``(3C, 3C)`` matrix with ``blocks (3, 3, C)`` on its diagonal (camera ``c``'s rows ``3c .. 3c + 2``)."""
-    C = blocks.shape[2]
+    """The ``(kC, kC)`` matrix with ``blocks (k, k, C)`` on its diagonal (camera ``c``'s rows ``kc .. kc + k - 1``)."""
+    k, C = blocks.shape[0], blocks.shape[2]
     eye = jnp.eye(C, dtype=blocks.dtype)
-    return (eye[:, None, :, None] * jnp.transpose(blocks, (2, 0, 1))[:, :, None, :]).reshape(3 * C, 3 * C)
+    return (eye[:, None, :, None] * jnp.transpose(blocks, (2, 0, 1))[:, :, None, :]).reshape(k * C, k * C)
 
 
 def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
@@ -269,7 +312,7 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
     P, C = rX.shape[1], rT.shape[1]
     rhs = rT - _scatter(_times(_transpose(f.Y), _gather(rX, f.layout.point)), f.layout.camera, C)
     if f.chol.shape[0]:
-        T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.T.reshape(-1)).reshape(C, 3).T
+        T = jax.scipy.linalg.cho_solve((f.chol, True), rhs.T.reshape(-1)).reshape(C, rhs.shape[0]).T
     else:
         T = _camera_cg(f, rhs)
     X = _times(f.U_inv, rX - _apply_W(f, T, P))
@@ -277,22 +320,22 @@ def reduced_solve(f: Factor, rX: jax.Array, rT: jax.Array):
 
 
 def _times(blocks: jax.Array, v: jax.Array) -> jax.Array:
-    """``blocks (3, 3, K) @ v (3, K)`` block by block."""
-    return jnp.stack([_row_sum([blocks[i, k] * v[k] for k in range(3)]) for i in range(3)])
+    """``blocks (n, m, K) @ v (m, K)`` block by block."""
+    return jnp.stack([_row_sum([blocks[i, k] * v[k] for k in range(blocks.shape[1])]) for i in range(blocks.shape[0])])
 
 
 def _apply_W(f: Factor, T: jax.Array, num_points: int) -> jax.Array:
-    """``W T`` as ``(3, P)``: each observation's block times its camera's ``T``, summed per point."""
+    """``W T`` as ``(3, P)`` for ``T (k, C)``: each observation's block times its camera's ``T``, summed per point."""
     return _scatter(_times(f.W, _gather(T, f.layout.camera)), f.layout.point, num_points)
 
 
 def _apply_WT(f: Factor, X: jax.Array, num_cameras: int) -> jax.Array:
-    """``W^T X`` as ``(3, C)``: each observation's block transposed times its point's ``X``, summed per camera."""
+    """``W^T X`` as ``(k, C)``: each observation's block transposed times its point's ``X``, summed per camera."""
     return _scatter(_times(_transpose(f.W), _gather(X, f.layout.point)), f.layout.camera, num_cameras)
 
 
 def camera_matvec(f: Factor, T: jax.Array) -> jax.Array:
-    """``S T = V_reg T - W^T U^-1 W T`` for ``T (3, C)``, matrix-free: two scatter-adds over the observations."""
+    """``S T = V_reg T - W^T U^-1 W T`` for ``T (k, C)``, matrix-free: two scatter-adds over the observations."""
     inner = _times(f.U_inv, _apply_W(f, T, f.U_inv.shape[2]))
     return _times(f.V_reg, T) - _apply_WT(f, inner, T.shape[1])
 
