@@ -18,16 +18,16 @@ expected minimum is ``rms^2 ~ 2 sigma^2 (1 - d / (2N))``.
 * :func:`refine_structure_and_motion`: full cameras and all points. The Jacobian is never formed as a
   matrix: per observation it has a ``2 x d_c`` camera block and a ``2 x 3`` point block, and each
   Levenberg-Marquardt step eliminates the points with a Schur complement onto the cameras (see
-  :func:`_schur_lm`). The reduced camera system ``(d_c C) x (d_c C)`` is dense (216 x 216 for the
-  dinosaur's 36 cameras), the point blocks are 3x3.
+  :func:`_schur_lm`), through :mod:`dualoutlier_jax.solvers.schur`, the code the known-rotation interior point
+  solves its Newton systems with. The reduced camera system ``(d_c C) x (d_c C)`` is dense (216 x 216 for the
+  dinosaur's 36 cameras), the point blocks are 3x3. It runs in float64 (64-bit floats enabled by the caller).
 
 Why not optimistix for the large problem: ``optimistix.LevenbergMarquardt`` accepts a matrix-free
 ``lineax.Normal(lineax.CG(...))`` (its Jacobian is a ``jax.linearize`` operator), but on the dinosaur
 (16222 inlier observations, K fixed) unpreconditioned CG on ``J^T J + lambda I`` did not reach
 ``rtol = 1e-6`` within 50 or 200 iterations (points and cameras live on very different scales), the
 linear solve then reported ``max_steps_reached`` and optimistix stopped after one step with the RMS
-unchanged (0.4951 px). The exact Schur step below converges to 0.4336 px in about 50 iterations of a
-few tens of milliseconds. The small problems use optimistix.
+unchanged (0.4951 px); the exact Schur step converges (to 0.4336 px). The small problems use optimistix.
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ import numpy as np
 import optimistix as optx
 
 from .problems.normalise import as_finite_array, as_index_array, hartley_transform, normalised_camera_scale
+from .solvers import schur
+from .solvers.precision import require_x64
 
 __all__ = [
     "PointRefineResult",
@@ -363,30 +365,7 @@ def _obs_jacobians(theta, X, M0, t0, uv):
     return r, J[:, :, :dc], J[:, :, dc:]
 
 
-def _inv3(V: jnp.ndarray) -> jnp.ndarray:
-    """Batched 3x3 inverse by the adjugate (the blocks are symmetric positive definite)."""
-    a, b, c = V[:, 0, 0], V[:, 0, 1], V[:, 0, 2]
-    d, e, f = V[:, 1, 0], V[:, 1, 1], V[:, 1, 2]
-    g, h, i = V[:, 2, 0], V[:, 2, 1], V[:, 2, 2]
-    co = jnp.stack(
-        [
-            e * i - f * h,
-            c * h - b * i,
-            b * f - c * e,
-            f * g - d * i,
-            a * i - c * g,
-            c * d - a * f,
-            d * h - e * g,
-            b * g - a * h,
-            a * e - b * d,
-        ],
-        axis=1,
-    ).reshape(-1, 3, 3)
-    det = a * co[:, 0, 0] + b * co[:, 1, 0] + c * co[:, 2, 0]
-    return co / det[:, None, None]
-
-
-# Damping floors, relative to the largest diagonal entry of the camera (U) and point (V) blocks of J^T J. The
+# Damping floors, relative to the largest diagonal entry of the camera (V) and point (U) blocks of J^T J. The
 # camera parameters (rotation in radians, translation in scene units) have diagonal entries many orders of magnitude
 # apart, so a floor of 1e-12 of the largest entry outweighs the curvature of the smallest ones and makes the
 # iteration crawl along them (no dinosaur bundle adjustment met its convergence test in 200 steps); 1e-20 only guards
@@ -407,82 +386,71 @@ class _LMState(NamedTuple):
 
 
 def _residuals(theta, X, data):
-    M0, t0, cam, pt, uv = data[:5]
+    M0, t0, cam, pt, uv = data
     return _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv)
+
+
+def _jacobian_rows(theta, X, data, free_cam):
+    """``(r (2, N), coef (3 + dc, 2, N))``: the residuals and the Jacobian's rows in :mod:`.solvers.schur`'s layout
+    (observations last, the point's 3 columns before the camera's ``dc``), frozen camera parameters' columns 0."""
+    M0, t0, cam, pt, uv = data
+    r, A, B = _obs_jacobians(theta[cam], X[pt], M0[cam], t0[cam], uv)  # (N, 2), (N, 2, dc), (N, 2, 3)
+    coef = jnp.concatenate([B, A * free_cam[cam][:, None, :]], axis=2)
+    return r.T, jnp.transpose(coef, (2, 1, 0))
+
+
+def _damped(blocks, lam, floor):
+    """Marquardt's damping of ``(k, k, K)`` blocks: ``blocks + lam diag(blocks) + (1 + lam) f I`` with
+    ``f = floor max(diag)``, i.e. ``lam (diag + f) + f`` on the diagonal (``f`` guards exact zeros)."""
+    f = floor * (jnp.max(jnp.stack([blocks[i, i] for i in range(blocks.shape[0])])) + 1e-300)
+    return schur.regularised(blocks, lam, (1.0 + lam) * f)
+
+
+def _lm_step(coef, r, layout, lam, num_points: int, num_cameras: int):
+    """The Levenberg-Marquardt step ``(dX (3, P), dT (dc, C))`` and gradient ``(gX, gT)`` for the Jacobian rows
+    ``coef`` and residuals ``r`` (:func:`_jacobian_rows`): ``(J^T J + damping) delta = -J^T r`` with each block of
+    ``J^T J`` damped by :func:`_damped`, solved through the reduced camera system (:func:`.solvers.schur.eliminate`,
+    Cholesky). A frozen parameter's column of ``J`` is 0, so its row of the system holds only its damping and its
+    step is 0 (a camera with every parameter frozen, like a point with no observation, gets an identity block)."""
+    P, C = num_points, num_cameras
+    weight = jnp.ones_like(r)
+    blocks = schur.normal_blocks(coef, layout, weight, P, C)
+    gX, gT = schur.adjoint(coef, layout, r, P, C)
+    U = _damped(blocks.U, lam, POINT_DAMPING_FLOOR)
+    V = _damped(blocks.V, lam, CAMERA_DAMPING_FLOOR)
+    f = schur.eliminate(coef, layout, weight, blocks, U, V, "cholesky")
+    dX, dT = schur.reduced_solve(f, -gX, -gT)
+    return dX, dT, gX, gT
 
 
 @partial(jax.jit, static_argnames=("num_cameras", "num_points"))
 def _schur_lm(
-    theta0, X0, data, free_cam, *, num_cameras: int, num_points: int, max_steps: int, ftol: float, xtol: float
+    theta0, X0, data, layout, free_cam, *, num_cameras: int, num_points: int, max_steps: int, ftol: float, xtol: float
 ):
     """Levenberg-Marquardt with the points eliminated by a Schur complement (one jitted while loop).
 
-    Per observation ``k`` (camera ``c = c_k``, point ``j = p_k``) the Jacobian has blocks
-    ``A_k = dr_k / dtheta_c`` (``2 x d_c``) and ``B_k = dr_k / dX_j`` (``2 x 3``). The Gauss-Newton
-    matrix ``J^T J`` is ``[[U, W], [W^T, V]]`` with ``U_c = sum_k A_k^T A_k`` and ``V_j = sum_k
-    B_k^T B_k`` block diagonal and ``W_cj = sum_{k in (c, j)} A_k^T B_k``; gradients ``g_c = sum A_k^T r_k``,
-    ``g_j = sum B_k^T r_k``. Marquardt damping ``U* = U + lambda diag(U)``, ``V* = V + lambda diag(V)``
-    (plus a tiny floor), and the step solves
-
-        (U* - W V*^{-1} W^T) dtheta = -g_c + W V*^{-1} g_p,    dX_j = V*_j^{-1} (-g_j - W_.j^T dtheta).
-
-    ``W V*^{-1} W^T`` is assembled over the precomputed pairs ``(a, b)`` of observations of the same
-    point (``sum_j k_j^2`` of them) into the dense ``(d_c C)^2`` reduced camera system, solved by a
-    Cholesky factorisation after symmetric Jacobi scaling. Frozen camera parameters (the gauge) have
-    identity rows. Step acceptance uses the gain ratio ``rho = (F - F_new) / (L(0) - L(delta))`` with
-    ``L(0) - L(delta) = -g^T delta - ||J delta||^2 / 2``, and Nielsen's update of ``lambda``.
-    Stops when an accepted step lowers ``F`` by less than ``ftol F`` or ``||delta|| <= xtol (||x|| +
-    xtol)``, or after ``max_steps`` trial steps.
-
-    One function on purpose: the body of one jitted ``while_loop`` whose carry (parameters, damping, cost) the Schur
-    solve and the acceptance test share.
+    Per observation ``k`` the Jacobian has a ``2 x 3`` point block and a ``2 x d_c`` camera block; the Gauss-Newton
+    matrix ``J^T J`` is ``[[U, W], [W^T, V]]`` with ``U`` (3x3 per point) and ``V`` (``d_c x d_c`` per camera) block
+    diagonal. Each step (:func:`_lm_step`) damps the blocks, ``U* = U + lambda diag(U)``, ``V* = V + lambda diag(V)``
+    (plus a tiny floor), and solves the reduced camera system ``(V* - W^T U*^-1 W) dtheta = -g_c + W^T U*^-1 g_p``,
+    then ``dX = U*^-1 (-g_p - W dtheta)`` point by point (:mod:`.solvers.schur`, the interior point's code, dense
+    Cholesky on the ``(d_c C)^2`` system). Frozen camera parameters (the gauge) have zero Jacobian columns and take
+    no step. Step acceptance uses the gain ratio ``rho = (F - F_new) / (L(0) - L(delta))`` with ``L(0) - L(delta) =
+    -g^T delta - ||J delta||^2 / 2``, and Nielsen's update of ``lambda``. Stops when an accepted step lowers ``F`` by
+    less than ``ftol F`` or ``||delta|| <= xtol (||x|| + xtol)``, or after ``max_steps`` trial steps.
     """
-    M0, t0, cam, pt, uv, pair_a, pair_b = data
     C, P = num_cameras, num_points
-    dc = theta0.shape[1]
-    n_cam = C * dc
-    free = free_cam.reshape(-1)
 
     def cost_of(theta, X):
         r = _residuals(theta, X, data)
         return 0.5 * jnp.sum(r * r)
 
     def body(s: _LMState) -> _LMState:
-        r, A, B = _obs_jacobians(s.theta[cam], s.X[pt], M0[cam], t0[cam], uv)  # (N,2), (N,2,dc), (N,2,3)
-        A = A * free_cam[cam][:, None, :]
-        U = jax.ops.segment_sum(jnp.einsum("nki,nkj->nij", A, A), cam, C)
-        V = jax.ops.segment_sum(jnp.einsum("nki,nkj->nij", B, B), pt, P)
-        Wk = jnp.einsum("nki,nkj->nij", A, B)  # (N, dc, 3)
-        gc = jax.ops.segment_sum(jnp.einsum("nki,nk->ni", A, r), cam, C)
-        gp = jax.ops.segment_sum(jnp.einsum("nki,nk->ni", B, r), pt, P)
-        dU = jnp.diagonal(U, axis1=1, axis2=2)
-        dV = jnp.diagonal(V, axis1=1, axis2=2)
-        floor_c = CAMERA_DAMPING_FLOOR * (jnp.max(dU) + 1e-300)
-        floor_p = POINT_DAMPING_FLOOR * (jnp.max(dV) + 1e-300)
-        Dc = dU + floor_c
-        Dp = dV + floor_p
-        Vs = V + jax.vmap(jnp.diag)(s.lam * Dp + floor_p)
-        Vinv = _inv3(Vs)
-        Y = jnp.einsum("nij,njk->nik", Wk, Vinv[pt])  # (N, dc, 3) = W_k V*^{-1}
-        blocks = jnp.einsum("nij,nkj->nik", Y[pair_a], Wk[pair_b])
-        flat = jax.ops.segment_sum(blocks, cam[pair_a] * C + cam[pair_b], C * C)
-        S = -flat.reshape(C, C, dc, dc).transpose(0, 2, 1, 3).reshape(n_cam, n_cam)
-        Us = U + jax.vmap(jnp.diag)(s.lam * Dc + floor_c)
-        idx = jnp.arange(C)[:, None] * dc + jnp.arange(dc)[None, :]
-        S = S.at[idx[:, :, None], idx[:, None, :]].add(Us)
-        rhs = -gc + jax.ops.segment_sum(jnp.einsum("nij,nj->ni", Y, gp[pt]), cam, C)
-        rhs = rhs.reshape(-1) * free
-        S = S * free[:, None] * free[None, :] + jnp.diag(1.0 - free)
-        d = jnp.sqrt(jnp.abs(jnp.diagonal(S)))
-        d = jnp.where(d > 0, d, 1.0)
-        Sn = S / d[:, None] / d[None, :]
-        dtheta = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(Sn), rhs / d) / d
-        dtheta = (dtheta * free).reshape(C, dc)
-        wtd = jax.ops.segment_sum(jnp.einsum("nij,ni->nj", Wk, dtheta[cam]), pt, P)
-        dX = jnp.einsum("pij,pj->pi", Vinv, -gp - wtd)
-        # predicted decrease L(0) - L(delta) = -g^T delta - ||J delta||^2 / 2
-        Jd = jnp.einsum("nki,ni->nk", A, dtheta[cam]) + jnp.einsum("nki,ni->nk", B, dX[pt])
-        pred = -(jnp.sum(gc * dtheta) + jnp.sum(gp * dX)) - 0.5 * jnp.sum(Jd * Jd)
+        r, coef = _jacobian_rows(s.theta, s.X, data, free_cam)
+        dX, dT, gX, gT = _lm_step(coef, r, layout, s.lam, P, C)
+        Jd = schur.forward(coef, layout, dX, dT)
+        pred = -(jnp.sum(gT * dT) + jnp.sum(gX * dX)) - 0.5 * jnp.sum(Jd * Jd)
+        dtheta, dX = dT.T, dX.T
         theta_new, X_new = s.theta + dtheta, s.X + dX
         cost_new = cost_of(theta_new, X_new)
         ok = jnp.isfinite(cost_new) & jnp.all(jnp.isfinite(dX)) & jnp.all(jnp.isfinite(dtheta))
@@ -516,20 +484,8 @@ def _schur_lm(
     start = cost0 <= 1e-30
     state = _LMState(theta0, X0, cost0, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), start, start)
     state = jax.lax.while_loop(cond, body, state)
-    cameras = jax.vmap(_camera_matrix)(state.theta, M0, t0)
+    cameras = jax.vmap(_camera_matrix)(state.theta, *data[:2])
     return state, cost0, cameras
-
-
-def _observation_pairs(point_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All ordered pairs ``(a, b)`` of observations of the same point (``sum_j k_j^2`` of them)."""
-    order = np.argsort(point_idx, kind="stable")
-    counts = np.bincount(point_idx)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    k = counts[point_idx[order]]
-    a = np.repeat(order, k)
-    offset = np.arange(a.size) - np.repeat(np.cumsum(k) - k, k)
-    b = order[np.repeat(starts[point_idx[order]], k) + offset]
-    return a.astype(np.int32), b.astype(np.int32)
 
 
 def refine_structure_and_motion(
@@ -580,7 +536,10 @@ def refine_structure_and_motion(
     Raises:
         ValueError: on non-finite or mis-shaped input (naming the argument), mismatched lengths,
             indices out of range, no inlier, or a singular camera.
+        Float64Required: when 64-bit floats are disabled in JAX (the steps are solved in float64, as the
+            interior point's; the caller enables it, the library does not).
     """
+    require_x64("refine_structure_and_motion")
     cameras0 = as_finite_array(cameras0, "cameras0", (None, 3, 4))
     points0 = as_finite_array(points0, "points0", (None, 3))
     uv = as_finite_array(uv, "uv", (None, 2))
@@ -617,14 +576,14 @@ def refine_structure_and_motion(
         if not fix_intrinsics:
             # plane-at-infinity gauge of the projective ambiguity: K of camera i stays fixed too
             free[i, 6:] = 0.0
-    pair_a, pair_b = _observation_pairs(pt)
-    data = tuple(jnp.asarray(a) for a in (M0, t0, cam.astype(np.int32), pt.astype(np.int32), obs, pair_a, pair_b))
+    data = tuple(jnp.asarray(a) for a in (M0, t0, cam.astype(np.int32), pt.astype(np.int32), obs))
     theta0 = jnp.zeros((C, dc))
     X0 = jnp.asarray(points0)
     state, cost0, cams = _schur_lm(
         theta0,
         X0,
         data,
+        schur.make_layout(pt, cam, C),
         jnp.asarray(free),
         num_cameras=C,
         num_points=P,

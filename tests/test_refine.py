@@ -208,6 +208,66 @@ def test_structure_and_motion_from_known_rotation_decode(sfm_data):
     assert res.rms_after == pytest.approx(expected_rms(SIGMA, 6 * (C - 1) - 1 + 3 * P, n), rel=0.2)
 
 
+@pytest.mark.parametrize("dc", [6, 11])
+def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
+    """One Levenberg-Marquardt step through the reduced camera system (``schur``) against the dense solve of
+    ``(J^T J + damping) delta = -J^T r`` with ``J`` formed from the same rows: each side's diagonal raised by
+    ``lam (d + f) + f`` (``f`` its floor times its largest ``d``), frozen parameters' rows and columns the identity's.
+    Camera 0 and one parameter of camera 1 are frozen, and point 5 has no observation."""
+    import jax.numpy as jnp
+
+    from dualoutlier_jax import refine as R
+    from dualoutlier_jax.solvers import schur
+
+    scene, cams0, points0 = sfm_data
+    keep = scene.point_idx != 5
+    cam, pt, uv = scene.cam_idx[keep], scene.point_idx[keep], scene.uv[keep]
+    C, P, N, lam = cams0.shape[0], points0.shape[0], int(keep.sum()), 0.03
+    rng = np.random.default_rng(2)
+    free = np.ones((C, dc))
+    free[0], free[1, 4] = 0.0, 0.0
+    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv))
+    theta = jnp.asarray(1e-3 * rng.normal(size=(C, dc)))
+    r, coef = R._jacobian_rows(theta, jnp.asarray(points0), data, jnp.asarray(free))
+    layout = schur.make_layout(pt, cam, C)
+    dX, dT, gX, gT = R._lm_step(coef, r, layout, lam, P, C)
+
+    coef, r = np.asarray(coef), np.asarray(r)
+    J = np.zeros((2, N, 3 * P + dc * C))
+    for k in range(2):
+        for i in range(3):
+            J[k, np.arange(N), 3 * pt + i] = coef[i, k]
+        for j in range(dc):
+            J[k, np.arange(N), 3 * P + dc * cam + j] = coef[3 + j, k]
+    J = J.reshape(2 * N, -1)
+    g = J.T @ r.reshape(-1)
+    M = J.T @ J
+    d = np.diag(M).copy()
+    for side, floor in ((slice(0, 3 * P), R.POINT_DAMPING_FLOOR), (slice(3 * P, None), R.CAMERA_DAMPING_FLOOR)):
+        f = floor * d[side].max()
+        M[side, side] += np.diag(lam * (d[side] + f) + f)
+    frozen = np.concatenate([np.zeros(3 * P, bool), free.reshape(-1) == 0])
+    M[frozen], M[:, frozen] = 0.0, 0.0
+    M[frozen, frozen] = 1.0
+    delta = np.linalg.solve(M, -g)
+
+    np.testing.assert_allclose(np.concatenate([np.asarray(gX).T.reshape(-1), np.asarray(gT).T.reshape(-1)]), g)
+    ours = np.concatenate([np.asarray(dX).T.reshape(-1), np.asarray(dT).T.reshape(-1)])
+    assert np.all(ours[frozen] == 0.0) and np.all(ours[3 * 5 : 3 * 6] == 0.0)
+    np.testing.assert_allclose(ours, delta, rtol=0, atol=1e-9 * np.abs(delta).max())
+    assert np.abs(delta).max() > 1e-3  # a real step, not a zero one
+
+
+def test_structure_and_motion_requires_float64(sfm_data):
+    import jax
+
+    from dualoutlier_jax import Float64Required
+
+    scene, cams0, points0 = sfm_data
+    with jax.enable_x64(False), pytest.raises(Float64Required, match="refine_structure_and_motion"):
+        refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, points0)
+
+
 def test_structure_and_motion_bad_input(sfm_data):
     scene, cams0, points0 = sfm_data
     args = (cams0, scene.cam_idx, scene.point_idx, scene.uv, points0)

@@ -22,10 +22,15 @@ class Float64Required(RuntimeError):
     """Raised by the solving entry points when 64-bit floats are disabled or the problem holds float32 data."""
 
 
-def require_float64(problem, caller: str) -> None:
-    """Raise :class:`Float64Required` unless x64 is enabled and ``problem``'s coefficients are float64."""
+def require_x64(caller: str) -> None:
+    """Raise :class:`Float64Required` unless 64-bit floats are enabled in JAX."""
     if not jax.config.jax_enable_x64:
         raise Float64Required(f"{caller} solves in float64 but 64-bit floats are disabled in JAX: {HOW}")
+
+
+def require_float64(problem, caller: str) -> None:
+    """Raise :class:`Float64Required` unless x64 is enabled and ``problem``'s coefficients are float64."""
+    require_x64(caller)
     if jnp.dtype(problem.A.dtype) != jnp.dtype(jnp.float64):
         raise Float64Required(
             f"{caller}: problem holds {problem.A.dtype} coefficients; {HOW} "

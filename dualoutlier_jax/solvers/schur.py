@@ -94,7 +94,8 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
 # blocks ``(3, 3, P)``, ``(k, k, C)`` and ``(3, k, N)``, unknowns ``(3, P)`` and ``(k, C)``. Every small contraction
 # (over the rows of an observation, or within a block) is written out term by term on whole ``N``-long vectors: XLA's
 # CPU code reduces a small non-minor axis (``jnp.sum(..., axis=0)`` of a ``(6, N)`` array) 10-40x slower than the
-# same sum unrolled.
+# same sum unrolled. Blocks with a side longer than 3 (bundle adjustment's camera blocks) are contracted by
+# ``jnp.einsum`` instead, which XLA lowers to dot products that run and compile faster than that many unrolled terms.
 
 
 def _gather(v: jax.Array, index: jax.Array) -> jax.Array:
@@ -134,13 +135,6 @@ def adjoint(coef: jax.Array, layout: Layout, v: jax.Array, num_points: int, num_
     R = v.shape[0]
     local = jnp.stack([_row_sum([v[k] * coef[q, k] for k in range(R)]) for q in range(coef.shape[0])])
     return _scatter(local[:3], layout.point, num_points), _scatter(local[3:], layout.camera, num_cameras)
-
-
-def _inverse(M: jax.Array) -> jax.Array:
-    """Inverses of symmetric positive definite blocks ``(k, k, K)``: :func:`_inverse3` for ``k = 3``, else LU."""
-    if M.shape[0] == 3:
-        return _inverse3(M)
-    return jnp.transpose(jnp.linalg.inv(jnp.transpose(M, (2, 0, 1))), (1, 2, 0))
 
 
 def _inverse3(M: jax.Array) -> jax.Array:
@@ -190,6 +184,8 @@ def _outer(a: jax.Array, b: jax.Array, weight: jax.Array) -> jax.Array:
     """``sum_k weight[k] a[i, k] b[j, k]`` as ``(n, m, N)`` for ``a (n, r, N)``, ``b (m, r, N)``, ``weight (r, N)``
     (the weight applied inside each term: a weighted copy of ``a`` would be a ``(n, r, N)`` temporary, 144 MB at a
     million observations)."""
+    if max(a.shape[0], b.shape[0]) > 3:
+        return jnp.einsum("irn,jrn,rn->ijn", a, b, weight)
     R = a.shape[1]
     term = lambda i, j, k: weight[k] * a[i, k] * b[j, k]  # noqa: E731
     rows, cols = range(a.shape[0]), range(b.shape[0])
@@ -198,6 +194,8 @@ def _outer(a: jax.Array, b: jax.Array, weight: jax.Array) -> jax.Array:
 
 def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
     """Blockwise ``a @ b`` for ``(n, l, K)`` and ``(l, m, K)`` blocks."""
+    if max(a.shape[0], b.shape[1]) > 3:
+        return jnp.einsum("ilK,ljK->ijK", a, b)
     rows, inner, cols = range(a.shape[0]), range(a.shape[1]), range(b.shape[1])
     return jnp.stack([jnp.stack([_row_sum([a[i, k] * b[k, j] for k in inner]) for j in cols]) for i in rows])
 
@@ -216,7 +214,7 @@ def _diagonal(blocks: jax.Array) -> jax.Array:
     return jnp.stack([blocks[i, i] for i in range(blocks.shape[0])])
 
 
-def _regularised(blocks: jax.Array, relative: float, floor: jax.Array) -> jax.Array:
+def regularised(blocks: jax.Array, relative: float, floor: jax.Array) -> jax.Array:
     """``blocks + relative diag + floor I`` for ``(k, k, K)`` blocks."""
     eye = jnp.eye(blocks.shape[0], dtype=blocks.dtype)[:, :, None]
     return blocks + eye * (relative * _diagonal(blocks) + floor)[None, :, :]
@@ -249,7 +247,7 @@ def factor(
     blocks = normal_blocks(coef, layout, D, num_points, num_cameras)
     largest = jnp.max(jnp.stack([jnp.max(_diagonal(b)) for b in blocks[:2]]))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
-    U_reg, V_reg = (_regularised(b, relative, scaled_floor) for b in blocks[:2])
+    U_reg, V_reg = (regularised(b, relative, scaled_floor) for b in blocks[:2])
     return eliminate(coef, layout, D, blocks, U_reg, V_reg, camera_solver)
 
 
@@ -262,6 +260,8 @@ def eliminate(coef, layout: Layout, D, blocks: Blocks, U_reg, V_reg, camera_solv
     if camera_solver not in CAMERA_SOLVERS:
         raise ValueError(f"camera_solver must be one of {CAMERA_SOLVERS}, got {camera_solver!r}")
     (U, V, W), (k, _, C) = blocks, blocks.V.shape
+    if camera_solver == "cg" and k != 3:
+        raise ValueError(f"camera_solver 'cg' takes 3x3 camera blocks (its preconditioner's inverses), got {k}x{k}")
     empty_X, empty_T = (_row_sum(list(_diagonal(b))) <= 0 for b in (U, V))
 
     def identity(empty, b):
@@ -279,7 +279,7 @@ def eliminate(coef, layout: Layout, D, blocks: Blocks, U_reg, V_reg, camera_solv
         diagonal = _pair_sums(W, Y, layout, lambda block: jnp.where(block // C == block % C, block // C, C), C)
         diagonal = diagonal.reshape(k, k, C)
         camera = V_reg - (diagonal + _transpose(diagonal))
-        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse(0.5 * (camera + _transpose(camera)))
+        chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (camera + _transpose(camera)))
     return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V, V_reg, camera_inv)
 
 
