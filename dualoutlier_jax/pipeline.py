@@ -23,6 +23,7 @@ from .problems.known_rotation import decode_known_rotation, known_rotation_probl
 from .problems.rows import rows_per_measurement
 from .refine import refine_structure_and_motion, triangulate_linear
 from .sfm.readmit import l1_readmit
+from .solvers.precision import require_x64
 from .solvers.results import ProgramSolution, Status, failed_solution
 
 METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat", "l1-readmit")
@@ -144,7 +145,9 @@ def structure_and_motion(
 ) -> SfmResult:
     """Outlier removal on the known-rotation problem, then bundle adjustment on the inliers, started from
     the known-rotation cameras ``[Q_i | t_i]`` and the points re-triangulated linearly in them. ``backend``
-    defaults to ``"ipm"`` for ``norm="linf"`` and ``"pdhg"`` for ``"l2"`` (the interior point solves LPs only)."""
+    defaults to ``"ipm"`` for ``norm="linf"`` and ``"pdhg"`` for ``"l2"`` (the interior point solves LPs only).
+    Raises :class:`~dualoutlier_jax.Float64Required` first, before any work, when 64-bit floats are disabled."""
+    require_x64("pipeline.structure_and_motion")
     cameras = np.asarray(cameras, dtype=np.float64)
     cam_idx = np.asarray(cam_idx)
     point_idx = np.asarray(point_idx)

@@ -406,18 +406,20 @@ def _damped(blocks, lam, floor):
     return schur.regularised(blocks, lam, (1.0 + lam) * f)
 
 
-def _lm_step(coef, r, layout, lam, num_points: int, num_cameras: int):
+def _lm_step(coef, r, layout, free, lam, num_points: int, num_cameras: int):
     """The Levenberg-Marquardt step ``(dX (3, P), dT (dc, C))`` and gradient ``(gX, gT)`` for the Jacobian rows
     ``coef`` and residuals ``r`` (:func:`_jacobian_rows`): ``(J^T J + damping) delta = -J^T r`` with each block of
     ``J^T J`` damped by :func:`_damped`, solved through the reduced camera system (:func:`.solvers.schur.eliminate`,
-    Cholesky). A frozen parameter's column of ``J`` is 0, so its row of the system holds only its damping and its
-    step is 0 (a camera with every parameter frozen, like a point with no observation, gets an identity block)."""
+    Cholesky). A frozen parameter (``free (dc, C)`` 0) has a zero column of ``J``, so its row of the system is
+    decoupled; 1 is added to its diagonal (a pivot that no scale of the data can flush to 0), and its step is 0. A
+    camera with every parameter frozen, like a point with no observation, gets an identity block."""
     P, C = num_points, num_cameras
     weight = jnp.ones_like(r)
     blocks = schur.normal_blocks(coef, layout, weight, P, C)
     gX, gT = schur.adjoint(coef, layout, r, P, C)
     U = _damped(blocks.U, lam, POINT_DAMPING_FLOOR)
     V = _damped(blocks.V, lam, CAMERA_DAMPING_FLOOR)
+    V = V + jnp.eye(V.shape[0], dtype=V.dtype)[:, :, None] * (1.0 - free)[None, :, :]
     f = schur.eliminate(coef, layout, weight, blocks, U, V, "cholesky")
     dX, dT = schur.reduced_solve(f, -gX, -gT)
     return dX, dT, gX, gT
@@ -447,7 +449,7 @@ def _schur_lm(
 
     def body(s: _LMState) -> _LMState:
         r, coef = _jacobian_rows(s.theta, s.X, data, free_cam)
-        dX, dT, gX, gT = _lm_step(coef, r, layout, s.lam, P, C)
+        dX, dT, gX, gT = _lm_step(coef, r, layout, free_cam.T, s.lam, P, C)
         Jd = schur.forward(coef, layout, dX, dT)
         pred = -(jnp.sum(gT * dT) + jnp.sum(gX * dX)) - 0.5 * jnp.sum(Jd * Jd)
         dtheta, dX = dT.T, dX.T

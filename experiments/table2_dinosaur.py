@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared/data/oxford_dinosaur"))
     parser.add_argument("--methods", default="l1,iterated-dual")
-    parser.add_argument("--backend", default="exact", choices=("exact", "pdhg", "ipm"))
+    parser.add_argument("--backend", default="exact", choices=("exact", "pdhg", "ipm", "rcs"))
     parser.add_argument("--delta", type=float, default=5.0)
     parser.add_argument("--out", default="experiments/results/table2")
     parser.add_argument("--linf-only", action="store_true", help=f"--methods {LINF_METHODS}, output tag _linf")

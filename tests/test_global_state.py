@@ -37,7 +37,8 @@ scene = paper_homography_scene(0, num_points=20)
 problem = dj.homography_problem(scene.src, scene.dst, 5.0)
 report = {"dtype": str(problem.A.dtype)}
 for name, call in (("l1", lambda: dj.l1(problem)), ("iterated_dual", lambda: dj.iterated_dual(problem)),
-                   ("remove_outliers", lambda: dj.remove_outliers(problem))):
+                   ("remove_outliers", lambda: dj.remove_outliers(problem)),
+                   ("iterated_linf", lambda: dj.iterated_linf(problem))):
     try:
         call()
         report[name] = "no error"
@@ -103,7 +104,7 @@ def test_import_changes_no_global_state():
 def test_with_x64_off_the_solvers_say_how_to_enable_it_and_the_cli_runs():
     report = _run(X64_OFF)
     assert report["dtype"] == "float32"
-    for name in ("l1", "iterated_dual", "remove_outliers"):
+    for name in ("l1", "iterated_dual", "remove_outliers", "iterated_linf"):
         assert "jax_enable_x64" in report[name] and "enable_x64" in report[name], report[name]
     assert report["cli"] == 0  # the application enables float64 for its own run
     assert report["x64_after_cli"] is False

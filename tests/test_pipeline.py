@@ -36,3 +36,16 @@ def test_pipeline_without_ba_and_bad_method():
     assert result.rms_after_ba is None and result.cameras is None
     with pytest.raises(ValueError, match="method"):
         structure_and_motion(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, method="ransac")
+
+
+def test_pipeline_without_float64_says_so_before_any_work():
+    """The whole pipeline solves in float64: with 64-bit floats disabled it raises at once, naming itself, rather
+    than remove outliers in float32 and fail at the bundle adjustment."""
+    import jax
+
+    from dualoutlier_jax import Float64Required
+
+    scene = known_rotation_scene(11, num_cameras=4, num_points=20, outlier_fraction=0.1, noise_px=0.5)
+    for method in METHODS:
+        with jax.enable_x64(False), pytest.raises(Float64Required, match="structure_and_motion.*jax_enable_x64"):
+            structure_and_motion(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, method=method)

@@ -230,7 +230,7 @@ def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     theta = jnp.asarray(1e-3 * rng.normal(size=(C, dc)))
     r, coef = R._jacobian_rows(theta, jnp.asarray(points0), data, jnp.asarray(free))
     layout = schur.make_layout(pt, cam, C)
-    dX, dT, gX, gT = R._lm_step(coef, r, layout, lam, P, C)
+    dX, dT, gX, gT = R._lm_step(coef, r, layout, jnp.asarray(free.T), lam, P, C)
 
     coef, r = np.asarray(coef), np.asarray(r)
     J = np.zeros((2, N, 3 * P + dc * C))
@@ -256,6 +256,14 @@ def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     assert np.all(ours[frozen] == 0.0) and np.all(ours[3 * 5 : 3 * 6] == 0.0)
     np.testing.assert_allclose(ours, delta, rtol=0, atol=1e-9 * np.abs(delta).max())
     assert np.abs(delta).max() > 1e-3  # a real step, not a zero one
+
+    # The same system at a scale where 1e-20 of the largest diagonal entry is below float64's smallest normal number
+    # (XLA's CPU code flushes it to 0): the frozen parameters' pivots must not depend on the data's scale.
+    tiny = 1e-148
+    assert R.CAMERA_DAMPING_FLOOR * np.diag(J.T @ J).max() * tiny**2 < np.finfo(np.float64).tiny
+    scaled = R._lm_step(jnp.asarray(tiny * coef), jnp.asarray(tiny * r), layout, jnp.asarray(free.T), lam, P, C)
+    scaled = np.concatenate([np.asarray(scaled[0]).T.reshape(-1), np.asarray(scaled[1]).T.reshape(-1)])
+    np.testing.assert_allclose(scaled, ours, rtol=0, atol=1e-6 * np.abs(delta).max())
 
 
 def test_structure_and_motion_requires_float64(sfm_data):

@@ -43,6 +43,7 @@ import numpy as np
 
 from ..problems.fractional import Problem, denominators, depth_violations, map_over_batch, residual_ratios
 from ..solvers.certificates import certify_feasible, certify_infeasible
+from ..solvers.precision import require_float64
 from ..solvers.results import Status
 from .backends import resolve_backend
 from .result import OutlierRemovalResult, RemovalStatus, checked_status
@@ -190,6 +191,7 @@ def iterated_linf(
     One function on purpose: both baselines (bisection, Gugat) share its outer removal loop, certificates and
     result; only the inner search differs.
     """
+    require_float64(problem, "dualoutlier_jax.iterated_linf")
     if inner not in INNER_METHODS:
         raise ValueError(f"inner must be one of {INNER_METHODS}, got {inner!r}")
     if problem.batch_shape:

@@ -18,19 +18,26 @@ HOW = (
 )
 
 
+# For the entry points that take arrays, not a built problem (the bundle adjustment).
+HOW_FOR_A_CALL = (
+    "enable 64-bit floats: jax.config.update('jax_enable_x64', True) at the start of the program, the environment "
+    "variable JAX_ENABLE_X64=1, or `with jax.enable_x64(True):` around the call"
+)
+
+
 class Float64Required(RuntimeError):
     """Raised by the solving entry points when 64-bit floats are disabled or the problem holds float32 data."""
 
 
-def require_x64(caller: str) -> None:
-    """Raise :class:`Float64Required` unless 64-bit floats are enabled in JAX."""
+def require_x64(caller: str, how: str = HOW_FOR_A_CALL) -> None:
+    """Raise :class:`Float64Required` unless 64-bit floats are enabled in JAX (``how``: what the message advises)."""
     if not jax.config.jax_enable_x64:
-        raise Float64Required(f"{caller} solves in float64 but 64-bit floats are disabled in JAX: {HOW}")
+        raise Float64Required(f"{caller} solves in float64 but 64-bit floats are disabled in JAX: {how}")
 
 
 def require_float64(problem, caller: str) -> None:
     """Raise :class:`Float64Required` unless x64 is enabled and ``problem``'s coefficients are float64."""
-    require_x64(caller)
+    require_x64(caller, HOW)
     if jnp.dtype(problem.A.dtype) != jnp.dtype(jnp.float64):
         raise Float64Required(
             f"{caller}: problem holds {problem.A.dtype} coefficients; {HOW} "

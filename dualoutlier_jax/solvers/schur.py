@@ -1,4 +1,4 @@
-"""Normal equations of known-rotation LPs through the reduced camera system (``jnp``, jit-able, float64).
+"""Normal equations with point and camera blocks through the reduced camera system (``jnp``, jit-able, float64).
 
 Every row of observation ``i`` touches the 3 columns of its point ``p_i`` and the ``k`` columns of its camera
 ``c_i``: ``k = 3`` translations in a known-rotation LP, ``k = 6`` or 11 camera parameters in bundle adjustment
@@ -94,8 +94,9 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
 # blocks ``(3, 3, P)``, ``(k, k, C)`` and ``(3, k, N)``, unknowns ``(3, P)`` and ``(k, C)``. Every small contraction
 # (over the rows of an observation, or within a block) is written out term by term on whole ``N``-long vectors: XLA's
 # CPU code reduces a small non-minor axis (``jnp.sum(..., axis=0)`` of a ``(6, N)`` array) 10-40x slower than the
-# same sum unrolled. Blocks with a side longer than 3 (bundle adjustment's camera blocks) are contracted by
-# ``jnp.einsum`` instead, which XLA lowers to dot products that run and compile faster than that many unrolled terms.
+# same sum unrolled. The block products (:func:`_outer`, :func:`_matmul`) of blocks with a side longer than 3
+# (bundle adjustment's camera blocks) are contracted by ``jnp.einsum`` instead, which XLA lowers to dot products that
+# run and compile faster than that many unrolled terms; products with vectors stay written out.
 
 
 def _gather(v: jax.Array, index: jax.Array) -> jax.Array:
