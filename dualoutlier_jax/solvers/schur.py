@@ -289,15 +289,24 @@ def _pair_sums(W: jax.Array, Y: jax.Array, layout: Layout, target, size: int) ->
     summed by ``target(pair_block)``, one chunk of pairs at a time; out-of-range targets are dropped.
 
     Each unordered pair once: the coupling ``W^T U^-1 W`` is ``H + H^T`` for the sum ``H`` of these blocks (the
-    transposed blocks being the pairs' other order)."""
-
-    def chunk(k, total):
-        a, b = layout.pair_a[k], layout.pair_b[k]
-        pairs = _matmul(_transpose(W[:, :, a]), Y[:, :, b]) * jnp.where(a == b, 0.5, 1.0)
-        return total.at[:, target(layout.pair_block[k])].add(pairs.reshape(pairs.shape[0] ** 2, -1), mode="drop")
-
+    transposed blocks being the pairs' other order). Camera blocks wider than 3 are formed by ``jnp.einsum`` with the
+    pairs first and scattered a block (a row of ``k * k``) at a time, which XLA's CPU code runs faster than ``k * k``
+    scatters of single entries."""
     k = W.shape[1]
-    return jax.lax.fori_loop(0, layout.pair_a.shape[0], chunk, jnp.zeros((k * k, size), W.dtype))
+    wide = k > 3
+
+    def chunk(c, total):
+        a, b = layout.pair_a[c], layout.pair_b[c]
+        half = jnp.where(a == b, 0.5, 1.0)
+        if wide:
+            pairs = jnp.einsum("lin,ljn->nij", W[:, :, a], Y[:, :, b]) * half[:, None, None]
+            return total.at[target(layout.pair_block[c])].add(pairs.reshape(-1, k * k), mode="drop")
+        pairs = _matmul(_transpose(W[:, :, a]), Y[:, :, b]) * half
+        return total.at[:, target(layout.pair_block[c])].add(pairs.reshape(k * k, -1), mode="drop")
+
+    start = jnp.zeros((size, k * k) if wide else (k * k, size), W.dtype)
+    total = jax.lax.fori_loop(0, layout.pair_a.shape[0], chunk, start)
+    return total.T if wide else total
 
 
 def _block_diagonal(blocks: jax.Array) -> jax.Array:
