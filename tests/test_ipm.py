@@ -1,7 +1,6 @@
 """The sparse interior-point backend (``backend="ipm"``): the standard-form method against HiGHS, both programs
 against the exact backend on the same rows, both algorithms certified, errors, and the dinosaur (slow)."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,6 @@ import scipy.sparse as sp
 from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host, resolve_backend
 from dualoutlier_jax.algorithms.support import certified_support
 from dualoutlier_jax.problems.homography import homography_problem
-from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
 from dualoutlier_jax.solvers.ipm import PROGRESS_WINDOW, STALL_WINDOW, IPMBackend, solve_standard_form, stalled
@@ -22,7 +20,6 @@ pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
 
-DINO = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford_dinosaur"
 
 
 def relative(a, b):
@@ -203,21 +200,8 @@ def test_bad_input(homography, sfm_problem):
         backend.solve(homography, "l1", active=np.zeros(homography.num_measurements, bool))
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
-def test_dinosaur_both_algorithms_certified():
-    """The known-rotation LP of the dinosaur (98,592 rows, 15,054 unknowns), where PDHG does not converge."""
-    from dualoutlier_jax.io import load_dinosaur
-
-    data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
-    problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
-    alg2 = l1_host(problem, "ipm")
-    assert alg2.status == RemovalStatus.CERTIFIED, alg2.message
-    assert 100 <= alg2.n_removed <= 120  # the exact optimum removes 108 (experiments/results/table2)
-    alg1 = iterated_dual_host(problem, "ipm")
-    assert alg1.status == RemovalStatus.CERTIFIED, alg1.message
-    assert all(c.valid for c in alg1.certificates)
-    assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
+# The dinosaur's two algorithms on ipm, certified: tests/test_rcs.py::test_dinosaur_matches_ipm runs them once for
+# both backends (each run of ipm's Algorithm 1 there takes about 35 s).
 
 
 def test_zero_weights_leave_the_l1_program(homography):

@@ -380,22 +380,26 @@ def test_errors(sfm_problem):
 @pytest.mark.slow
 @pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
 def test_dinosaur_matches_ipm():
-    """The dinosaur (16,432 observations, 36 cameras): Algorithm 2's objective and removed set equal ``ipm``'s (and
-    Algorithm 1's removed sets, step by step), every set certified."""
+    """The dinosaur (16,432 observations, 36 cameras, 98,592 rows, where PDHG does not converge): Algorithm 2's
+    objective and removed set equal ``ipm``'s (and Algorithm 1's removed sets, step by step), every set of both
+    backends certified. (This is also ``ipm``'s dinosaur test: one run of its two algorithms serves both.)"""
     from dualoutlier_jax.io import load_dinosaur
 
     data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
     ours, ipm = RCS.solve(problem, "l1"), IPMBackend().solve(problem, "l1")
     assert ours.status == 0 and relative(ours.value, ipm.value) <= 1e-8
-    alg2 = l1_host(problem, "rcs")
-    assert alg2.status == RemovalStatus.CERTIFIED, alg2.message
-    np.testing.assert_array_equal(alg2.inliers, l1_host(problem, "ipm").inliers)
-    alg1 = iterated_dual_host(problem, "rcs")
-    assert alg1.status == RemovalStatus.CERTIFIED, alg1.message
-    assert all(c.valid for c in alg1.certificates)
-    reference = iterated_dual_host(problem, "ipm")
-    assert [list(r) for r in alg1.removed_per_iteration] == [list(r) for r in reference.removed_per_iteration]
+    for backend in ("ipm", "rcs"):
+        alg2, alg1 = l1_host(problem, backend), iterated_dual_host(problem, backend)
+        for result in (alg2, alg1):
+            assert result.status == RemovalStatus.CERTIFIED, (backend, result.message)
+        assert 100 <= alg2.n_removed <= 120  # the exact optimum removes 108 (experiments/results/table2)
+        assert all(c.valid for c in alg1.certificates)
+        assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
+        if backend == "ipm":
+            reference = alg2, alg1
+    np.testing.assert_array_equal(alg2.inliers, reference[0].inliers)
+    assert [list(r) for r in alg1.removed_per_iteration] == [list(r) for r in reference[1].removed_per_iteration]
 
 
 FOUR_DEVICES = """
