@@ -1,7 +1,6 @@
 """The sparse interior-point backend (``backend="ipm"``): the standard-form method against HiGHS, both programs
 against the exact backend on the same rows, both algorithms certified, errors, and the dinosaur (slow)."""
 
-
 import numpy as np
 import pytest
 import scipy.optimize
@@ -19,7 +18,6 @@ from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scen
 pytest.importorskip("cvxpy")
 pytest.importorskip("highspy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
-
 
 
 def relative(a, b):
