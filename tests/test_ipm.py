@@ -1,5 +1,5 @@
 """The sparse interior-point backend (``backend="ipm"``): the standard-form method against HiGHS, both programs
-against the exact backend on the same rows, both algorithms certified, errors, and the dinosaur (slow)."""
+against the exact backend on the same rows, both algorithms certified, and errors (the dinosaur: test_rcs.py)."""
 
 import numpy as np
 import pytest
