@@ -21,7 +21,7 @@ from .algorithms.entry import remove_outliers
 from .algorithms.result import OutlierRemovalResult
 from .problems.known_rotation import decode_known_rotation, known_rotation_problem
 from .problems.rows import rows_per_measurement
-from .refine import refine_structure_and_motion, triangulate_linear
+from .refine import StructureRefineResult, refine_structure_and_motion, triangulate_linear
 from .sfm.readmit import l1_readmit
 from .solvers.precision import require_x64
 from .solvers.results import ProgramSolution, Status, failed_solution
@@ -208,17 +208,21 @@ def bundle_adjust_known_rotation(cameras, cam_idx, point_idx, uv, points, transl
     return refine_structure_and_motion(start_cameras, cam_idx, point_idx, uv, points, inliers, max_steps=max_steps)
 
 
-def rms_all_residuals(cameras, cam_idx, point_idx, uv, *, ba_max_steps: int = 100) -> float:
-    """The paper's "all residuals" row: bundle adjustment on every observation, from a linear
-    triangulation with the given cameras, RMS in pixels."""
+def bundle_adjust_all(cameras, cam_idx, point_idx, uv, *, ba_max_steps: int = 100) -> StructureRefineResult:
+    """The paper's "all residuals" row: bundle adjustment on every observation (of the points a linear
+    triangulation with the given cameras reaches), from that triangulation; RMS in pixels."""
     cameras = np.asarray(cameras, dtype=np.float64)
     points = triangulate_linear(cameras, cam_idx, point_idx, uv)
     usable = np.all(np.isfinite(points), axis=1)
     if not usable.all():
         points = np.where(usable[:, None], points, 0.0)
     mask = usable[np.asarray(point_idx)]
-    refined = refine_structure_and_motion(cameras, cam_idx, point_idx, uv, points, mask, max_steps=ba_max_steps)
-    return float(refined.rms_after)
+    return refine_structure_and_motion(cameras, cam_idx, point_idx, uv, points, mask, max_steps=ba_max_steps)
+
+
+def rms_all_residuals(cameras, cam_idx, point_idx, uv, *, ba_max_steps: int = 100) -> float:
+    """The RMS after :func:`bundle_adjust_all`, in pixels."""
+    return float(bundle_adjust_all(cameras, cam_idx, point_idx, uv, ba_max_steps=ba_max_steps).rms_after)
 
 
 def compare_methods(
@@ -249,9 +253,10 @@ def compare_methods(
 
     Returns:
         ``{"all_residuals": {...}, "rows": [...]}``: the bundle adjustment of every observation (the paper's
-        first row; ``rms_after_ba`` is ``None`` without ``bundle_adjust``), and one row per method with
-        ``method, removed, remaining, rms_after_ba, programs, seconds`` (outlier removal), ``ba_seconds``,
-        ``status``, ``certified``, ``capped``, ``message``, ``max_removed_per_step`` and ``inliers``.
+        first row; ``rms_after_ba`` and ``ba_converged`` are ``None`` without ``bundle_adjust``), and one row per
+        method with ``method, removed, remaining, rms_after_ba, programs, seconds`` (outlier removal),
+        ``ba_seconds``, ``ba_converged``, ``status``, ``certified``, ``capped``, ``message``,
+        ``max_removed_per_step`` and ``inliers``.
     """
     for method in methods:
         if method not in METHODS:
@@ -261,13 +266,14 @@ def compare_methods(
     backends = backends if isinstance(backends, dict) else {method: backends or "exact" for method in methods}
     uv = np.asarray(uv, dtype=np.float64)
     start = time.perf_counter()
-    all_rms = rms_all_residuals(cameras, cam_idx, point_idx, uv) if bundle_adjust else None
+    all_ba = bundle_adjust_all(cameras, cam_idx, point_idx, uv) if bundle_adjust else None
     out = {
         "all_residuals": {
             "method": "all",
             "removed": 0,
             "remaining": int(len(uv)),
-            "rms_after_ba": all_rms,
+            "rms_after_ba": None if all_ba is None else float(all_ba.rms_after),
+            "ba_converged": None if all_ba is None else bool(all_ba.converged),
             "programs": 0,
             "seconds": time.perf_counter() - start,
         },

@@ -30,7 +30,7 @@ import numpy as np
 
 import dualoutlier_jax
 from dualoutlier_jax.io import load_dinosaur
-from dualoutlier_jax.pipeline import METHODS, TimeCappedBackend, rms_all_residuals, structure_and_motion
+from dualoutlier_jax.pipeline import METHODS, TimeCappedBackend, bundle_adjust_all, structure_and_motion
 
 LINF_METHODS = "linf-gugat,linf-bisection"
 
@@ -78,13 +78,15 @@ def main(argv=None) -> int:
     inlier_sets = {}
     start = time.perf_counter()
     if not args.linf_only or args.all_residuals:
-        rms_all = rms_all_residuals(data.cameras, data.cam_idx, data.point_idx, data.uv)
+        everything = bundle_adjust_all(data.cameras, data.cam_idx, data.point_idx, data.uv)
+        rms_all = float(everything.rms_after)
         rows.append(
             {
                 "method": "all",
                 "removed": 0,
                 "remaining": len(data.uv),
                 "rms_after_ba": rms_all,
+                "ba_converged": bool(everything.converged),
                 "programs": 0,
                 "seconds": time.perf_counter() - start,
                 "status": "-",

@@ -65,6 +65,7 @@ def test_all_methods_json_has_one_row_per_method(cli_run, scene, capsys):
     assert code == 0
     assert [row["method"] for row in payload["rows"]] == list(METHODS)
     assert payload["all_residuals"]["remaining"] == len(scene.uv)
+    assert isinstance(payload["all_residuals"]["ba_converged"], bool)
     for row in payload["rows"]:
         assert row["removed"] + row["remaining"] == len(scene.uv)
         assert len(row["inliers"]) == len(scene.uv)
