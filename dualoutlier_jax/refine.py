@@ -20,7 +20,10 @@ expected minimum is ``rms^2 ~ 2 sigma^2 (1 - d / (2N))``.
   Levenberg-Marquardt step eliminates the points with a Schur complement onto the cameras (see
   :func:`_schur_lm`), through :mod:`dualoutlier_jax.solvers.schur`, the code the known-rotation interior point
   solves its Newton systems with. The reduced camera system ``(d_c C) x (d_c C)`` is dense (216 x 216 for the
-  dinosaur's 36 cameras), the point blocks are 3x3. It runs in float64 (64-bit floats enabled by the caller).
+  dinosaur's 36 cameras), the point blocks are 3x3.
+
+Every refinement runs in float64 and raises :class:`~dualoutlier_jax.Float64Required` when the caller has not
+enabled 64-bit floats (the library changes no JAX setting).
 
 Why not optimistix for the large problem: ``optimistix.LevenbergMarquardt`` accepts a matrix-free
 ``lineax.Normal(lineax.CG(...))`` (its Jacobian is a ``jax.linearize`` operator), but on the dinosaur
@@ -211,7 +214,9 @@ def refine_homography(
     Raises:
         ValueError: on non-finite or mis-shaped input (naming the argument), mismatched lengths, fewer
             than 4 inliers, or ``H0`` mapping an inlier to infinity.
+        Float64Required: when 64-bit floats are disabled in JAX.
     """
+    require_x64("refine_homography")
     src = as_finite_array(src, "src", (None, 2))
     dst = as_finite_array(dst, "dst", (None, 2))
     H0 = as_finite_array(H0, "H0", (3, 3))
@@ -274,7 +279,9 @@ def refine_point(
     Raises:
         ValueError: on non-finite or mis-shaped input (naming the argument), mismatched lengths, fewer
             than 2 inlier views, or a singular camera.
+        Float64Required: when 64-bit floats are disabled in JAX.
     """
+    require_x64("refine_point")
     cameras = as_finite_array(cameras, "cameras", (None, 3, 4))
     points = as_finite_array(points, "points", (None, 2))
     X0 = as_finite_array(X0, "X0", (3,))

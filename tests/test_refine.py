@@ -266,14 +266,22 @@ def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     np.testing.assert_allclose(scaled, ours, rtol=0, atol=1e-6 * np.abs(delta).max())
 
 
-def test_structure_and_motion_requires_float64(sfm_data):
+def test_refinements_require_float64(sfm_data, homography_data):
     import jax
 
     from dualoutlier_jax import Float64Required
 
     scene, cams0, points0 = sfm_data
-    with jax.enable_x64(False), pytest.raises(Float64Required, match="refine_structure_and_motion"):
-        refine_structure_and_motion(cams0, scene.cam_idx, scene.point_idx, scene.uv, points0)
+    calls = {
+        "refine_structure_and_motion": lambda: refine_structure_and_motion(
+            cams0, scene.cam_idx, scene.point_idx, scene.uv, points0
+        ),
+        "refine_homography": lambda: refine_homography(*homography_data[:3]),
+        "refine_point": lambda: refine_point(cams0[:3], np.zeros((3, 2)), np.zeros(3)),
+    }
+    for name, call in calls.items():
+        with jax.enable_x64(False), pytest.raises(Float64Required, match=f"{name}.*jax_enable_x64"):
+            call()
 
 
 def test_structure_and_motion_bad_input(sfm_data):
