@@ -377,6 +377,22 @@ def test_errors(sfm_problem):
         RCS.solve(sfm_problem, "l1")
 
 
+def test_eliminate_refuses_unknown_solvers_and_cg_on_wide_camera_blocks():
+    """``schur.eliminate`` takes ``"cholesky"`` for camera blocks of any size and ``"cg"`` for 3x3 ones only (its
+    preconditioner inverts 3x3 blocks in closed form); anything else is an error naming the choice."""
+    layout = schur.make_layout(np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1]), 2)
+    coef = jnp.asarray(np.random.default_rng(5).normal(size=(3 + 6, 2, 4)))
+    D = jnp.ones((2, 4))
+    blocks = schur.normal_blocks(coef, layout, D, 2, 2)
+    assert blocks.U.shape == (3, 3, 2) and blocks.V.shape == (6, 6, 2) and blocks.W.shape == (3, 6, 4)
+    U, V = (schur.regularised(b, 0.1, 1.0) for b in blocks[:2])
+    assert schur.eliminate(coef, layout, D, blocks, U, V, "cholesky").chol.shape == (12, 12)
+    with pytest.raises(ValueError, match="'cg' takes 3x3 camera blocks.*6x6"):
+        schur.eliminate(coef, layout, D, blocks, U, V, "cg")
+    with pytest.raises(ValueError, match="camera_solver must be one of"):
+        schur.eliminate(coef, layout, D, blocks, U, V, "lu")
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
 def test_dinosaur_matches_ipm():
