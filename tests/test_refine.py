@@ -266,6 +266,37 @@ def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     np.testing.assert_allclose(scaled, ours, rtol=0, atol=1e-6 * np.abs(delta).max())
 
 
+def test_structure_and_motion_jacobian_rows_equal_autodiff(sfm_data):
+    """The BA's Jacobian rows in schur's layout against ``jax.jacfwd`` of its residuals: point columns first, then
+    the camera's, observations last, and frozen camera parameters' columns 0."""
+    import jax
+    import jax.numpy as jnp
+
+    from dualoutlier_jax import refine as R
+
+    scene, cams0, points0 = sfm_data
+    cam, pt, uv = scene.cam_idx, scene.point_idx, scene.uv
+    C, N, dc = cams0.shape[0], uv.shape[0], 6
+    free = np.ones((C, dc))
+    free[0], free[1, 4] = 0.0, 0.0
+    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv))
+    theta = jnp.asarray(1e-3 * np.random.default_rng(3).normal(size=(C, dc)))
+    X = jnp.asarray(points0)
+    r, coef = R._jacobian_rows(theta, X, data, jnp.asarray(free))
+    residual = lambda theta, X: R._residuals(theta, X, data)  # noqa: E731
+    J_theta, J_X = (
+        np.asarray(J) for J in jax.jacfwd(residual, argnums=(0, 1))(theta, X)
+    )  # (N, 2, C, dc), (N, 2, P, 3)
+    n = np.arange(N)
+    np.testing.assert_allclose(np.asarray(r).T, residual(theta, X), rtol=1e-12)
+    expected_point = np.transpose(J_X[n, :, pt, :], (2, 1, 0))  # (3, 2, N)
+    expected_camera = np.transpose(J_theta[n, :, cam, :] * free[cam][:, None, :], (2, 1, 0))  # (dc, 2, N)
+    scale = np.abs(J_theta).max() + np.abs(J_X).max()
+    np.testing.assert_allclose(np.asarray(coef)[:3], expected_point, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(np.asarray(coef)[3:], expected_camera, rtol=0, atol=1e-12 * scale)
+    assert np.all(np.asarray(coef)[3:, :, cam == 0] == 0.0)
+
+
 def test_refinements_require_float64(sfm_data, homography_data):
     import jax
 
