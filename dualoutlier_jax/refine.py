@@ -409,7 +409,7 @@ def _jacobian_rows(theta, X, data, free_cam):
 def _damped(blocks, lam, floor):
     """Marquardt's damping of ``(k, k, K)`` blocks: ``blocks + lam diag(blocks) + (1 + lam) f I`` with
     ``f = floor max(diag)``, i.e. ``lam (diag + f) + f`` on the diagonal (``f`` guards exact zeros)."""
-    f = floor * (jnp.max(jnp.stack([blocks[i, i] for i in range(blocks.shape[0])])) + 1e-300)
+    f = floor * (jnp.max(schur.diagonal(blocks)) + 1e-300)
     return schur.regularised(blocks, lam, (1.0 + lam) * f)
 
 
@@ -449,6 +449,7 @@ def _schur_lm(
     less than ``ftol F`` or ``||delta|| <= xtol (||x|| + xtol)``, or after ``max_steps`` trial steps.
     """
     C, P = num_cameras, num_points
+    free = free_cam.T  # (dc, C), schur's layout
 
     def cost_of(theta, X):
         r = _residuals(theta, X, data)
@@ -456,7 +457,7 @@ def _schur_lm(
 
     def body(s: _LMState) -> _LMState:
         r, coef = _jacobian_rows(s.theta, s.X, data, free_cam)
-        dX, dT, gX, gT = _lm_step(coef, r, layout, free_cam.T, s.lam, P, C)
+        dX, dT, gX, gT = _lm_step(coef, r, layout, free, s.lam, P, C)
         Jd = schur.forward(coef, layout, dX, dT)
         pred = -(jnp.sum(gT * dT) + jnp.sum(gX * dX)) - 0.5 * jnp.sum(Jd * Jd)
         dtheta, dX = dT.T, dX.T

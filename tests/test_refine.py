@@ -208,6 +208,22 @@ def test_structure_and_motion_from_known_rotation_decode(sfm_data):
     assert res.rms_after == pytest.approx(expected_rms(SIGMA, 6 * (C - 1) - 1 + 3 * P, n), rel=0.2)
 
 
+def _ba_rows(cams0, cam, pt, uv, points0, dc, seed):
+    """The BA's inputs at a random small ``theta`` (camera 0 and one parameter of camera 1 frozen) and its Jacobian
+    rows there: ``(free (C, dc), data, theta, r, coef)``."""
+    import jax.numpy as jnp
+
+    from dualoutlier_jax import refine as R
+
+    C = cams0.shape[0]
+    free = np.ones((C, dc))
+    free[0], free[1, 4] = 0.0, 0.0
+    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv))
+    theta = jnp.asarray(1e-3 * np.random.default_rng(seed).normal(size=(C, dc)))
+    r, coef = R._jacobian_rows(theta, jnp.asarray(points0), data, jnp.asarray(free))
+    return free, data, theta, r, coef
+
+
 @pytest.mark.parametrize("dc", [6, 11])
 def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     """One Levenberg-Marquardt step through the reduced camera system (``schur``) against the dense solve of
@@ -223,12 +239,7 @@ def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     keep = scene.point_idx != 5
     cam, pt, uv = scene.cam_idx[keep], scene.point_idx[keep], scene.uv[keep]
     C, P, N, lam = cams0.shape[0], points0.shape[0], int(keep.sum()), 0.03
-    rng = np.random.default_rng(2)
-    free = np.ones((C, dc))
-    free[0], free[1, 4] = 0.0, 0.0
-    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv))
-    theta = jnp.asarray(1e-3 * rng.normal(size=(C, dc)))
-    r, coef = R._jacobian_rows(theta, jnp.asarray(points0), data, jnp.asarray(free))
+    free, data, theta, r, coef = _ba_rows(cams0, cam, pt, uv, points0, dc, seed=2)
     layout = schur.make_layout(pt, cam, C)
     dX, dT, gX, gT = R._lm_step(coef, r, layout, jnp.asarray(free.T), lam, P, C)
 
@@ -276,13 +287,9 @@ def test_structure_and_motion_jacobian_rows_equal_autodiff(sfm_data):
 
     scene, cams0, points0 = sfm_data
     cam, pt, uv = scene.cam_idx, scene.point_idx, scene.uv
-    C, N, dc = cams0.shape[0], uv.shape[0], 6
-    free = np.ones((C, dc))
-    free[0], free[1, 4] = 0.0, 0.0
-    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv))
-    theta = jnp.asarray(1e-3 * np.random.default_rng(3).normal(size=(C, dc)))
+    N, dc = uv.shape[0], 6
+    free, data, theta, r, coef = _ba_rows(cams0, cam, pt, uv, points0, dc, seed=3)
     X = jnp.asarray(points0)
-    r, coef = R._jacobian_rows(theta, X, data, jnp.asarray(free))
     residual = lambda theta, X: R._residuals(theta, X, data)  # noqa: E731
     J_theta, J_X = (
         np.asarray(J) for J in jax.jacfwd(residual, argnums=(0, 1))(theta, X)

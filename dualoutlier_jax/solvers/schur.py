@@ -210,7 +210,7 @@ def _eye_blocks(count: int, dtype, size: int = 3) -> jax.Array:
     return jnp.broadcast_to(jnp.eye(size, dtype=dtype)[:, :, None], (size, size, count))
 
 
-def _diagonal(blocks: jax.Array) -> jax.Array:
+def diagonal(blocks: jax.Array) -> jax.Array:
     """``(k, K)``: the diagonals of ``(k, k, K)`` blocks."""
     return jnp.stack([blocks[i, i] for i in range(blocks.shape[0])])
 
@@ -218,7 +218,7 @@ def _diagonal(blocks: jax.Array) -> jax.Array:
 def regularised(blocks: jax.Array, relative: float, floor: jax.Array) -> jax.Array:
     """``blocks + relative diag + floor I`` for ``(k, k, K)`` blocks."""
     eye = jnp.eye(blocks.shape[0], dtype=blocks.dtype)[:, :, None]
-    return blocks + eye * (relative * _diagonal(blocks) + floor)[None, :, :]
+    return blocks + eye * (relative * diagonal(blocks) + floor)[None, :, :]
 
 
 class Blocks(NamedTuple):
@@ -246,7 +246,7 @@ def factor(
     largest diagonal entry (the host ``ipm``'s regularisation); identity blocks where no weighted row touches.
     ``camera_solver`` (static): ``"cholesky"`` or ``"cg"`` (module docstring)."""
     blocks = normal_blocks(coef, layout, D, num_points, num_cameras)
-    largest = jnp.max(jnp.stack([jnp.max(_diagonal(b)) for b in blocks[:2]]))
+    largest = jnp.max(jnp.stack([jnp.max(diagonal(b)) for b in blocks[:2]]))
     scaled_floor = floor * jnp.maximum(largest, 1e-300)
     U_reg, V_reg = (regularised(b, relative, scaled_floor) for b in blocks[:2])
     return eliminate(coef, layout, D, blocks, U_reg, V_reg, camera_solver)
@@ -263,7 +263,7 @@ def eliminate(coef, layout: Layout, D, blocks: Blocks, U_reg, V_reg, camera_solv
     (U, V, W), (k, _, C) = blocks, blocks.V.shape
     if camera_solver == "cg" and k != 3:
         raise ValueError(f"camera_solver 'cg' takes 3x3 camera blocks (its preconditioner's inverses), got {k}x{k}")
-    empty_X, empty_T = (_row_sum(list(_diagonal(b))) <= 0 for b in (U, V))
+    empty_X, empty_T = (_row_sum(list(diagonal(b))) <= 0 for b in (U, V))
 
     def identity(empty, b):
         return jnp.where(empty[None, None], _eye_blocks(b.shape[2], b.dtype, b.shape[0]), b)
@@ -277,9 +277,9 @@ def eliminate(coef, layout: Layout, D, blocks: Blocks, U_reg, V_reg, camera_solv
         S = _block_diagonal(V_reg) - (H + H.T)
         chol, camera_inv = jnp.linalg.cholesky(0.5 * (S + S.T)), _eye_blocks(C, U.dtype, k)
     else:  # "cg": only S's camera blocks, the pairs of observations of one point in one camera
-        diagonal = _pair_sums(W, Y, layout, lambda block: jnp.where(block // C == block % C, block // C, C), C)
-        diagonal = diagonal.reshape(k, k, C)
-        camera = V_reg - (diagonal + _transpose(diagonal))
+        own = _pair_sums(W, Y, layout, lambda block: jnp.where(block // C == block % C, block // C, C), C)
+        own = own.reshape(k, k, C)  # the pairs within one camera
+        camera = V_reg - (own + _transpose(own))
         chol, camera_inv = jnp.zeros((0, 0), U.dtype), _inverse3(0.5 * (camera + _transpose(camera)))
     return Factor(D, coef, layout, U_inv, W, Y, chol, empty_X, empty_T, U, V, V_reg, camera_inv)
 
