@@ -61,13 +61,31 @@ def add_parser(sub, common, single) -> None:
     )
     sfm.add_argument(
         "--cameras",
-        required=True,
         metavar="PATH",
         help="dino_Ps.mat (with --tracks) or an .npz with key P of shape (C, 3, 4)",
     )
     source = sfm.add_mutually_exclusive_group(required=True)
     source.add_argument("--tracks", metavar="PATH", help="viff.xy: one track per line, x y per view, -1 -1 = missing")
     source.add_argument("--observations", metavar="PATH", help="CSV with header camera,point,u,v")
+    source.add_argument(
+        "--colmap",
+        metavar="MODEL_DIR",
+        help="a COLMAP sparse model (cameras, images, points3D as .bin or .txt; the 'colmap' extra): rotations and "
+        "intrinsics from its registered images, tracks from its points",
+    )
+    sfm.add_argument(
+        "--out",
+        metavar="CLEAN_DIR",
+        default=None,
+        help="with --colmap: write the cleaned model to CLEAN_DIR (removed observations deleted, poses and points of "
+        "the solution; every kept observation reprojects within --delta)",
+    )
+    sfm.add_argument(
+        "--out-format",
+        choices=("bin", "txt"),
+        default="bin",
+        help="with --out: COLMAP's binary (default) or text files",
+    )
     sfm.add_argument(
         "--depth-bounds",
         nargs=2,
@@ -130,13 +148,30 @@ def _sfm_backend(args, observations: int):
 
 
 def _load_data(args):
-    """The observations and cameras of ``--tracks`` + ``--cameras`` (the dinosaur's files) or of
-    ``--cameras`` + ``--observations`` (the generic format), and a text naming them."""
+    """The observations and cameras of ``--tracks`` + ``--cameras`` (the dinosaur's files), of ``--cameras`` +
+    ``--observations`` (the generic format) or of ``--colmap``, a text naming them, and the COLMAP model (or None)."""
     from ..io.datasets import load_dinosaur, load_known_rotation
 
+    if args.colmap is not None:
+        from ..io.colmap import read_colmap, require_pycolmap
+
+        require_pycolmap()  # a missing extra is exit code 3, not a read error
+        model = load(read_colmap, args.colmap)
+        if args.out is not None:  # before any work: a rig's images cannot move on their own
+            from ..io.colmap import rig_images
+
+            if rig_images(model):
+                raise CLIError(
+                    f"{args.colmap}: image {rig_images(model)[0]} is in a multi-camera rig; --out cannot "
+                    "write its pose on its own (run without --out for the removal alone)"
+                )
+        return model.data, f"COLMAP model {args.colmap}", model
+    if args.cameras is None:
+        raise CLIError(f"--{'tracks' if args.tracks is not None else 'observations'} needs --cameras", EXIT_USAGE)
     if args.tracks is not None:
-        return load(load_dinosaur, args.tracks, args.cameras), f"{args.tracks} + {args.cameras}"
-    return load(load_known_rotation, args.cameras, args.observations), f"{args.cameras} + {args.observations}"
+        return load(load_dinosaur, args.tracks, args.cameras), f"{args.tracks} + {args.cameras}", None
+    data = load(load_known_rotation, args.cameras, args.observations)
+    return data, f"{args.cameras} + {args.observations}", None
 
 
 def _bundle_adjust(args, data, points, translations, inliers):
@@ -172,9 +207,10 @@ def run(args) -> int:
 
     if args.groups != 1 and (args.all_methods or args.method != "iterated-dual"):
         raise CLIError("--groups applies to --method iterated-dual (without --all-methods)", EXIT_USAGE)
+    _check_colmap_options(args)
     if args.backend is not None:  # a backend that cannot run fails before the data are read
         check_backend(args.backend, {args.norm}, known_rotation=True)
-    data, source = _load_data(args)
+    data, source, model = _load_data(args)
     backend, solver = _sfm_backend(args, len(data.uv))
     if args.all_methods:
         return _run_sfm_all_methods(args, data, source, backend)
@@ -217,11 +253,14 @@ def run(args) -> int:
             rms = float(np.sqrt(np.mean(euclidean[inliers] ** 2)))
         points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
     rms_after_ba = ba_seconds = None
+    solved = None if points is None else np.concatenate([data.cameras[:, :, :3], translations[:, :, None]], axis=2)
     if not args.no_ba and points is not None and inliers.any():
         refined, ba_seconds = _bundle_adjust(args, data, points, translations, inliers)
         rms_after_ba = float(refined.rms_after)
-        points = np.asarray(refined.points)
-        payload.update(cameras_after_ba=np.asarray(refined.cameras), ba_converged=bool(refined.converged))
+        points, solved = np.asarray(refined.points), np.asarray(refined.cameras)
+        payload.update(cameras_after_ba=solved, ba_converged=bool(refined.converged))
+    if model is not None:
+        payload["colmap"] = _colmap_output(args, model, inliers, solved, points)
     payload.update(
         command="sfm",
         input=source,
@@ -243,10 +282,81 @@ def run(args) -> int:
             ("rms inliers at x (px)", fmt(rms, 4)),
             ("rms after BA (px)", fmt(rms_after_ba, 4) if rms_after_ba is not None else "- (--no-ba)"),
         )
-        print(result_table(payload, "observations", extra))
+        print(result_table(payload, "observations", extra + _colmap_rows(payload.get("colmap"))))
     if args.json is not None:
         write_json(args, payload)
-    return exit_code([(f"sfm {source}", payload["status"], payload["message"])])
+    outcomes = [(f"sfm {source}", payload["status"], payload["message"])]
+    if model is not None and not payload["colmap"]["certified"]:
+        outcomes.append((f"sfm {source}: written model", "not_certified", payload["colmap"]["message"]))
+    return exit_code(outcomes)
+
+
+def _check_colmap_options(args) -> None:
+    if args.colmap is not None and args.cameras is not None:
+        raise CLIError("--colmap reads the cameras from the model: drop --cameras", EXIT_USAGE)
+    if args.out is not None and args.colmap is None:
+        raise CLIError("--out writes a COLMAP model: it needs --colmap", EXIT_USAGE)
+    if args.colmap is not None and args.all_methods:
+        raise CLIError("--colmap takes one --method (not --all-methods)", EXIT_USAGE)
+
+
+def _colmap_output(args, model, inliers, cameras, points) -> dict:
+    """The ``colmap`` record of the JSON: the model cleaned at the solution (``--out``: written and read back),
+    what was removed per image and per point, and whether every kept observation reprojects within delta."""
+    from ..io.colmap import clean_model
+
+    if points is None:
+        raise CLIError("no finite solution to write the COLMAP model from (see the status)")
+    if args.out is not None:
+        log(args, f"  writing the cleaned COLMAP model to {args.out}")
+    out = args.out
+    cleaned = clean_model(model, inliers, cameras, points, args.delta, out, text=args.out_format == "txt")
+    removed = ~cleaned.inliers
+    image_of = model.image_ids[model.data.cam_idx[removed]]
+    point_of = model.point3D_ids[model.data.point_idx[removed]]
+    report = cleaned.report
+    kept = cleaned.errors[cleaned.inliers]
+    max_kept = float(kept.max()) if kept.size else 0.0
+    return {
+        "out": None if out is None else str(out),
+        "certified": cleaned.certified,
+        "message": f"every kept observation reprojects within {args.delta:g} px (max {max_kept:.4g} px)"
+        if cleaned.certified
+        else f"the written model has an observation at {cleaned.max_error_written:.4g} px > {args.delta:g} px",
+        "kept": cleaned.inliers,
+        "n_kept": int(cleaned.inliers.sum()),
+        "n_removed": int(removed.sum()),
+        "n_over_delta": int(cleaned.over_delta.sum()),
+        "max_reprojection_error_kept": max_kept,
+        "max_reprojection_error_written": cleaned.max_error_written,
+        "removed_per_image": _counts(image_of),
+        "removed_per_point": _counts(point_of),
+        "removed_observations": [[int(i), int(k)] for i, k in zip(image_of, model.point2D_idx[removed])],
+        "deleted_points3D": [] if report is None else list(report.deleted_points3D),
+        "dropped_with_point": 0 if report is None else report.dropped_with_point,
+        "skipped_images": list(model.skipped_images),
+        "skipped_observations": model.skipped_observations,
+        "camera_models": sorted(set(model.camera_models)),
+        "image_ids": model.image_ids,
+        "point3D_ids": model.point3D_ids,
+        "point2D_idx": model.point2D_idx,
+    }
+
+
+def _counts(ids) -> dict:
+    values, counts = np.unique(np.asarray(ids, np.int64), return_counts=True)
+    return {str(int(v)): int(c) for v, c in zip(values, counts)}
+
+
+def _colmap_rows(record) -> tuple:
+    if record is None:
+        return ()
+    return (
+        ("COLMAP: beyond delta at the solution", str(record["n_over_delta"])),
+        ("COLMAP: removed in the model", str(record["n_removed"])),
+        ("COLMAP: skipped images", str(len(record["skipped_images"]))),
+        ("COLMAP: written", record["out"] or "- (no --out)"),
+    )
 
 
 SFM_METHOD_LABELS = {
