@@ -44,6 +44,8 @@ def test_there_is_a_library_block():
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
 def test_block_runs(index, tmp_path):
+    if "import pycolmap" in BLOCKS[index]:  # the COLMAP section's block needs the colmap extra, and says so
+        pytest.importorskip("pycolmap")
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("JAX_ENABLE_X64", None)  # the block must enable float64 itself
     cache = jax.config.jax_compilation_cache_dir  # share the suite's compiled programs (tests/conftest.py)
