@@ -393,17 +393,21 @@ class _LMState(NamedTuple):
 
 
 def _residuals(theta, X, data):
-    M0, t0, cam, pt, uv = data
-    return _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv)
+    """``(N, 2)`` residuals of every observation, times its weight (1 for an inlier, 0 for the others; 0 exactly, even
+    where an unused observation's projection is not finite)."""
+    M0, t0, cam, pt, uv, w = data
+    return jnp.where(w[:, None] > 0, _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv) * w[:, None], 0.0)
 
 
 def _jacobian_rows(theta, X, data, free_cam):
     """``(r (2, N), coef (3 + dc, 2, N))``: the residuals and the Jacobian's rows in :mod:`.solvers.schur`'s layout
-    (observations last, the point's 3 columns before the camera's ``dc``), frozen camera parameters' columns 0."""
-    M0, t0, cam, pt, uv = data
+    (observations last, the point's 3 columns before the camera's ``dc``), frozen camera parameters' columns 0, and
+    the rows of an observation of weight 0 all 0."""
+    M0, t0, cam, pt, uv, w = data
     r, A, B = _obs_jacobians(theta[cam], X[pt], M0[cam], t0[cam], uv)  # (N, 2), (N, 2, dc), (N, 2, 3)
-    coef = jnp.concatenate([B, A * free_cam[cam][:, None, :]], axis=2)
-    return r.T, jnp.transpose(coef, (2, 1, 0))
+    used = w[:, None, None] > 0  # an observation of weight 0 (behind its camera, say) may have rows that are not finite
+    coef = jnp.where(used, jnp.concatenate([B, A * free_cam[cam][:, None, :]], axis=2) * w[:, None, None], 0.0)
+    return jnp.where(used[:, :, 0], r * w[:, None], 0.0).T, jnp.transpose(coef, (2, 1, 0))
 
 
 def _damped(blocks, lam, floor):
@@ -507,6 +511,7 @@ def refine_structure_and_motion(
     inliers=None,
     *,
     fix_intrinsics: bool = True,
+    fix_rotations: bool = False,
     max_steps: int = 50,
     ftol: float = 1e-8,
     xtol: float = 1e-10,
@@ -538,6 +543,8 @@ def refine_structure_and_motion(
         points0: ``(P, 3)`` initial points.
         inliers: optional ``(N,)`` bool; only these observations are used.
         fix_intrinsics: keep each camera's ``K`` (6 dof per camera) or free it (11 dof).
+        fix_rotations: keep each camera's rotation too (``w = 0``): the known-rotation problem's own least squares,
+            over the translations and the points only.
         max_steps: Levenberg-Marquardt trial steps at most.
 
     Returns:
@@ -569,11 +576,15 @@ def refine_structure_and_motion(
     scale = normalised_camera_scale(cameras0[:, :, :3], "cameras0")
     Pn = cameras0 * scale[:, None, None]
     M0, t0 = Pn[:, :, :3], Pn[:, :, 3]
-    cam, pt, obs = cam_idx[mask], point_idx[mask], uv[mask]
+    # Every observation stays in the program with weight 1 (inlier) or 0, so one compile serves every inlier set of
+    # a problem's shape (the removal's rounds, then the final adjustment).
+    weight = mask.astype(np.float64)
     dc = 6 if fix_intrinsics else 11
     free = np.ones((C, dc))
     free[0] = 0.0
-    seen = np.bincount(cam, minlength=C) > 0
+    if fix_rotations:
+        free[:, :3] = 0.0
+    seen = np.bincount(cam_idx[mask], minlength=C) > 0
     free[~seen] = 0.0
     others = np.flatnonzero(seen[1:]) + 1
     if others.size:
@@ -586,14 +597,14 @@ def refine_structure_and_motion(
         if not fix_intrinsics:
             # plane-at-infinity gauge of the projective ambiguity: K of camera i stays fixed too
             free[i, 6:] = 0.0
-    data = tuple(jnp.asarray(a) for a in (M0, t0, cam.astype(np.int32), pt.astype(np.int32), obs))
+    data = tuple(jnp.asarray(a) for a in (M0, t0, cam_idx.astype(np.int32), point_idx.astype(np.int32), uv, weight))
     theta0 = jnp.zeros((C, dc))
     X0 = jnp.asarray(points0)
     state, cost0, cams = _schur_lm(
         theta0,
         X0,
         data,
-        schur.make_layout(pt, cam, C),
+        schur.make_layout(point_idx, cam_idx, C),
         jnp.asarray(free),
         num_cameras=C,
         num_points=P,
@@ -601,14 +612,13 @@ def refine_structure_and_motion(
         ftol=ftol,
         xtol=xtol,
     )
-    before = float(np.sqrt(2.0 * float(cost0) / cam.size))
-    after = float(np.sqrt(2.0 * float(state.cost) / cam.size))
+    used = int(mask.sum())
+    before = float(np.sqrt(2.0 * float(cost0) / used))
+    after = float(np.sqrt(2.0 * float(state.cost) / used))
     cameras = np.asarray(cams) / scale[:, None, None]
     converged = bool(state.converged)
     status = "converged" if converged else ("max_steps" if int(state.step) >= max_steps else "stalled")
-    return StructureRefineResult(
-        cameras, np.asarray(state.X), before, after, int(state.step), converged, status, int(cam.size)
-    )
+    return StructureRefineResult(cameras, np.asarray(state.X), before, after, int(state.step), converged, status, used)
 
 
 def triangulate_linear(cameras, cam_idx, point_idx, uv, inliers=None, num_points: int | None = None) -> np.ndarray:

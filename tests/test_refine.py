@@ -218,7 +218,7 @@ def _ba_rows(cams0, cam, pt, uv, points0, dc, seed):
     C = cams0.shape[0]
     free = np.ones((C, dc))
     free[0], free[1, 4] = 0.0, 0.0
-    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv))
+    data = tuple(jnp.asarray(a) for a in (cams0[:, :, :3], cams0[:, :, 3], cam, pt, uv, np.ones(len(uv))))
     theta = jnp.asarray(1e-3 * np.random.default_rng(seed).normal(size=(C, dc)))
     r, coef = R._jacobian_rows(theta, jnp.asarray(points0), data, jnp.asarray(free))
     return free, data, theta, r, coef
