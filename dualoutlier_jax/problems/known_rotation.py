@@ -196,3 +196,26 @@ def known_rotation_x(problem: Problem, points, translations) -> jnp.ndarray:
     translations = translations - Q @ shift
     t_norm = scale[:, None] * (translations @ T.T)
     return jnp.asarray(np.concatenate([points.reshape(-1), t_norm[1:].reshape(-1)]))
+
+
+def known_rotation_observations(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(Q (C, 3, 3), cam_idx (N,), point_idx (N,), uv (N, 2))`` of a single known-rotation problem: the caller's
+    ``cameras[:, :, :3]`` and observations (pixels), read back from its rows (numpy, the inverse of the builder).
+
+    Row ``u`` of observation ``k`` holds ``Qo_0 - u Qo_2`` on its point columns, ``Qo = s_i T Q_i`` of its camera, so
+    ``u = -(row - Qo_0) . Qo_2 / ||Qo_2||^2``; the camera is the one whose translation columns the row holds (camera 0
+    has none), and the pixels are ``T^{-1} (u, v, 1)``.
+    """
+    num_points, _ = _sizes(problem)
+    host = jax.device_get(problem)
+    cols, A = np.asarray(host.cols), np.asarray(host.A)
+    Q, T, scale = (np.asarray(host.aux[key]) for key in ("Q", "T", "camera_scale"))
+    has_t = np.any(A[:, :, 3:] != 0, axis=(1, 2))
+    cam_idx = np.where(has_t, (cols[:, 3] - 3 * num_points) // 3 + 1, 0).astype(np.int64)
+    Qo = np.einsum("ab,cbd->cad", T, Q * scale[:, None, None])[cam_idx]
+    q3 = Qo[:, 2]
+    uv_n = np.stack(
+        [-np.einsum("nq,nq->n", A[:, r, :3] - Qo[:, r], q3) / np.einsum("nq,nq->n", q3, q3) for r in (0, 1)], axis=1
+    )
+    uv = (np.concatenate([uv_n, np.ones((len(uv_n), 1))], axis=1) @ np.linalg.inv(T).T)[:, :2]
+    return Q, cam_idx, (cols[:, 0] // 3).astype(np.int64), uv
