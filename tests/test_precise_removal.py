@@ -70,15 +70,19 @@ def test_certification_catches_a_broken_readmission(run):
     assert not valid and "not justified" in message
 
 
-def test_a_broken_admission_rule_ends_not_certified(monkeypatch):
+@pytest.mark.parametrize("criterion, loose", [("max-residual", 2.0), ("least-squares", 1e9)])
+def test_a_broken_admission_rule_ends_not_certified(monkeypatch, criterion, loose):
+    """A rule that admits too much (within 3 delta at the max-residual criterion's x, where many observations sit
+    just past delta; anything at all after the least-squares fit, which leaves few between delta and 3 delta) is
+    caught by the certificate."""
     _, planted, problem = _planted(300, 0.05, 4)
     honest = readmit.consistent
 
-    def sloppy(problem, x, rtol=1e-6):  # admits everything within 3 delta: a bug the certificate must catch
-        return honest(problem, x, 2.0) if rtol == ReadmitSettings().rtol else honest(problem, x, rtol)
+    def sloppy(problem, x, rtol=1e-6):  # a bug the certificate must catch
+        return honest(problem, x, loose) if rtol == ReadmitSettings().rtol else honest(problem, x, rtol)
 
     monkeypatch.setattr(readmit, "consistent", sloppy)
-    result = l1_readmit(problem, "ipm")
+    result = l1_readmit(problem, "ipm", ReadmitSettings(criterion=criterion))
     assert result.status == RemovalStatus.NOT_CERTIFIED
     assert "exceeds delta" in result.message
 

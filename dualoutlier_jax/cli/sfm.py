@@ -52,6 +52,14 @@ def add_parser(sub, common, single) -> None:
         "--norm", choices=NORMS, default="linf", help="residual norm: 'linf' (LP, default) or 'l2' (SOCP)"
     )
     group.add_argument(
+        "--criterion",
+        choices=("least-squares", "max-residual"),
+        default=None,
+        help="with l1-readmit, what an outlier is: 'least-squares' (default: points and translations fitted to the "
+        "kept observations, then every observation within delta there kept) or 'max-residual' (the paper's: any set "
+        "that one solution keeps within delta; keeps more mismatches near their point); see the README",
+    )
+    group.add_argument(
         "--groups",
         type=positive_int,
         default=1,
@@ -194,17 +202,22 @@ def _stage_rows(stages) -> tuple:
     if "groups" in stages:
         phases = "; ".join(f"{p['groups']}: {p['programs']} programs, {p['removed']} removed" for p in stages["groups"])
         return (("groups", phases),)
-    return (
+    rows = (
         ("removed by Algorithm 2", str(stages["algorithm2"]["removed"])),
         ("re-admitted", str(stages["readmission"]["readmitted"])),
-        ("final removed", str(stages["final"]["removed"])),
     )
+    if "least_squares" in stages:
+        fit = stages["least_squares"]
+        rows += (("least squares: re-admitted / dropped", f"{fit['readmitted']} / {fit['dropped']}"),)
+    return rows + (("final removed", str(stages["final"]["removed"])),)
 
 
 def run(args) -> int:
     from ..problems.fractional import residuals, with_norm
     from ..problems.known_rotation import decode_known_rotation, known_rotation_problem
 
+    if args.criterion is not None and (args.all_methods or args.method != "l1-readmit"):
+        raise CLIError("--criterion applies to --method l1-readmit (without --all-methods)", EXIT_USAGE)
     if args.groups != 1 and (args.all_methods or args.method != "iterated-dual"):
         raise CLIError("--groups applies to --method iterated-dual (without --all-methods)", EXIT_USAGE)
     _check_colmap_options(args)
@@ -235,10 +248,10 @@ def run(args) -> int:
     )
     log(args, f"  {problem.n} unknowns")
     if args.method == "l1-readmit":
-        from ..sfm import l1_readmit
+        from ..sfm import ReadmitSettings, l1_readmit
 
         with solver_output_to_stderr(args.quiet):
-            result = l1_readmit(problem, solver)
+            result = l1_readmit(problem, solver, ReadmitSettings(criterion=args.criterion or "least-squares"))
     else:
         options = {"groups": args.groups} if args.groups != 1 else {}
         result = run_method(args, args.method, problem, solver, progress=program_progress(args), **options)

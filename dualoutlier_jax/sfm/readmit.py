@@ -42,9 +42,13 @@ import numpy as np
 from ..algorithms.entry import remove_outliers
 from ..algorithms.result import OutlierRemovalResult, RemovalStatus
 from ..problems.fractional import Problem, denominators, depth_violations, residuals
+from ..problems.known_rotation import decode_known_rotation, known_rotation_observations, known_rotation_x
+from ..refine import refine_structure_and_motion
 from ..solvers.certificates import FeasibilityCertificate, certify_feasible
 from ..solvers.settings import PDHG
 from .tracks import TRACK_METHODS, TrackBatch, solve_joint, solve_tracks, track_batch
+
+CRITERIA = ("least-squares", "max-residual")
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,11 @@ class ReadmitSettings:
 
     Attributes:
         rtol: relative tolerance of the consistency rule and of the certification (as Algorithm 2's ``rtol``).
+        criterion: ``"least-squares"`` (default: step 5, the points and translations fitted to the kept set by least
+            squares, then every observation consistent there kept) or ``"max-residual"`` (the paper's: the kept set is
+            any set one ``x`` keeps within delta, made as large as steps 2-4 find; no step 5).
+        least_squares_rounds: rounds of step 5 (fit, then the consistent set) with ``criterion="least-squares"``.
+        pairs: pair seeds per track in step 3 (every pair when a track has at most that many); 0 turns them off.
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
         track_method: the algorithm of step 2, ``"l1"`` (Algorithm 2) or ``"iterated-dual"`` (Algorithm 1).
@@ -65,6 +74,9 @@ class ReadmitSettings:
     """
 
     rtol: float = 1e-6
+    criterion: str = "least-squares"
+    least_squares_rounds: int = 2
+    pairs: int = 64
     refits: int = 2
     irls_steps: int = 3
     track_method: str = "l1"
@@ -73,10 +85,14 @@ class ReadmitSettings:
     solver: PDHG | None = field(default=None, compare=False)
 
     def __post_init__(self):
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
+        if self.least_squares_rounds < 0:
+            raise ValueError(f"least_squares_rounds must be >= 0, got {self.least_squares_rounds}")
         if self.track_method not in TRACK_METHODS:
             raise ValueError(f"track_method must be one of {TRACK_METHODS}, got {self.track_method!r}")
-        if not (self.rtol >= 0 and self.refits >= 0 and self.irls_steps >= 1 and self.chunk >= 1):
-            raise ValueError("ReadmitSettings: need rtol >= 0, refits >= 0, irls_steps >= 1 and chunk >= 1")
+        if not (self.rtol >= 0 and self.refits >= 0 and self.irls_steps >= 1 and self.chunk >= 1 and self.pairs >= 0):
+            raise ValueError("ReadmitSettings: need rtol >= 0, pairs >= 0, refits >= 0, irls_steps >= 1 and chunk >= 1")
 
 
 def consistent(problem: Problem, x, rtol: float = 1e-6) -> np.ndarray:
@@ -136,6 +152,53 @@ def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> n
     return X
 
 
+def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float) -> np.ndarray:
+    """``(B, L)`` bool: each slot passes :func:`consistent`'s rule with its track's point at ``X (B, 3)`` (the
+    translations of the batch held)."""
+    num = np.einsum("blkq,bq->blk", tracks.A, X) + tracks.b
+    den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
+    size = np.max(np.abs(num), axis=-1) if problem.norm == "linf" else np.linalg.norm(num, axis=-1)
+    res = np.where(den > 0, size / np.where(den > 0, den, 1.0), np.inf) * tracks.residual_scale
+    ok = tracks.mask & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
+    if problem.has_depth:
+        scale = max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
+        violation = np.maximum(0.0, np.maximum(tracks.depth_lower - den, den - tracks.depth_upper))
+        ok &= violation <= rtol * scale
+    return ok
+
+
+def _pair_slots(length: np.ndarray, width: int, pairs: int, seed: int = 0) -> np.ndarray:
+    """``(B, Q, 2)`` slot pairs per track: all ``L (L - 1) / 2`` pairs of the ``width`` slots when that is at most
+    ``pairs`` (pairs past a track's length repeat its first pair), else ``pairs`` pairs drawn uniformly (seeded)."""
+    if width * (width - 1) // 2 <= pairs:
+        i, j = np.triu_indices(width, k=1)
+        both = np.stack([i, j], axis=1)[None].repeat(length.size, axis=0)
+        return np.where((both[..., 1:] < length[:, None, None]), both, np.array([0, 1]))
+    rng = np.random.default_rng(seed)
+    i = np.floor(rng.random((length.size, pairs)) * length[:, None]).astype(np.int64)
+    j = (i + 1 + np.floor(rng.random((length.size, pairs)) * (length[:, None] - 1)).astype(np.int64)) % length[:, None]
+    return np.stack([i, j], axis=2)
+
+
+def _pair_seeds(problem: Problem, tracks: TrackBatch, X: np.ndarray, settings) -> np.ndarray:
+    """Step 3's seeds: per track, the point fitted (:func:`_refit`) to the pair of its observations whose fit keeps
+    the most of the track consistent, then re-fitted to that consistent set; ``X`` where no pair does better."""
+    length = tracks.mask.sum(axis=1)
+    slots = _pair_slots(length, tracks.mask.shape[1], settings.pairs)
+    rows = np.arange(length.size)[:, None]
+    best, count = np.array(X, copy=True), track_consistent(problem, tracks, X, settings.rtol).sum(axis=1)
+    for q in range(slots.shape[1]):
+        keep = np.zeros(tracks.mask.shape, bool)
+        keep[rows, slots[:, q]] = True
+        candidate = _refit(tracks, X, keep, settings.irls_steps)
+        ok = track_consistent(problem, tracks, candidate, settings.rtol)
+        candidate = _refit(tracks, candidate, ok, settings.irls_steps)
+        new = track_consistent(problem, tracks, candidate, settings.rtol).sum(axis=1)
+        better = new > count
+        best[better], count[better] = candidate[better], new[better]
+    return best
+
+
 def _track_counts(ok: np.ndarray, point_idx: np.ndarray, num_points: int) -> np.ndarray:
     return np.bincount(point_idx, weights=ok.astype(np.float64), minlength=num_points)
 
@@ -159,7 +222,7 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
     length = np.bincount(point_idx, minlength=num_points)
     best = np.asarray(x, np.float64)
     count = _track_counts(consistent(problem, best, settings.rtol), point_idx, num_points)
-    info = {"orphan_tracks": 0, "orphans_certified": 0, "refit_tracks": 0, "points_moved": 0}
+    info = {"orphan_tracks": 0, "orphans_certified": 0, "seeded_tracks": 0, "refit_tracks": 0, "points_moved": 0}
     moved = set()
     orphans = np.flatnonzero((count < 2) & (length >= 2))
     if orphans.size:
@@ -175,6 +238,13 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
         best, count, better = _adopt(problem, point_idx, best, count, _with_points(best, orphans, X), settings.rtol)
         info.update(orphan_tracks=int(orphans.size), orphans_certified=int(ok.sum()))
         moved.update(better.tolist())
+    seeded = np.flatnonzero((count < length) & (length >= 3)) if settings.pairs else np.zeros(0, np.int64)
+    if seeded.size:
+        tracks = track_batch(problem, best, point_idx, seeded)
+        X = _pair_seeds(problem, tracks, best[_point_columns(seeded)].reshape(-1, 3), settings)
+        best, count, better = _adopt(problem, point_idx, best, count, _with_points(best, seeded, X), settings.rtol)
+        info["seeded_tracks"] = int(seeded.size)
+        moved.update(better.tolist())
     for _ in range(settings.refits):
         todo = np.flatnonzero(count < length)
         if not todo.size:
@@ -187,6 +257,40 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
         moved.update(better.tolist())
     info["points_moved"] = len(moved)
     return best, info
+
+
+def least_squares_round(problem: Problem, x, inliers, rtol: float = 1e-6):
+    """Step 5 once: ``(x', kept, fit)``, the points and translations of ``x`` fitted to the observations ``inliers`` by
+    least squares of their reprojection errors (pixels) at the known rotations
+    (:func:`~dualoutlier_jax.refine.refine_structure_and_motion` with ``fix_rotations=True``), moved to the gauge of
+    step 1, and every observation consistent there; ``x`` itself where the fit is not finite."""
+    Q, cam_idx, point_idx, uv = known_rotation_observations(problem)
+    points, translations = (np.asarray(a) for a in decode_known_rotation(problem, x))
+    cameras = np.concatenate([Q, translations[:, :, None]], axis=2)
+    fit = refine_structure_and_motion(cameras, cam_idx, point_idx, uv, points, inliers, fix_rotations=True)
+    if not (np.all(np.isfinite(fit.points)) and np.all(np.isfinite(fit.cameras))):
+        return np.asarray(x), np.asarray(inliers, bool), fit
+    fitted = np.asarray(known_rotation_x(problem, fit.points, fit.cameras[:, :, 3]))
+    fitted, _ = rescaled(problem, fitted, inliers)
+    return fitted, consistent(problem, fitted, rtol), fit
+
+
+def _least_squares(problem: Problem, x, inliers, settings: ReadmitSettings):
+    """Step 5: ``least_squares_rounds`` rounds of :func:`least_squares_round`; the final ``(x, inliers)`` and counts."""
+    started, kept0 = time.perf_counter(), np.asarray(inliers, bool)
+    steps = []
+    for _ in range(settings.least_squares_rounds):
+        if not inliers.any():
+            break
+        x, inliers, fit = least_squares_round(problem, x, inliers, settings.rtol)
+        steps.append({"status": fit.status, "rms_px": float(fit.rms_after), "kept": int(inliers.sum())})
+    info = {
+        "rounds": steps,
+        "readmitted": int(np.sum(inliers & ~kept0)),
+        "dropped": int(np.sum(~inliers & kept0)),
+        "seconds": time.perf_counter() - started,
+    }
+    return x, inliers, info
 
 
 def certify_readmission(problem: Problem, inliers, x, rtol: float = 1e-6) -> tuple[bool, FeasibilityCertificate, str]:
@@ -242,7 +346,6 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     gauge = consistent(problem, x, settings.rtol)
     x, info = _readmit(problem, x, settings, backend)
     inliers = consistent(problem, x, settings.rtol)
-    valid, feasibility, message = certify_readmission(problem, inliers, x, settings.rtol)
     kept_before = np.asarray(first.inliers, bool)
     stages["readmission"] = dict(
         info,
@@ -252,6 +355,9 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
         dropped=int(np.sum(~inliers & kept_before)),
         seconds=time.perf_counter() - started,
     )
+    if settings.criterion == "least-squares":
+        x, inliers, stages["least_squares"] = _least_squares(problem, x, inliers, settings)
+    valid, feasibility, message = certify_readmission(problem, inliers, x, settings.rtol)
     removed = np.flatnonzero(np.asarray(problem.mask, bool) & ~inliers)
     stages["final"] = {"removed": int(removed.size), "kept": int(inliers.sum()), "certified": bool(valid)}
     return OutlierRemovalResult(

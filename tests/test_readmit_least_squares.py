@@ -1,0 +1,223 @@
+"""``l1-readmit``'s pair seeds and least-squares criterion, and what they rest on: the observations read back from a
+known-rotation problem, the bundle adjustment with weights and with the rotations held. Each stage against an
+independent computation (scipy's least squares, brute force over a track's pairs, the builder's own inputs)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from dualoutlier_jax import synthetic
+from dualoutlier_jax.problems.known_rotation import (
+    decode_known_rotation,
+    known_rotation_observations,
+    known_rotation_problem,
+)
+from dualoutlier_jax.refine import refine_structure_and_motion
+from dualoutlier_jax.sfm import ReadmitSettings, l1_readmit
+from dualoutlier_jax.sfm import readmit as R
+from dualoutlier_jax.sfm.tracks import track_batch
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    """A 12-camera sequence (uncalibrated P of arbitrary scale and sign), 10% uniform outliers."""
+    scene = synthetic.sequence_scene(3, num_cameras=8, num_points=300)
+    scene, planted = synthetic.plant_uniform_outliers(scene, 0.10, 4)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    return scene, planted, problem
+
+
+def _rates(inliers, planted):
+    inliers = np.asarray(inliers, bool)
+    return float((~inliers[planted]).mean()), float((~inliers[~planted]).mean())
+
+
+def test_observations_read_back_from_the_rows(sequence):
+    scene, _, problem = sequence
+    Q, cam_idx, point_idx, uv = known_rotation_observations(problem)
+    np.testing.assert_array_equal(Q, scene.cameras[:, :, :3])
+    np.testing.assert_array_equal(cam_idx, scene.cam_idx)
+    np.testing.assert_array_equal(point_idx, scene.point_idx)
+    np.testing.assert_allclose(uv, scene.uv, rtol=0, atol=1e-9)
+
+
+def _tiny_scene():
+    scene = synthetic.sequence_scene(8, num_cameras=4, num_points=12, track_length=(3, 4), noise_px=1.0)
+    rng = np.random.default_rng(1)
+    points = scene.points + 0.02 * rng.normal(size=scene.points.shape)
+    M = scene.cameras[:, :, :3]
+    translations = scene.cameras[:, :, 3] + 0.02 * np.linalg.norm(M, axis=2) * rng.normal(size=(len(M), 3))
+    return scene, points, translations
+
+
+def _reprojection(scene, points, translations):
+    h = np.einsum("nij,nj->ni", scene.cameras[scene.cam_idx, :, :3], points[scene.point_idx])
+    h = h + translations[scene.cam_idx]
+    return (h[:, :2] / h[:, 2:] - scene.uv).reshape(-1)
+
+
+def test_fixed_rotations_bundle_adjustment_is_the_least_squares_optimum():
+    """With ``fix_rotations=True`` the rotation blocks stay exactly as given, and the RMS is scipy's least-squares
+    optimum over the points and the translations (camera 0's fixed, the scale fixed by the BA's own gauge column)."""
+    scene, points, translations = _tiny_scene()
+    cameras = np.concatenate([scene.cameras[:, :, :3], translations[:, :, None]], axis=2)
+    fit = refine_structure_and_motion(
+        cameras, scene.cam_idx, scene.point_idx, scene.uv, points, fix_rotations=True, max_steps=200
+    )
+    np.testing.assert_allclose(fit.cameras[:, :, :3], scene.cameras[:, :, :3], rtol=1e-12)
+    assert fit.converged
+    C, P = len(cameras), len(points)
+
+    def unpack(z):
+        t = np.concatenate([translations[:1], z[: 3 * (C - 1)].reshape(C - 1, 3)])
+        return z[3 * (C - 1) :].reshape(P, 3), t
+
+    z0 = np.concatenate([translations[1:].reshape(-1), points.reshape(-1)])
+    ref = scipy.optimize.least_squares(lambda z: _reprojection(scene, *unpack(z)), z0, xtol=1e-14, ftol=1e-14)
+    rms_ref = float(np.sqrt(np.mean(ref.fun.reshape(-1, 2) ** 2 * 2)))  # per observation, as the BA reports
+    assert fit.rms_after == pytest.approx(rms_ref, rel=1e-6)
+    free = refine_structure_and_motion(cameras, scene.cam_idx, scene.point_idx, scene.uv, points, max_steps=200)
+    assert free.rms_after < fit.rms_after  # the rotations were held: freeing them fits better
+
+
+def test_bundle_adjustment_weights_equal_the_sliced_observations():
+    """Observations outside ``inliers`` stay in the program with weight 0: the same fit as the inliers alone, even
+    when an excluded one projects behind its camera (its rows are not finite)."""
+    scene, points, translations = _tiny_scene()
+    cameras = np.concatenate([scene.cameras[:, :, :3], translations[:, :, None]], axis=2)
+    keep = np.ones(len(scene.uv), bool)
+    keep[[1, 5, 9]] = False
+    uv = scene.uv.copy()
+    sliced = refine_structure_and_motion(
+        cameras, scene.cam_idx[keep], scene.point_idx[keep], uv[keep], points, max_steps=100
+    )
+    weighted = refine_structure_and_motion(cameras, scene.cam_idx, scene.point_idx, uv, points, keep, max_steps=100)
+    np.testing.assert_allclose(weighted.cameras, sliced.cameras, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(weighted.points, sliced.points, rtol=1e-8, atol=1e-10)
+    assert weighted.rms_after == pytest.approx(sliced.rms_after, rel=1e-9)
+    assert weighted.num_residuals == int(keep.sum())
+    far = points.copy()
+    far[scene.point_idx[5]] = -1e3 * far[scene.point_idx[5]]  # a point behind its cameras, all its observations out
+    behind = keep & (scene.point_idx != scene.point_idx[5])
+    result = refine_structure_and_motion(cameras, scene.cam_idx, scene.point_idx, uv, far, behind, max_steps=20)
+    assert np.all(np.isfinite(result.cameras)) and np.isfinite(result.rms_after)
+
+
+def test_pair_slots_enumerate_or_sample_pairs():
+    length = np.array([2, 3, 5])
+    slots = R._pair_slots(length, 5, 64)
+    for b, L in enumerate(length):
+        pairs = {tuple(p) for p in slots[b]}
+        assert pairs == {(i, j) for i in range(L) for j in range(i + 1, L)}
+    sampled = R._pair_slots(np.array([30, 40]), 40, 16)
+    assert sampled.shape == (2, 16, 2)
+    assert np.all(sampled[..., 0] != sampled[..., 1])
+    assert np.all(sampled < np.array([30, 40])[:, None, None])
+
+
+def test_pair_seeds_find_the_largest_consistent_pair_fit(sequence):
+    """On every track with an inconsistent observation, the seed keeps at least as many observations consistent as the
+    best of its pairs, found here by brute force over the pairs (each fitted alone, then to its consistent set)."""
+    _, _, problem = sequence
+    first = l1_readmit(problem, "ipm", ReadmitSettings(pairs=0, refits=0, criterion="max-residual"))
+    point_idx = np.asarray(problem.cols)[:, 0] // 3
+    x = np.asarray(first.x)
+    length = np.bincount(point_idx)
+    count = np.bincount(point_idx, weights=R.consistent(problem, x).astype(float), minlength=length.size)
+    todo = np.flatnonzero((count < length) & (length >= 3))
+    assert todo.size > 5
+    tracks = track_batch(problem, x, point_idx, todo)
+    X0 = x[R._point_columns(todo)].reshape(-1, 3)
+    seeds = R._pair_seeds(problem, tracks, X0, ReadmitSettings())
+    got = R.track_consistent(problem, tracks, seeds, 1e-6).sum(axis=1)
+    settings = ReadmitSettings()
+    for b in range(min(todo.size, 40)):
+        L = int(tracks.mask[b].sum())
+        best = int(R.track_consistent(problem, tracks, X0, 1e-6)[b].sum())
+        for i in range(L):
+            for j in range(i + 1, L):
+                keep = np.zeros(tracks.mask.shape, bool)
+                keep[b, [i, j]] = True
+                X = R._refit(tracks, X0, keep, settings.irls_steps)
+                X = R._refit(tracks, X, R.track_consistent(problem, tracks, X, 1e-6), settings.irls_steps)
+                best = max(best, int(R.track_consistent(problem, tracks, X, 1e-6)[b].sum()))
+        assert got[b] == best
+    assert np.sum(got > R.track_consistent(problem, tracks, X0, 1e-6).sum(axis=1)) > 0  # seeds do move points
+
+
+def test_pair_seeds_keep_the_good_observations(sequence):
+    """Measured: without the pair seeds l1-readmit loses several times more good observations (tracks left fitted to
+    an outlier and one good observation), at the same recall; both certified."""
+    _, planted, problem = sequence
+    without = l1_readmit(problem, "ipm", ReadmitSettings(pairs=0, criterion="max-residual"))
+    with_pairs = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
+    for result in (without, with_pairs):
+        assert result.status.value == "certified", result.message
+    recall0, lost0 = _rates(without.inliers, planted)
+    recall1, lost1 = _rates(with_pairs.inliers, planted)
+    assert with_pairs.stages["readmission"]["seeded_tracks"] > 0
+    assert lost1 < 0.5 * lost0 and recall1 >= recall0 - 0.01
+
+
+def _near_outliers(seed=6):
+    """A sequence with 10% of its observations displaced 8-12 px (a wrong match next door)."""
+    scene = synthetic.sequence_scene(seed, num_cameras=8, num_points=400)
+    rng = np.random.default_rng(seed)
+    planted = np.zeros(len(scene.uv), bool)
+    planted[rng.choice(len(scene.uv), len(scene.uv) // 10, replace=False)] = True
+    angle, size = rng.uniform(0, 2 * np.pi, planted.sum()), rng.uniform(8, 12, planted.sum())
+    uv = scene.uv.copy()
+    uv[planted] += np.stack([size * np.cos(angle), size * np.sin(angle)], axis=1)
+    return scene._replace(uv=uv), planted
+
+
+def test_least_squares_criterion_removes_near_mismatches():
+    """The max-residual criterion keeps most mismatches displaced 8-12 px at delta 5 (two observations up to 2 delta
+    apart share a point); the least-squares criterion (fit, then threshold) removes most of them and loses no more
+    good observations; both certified at their x."""
+    scene, planted = _near_outliers()
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    loose = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
+    strict = l1_readmit(problem, "ipm")  # the default: least squares
+    for result in (loose, strict):
+        assert result.status.value == "certified", result.message
+    assert "least_squares" in strict.stages and "least_squares" not in loose.stages
+    recall_loose, lost_loose = _rates(loose.inliers, planted)
+    recall_strict, lost_strict = _rates(strict.inliers, planted)
+    assert recall_loose < 0.5 and recall_strict > recall_loose + 0.4  # measured: 0.26 and 0.79
+    assert lost_strict <= lost_loose
+
+
+def test_least_squares_round_keeps_what_is_consistent_at_the_fit(sequence):
+    """One round of step 5: the kept set is the consistent set at the returned x, whose points and translations are
+    the fixed-rotation least-squares fit to the given observations (the same fit computed directly)."""
+    scene, _, problem = sequence
+    result = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
+    x, kept, fit = R.least_squares_round(problem, result.x, result.inliers)
+    np.testing.assert_array_equal(kept, R.consistent(problem, x))
+    points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
+    cameras = np.concatenate([scene.cameras[:, :, :3], translations[:, :, None]], axis=2)
+    direct = refine_structure_and_motion(
+        cameras, scene.cam_idx, scene.point_idx, scene.uv, points, result.inliers, fix_rotations=True
+    )
+    got_points, got_t = (np.asarray(a) for a in decode_known_rotation(problem, x))
+    # the same fit up to the gauge (a scale and camera 0's translation): compare the reprojections
+    h = np.einsum("nij,nj->ni", scene.cameras[scene.cam_idx, :, :3], got_points[scene.point_idx]) + got_t[scene.cam_idx]
+    h_ref = np.einsum("nij,nj->ni", direct.cameras[scene.cam_idx, :, :3], direct.points[scene.point_idx])
+    h_ref = h_ref + direct.cameras[scene.cam_idx, :, 3]
+    np.testing.assert_allclose(h[:, :2] / h[:, 2:], h_ref[:, :2] / h_ref[:, 2:], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"criterion": "median"}, "criterion"),
+        ({"least_squares_rounds": -1}, "least_squares_rounds"),
+        ({"pairs": -1}, "pairs"),
+    ],
+)
+def test_settings_are_checked(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        ReadmitSettings(**kwargs)
