@@ -55,7 +55,9 @@ SEED = 0
 # name -> scene and planting; "frames" images per rig (2 rigs), "points" 3D points, "track" views per point
 # (pycolmap's track_length), "plant" ("uniform", share) or ("near", share, lo px, hi px), "rot_deg" a rotation of
 # that angle about a random axis applied to every camera (centres kept), "drift_deg" a rotation drifting along the
-# sequence (the "unrefined reconstruction"), "two_view" the share of points left with 2 views (one view deleted).
+# sequence (the "unrefined reconstruction"; with "centre_sd" and "point_sd" the model also keeps the true camera
+# centres and points, each moved by Gaussian noise of that standard deviation, in scene units: the cameras are 5 units
+# from the unit cube of points), "two_view" the share of points left with 2 views (one view deleted).
 REGIMES = {
     "uniform-3": dict(frames=15, points=2000, track=5, plant=("uniform", 0.03)),
     "uniform-10": dict(frames=15, points=2000, track=5, plant=("uniform", 0.10)),
@@ -64,7 +66,16 @@ REGIMES = {
     "near-8-12": dict(frames=15, points=2000, track=5, plant=("near", 0.05, 8.0, 12.0)),
     "rot-0.1": dict(frames=15, points=2000, track=5, plant=("uniform", 0.03), rot_deg=0.1),
     "rot-0.5": dict(frames=15, points=2000, track=5, plant=("uniform", 0.03), rot_deg=0.5),
-    "unrefined": dict(frames=15, points=2000, track=5, plant=("uniform", 0.03), rot_deg=0.1, drift_deg=0.05),
+    "unrefined": dict(
+        frames=15,
+        points=2000,
+        track=5,
+        plant=("uniform", 0.03),
+        rot_deg=0.1,
+        drift_deg=0.05,
+        centre_sd=0.05,
+        point_sd=0.02,
+    ),
     "short-tracks": dict(frames=15, points=3000, track=3, plant=("uniform", 0.03), two_view=0.5),
     "large-3": dict(frames=30, points=20000, track=5, plant=("uniform", 0.03)),
 }
@@ -149,10 +160,15 @@ def make_scene(name: str, spec: dict, seed: int, out_dir: Path) -> dict:
             wrong = _rotation(np.radians(spec["drift_deg"]) * step * axis) @ wrong
         R_new = wrong @ R
         rotation_error.append(float(np.degrees(np.arccos(np.clip((np.trace(wrong) - 1) / 2, -1, 1)))))
+        centre = np.zeros(3)
+        if "centre_sd" in spec:
+            centre = np.asarray(image.projection_center()) + rng.normal(scale=spec["centre_sd"], size=3)
         frame = rec.frames[image.frame_id]
-        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R_new), np.zeros(3))
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R_new), -R_new @ centre)
     for point in rec.points3D.values():
-        point.xyz = np.zeros(3)
+        point.xyz = (
+            np.asarray(point.xyz) + rng.normal(scale=spec["point_sd"], size=3) if "point_sd" in spec else np.zeros(3)
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     rec.write(str(out_dir))
     return {
@@ -218,20 +234,22 @@ def score(truth: dict, model_dir: Path) -> dict:
 # the two sides
 
 
-def peer_worker(in_dir: str, out_dir: str, json_path: str, seed: int) -> None:
+def peer_worker(in_dir: str, out_dir: str, json_path: str, seed: int, positioning: bool = True) -> None:
     """The peer in its own process (module docstring); writes the model to ``out_dir`` and its stages to
-    ``json_path``."""
+    ``json_path``. With ``positioning=False`` the bundle adjustments start from the model's own poses and points
+    (the "unrefined reconstruction" a user would refine directly)."""
     started = time.perf_counter()
     pycolmap = _pycolmap()
     rec = pycolmap.Reconstruction(in_dir)
     stages = []
-    options = pycolmap.GlobalPositionerOptions()
-    options.random_seed = seed
-    options.use_gpu = False
-    options.min_num_view_per_track = 2
-    t0 = time.perf_counter()
-    ok = pycolmap.run_global_positioning(options, pycolmap.PoseGraph(), rec)
-    stages.append({"stage": "global_positioning", "ok": bool(ok), "seconds": time.perf_counter() - t0})
+    if positioning:
+        options = pycolmap.GlobalPositionerOptions()
+        options.random_seed = seed
+        options.use_gpu = False
+        options.min_num_view_per_track = 2
+        t0 = time.perf_counter()
+        ok = pycolmap.run_global_positioning(options, pycolmap.PoseGraph(), rec)
+        stages.append({"stage": "global_positioning", "ok": bool(ok), "seconds": time.perf_counter() - t0})
 
     def bundle(loss: bool) -> float:
         ba = pycolmap.BundleAdjustmentOptions()
@@ -267,10 +285,13 @@ def _env() -> dict:
     return env
 
 
-def run_peer(in_dir: Path, work: Path, seed: int, timeout: float) -> tuple[dict, Path | None]:
-    out, js = work / "peer_model", work / "peer.json"
+def run_peer(in_dir: Path, work: Path, seed: int, timeout: float, positioning: bool = True):
+    """``(row, model folder or None)`` of the peer's process."""
+    tag = "" if positioning else "_from_poses"
+    out, js = work / f"peer_model{tag}", work / f"peer{tag}.json"
     started = time.perf_counter()
     cmd = [sys.executable, __file__, "--peer-worker", str(in_dir), str(out), str(js), "--seed", str(seed)]
+    cmd += [] if positioning else ["--no-positioning"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=_env())
     except subprocess.TimeoutExpired:
@@ -283,7 +304,8 @@ def run_peer(in_dir: Path, work: Path, seed: int, timeout: float) -> tuple[dict,
             "inner_s": info["seconds"]}, out  # fmt: skip
 
 
-def run_ours(in_dir: Path, work: Path, method: str, timeout: float) -> tuple[dict, Path | None]:
+def run_ours(in_dir: Path, work: Path, method: str, timeout: float):
+    """``(row, model folder or None)`` of our command line's process (``--method method``)."""
     out, js = work / f"ours_{method}", work / f"ours_{method}.json"
     cmd = [sys.executable, "-m", "dualoutlier_jax.cli", "sfm", "--colmap", str(in_dir), "--out", str(out),
            "--json", str(js), "--method", method, "--delta", str(DELTA), "--quiet"]  # fmt: skip
@@ -320,7 +342,7 @@ def run_ours(in_dir: Path, work: Path, method: str, timeout: float) -> tuple[dic
 def run(args) -> None:
     import benchkit
 
-    names = list(QUICK if args.quick else args.regimes)
+    names = list(args.regimes or (QUICK if args.quick else REGIMES))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = {"uptime_start": benchkit.uptime(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
@@ -343,6 +365,11 @@ def run(args) -> None:
             if name in args.alg1:
                 methods.append("iterated-dual")
             sides = [("peer", lambda w=work: run_peer(w / "input", w, args.seed, args.peer_timeout))]
+            if "centre_sd" in spec:
+                sides.append(
+                    ("peer, BA from the model's poses",
+                     lambda w=work: run_peer(w / "input", w, args.seed, args.peer_timeout, positioning=False))
+                )  # fmt: skip
             for method in methods:
                 cap = args.alg1_cap if method == "iterated-dual" else args.timeout
                 sides.append((method, lambda w=work, m=method, c=cap: run_ours(w / "input", w, m, c)))
@@ -367,7 +394,7 @@ def run(args) -> None:
 
 
 def _cert(row: dict) -> str:
-    if row["method"] == "peer":
+    if row["method"].startswith("peer"):
         if "within_delta" not in row:
             return row["status"]
         return "no guarantee; " + ("all kept within delta" if row["within_delta"] else "kept beyond delta")
@@ -402,9 +429,12 @@ def table(results: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--peer-worker", nargs=3, metavar=("IN", "OUT", "JSON"), help=argparse.SUPPRESS)
+    parser.add_argument("--no-positioning", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=SEED)
-    parser.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
-    parser.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}, on small scenes")
+    parser.add_argument("--regimes", nargs="+", default=None, choices=list(REGIMES), help="default: all")
+    parser.add_argument(
+        "--quick", action="store_true", help=f"small scenes ({QUICK_SIZE}); only {', '.join(QUICK)} unless --regimes"
+    )
     parser.add_argument("--alg1", nargs="*", default=["uniform-3", "near-12-30"], help="regimes that run Algorithm 1")
     parser.add_argument("--alg1-cap", type=float, default=120.0, help="wall-time cap of Algorithm 1's process (s)")
     parser.add_argument("--no-l1", nargs="*", default=["large-3"], help="regimes that skip Algorithm 2 (l1)")
@@ -415,7 +445,7 @@ def main() -> None:
     parser.add_argument("--report", action="store_true", help="rebuild the table from --out's JSON")
     args = parser.parse_args()
     if args.peer_worker:
-        peer_worker(*args.peer_worker, args.seed)
+        peer_worker(*args.peer_worker, args.seed, positioning=not args.no_positioning)
         return
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     if args.report:
