@@ -130,6 +130,10 @@ def make_scene(name: str, spec: dict, seed: int, out_dir: Path) -> dict:
     pairs = sorted(
         (int(e.image_id), int(e.point2D_idx)) for p in rec.points3D.values() for e in p.track.elements
     )  # fmt: skip
+    point_of = {
+        (int(e.image_id), int(e.point2D_idx)): p for p, point in rec.points3D.items() for e in point.track.elements
+    }
+    true_xy = {pair: np.array(rec.images[pair[0]].points2D[pair[1]].xy, copy=True) for pair in pairs}
     kind = spec["plant"][0]
     share = spec["plant"][1]
     chosen = rng.choice(len(pairs), size=int(round(share * len(pairs))), replace=False)
@@ -171,6 +175,14 @@ def make_scene(name: str, spec: dict, seed: int, out_dir: Path) -> dict:
         )
     out_dir.mkdir(parents=True, exist_ok=True)
     rec.write(str(out_dir))
+    # what no method can keep or catch: a good observation left alone in its track (no point without a second view)
+    # and a planted one that landed within delta of its true position
+    planted_set = set(planted)
+    good_per_point = {}
+    for pair in pairs:
+        if pair not in planted_set:
+            good_per_point[point_of[pair]] = good_per_point.get(point_of[pair], 0) + 1
+    offsets = [float(np.linalg.norm(np.asarray(rec.images[i].points2D[k].xy) - true_xy[(i, k)])) for i, k in planted]
     return {
         "regime": name,
         "spec": {k: list(v) if isinstance(v, tuple) else v for k, v in spec.items()},
@@ -182,6 +194,8 @@ def make_scene(name: str, spec: dict, seed: int, out_dir: Path) -> dict:
         "two_view_share": float(np.mean([p.track.length() == 2 for p in rec.points3D.values()])),
         "rotation_error_deg_mean": float(np.mean(rotation_error)),
         "rotation_error_deg_max": float(np.max(rotation_error)),
+        "good_alone_in_track": int(sum(1 for n in good_per_point.values() if n == 1)),
+        "planted_within_delta": int(sum(1 for d in offsets if d <= DELTA)),
     }
 
 
