@@ -512,6 +512,7 @@ def refine_structure_and_motion(
     *,
     fix_intrinsics: bool = True,
     fix_rotations: bool = False,
+    weights=None,
     max_steps: int = 50,
     ftol: float = 1e-8,
     xtol: float = 1e-10,
@@ -545,6 +546,8 @@ def refine_structure_and_motion(
         fix_intrinsics: keep each camera's ``K`` (6 dof per camera) or free it (11 dof).
         fix_rotations: keep each camera's rotation too (``w = 0``): the known-rotation problem's own least squares,
             over the translations and the points only.
+        weights: optional ``(N,)`` non-negative weights of the inliers' squared residuals (one reweighting step of a
+            robust loss, say); the RMS figures are then of the weighted residuals.
         max_steps: Levenberg-Marquardt trial steps at most.
 
     Returns:
@@ -579,6 +582,11 @@ def refine_structure_and_motion(
     # Every observation stays in the program with weight 1 (inlier) or 0, so one compile serves every inlier set of
     # a problem's shape (the removal's rounds, then the final adjustment).
     weight = mask.astype(np.float64)
+    if weights is not None:
+        weights = as_finite_array(weights, "weights", (N,))
+        if np.any(weights < 0):
+            raise ValueError("weights must be non-negative")
+        weight = weight * weights
     dc = 6 if fix_intrinsics else 11
     free = np.ones((C, dc))
     free[0] = 0.0
@@ -597,7 +605,8 @@ def refine_structure_and_motion(
         if not fix_intrinsics:
             # plane-at-infinity gauge of the projective ambiguity: K of camera i stays fixed too
             free[i, 6:] = 0.0
-    data = tuple(jnp.asarray(a) for a in (M0, t0, cam_idx.astype(np.int32), point_idx.astype(np.int32), uv, weight))
+    data = (M0, t0, cam_idx.astype(np.int32), point_idx.astype(np.int32), uv, np.sqrt(weight))
+    data = tuple(jnp.asarray(a) for a in data)  # residuals times sqrt(weight): squared, the weight
     theta0 = jnp.zeros((C, dc))
     X0 = jnp.asarray(points0)
     state, cost0, cams = _schur_lm(

@@ -343,7 +343,8 @@ def run_ours(in_dir: Path, work: Path, method: str, timeout: float):
         "ba_s": payload.get("ba_seconds"),
         "rms_after_ba_lib": payload.get("rms_after_ba"),
         "n_over_delta": record.get("n_over_delta"),
-        "dropped_with_point": record.get("dropped_with_point"),
+        "dropped_with_point": record.get("n_dropped_with_point"),
+        "readmitted_at_model": record.get("n_readmitted"),
         "removed_json": len(record.get("removed_observations", [])),
     }
     return row, out

@@ -192,8 +192,11 @@ def test_sfm_generic(known_rotation_files, tmp_path, capsys):
     assert data["method"] == "l1-readmit" and isinstance(data["ba_converged"], bool)
     stages = data["stages"]
     readmission = stages["readmission"]
+    fit = stages["least_squares"]  # the default criterion: fitted, then every consistent observation kept
     expected = stages["algorithm2"]["removed"] - readmission["readmitted"] + readmission["dropped"]
+    expected += fit["dropped"] - fit["readmitted"]
     assert stages["final"]["removed"] == data["n_removed"] == expected
+    assert table["least squares: re-admitted / dropped"] == f"{fit['readmitted']} / {fit['dropped']}"
     assert int(table["re-admitted"]) == stages["readmission"]["readmitted"]
     assert int(table["removed by Algorithm 2"]) == stages["algorithm2"]["removed"]
 
@@ -728,3 +731,16 @@ def test_rcs_backend_refuses_what_it_cannot_solve(known_rotation_files, tmp_path
         argv = [*argv, str(pairs)]
     assert cli.main([*argv, "--backend", "rcs", "--quiet"]) == cli.EXIT_FAILED
     assert message in capsys.readouterr().err
+
+
+def test_sfm_criterion(known_rotation_files, tmp_path, capsys):
+    """``--criterion max-residual`` runs l1-readmit without its least-squares stage; it applies to l1-readmit only."""
+    _, npz, csv = known_rotation_files
+    out = tmp_path / "sfm.json"
+    argv = ["sfm", "--cameras", str(npz), "--observations", str(csv), "--delta", "3", "--no-ba", "--quiet"]
+    assert cli.main([*argv, "--criterion", "max-residual", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["status"] == "certified" and "least_squares" not in data["stages"]
+    capsys.readouterr()
+    assert cli.main([*argv, "--method", "l1", "--criterion", "max-residual"]) == 2
+    assert "--criterion applies to --method l1-readmit" in capsys.readouterr().err

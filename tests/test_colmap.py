@@ -179,6 +179,9 @@ def test_round_trip_keeps_the_kept_and_drops_the_removed(tmp_path):
         1 for kept, row in zip(inliers, model.data.point_idx) if kept and int(model.point3D_ids[row]) in gone
     )
     assert len(after) == int(inliers.sum()) - report.dropped_with_point
+    predicted = colmap.deleted_with_point(model, inliers)  # the same, predicted before writing
+    lost = [int(model.point3D_ids[row]) in gone for row in model.data.point_idx]
+    np.testing.assert_array_equal(predicted, inliers & np.asarray(lost))
     for point3D_id, point in written.points3D.items():
         row = int(np.flatnonzero(model.point3D_ids == point3D_id)[0])
         np.testing.assert_allclose(point.xyz, points[row])
@@ -205,6 +208,29 @@ def test_clean_model_deletes_what_reprojects_beyond_delta(tmp_path):
             image = written.images[e.image_id]
             projected = image.project_point(point.xyz)
             assert np.linalg.norm(projected - image.points2D[e.point2D_idx].xy) <= 2.0 * (1 + 1e-6)
+
+
+def test_clean_model_readmits_what_reprojects_within_delta(tmp_path):
+    """With ``readmit=True`` an observation the removal dropped but that reprojects within delta at the solution is
+    kept; every observation absent from the written model (but those lost with their point) reprojects beyond delta
+    there, and every one in it within: the least-squares criterion's certificate, in COLMAP's metric."""
+    rec = _synthetic(6, noise=0.5)
+    planted = _plant(rec, 0.05, seed=3)
+    model = colmap.read_colmap(rec)
+    keys = [(int(model.image_ids[c]), int(k)) for c, k in zip(model.data.cam_idx, model.point2D_idx)]
+    is_planted = np.array([key in planted for key in keys])
+    inliers = ~is_planted
+    inliers[np.flatnonzero(~is_planted)[:25]] = False  # 25 good observations wrongly removed
+    R, t = colmap.poses_from_cameras(model, model.data.cameras)
+    points = colmap.align_to_model(model, R, t, model.points)[1]
+    plain = colmap.clean_model(model, inliers, model.data.cameras, points, 5.0)
+    again = colmap.clean_model(model, inliers, model.data.cameras, points, 5.0, tmp_path / "c", readmit=True)
+    assert not plain.readmitted.any() and again.readmitted.sum() == 25
+    assert np.all(again.readmitted <= ~inliers) and not np.any(again.readmitted & is_planted)
+    assert again.certified
+    absent = ~again.inliers & ~again.dropped_with_point
+    assert np.all(again.errors[absent] > 5.0) and np.all(again.errors[again.inliers] <= 5.0)
+    assert len(_observations(pycolmap.Reconstruction(str(tmp_path / "c")))) == int(again.inliers.sum())
 
 
 def test_alignment_restores_the_model_frame():
@@ -262,7 +288,8 @@ def test_cli_round_trip(planted_model, capsys):
     written = pycolmap.Reconstruction(str(clean))
     after = _observations(written)
     assert not (set(after) & removed)
-    assert len(after) == record["n_kept"] - record["dropped_with_point"]
+    assert len(after) == record["n_kept"] == sum(record["kept"])  # the JSON's kept set is the written model's
+    assert len(after) + len(removed) == len(record["kept"])
     for point in written.points3D.values():
         for e in point.track.elements:
             image = written.images[e.image_id]
@@ -279,7 +306,8 @@ def test_cli_text_output_without_ba(planted_model, tmp_path):
     assert (tmp_path / "c" / "points3D.txt").is_file()
     record = json.loads(out.read_text())["colmap"]
     assert record["certified"]
-    assert record["n_removed"] == json.loads(out.read_text())["n_removed"] + record["n_over_delta"]
+    method_removed = json.loads(out.read_text())["n_removed"]
+    assert record["n_removed"] == method_removed + record["n_over_delta"] + record["n_dropped_with_point"]
 
 
 @pytest.mark.parametrize(

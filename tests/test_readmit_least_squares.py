@@ -82,6 +82,29 @@ def test_fixed_rotations_bundle_adjustment_is_the_least_squares_optimum():
     assert free.rms_after < fit.rms_after  # the rotations were held: freeing them fits better
 
 
+def test_bundle_adjustment_weights_are_scipys_weighted_least_squares():
+    """``weights`` multiply each observation's squared residual: the fit is scipy's optimum of the residuals times
+    ``sqrt(weights)`` (rotations held, as step 5 runs it)."""
+    scene, points, translations = _tiny_scene()
+    cameras = np.concatenate([scene.cameras[:, :, :3], translations[:, :, None]], axis=2)
+    weights = np.random.default_rng(2).uniform(0.05, 1.0, len(scene.uv))
+    fit = refine_structure_and_motion(
+        cameras, scene.cam_idx, scene.point_idx, scene.uv, points, fix_rotations=True, weights=weights, max_steps=200
+    )
+    C, P = len(cameras), len(points)
+
+    def unpack(z):
+        t = np.concatenate([translations[:1], z[: 3 * (C - 1)].reshape(C - 1, 3)])
+        return z[3 * (C - 1) :].reshape(P, 3), t
+
+    root = np.repeat(np.sqrt(weights), 2)
+    z0 = np.concatenate([translations[1:].reshape(-1), points.reshape(-1)])
+    ref = scipy.optimize.least_squares(lambda z: root * _reprojection(scene, *unpack(z)), z0, xtol=1e-14, ftol=1e-14)
+    assert fit.rms_after == pytest.approx(float(np.sqrt(np.sum(ref.fun**2) / len(scene.uv))), rel=1e-6)
+    with pytest.raises(ValueError, match="weights"):
+        refine_structure_and_motion(cameras, scene.cam_idx, scene.point_idx, scene.uv, points, weights=-weights)
+
+
 def test_bundle_adjustment_weights_equal_the_sliced_observations():
     """Observations outside ``inliers`` stay in the program with weight 0: the same fit as the inliers alone, even
     when an excluded one projects behind its camera (its rows are not finite)."""
@@ -208,6 +231,17 @@ def test_least_squares_round_keeps_what_is_consistent_at_the_fit(sequence):
     h_ref = np.einsum("nij,nj->ni", direct.cameras[scene.cam_idx, :, :3], direct.points[scene.point_idx])
     h_ref = h_ref + direct.cameras[scene.cam_idx, :, 3]
     np.testing.assert_allclose(h[:, :2] / h[:, 2:], h_ref[:, :2] / h_ref[:, 2:], atol=1e-6)
+
+
+def test_robust_reweighting_catches_more_near_mismatches():
+    """Measured: step 5's Cauchy reweighting (a mismatch near its point no longer pulls the point onto itself) removes
+    more of the 8-12 px mismatches than plain least squares, both certified."""
+    scene, planted = _near_outliers(7)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    plain = l1_readmit(problem, "ipm", ReadmitSettings(robust_steps=0))
+    robust = l1_readmit(problem, "ipm")
+    assert plain.status.value == robust.status.value == "certified"
+    assert _rates(robust.inliers, planted)[0] > _rates(plain.inliers, planted)[0] + 0.02
 
 
 @pytest.mark.parametrize(

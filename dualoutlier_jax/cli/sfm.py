@@ -323,7 +323,12 @@ def _colmap_output(args, model, inliers, cameras, points) -> dict:
     if args.out is not None:
         log(args, f"  writing the cleaned COLMAP model to {args.out}")
     out = args.out
-    cleaned = clean_model(model, inliers, cameras, points, args.delta, out, text=args.out_format == "txt")
+    # The least-squares criterion carries over to the model written: every observation within delta at its solution
+    # is kept (re-admitted if the removal had dropped it); the paper's methods keep their own removals.
+    readmit = args.method == "l1-readmit" and (args.criterion or "least-squares") == "least-squares"
+    cleaned = clean_model(
+        model, inliers, cameras, points, args.delta, out, readmit=readmit, text=args.out_format == "txt"
+    )
     removed = ~cleaned.inliers
     image_of = model.image_ids[model.data.cam_idx[removed]]
     point_of = model.point3D_ids[model.data.point_idx[removed]]
@@ -340,13 +345,14 @@ def _colmap_output(args, model, inliers, cameras, points) -> dict:
         "n_kept": int(cleaned.inliers.sum()),
         "n_removed": int(removed.sum()),
         "n_over_delta": int(cleaned.over_delta.sum()),
+        "n_readmitted": int(cleaned.readmitted.sum()),
+        "n_dropped_with_point": int(cleaned.dropped_with_point.sum()),
         "max_reprojection_error_kept": max_kept,
         "max_reprojection_error_written": cleaned.max_error_written,
         "removed_per_image": _counts(image_of),
         "removed_per_point": _counts(point_of),
         "removed_observations": [[int(i), int(k)] for i, k in zip(image_of, model.point2D_idx[removed])],
         "deleted_points3D": [] if report is None else list(report.deleted_points3D),
-        "dropped_with_point": 0 if report is None else report.dropped_with_point,
         "skipped_images": list(model.skipped_images),
         "skipped_observations": model.skipped_observations,
         "camera_models": sorted(set(model.camera_models)),
@@ -366,6 +372,7 @@ def _colmap_rows(record) -> tuple:
         return ()
     return (
         ("COLMAP: beyond delta at the solution", str(record["n_over_delta"])),
+        ("COLMAP: re-admitted at the solution", str(record["n_readmitted"])),
         ("COLMAP: removed in the model", str(record["n_removed"])),
         ("COLMAP: skipped images", str(len(record["skipped_images"]))),
         ("COLMAP: written", record["out"] or "- (no --out)"),

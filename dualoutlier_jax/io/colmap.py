@@ -308,9 +308,13 @@ class CleanedModel(NamedTuple):
     """The result of :func:`clean_model`.
 
     Attributes:
-        inliers: ``(N,)`` the observations kept in the written model (``inliers`` given, less those that reproject
-            beyond ``delta`` at the solution written).
+        inliers: ``(N,)`` the observations kept in the written model: ``inliers`` given, less those that reproject
+            beyond ``delta`` at the solution written and those COLMAP deletes with their point.
         over_delta: ``(N,)`` the observations the removal kept that reproject beyond ``delta`` there, and are deleted.
+        dropped_with_point: ``(N,)`` the observations within ``delta`` whose point is deleted all the same: it loses an
+            observation and keeps fewer than two (:func:`deleted_with_point`).
+        readmitted: ``(N,)`` with ``readmit=True``, the observations outside ``inliers`` kept for reprojecting within
+            ``delta`` at the solution written (all False otherwise).
         errors: ``(N,)`` COLMAP's reprojection error of every observation at the solution written (pixels).
         R, t, points: the poses and points written (the model's world frame, :func:`align_to_model`).
         report: the :class:`WriteReport`, or None without ``out_dir``.
@@ -320,6 +324,8 @@ class CleanedModel(NamedTuple):
 
     inliers: np.ndarray
     over_delta: np.ndarray
+    dropped_with_point: np.ndarray
+    readmitted: np.ndarray
     errors: np.ndarray
     R: np.ndarray
     t: np.ndarray
@@ -329,27 +335,51 @@ class CleanedModel(NamedTuple):
     certified: bool
 
 
-def clean_model(model: ColmapModel, inliers, cameras, points, delta, out_dir=None, *, rtol=1e-6, text=False):
+def clean_model(
+    model: ColmapModel, inliers, cameras, points, delta, out_dir=None, *, readmit=False, rtol=1e-6, text=False
+):
     """The cleaned model, certified in COLMAP's own terms: every observation it keeps reprojects within ``delta``.
 
     ``cameras (C, 3, 4)`` and ``points (P, 3)`` are a solution in the pixels of ``model.data`` (the removal's ``x``
     decoded, or its bundle adjustment). The poses are taken from them (:func:`poses_from_cameras`) and moved to the
     model's world frame (:func:`align_to_model`); an observation in ``inliers`` whose COLMAP reprojection error there
     exceeds ``delta`` (the max norm allows up to ``sqrt(2) delta``, the distortion changes pixels a little) is deleted
-    too, and counted in ``over_delta``. With ``out_dir`` the model is written (:func:`write_colmap`) and read back, and
-    ``certified`` says every observation of the written model reprojects within ``delta (1 + rtol)``.
+    too, and counted in ``over_delta``. With ``readmit=True`` the kept set is every observation within ``delta`` there,
+    removed or not (``readmitted``): the least-squares criterion at the written solution, whose certificate is that
+    every kept observation reprojects within ``delta`` and every removed one beyond it. With ``out_dir`` the model is
+    written (:func:`write_colmap`) and read back, and ``certified`` says every observation of the written model
+    reprojects within ``delta (1 + rtol)``.
     """
     R, t = poses_from_cameras(model, cameras)
     t, points = align_to_model(model, R, t, np.asarray(points, dtype=np.float64))
     errors = reprojection_errors(model, R, t, points)
     inliers = np.asarray(inliers, bool).reshape(-1)
+    readmitted = ~inliers & (errors <= delta) if readmit else np.zeros_like(inliers)
+    inliers = inliers | readmitted
     over = inliers & ~(errors <= delta)
-    kept = inliers & ~over
+    dropped = deleted_with_point(model, inliers & ~over)
+    kept = inliers & ~over & ~dropped
     if out_dir is None:
-        return CleanedModel(kept, over, errors, R, t, points, None, float("nan"), bool(np.all(errors[kept] <= delta)))
-    report = write_colmap(model, kept, out_dir, R=R, t=t, points=points, text=text)
+        certified = bool(np.all(errors[kept] <= delta))
+        return CleanedModel(kept, over, dropped, readmitted, errors, R, t, points, None, float("nan"), certified)
+    report = write_colmap(model, inliers & ~over, out_dir, R=R, t=t, points=points, text=text)
     written = read_colmap(report.path)
     R_w, t_w = poses_from_cameras(written, written.data.cameras)
     back = reprojection_errors(written, R_w, t_w, written.points)
     worst = float(np.max(back)) if back.size else 0.0
-    return CleanedModel(kept, over, errors, R, t, points, report, worst, bool(worst <= delta * (1 + rtol)))
+    # certified: every observation of the model read back within delta, and exactly the predicted ones in it
+    certified = bool(worst <= delta * (1 + rtol)) and len(written.data.uv) == int(kept.sum())
+    return CleanedModel(kept, over, dropped, readmitted, errors, R, t, points, report, worst, certified)
+
+
+def deleted_with_point(model: ColmapModel, kept) -> np.ndarray:
+    """``(N,)`` the observations in ``kept`` that :func:`write_colmap` loses all the same: COLMAP deletes a point
+    (``Reconstruction.delete_observation``) when an observation is deleted from a track of two, so a point that loses
+    any observation and keeps fewer than two (its whole track in the model counted) goes, with what it kept."""
+    kept = np.asarray(kept, bool)
+    rows = model.data.point_idx
+    size = len(model.point3D_ids)
+    track = np.asarray([len(model.reconstruction.points3D[int(p)].track.elements) for p in model.point3D_ids])
+    lost = np.bincount(rows, weights=(~kept).astype(np.float64), minlength=size)
+    gone = (lost > 0) & (track - lost < 2)
+    return kept & gone[rows]

@@ -41,7 +41,7 @@ import numpy as np
 
 from ..algorithms.entry import remove_outliers
 from ..algorithms.result import OutlierRemovalResult, RemovalStatus
-from ..problems.fractional import Problem, denominators, depth_violations, residuals
+from ..problems.fractional import Problem, denominators, depth_violations, residuals, with_norm
 from ..problems.known_rotation import decode_known_rotation, known_rotation_observations, known_rotation_x
 from ..refine import refine_structure_and_motion
 from ..solvers.certificates import FeasibilityCertificate, certify_feasible
@@ -61,6 +61,10 @@ class ReadmitSettings:
             squares, then every observation consistent there kept) or ``"max-residual"`` (the paper's: the kept set is
             any set one ``x`` keeps within delta, made as large as steps 2-4 find; no step 5).
         least_squares_rounds: rounds of step 5 (fit, then the consistent set) with ``criterion="least-squares"``.
+        robust_scale: step 5's fit is reweighted ``robust_steps`` times by Cauchy's loss of scale ``robust_scale *
+            delta`` (weight ``1 / (1 + (r / scale)^2)`` of each kept observation, ``r`` its Euclidean reprojection
+            error), so that a mismatch near its point does not pull the point onto itself; 0 steps: plain least
+            squares.
         pairs: pair seeds per track in step 3 (every pair when a track has at most that many); 0 turns them off.
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
@@ -76,6 +80,8 @@ class ReadmitSettings:
     rtol: float = 1e-6
     criterion: str = "least-squares"
     least_squares_rounds: int = 2
+    robust_scale: float = 0.25
+    robust_steps: int = 2
     pairs: int = 64
     refits: int = 2
     irls_steps: int = 3
@@ -89,6 +95,8 @@ class ReadmitSettings:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.least_squares_rounds < 0:
             raise ValueError(f"least_squares_rounds must be >= 0, got {self.least_squares_rounds}")
+        if not (self.robust_scale > 0 and self.robust_steps >= 0):
+            raise ValueError("ReadmitSettings: need robust_scale > 0 and robust_steps >= 0")
         if self.track_method not in TRACK_METHODS:
             raise ValueError(f"track_method must be one of {TRACK_METHODS}, got {self.track_method!r}")
         if not (self.rtol >= 0 and self.refits >= 0 and self.irls_steps >= 1 and self.chunk >= 1 and self.pairs >= 0):
@@ -259,19 +267,29 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
     return best, info
 
 
-def least_squares_round(problem: Problem, x, inliers, rtol: float = 1e-6):
+def least_squares_round(problem: Problem, x, inliers, rtol: float = 1e-6, robust_scale=0.25, robust_steps=0):
     """Step 5 once: ``(x', kept, fit)``, the points and translations of ``x`` fitted to the observations ``inliers`` by
     least squares of their reprojection errors (pixels) at the known rotations
-    (:func:`~dualoutlier_jax.refine.refine_structure_and_motion` with ``fix_rotations=True``), moved to the gauge of
-    step 1, and every observation consistent there; ``x`` itself where the fit is not finite."""
+    (:func:`~dualoutlier_jax.refine.refine_structure_and_motion` with ``fix_rotations=True``), reweighted
+    ``robust_steps`` times by Cauchy's loss of scale ``robust_scale * delta``, moved to the gauge of step 1, and every
+    observation consistent there; ``x`` itself where a fit is not finite."""
     Q, cam_idx, point_idx, uv = known_rotation_observations(problem)
-    points, translations = (np.asarray(a) for a in decode_known_rotation(problem, x))
-    cameras = np.concatenate([Q, translations[:, :, None]], axis=2)
-    fit = refine_structure_and_motion(cameras, cam_idx, point_idx, uv, points, inliers, fix_rotations=True)
-    if not (np.all(np.isfinite(fit.points)) and np.all(np.isfinite(fit.cameras))):
-        return np.asarray(x), np.asarray(inliers, bool), fit
-    fitted = np.asarray(known_rotation_x(problem, fit.points, fit.cameras[:, :, 3]))
-    fitted, _ = rescaled(problem, fitted, inliers)
+    inliers = np.asarray(inliers, bool)
+    euclidean = with_norm(problem, "l2")
+    scale = robust_scale * float(np.asarray(problem.delta_user))
+    weights, fit = None, None
+    for _ in range(1 + robust_steps):
+        points, translations = (np.asarray(a) for a in decode_known_rotation(problem, x))
+        cameras = np.concatenate([Q, translations[:, :, None]], axis=2)
+        fit = refine_structure_and_motion(
+            cameras, cam_idx, point_idx, uv, points, inliers, fix_rotations=True, weights=weights
+        )
+        if not (np.all(np.isfinite(fit.points)) and np.all(np.isfinite(fit.cameras))):
+            return np.asarray(x), inliers, fit
+        x = np.asarray(known_rotation_x(problem, fit.points, fit.cameras[:, :, 3]))
+        error = np.asarray(residuals(euclidean, x))
+        weights = np.where(np.isfinite(error), 1.0 / (1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2), 0)
+    fitted, _ = rescaled(problem, x, inliers)
     return fitted, consistent(problem, fitted, rtol), fit
 
 
@@ -282,7 +300,9 @@ def _least_squares(problem: Problem, x, inliers, settings: ReadmitSettings):
     for _ in range(settings.least_squares_rounds):
         if not inliers.any():
             break
-        x, inliers, fit = least_squares_round(problem, x, inliers, settings.rtol)
+        x, inliers, fit = least_squares_round(
+            problem, x, inliers, settings.rtol, settings.robust_scale, settings.robust_steps
+        )
         steps.append({"status": fit.status, "rms_px": float(fit.rms_after), "kept": int(inliers.sum())})
     info = {
         "rounds": steps,
