@@ -1,3 +1,4 @@
+import os
 import tempfile
 
 import jax
@@ -10,6 +11,8 @@ jax.config.update("jax_enable_x64", True)
 _CACHE = tempfile.TemporaryDirectory(prefix="dualoutlier-jax-cache-")
 jax.config.update("jax_compilation_cache_dir", _CACHE.name)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# The command line run in a subprocess keeps its cache there too, not in the user's ~/.cache.
+os.environ["DUALOUTLIER_CACHE_DIR"] = _CACHE.name
 
 
 @pytest.fixture(autouse=True, scope="module")

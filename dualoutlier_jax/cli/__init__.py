@@ -15,6 +15,10 @@ line. Exit codes: 0 the run finished and every result is certified, 1 bad input 
 command-line arguments, 3 a missing optional dependency, 4 the run finished but a result is not certified (a
 solver failure, an iteration limit or a failed certificate: one line per such result on stderr; the table and
 the JSON are still written).
+
+Compiled JAX programs are kept between runs in a persistent cache (:mod:`dualoutlier_jax.cli.cache`: default
+``~/.cache/dualoutlier_jax/jax``, ``$DUALOUTLIER_CACHE_DIR``, ``--cache-dir DIR``, ``--no-cache``), set for the
+command's own run only; the JSON reports ``seconds_total`` and what the run spent compiling (``compilation``).
 """
 
 from .main import RUNNERS, SUBCOMMANDS, build_parser, main

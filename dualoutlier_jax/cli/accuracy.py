@@ -23,6 +23,7 @@ from ..studies.accuracy import (
     write_outputs,
 )
 from .arguments import positive_float, positive_int
+from .cache import add_cache_arguments
 from .report import EXIT_MISSING_DEPENDENCY, EXIT_OK, EXIT_USAGE, CLIError, log
 
 
@@ -35,6 +36,7 @@ def add_parser(sub) -> None:
         "HiGHS and Clarabel on the paper's two programs.",
     )
     add_arguments(parser)
+    add_cache_arguments(parser)
 
 
 def _list_of(convert, what: str):

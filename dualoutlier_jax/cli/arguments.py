@@ -7,6 +7,7 @@ import argparse
 import math
 
 from .backends import BACKEND_NAMES
+from .cache import add_cache_arguments
 from .report import EXIT_USAGE, CLIError
 
 METHODS = ("iterated-dual", "l1")
@@ -120,7 +121,7 @@ def common_options() -> argparse.ArgumentParser:
     group.add_argument(
         "--seed", type=int, default=0, help="random seed (synthetic scenes; recorded in every manifest; default 0)"
     )
-
+    add_cache_arguments(common)
     return common
 
 

@@ -14,6 +14,7 @@ from .. import __version__
 from ..io.output import one_line
 from . import accuracy, homogr, homography, sfm, table1
 from .arguments import Parser, common_options, method_options
+from .cache import compilation_cache
 from .report import EXIT_FAILED, EXIT_MISSING_DEPENDENCY, EXIT_USAGE, PROG, CLIError
 
 SUBCOMMANDS = ("demo", "table1", "homography", "homogr", "sfm", "accuracy")
@@ -62,10 +63,11 @@ def main(argv=None) -> int:
         runner = RUNNERS[args.command]
         import jax
 
-        with jax.enable_x64(True):  # the command line is an application: float64 for its own run only
+        # the command line is an application: float64 and the persistent compilation cache for its own run only
+        with compilation_cache(args, started) as compiled, jax.enable_x64(True):
             code = runner(args)
         if not getattr(args, "quiet", False):
-            print(f"done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
+            print(f"done in {time.perf_counter() - started:.1f} s ({compiled.summary()})", file=sys.stderr, flush=True)
         return code
     except CLIError as error:
         message, code = str(error), error.code

@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from .report import PROG, log, write_json_file
+from .report import PROG, log, with_compilation, write_json_file
 
 
 def _versions() -> dict:
@@ -73,7 +73,7 @@ def write_manifest(args, out: Path, files, started_at: float, seconds: float) ->
     import shlex
 
     argv = getattr(args, "argv", None) or []
-    parameters = {k: v for k, v in vars(args).items() if k != "argv"}
+    parameters = {k: v for k, v in vars(args).items() if k not in ("argv", "compilation")}
     manifest = {
         "command": shlex.join([PROG, *argv]),
         "argv": argv,
@@ -89,6 +89,6 @@ def write_manifest(args, out: Path, files, started_at: float, seconds: float) ->
             for f in files
         },
     }
-    path = write_json_file(out / "manifest.json", manifest)
+    path = write_json_file(out / "manifest.json", with_compilation(args, manifest))
     log(args, f"wrote {len(files) + 1} files to {out}")
     return path

@@ -38,8 +38,14 @@ def log(args, message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
 
+def with_compilation(args, payload: dict) -> dict:
+    """``payload`` with the run's ``seconds_total`` and ``compilation`` (:mod:`.cache`) where main() records them."""
+    record = getattr(args, "compilation", None)
+    return payload if record is None else {**payload, **record.fields()}
+
+
 def write_json(args, payload: dict) -> None:
-    text = json.dumps(json_ready(payload), indent=1, allow_nan=False)
+    text = json.dumps(json_ready(with_compilation(args, payload)), indent=1, allow_nan=False)
     if args.json == "-":
         sys.stdout.write(text + "\n")
         return
