@@ -293,9 +293,17 @@ def peer_worker(in_dir: str, out_dir: str, json_path: str, seed: int, positionin
     Path(json_path).write_text(json.dumps({"stages": stages, "seconds": time.perf_counter() - started}))
 
 
+# Our command's compilation cache for this run: a fresh folder (--cache-dir to share one), so the first regime pays
+# the compiles as a first run on a machine does, and a later regime loads what an earlier one of the same shapes
+# wrote, as a user's second data set would.
+CACHE_DIR: str | None = None
+
+
 def _env() -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    if CACHE_DIR is not None:
+        env["DUALOUTLIER_CACHE_DIR"] = CACHE_DIR
     return env
 
 
@@ -364,6 +372,9 @@ def run(args) -> None:
                "quick": bool(args.quick), "rows": [], "scenes": []}  # fmt: skip
     benchkit.log("start", results["uptime_start"])
     with tempfile.TemporaryDirectory(prefix="colmap_peer_") as tmp:
+        global CACHE_DIR
+        CACHE_DIR = args.cache_dir or str(Path(tmp) / "jax-cache")
+        results["cache_dir"] = "fresh per run" if args.cache_dir is None else args.cache_dir
         for name in names:
             spec = dict(REGIMES[name])
             if args.quick:
@@ -446,6 +457,7 @@ def main() -> None:
     parser.add_argument("--peer-worker", nargs=3, metavar=("IN", "OUT", "JSON"), help=argparse.SUPPRESS)
     parser.add_argument("--no-positioning", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=SEED)
+    parser.add_argument("--cache-dir", default=None, help="our command's compilation cache (default: a fresh folder)")
     parser.add_argument("--regimes", nargs="+", default=None, choices=list(REGIMES), help="default: all")
     parser.add_argument(
         "--quick", action="store_true", help=f"small scenes ({QUICK_SIZE}); only {', '.join(QUICK)} unless --regimes"
