@@ -13,6 +13,7 @@ from dualoutlier_jax.problems.known_rotation import (
     decode_known_rotation,
     known_rotation_observations,
     known_rotation_problem,
+    known_rotation_x,
 )
 from dualoutlier_jax.refine import refine_structure_and_motion
 from dualoutlier_jax.sfm import ReadmitSettings, l1_readmit
@@ -121,8 +122,9 @@ def test_bundle_adjustment_weights_equal_the_sliced_observations():
     np.testing.assert_allclose(weighted.points, sliced.points, rtol=1e-8, atol=1e-10)
     assert weighted.rms_after == pytest.approx(sliced.rms_after, rel=1e-9)
     assert weighted.num_residuals == int(keep.sum())
-    far = points.copy()
-    far[scene.point_idx[5]] = -1e3 * far[scene.point_idx[5]]  # a point behind its cameras, all its observations out
+    far = points.copy()  # a point at the centre of a camera that sees it (0 / 0 there), all its observations out
+    camera = cameras[scene.cam_idx[5]]
+    far[scene.point_idx[5]] = -np.linalg.solve(camera[:, :3], camera[:, 3])
     behind = keep & (scene.point_idx != scene.point_idx[5])
     result = refine_structure_and_motion(cameras, scene.cam_idx, scene.point_idx, uv, far, behind, max_steps=20)
     assert np.all(np.isfinite(result.cameras)) and np.isfinite(result.rms_after)
@@ -213,13 +215,16 @@ def test_least_squares_criterion_removes_near_mismatches():
     assert lost_strict <= lost_loose
 
 
-def test_least_squares_round_keeps_what_is_consistent_at_the_fit(sequence):
-    """One round of step 5: the kept set is the consistent set at the returned x, whose points and translations are
-    the fixed-rotation least-squares fit to the given observations (the same fit computed directly)."""
-    scene, _, problem = sequence
+def test_least_squares_round_keeps_what_is_consistent_at_the_fit():
+    """One round of step 5 (no reweighting): the kept set is the consistent set at the returned x, which differs
+    from the set it was given (near mismatches leave it), and whose points and translations are the fixed-rotation
+    least-squares fit to the given observations (the same fit computed directly)."""
+    scene, _ = _near_outliers(7)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
     result = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
     x, kept, fit = R.least_squares_round(problem, result.x, result.inliers)
     np.testing.assert_array_equal(kept, R.consistent(problem, x))
+    assert np.sum(kept != np.asarray(result.inliers)) > 20
     points, translations = (np.asarray(a) for a in decode_known_rotation(problem, result.x))
     cameras = np.concatenate([scene.cameras[:, :, :3], translations[:, :, None]], axis=2)
     direct = refine_structure_and_motion(
@@ -227,21 +232,46 @@ def test_least_squares_round_keeps_what_is_consistent_at_the_fit(sequence):
     )
     got_points, got_t = (np.asarray(a) for a in decode_known_rotation(problem, x))
     # the same fit up to the gauge (a scale and camera 0's translation): compare the reprojections
-    h = np.einsum("nij,nj->ni", scene.cameras[scene.cam_idx, :, :3], got_points[scene.point_idx]) + got_t[scene.cam_idx]
-    h_ref = np.einsum("nij,nj->ni", direct.cameras[scene.cam_idx, :, :3], direct.points[scene.point_idx])
-    h_ref = h_ref + direct.cameras[scene.cam_idx, :, 3]
-    np.testing.assert_allclose(h[:, :2] / h[:, 2:], h_ref[:, :2] / h_ref[:, 2:], atol=1e-6)
+    np.testing.assert_allclose(_projections(scene, got_points, got_t), _projections(scene, direct), atol=1e-6)
 
 
-def test_robust_reweighting_catches_more_near_mismatches():
-    """Measured: step 5's Cauchy reweighting (a mismatch near its point no longer pulls the point onto itself) removes
-    more of the 8-12 px mismatches than plain least squares, both certified."""
-    scene, planted = _near_outliers(7)
-    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
-    plain = l1_readmit(problem, "ipm", ReadmitSettings(robust_steps=0))
-    robust = l1_readmit(problem, "ipm")
-    assert plain.status.value == robust.status.value == "certified"
-    assert _rates(robust.inliers, planted)[0] > _rates(plain.inliers, planted)[0] + 0.02
+def _projections(scene, points, translations=None):
+    """``(N, 2)`` projections of ``points`` by the scene's rotations and ``translations`` (or a BA result's cameras)."""
+    if translations is None:
+        M, t, points = points.cameras[:, :, :3], points.cameras[:, :, 3], points.points
+    else:
+        M, t = scene.cameras[:, :, :3], translations
+    h = np.einsum("nij,nj->ni", M[scene.cam_idx], points[scene.point_idx]) + t[scene.cam_idx]
+    return h[:, :2] / h[:, 2:]
+
+
+def test_robust_round_is_iteratively_reweighted_least_squares():
+    """Step 5 with ``robust_steps = 2`` against the same reweighting done with scipy: a least-squares fit, then twice
+    Cauchy's weights ``1 / (1 + (r / (0.25 delta))^2)`` of the Euclidean errors and a weighted fit (rotations held)."""
+    scene, points, translations = _tiny_scene()
+    uv = scene.uv.copy()
+    uv[7] += (6.0, -5.0)  # one mismatch near its point
+    scene = scene._replace(uv=uv)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, uv, 5.0, depth_bounds=(1e-3, 1e3))
+    x0 = known_rotation_x(problem, points, translations)
+    inliers = np.ones(len(uv), bool)
+    x, _, _ = R.least_squares_round(problem, x0, inliers, robust_scale=0.25, robust_steps=2)
+    C, P = len(translations), len(points)
+
+    def unpack(z):
+        t = np.concatenate([translations[:1], z[: 3 * (C - 1)].reshape(C - 1, 3)])
+        return z[3 * (C - 1) :].reshape(P, 3), t
+
+    z = np.concatenate([translations[1:].reshape(-1), points.reshape(-1)])
+    weights = np.ones(len(uv))
+    for _ in range(3):
+        root = np.repeat(np.sqrt(weights), 2)
+        z = scipy.optimize.least_squares(lambda v, r=root: r * _reprojection(scene, *unpack(v)), z, xtol=1e-15).x
+        error = np.linalg.norm(_reprojection(scene, *unpack(z)).reshape(-1, 2), axis=1)
+        weights = 1.0 / (1.0 + (error / 1.25) ** 2)
+    assert weights[7] < 0.1  # the mismatch is down-weighted
+    got_points, got_t = (np.asarray(a) for a in decode_known_rotation(problem, x))
+    np.testing.assert_allclose(_projections(scene, got_points, got_t), _projections(scene, *unpack(z)), atol=1e-4)
 
 
 @pytest.mark.parametrize(
