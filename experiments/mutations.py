@@ -89,8 +89,9 @@ MUTATIONS = (
     Mutation(
         "7a: joint track program built without its depth rows",
         "dualoutlier_jax/sfm/tracks.py",
-        "depth_lower=take(tracks.depth_lower) if problem.has_depth else None,",
-        "depth_lower=None,",
+        "depth_lower=take(tracks.depth_lower) if problem.has_depth else None,\n"
+        "        depth_upper=take(tracks.depth_upper) if problem.has_depth else None,",
+        "depth_lower=None,\n        depth_upper=None,",
         (_READMIT,),
         ("tests/test_precise_removal.py",),
     ),
@@ -143,25 +144,26 @@ def revert(mutation: Mutation) -> None:
     subprocess.run(["git", "checkout", "--", mutation.path], cwd=ROOT, check=True)
 
 
-def run_tests(tests) -> tuple[int, int, str]:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    command = [
-        sys.executable,
-        "-m",
-        "pytest",
-        "-q",
-        "-o",
-        "addopts=",
-        "-p",
-        "no:xdist",
-        "-p",
-        "no:cacheprovider",
-        *tests,
-    ]
-    out = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True).stdout
-    last = out.strip().splitlines()[-1] if out.strip() else ""
+PYTEST = ("-m", "pytest", "-q", "-rf", "-o", "addopts=", "-p", "no:xdist", "-p", "no:cacheprovider")
+
+
+def run_tests(tests, log=None) -> tuple[int, int, list[str]]:
+    """``(failed + errors, passed, the failed tests' names)`` of ``tests`` on one process (``log``: a file for pytest's
+    output as it runs)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+    lines = []
+    with open(log or os.devnull, "w") as sink:
+        with subprocess.Popen(
+            [sys.executable, *PYTEST, *tests], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True
+        ) as proc:
+            for line in proc.stdout:
+                sink.write(line)
+                sink.flush()
+                lines.append(line)
+    last = lines[-1].strip() if lines else ""
     count = lambda word: int(m.group(1)) if (m := re.search(rf"(\d+) {word}", last)) else 0  # noqa: E731
-    return count("failed") + count("error"), count("passed"), last
+    failed = [line.split()[1].split("::", 1)[1] for line in lines if line.startswith(("FAILED ", "ERROR "))]
+    return count("failed") + count("error"), count("passed"), failed
 
 
 def main() -> None:
@@ -169,8 +171,10 @@ def main() -> None:
     parser.add_argument("action", nargs="?", default="run", choices=("run", "apply", "list"))
     parser.add_argument("which", nargs="*", type=str, help="mutation numbers (e.g. 3 7a); default all")
     parser.add_argument("--old", action="store_true", help="run the area's older tests instead of the killing ones")
+    parser.add_argument("--log", help="a directory for each run's pytest output")
     args = parser.parse_args()
-    chosen = [m for m in MUTATIONS if not args.which or m.name.split(":")[0] in args.which]
+    number = {m.name.split(":")[0]: m for m in MUTATIONS}
+    chosen = [number[n] for n in args.which] if args.which else list(MUTATIONS)
     if args.action == "list":
         for m in chosen:
             print(f"| {m.name} | `{m.path}` | `{m.old}` -> `{m.new}` | {', '.join(m.kill)} |")
@@ -181,15 +185,16 @@ def main() -> None:
         apply(chosen[0])
         print(f"applied {chosen[0].name}; revert: git checkout -- {chosen[0].path}")
         return
-    print("| mutation | tests | failed | passed |\n|---|---|---:|---:|")
+    print("| mutation | tests | failed | passed | failing |\n|---|---|---:|---:|---|")
     for m in chosen:
         tests = m.area if args.old else m.kill
         apply(m)
         try:
-            failed, passed, _ = run_tests(tests)
+            log = None if args.log is None else Path(args.log) / (m.name.split(":")[0] + ".log")
+            failed, passed, names = run_tests(tests, log)
         finally:
             revert(m)
-        print(f"| {m.name} | {', '.join(tests)} | {failed} | {passed} |", flush=True)
+        print(f"| {m.name} | {', '.join(tests)} | {failed} | {passed} | {', '.join(names)} |", flush=True)
 
 
 if __name__ == "__main__":
