@@ -3,7 +3,9 @@ differences: of ``dj.l1`` itself for the exact rule, and of an independent smoot
 minimised by scipy) for ``smoothing=eps``. Issue 33 item 5, mutations 1 and 2 (experiments/mutations.py).
 
 Every derivative is a JVP along a fixed random direction in the image points and the weights, taken by the same
-compiled function that gives the forward values for the differences (one compile per case)."""
+compiled function that gives the forward values for the differences (one compile per case); that function also
+gives the reverse-mode gradient (``jax.vjp``, what ``jax.grad`` uses) of a fixed combination of the outputs, whose
+product with the direction must be the same number."""
 
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 DELTA = 5.0
-EPS = 1e-2  # smoothing, internal units (delta is about 0.05 here)
+EPS = 1e-2  # smoothing, internal units (delta is 0.20 here)
 
 
 @functools.cache
@@ -35,15 +37,24 @@ def _scene():
 
 @functools.cache
 def _jvp(norm: str, smoothing: float):
-    """``(dst, w, t_dst, t_w) -> (outputs, tangents, (status, regular))`` with outputs ``[value, x...]`` of
-    ``dj.l1``."""
+    """``(dst, w, t_dst, t_w, c) -> (outputs, tangents, (status, regular), (c^T J_dst, c^T J_w))`` with outputs
+    ``[value, x...]`` of ``dj.l1`` and ``J`` their Jacobians."""
     src = _scene()[0]
 
     def outputs(dst, weights):
         removal = dj.l1(homography_problem(src, dst, DELTA, norm), weights=weights, smoothing=smoothing)
         return jnp.concatenate([removal.value[None], removal.x]), (removal.status, removal.regular)
 
-    return jax.jit(lambda d, w, td, tw: jax.jvp(outputs, (d, w), (td, tw), has_aux=True))
+    def both(d, w, td, tw, c):
+        out, tangent, aux = jax.jvp(outputs, (d, w), (td, tw), has_aux=True)
+        _, pullback, _ = jax.vjp(outputs, d, w, has_aux=True)
+        return out, tangent, aux, pullback(c)
+
+    return jax.jit(both)
+
+
+def _cotangent():
+    return jnp.asarray(np.random.default_rng(9).normal(size=9))
 
 
 def _directions():
@@ -60,21 +71,24 @@ def test_l1_gradients_through_the_public_function_match_central_differences(norm
     is fixed, so the solution is smooth there)."""
     _, dst, weights, _, _ = _scene()
     f = _jvp(norm, 0.0)
-    _, _, (status, regular) = f(dst, weights, jnp.zeros_like(dst), jnp.zeros_like(weights))
+    c = _cotangent()
+    _, _, (status, regular), _ = f(dst, weights, jnp.zeros_like(dst), jnp.zeros_like(weights), c)
     assert status_names(status) == ["certified"]
     assert bool(regular)  # a nondegenerate active set: the implicit rule is the classical derivative
     h = 1e-6
     for name, (td, tw) in _directions().items():
         td, tw = jnp.asarray(td), jnp.asarray(tw)
-        _, tangent, _ = f(dst, weights, td, tw)
-        plus = f(dst + h * td, weights + h * tw, td, tw)[0]
-        minus = f(dst - h * td, weights - h * tw, td, tw)[0]
+        _, tangent, _, (g_dst, g_w) = f(dst, weights, td, tw, c)
+        plus = f(dst + h * td, weights + h * tw, td, tw, c)[0]
+        minus = f(dst - h * td, weights - h * tw, td, tw, c)[0]
         fd = (np.asarray(plus) - np.asarray(minus)) / (2 * h)
         tangent = np.asarray(tangent)
         assert abs(fd[0]) > 1e-3, name  # the value moves with the points and with the weights
         if name == "points":
             assert np.max(np.abs(fd[1:])) > 1e-4  # x moves with the points
         np.testing.assert_allclose(tangent, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)), err_msg=name)
+        reverse = float(jnp.sum(g_dst * td) + jnp.sum(g_w * tw))
+        np.testing.assert_allclose(reverse, float(np.asarray(c) @ fd), rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
 
 
 def _smoothed_reference(src, dst, weights, x0):
@@ -112,14 +126,17 @@ def test_smoothed_l1_gradients_through_the_public_function_match_the_smoothed_pr
     these differ from the exact LP's (where dx/dw = 0), so a smoothing that is ignored fails this too."""
     src, dst, weights, _, _ = _scene()
     f = _jvp("linf", EPS)
-    exact = _jvp("linf", 0.0)(dst, weights, jnp.zeros_like(dst), jnp.zeros_like(weights))[0]
+    c = _cotangent()
+    exact = _jvp("linf", 0.0)(dst, weights, jnp.zeros_like(dst), jnp.zeros_like(weights), c)[0]
     x0 = np.asarray(exact[1:])
     h = 1e-4
     for name, (td, tw) in _directions().items():
-        out, tangent, _ = f(dst, weights, jnp.asarray(td), jnp.asarray(tw))
+        out, tangent, _, (g_dst, g_w) = f(dst, weights, jnp.asarray(td), jnp.asarray(tw), c)
         np.testing.assert_allclose(np.asarray(out), np.asarray(exact), rtol=1e-12, atol=1e-12)  # exact values
         plus = _smoothed_reference(src, np.asarray(dst) + h * td, np.asarray(weights) + h * tw, x0)
         minus = _smoothed_reference(src, np.asarray(dst) - h * td, np.asarray(weights) - h * tw, x0)
         fd = (np.concatenate([[plus[0]], plus[1]]) - np.concatenate([[minus[0]], minus[1]])) / (2 * h)
         assert np.max(np.abs(fd[1:])) > 1e-4, name  # x_eps moves with the points and with the weights
         np.testing.assert_allclose(np.asarray(tangent), fd, rtol=1e-4, atol=1e-5 * np.max(np.abs(fd)), err_msg=name)
+        reverse = float(jnp.sum(g_dst * td) + jnp.sum(g_w * tw))
+        np.testing.assert_allclose(reverse, float(np.asarray(c) @ fd), rtol=1e-4, atol=1e-5 * np.max(np.abs(fd)))
