@@ -1,6 +1,7 @@
 """The deliberate bugs of issue 33 (item 5), and the tests that kill them.
 
-Each mutation is one exact text replacement in one library file. ``python experiments/mutations.py`` applies each in
+Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
+issue 32 added, which have no older tests). ``python experiments/mutations.py`` applies each in
 turn, runs its killing tests (``--old``: the area's older tests instead, which it survived), reverts the file with
 ``git checkout -- FILE`` and prints a Markdown table of the outcomes. ``apply N`` applies mutation ``N`` and leaves it
 (revert with ``git checkout -- FILE``); ``list`` prints the table of mutations. Run from the repository root, with a
@@ -126,6 +127,143 @@ MUTATIONS = (
         "return jnp.ones((), bool)",
         (_RCS,),
         ("tests/test_rcs.py",),
+    ),
+    # Issue 32's new stages (COLMAP reader and writer, pair seeds, the least-squares criterion): no older tests.
+    Mutation(
+        "c1: reader: observations not undistorted",
+        "dualoutlier_jax/io/colmap.py",
+        "    if name in PINHOLE_MODELS or len(xy) == 0:",
+        "    if True:",
+        ("tests/test_colmap.py::test_distorted_observations_are_undistorted",),
+        (),
+    ),
+    Mutation(
+        "c2: reader: K left out of the cameras",
+        "dualoutlier_jax/io/colmap.py",
+        "cameras.append(K @ np.asarray(image.cam_from_world().matrix(), dtype=np.float64))",
+        "cameras.append(np.asarray(image.cam_from_world().matrix(), dtype=np.float64))",
+        ("tests/test_colmap.py::test_read_matches_the_model",),
+        (),
+    ),
+    Mutation(
+        "c3: writer: removed observations not deleted",
+        "dualoutlier_jax/io/colmap.py",
+        "            rec.delete_observation(image_id, int(model.point2D_idx[k]))\n",
+        "            pass\n",
+        ("tests/test_colmap.py::test_round_trip_keeps_the_kept_and_drops_the_removed",),
+        (),
+    ),
+    Mutation(
+        "c4: writer: whole point deleted instead of the observation",
+        "dualoutlier_jax/io/colmap.py",
+        "            rec.delete_observation(image_id, int(model.point2D_idx[k]))\n",
+        "            rec.delete_point3D(point3D_id)\n",
+        ("tests/test_colmap.py::test_round_trip_keeps_the_kept_and_drops_the_removed",),
+        (),
+    ),
+    Mutation(
+        "c5: alignment: no scale (s = 1)",
+        "dualoutlier_jax/io/colmap.py",
+        "    s = float(np.sum(new_c * old_c)) / denominator if denominator > 0 else 0.0",
+        "    s = 1.0",
+        ("tests/test_colmap.py::test_alignment_restores_the_model_frame",),
+        (),
+    ),
+    Mutation(
+        "c6: clean_model: nothing deleted beyond delta",
+        "dualoutlier_jax/io/colmap.py",
+        "    over = inliers & ~(errors <= delta)",
+        "    over = inliers & False",
+        ("tests/test_colmap.py::test_clean_model_deletes_what_reprojects_beyond_delta",),
+        (),
+    ),
+    Mutation(
+        "c7: clean_model: readmit ignored",
+        "dualoutlier_jax/io/colmap.py",
+        "    readmitted = ~inliers & (errors <= delta) if readmit else np.zeros_like(inliers)",
+        "    readmitted = np.zeros_like(inliers)",
+        ("tests/test_colmap.py::test_clean_model_readmits_what_reprojects_within_delta",),
+        (),
+    ),
+    Mutation(
+        "c8: deleted_with_point: a track of one kept counts as kept",
+        "dualoutlier_jax/io/colmap.py",
+        "    gone = (lost > 0) & (track - lost < 2)",
+        "    gone = (lost > 0) & (track - lost < 1)",
+        ("tests/test_colmap.py::test_round_trip_keeps_the_kept_and_drops_the_removed",),
+        (),
+    ),
+    Mutation(
+        "c9: pair seeds never adopted",
+        "dualoutlier_jax/sfm/readmit.py",
+        "        better = new > count\n",
+        "        better = new < 0\n",
+        ("tests/test_readmit_least_squares.py::test_pair_seeds_find_the_largest_consistent_pair_fit",),
+        (),
+    ),
+    Mutation(
+        "c10: pair slots: i == j",
+        "dualoutlier_jax/sfm/readmit.py",
+        "        i, j = np.triu_indices(width, k=1)",
+        "        i, j = np.triu_indices(width, k=0)",
+        ("tests/test_readmit_least_squares.py::test_pair_slots_enumerate_or_sample_pairs",),
+        (),
+    ),
+    Mutation(
+        "c11: least squares: rotations not held",
+        "dualoutlier_jax/refine.py",
+        "        free[:, :3] = 0.0",
+        "        pass",
+        ("tests/test_readmit_least_squares.py::test_fixed_rotations_bundle_adjustment_is_the_least_squares_optimum",),
+        (),
+    ),
+    Mutation(
+        "c12: refine: weights ignored",
+        "dualoutlier_jax/refine.py",
+        "        weight = weight * weights",
+        "        weight = weight * 1.0",
+        ("tests/test_readmit_least_squares.py::test_bundle_adjustment_weights_are_scipys_weighted_least_squares",),
+        (),
+    ),
+    Mutation(
+        "c13: refine: unused rows multiplied, not masked",
+        "dualoutlier_jax/refine.py",
+        "    return jnp.where(w[:, None] > 0, _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv) * w[:, None], 0.0)",  # noqa: E501
+        "    return _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv) * w[:, None]",
+        ("tests/test_readmit_least_squares.py::test_bundle_adjustment_weights_equal_the_sliced_observations",),
+        (),
+    ),
+    Mutation(
+        "c14: robust weights inverted",
+        "dualoutlier_jax/sfm/readmit.py",
+        "1.0 / (1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2)",
+        "(1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2)",
+        ("tests/test_readmit_least_squares.py::test_robust_round_is_iteratively_reweighted_least_squares",),
+        (),
+    ),
+    Mutation(
+        "c15: least-squares stage skipped",
+        "dualoutlier_jax/sfm/readmit.py",
+        '    if settings.criterion == "least-squares":',
+        "    if False:",
+        ("tests/test_readmit_least_squares.py::test_least_squares_criterion_removes_near_mismatches",),
+        (),
+    ),
+    Mutation(
+        "c16: observations read back with the wrong sign",
+        "dualoutlier_jax/problems/known_rotation.py",
+        '[-np.einsum("nq,nq->n", A[:, r, :3] - Qo[:, r], q3)',
+        '[np.einsum("nq,nq->n", A[:, r, :3] - Qo[:, r], q3)',
+        ("tests/test_readmit_least_squares.py::test_observations_read_back_from_the_rows",),
+        (),
+    ),
+    Mutation(
+        "c17: least-squares round: consistent set not recomputed",
+        "dualoutlier_jax/sfm/readmit.py",
+        "    return fitted, consistent(problem, fitted, rtol), fit",
+        "    return fitted, inliers, fit",
+        ("tests/test_readmit_least_squares.py::test_least_squares_round_keeps_what_is_consistent_at_the_fit",),
+        (),
     ),
 )
 
