@@ -168,9 +168,10 @@ def _load_data(args):
         if args.out is not None:  # before any work: a rig's images cannot move on their own
             from ..io.colmap import rig_images
 
-            if rig_images(model):
+            rigged = rig_images(model)
+            if rigged:
                 raise CLIError(
-                    f"{args.colmap}: image {rig_images(model)[0]} is in a multi-camera rig; --out cannot "
+                    f"{args.colmap}: image {rigged[0]} is in a multi-camera rig; --out cannot "
                     "write its pose on its own (run without --out for the removal alone)"
                 )
         return model.data, f"COLMAP model {args.colmap}", model
@@ -218,6 +219,7 @@ def run(args) -> int:
 
     if args.criterion is not None and (args.all_methods or args.method != "l1-readmit"):
         raise CLIError("--criterion applies to --method l1-readmit (without --all-methods)", EXIT_USAGE)
+    args.criterion = args.criterion or "least-squares"  # l1-readmit's default; the other methods ignore it
     if args.groups != 1 and (args.all_methods or args.method != "iterated-dual"):
         raise CLIError("--groups applies to --method iterated-dual (without --all-methods)", EXIT_USAGE)
     _check_colmap_options(args)
@@ -251,7 +253,7 @@ def run(args) -> int:
         from ..sfm import ReadmitSettings, l1_readmit
 
         with solver_output_to_stderr(args.quiet):
-            result = l1_readmit(problem, solver, ReadmitSettings(criterion=args.criterion or "least-squares"))
+            result = l1_readmit(problem, solver, ReadmitSettings(criterion=args.criterion))
     else:
         options = {"groups": args.groups} if args.groups != 1 else {}
         result = run_method(args, args.method, problem, solver, progress=program_progress(args), **options)
@@ -325,7 +327,7 @@ def _colmap_output(args, model, inliers, cameras, points) -> dict:
     out = args.out
     # The least-squares criterion carries over to the model written: every observation within delta at its solution
     # is kept (re-admitted if the removal had dropped it); the paper's methods keep their own removals.
-    readmit = args.method == "l1-readmit" and (args.criterion or "least-squares") == "least-squares"
+    readmit = args.method == "l1-readmit" and args.criterion == "least-squares"
     cleaned = clean_model(
         model, inliers, cameras, points, args.delta, out, readmit=readmit, text=args.out_format == "txt"
     )

@@ -165,13 +165,13 @@ def read_colmap(model) -> ColmapModel:
     """
     rec = load_reconstruction(model)
     with_pose = {image_id for image_id, image in rec.images.items() if image.has_pose}
-    point3D_ids, image_of, index_of, row_of, _ = _tracks(rec, with_pose)
+    # the elements outside the posed images are the skipped ones: a posed image in no track has none
+    point3D_ids, image_of, index_of, row_of, skipped_observations = _tracks(rec, with_pose)
     observed = set(image_of.tolist())
     image_ids = np.asarray(sorted(observed), np.int64)
     skipped_images = tuple(sorted(set(rec.images) - observed))
     if image_ids.size == 0:
         raise ValueError("COLMAP model: no image with a pose observes a 3D point")
-    _, _, _, _, skipped_observations = _tracks(rec, observed)
     row = {int(image_id): i for i, image_id in enumerate(image_ids)}
     cam_idx = np.asarray([row[int(i)] for i in image_of], np.int64)
     cameras, intrinsics, names = [], [], []

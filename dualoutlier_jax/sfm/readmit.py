@@ -106,11 +106,16 @@ class ReadmitSettings:
 def consistent(problem: Problem, x, rtol: float = 1e-6) -> np.ndarray:
     """``(N,)`` bool: the observation passes the kept-set rule of ``certify_feasible`` at ``x`` (module docstring)."""
     x = np.asarray(x, np.float64)
-    res = np.asarray(residuals(problem, x))
-    ok = np.asarray(problem.mask, bool) & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
-    if problem.has_depth:
+    violation = np.asarray(depth_violations(problem, x)) if problem.has_depth else None
+    return _passes(problem, np.asarray(problem.mask, bool), np.asarray(residuals(problem, x)), violation, rtol)
+
+
+def _passes(problem: Problem, mask, res, violation, rtol: float) -> np.ndarray:
+    """The kept-set rule on residuals ``res`` (pixels) and depth violations (None without depth rows), any shape."""
+    ok = mask & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
+    if violation is not None:
         scale = max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
-        ok &= np.asarray(depth_violations(problem, x)) <= rtol * scale
+        ok &= violation <= rtol * scale
     return ok
 
 
@@ -167,12 +172,8 @@ def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: 
     den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
     size = np.max(np.abs(num), axis=-1) if problem.norm == "linf" else np.linalg.norm(num, axis=-1)
     res = np.where(den > 0, size / np.where(den > 0, den, 1.0), np.inf) * tracks.residual_scale
-    ok = tracks.mask & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
-    if problem.has_depth:
-        scale = max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
-        violation = np.maximum(0.0, np.maximum(tracks.depth_lower - den, den - tracks.depth_upper))
-        ok &= violation <= rtol * scale
-    return ok
+    violation = np.maximum(0.0, np.maximum(tracks.depth_lower - den, den - tracks.depth_upper))
+    return _passes(problem, tracks.mask, res, violation if problem.has_depth else None, rtol)
 
 
 def _pair_slots(length: np.ndarray, width: int, pairs: int, seed: int = 0) -> np.ndarray:
@@ -267,13 +268,16 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
     return best, info
 
 
-def least_squares_round(problem: Problem, x, inliers, rtol: float = 1e-6, robust_scale=0.25, robust_steps=0):
+def least_squares_round(
+    problem: Problem, x, inliers, rtol: float = 1e-6, robust_scale=0.25, robust_steps=0, observations=None
+):
     """Step 5 once: ``(x', kept, fit)``, the points and translations of ``x`` fitted to the observations ``inliers`` by
     least squares of their reprojection errors (pixels) at the known rotations
     (:func:`~dualoutlier_jax.refine.refine_structure_and_motion` with ``fix_rotations=True``), reweighted
     ``robust_steps`` times by Cauchy's loss of scale ``robust_scale * delta``, moved to the gauge of step 1, and every
-    observation consistent there; ``x`` itself where a fit is not finite."""
-    Q, cam_idx, point_idx, uv = known_rotation_observations(problem)
+    observation consistent there; ``x`` itself where a fit is not finite. ``observations``: the problem's
+    :func:`~dualoutlier_jax.problems.known_rotation.known_rotation_observations`, when the caller has them."""
+    Q, cam_idx, point_idx, uv = known_rotation_observations(problem) if observations is None else observations
     inliers = np.asarray(inliers, bool)
     euclidean = with_norm(problem, "l2")
     scale = robust_scale * float(np.asarray(problem.delta_user))
@@ -288,7 +292,7 @@ def least_squares_round(problem: Problem, x, inliers, rtol: float = 1e-6, robust
             return np.asarray(x), inliers, fit
         x = np.asarray(known_rotation_x(problem, fit.points, fit.cameras[:, :, 3]))
         error = np.asarray(residuals(euclidean, x))
-        weights = np.where(np.isfinite(error), 1.0 / (1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2), 0)
+        weights = 1.0 / (1.0 + (error / scale) ** 2)  # 0 where the error is inf (behind the camera)
     fitted, _ = rescaled(problem, x, inliers)
     return fitted, consistent(problem, fitted, rtol), fit
 
@@ -296,12 +300,12 @@ def least_squares_round(problem: Problem, x, inliers, rtol: float = 1e-6, robust
 def _least_squares(problem: Problem, x, inliers, settings: ReadmitSettings):
     """Step 5: ``least_squares_rounds`` rounds of :func:`least_squares_round`; the final ``(x, inliers)`` and counts."""
     started, kept0 = time.perf_counter(), np.asarray(inliers, bool)
-    steps = []
+    steps, observations = [], known_rotation_observations(problem)
     for _ in range(settings.least_squares_rounds):
         if not inliers.any():
             break
         x, inliers, fit = least_squares_round(
-            problem, x, inliers, settings.rtol, settings.robust_scale, settings.robust_steps
+            problem, x, inliers, settings.rtol, settings.robust_scale, settings.robust_steps, observations
         )
         steps.append({"status": fit.status, "rms_px": float(fit.rms_after), "kept": int(inliers.sum())})
     info = {
