@@ -118,7 +118,7 @@ def paper_homography_scene(
     min_elevation_deg: float = 20.0,
     noise_in: str = "both",
 ) -> HomographyScene:
-    """The synthetic homography of Table 1 (NOTES section 5).
+    """The synthetic homography of the paper's Table 1 (its Section 5.1: 100 points, 2 px noise, 10% outliers).
 
     ``num_points`` points uniform in the unit square ``[-1/2, 1/2]^2`` of the plane ``z = 0``; two
     cameras at random directions of the unit sphere's upper hemisphere (elevation at least
@@ -265,7 +265,7 @@ def known_rotation_scene(
 
 
 def figure1_scene(seed=0, noise_deg: float = 1.0, outlier_deg: float = -30.0) -> Figure1Scene:
-    """The 1D triangulation of Figure 1 (NOTES section 6): a 2D point at the origin, five cameras at
+    """The 1D triangulation of the paper's Figure 1: a 2D point at the origin, five cameras at
     ``x = -2, -1, 0, 1, 2`` on the line ``y = -8`` with Gaussian bearing noise ``noise_deg`` (sigma),
     and a sixth camera at ``(-8, -8)`` whose bearing is off by ``outlier_deg``. Bearings in degrees,
     counter-clockwise from the x axis.

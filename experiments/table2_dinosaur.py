@@ -13,7 +13,7 @@ solved and the measurements it removed until then, with status ``solver_failed``
 RMS after BA is then that of a set that is not yet outlier-free. Progress (programs, seconds) is printed
 every ``--progress-every`` programs.
 
-The paper's numbers (NOTES.md section 4; SeDuMi, 2010) are printed beside ours.
+The paper's numbers (its Table 2; SeDuMi, 2010) are printed beside ours.
 """
 
 from __future__ import annotations

@@ -93,7 +93,7 @@ def test_l1_gradients_through_the_public_function_match_central_differences(norm
 
 def _smoothed_reference(src, dst, weights, x0):
     """``(f_eps*, x_eps)`` of the entropically smoothed L1 LP, ``min_x sum_i w_i sum_r eps softplus(rho_r(x) / eps)``
-    with ``rho_r = +-(A_ij x + b_ij) - delta (c_i^T x + d_i)`` (NOTES section 1), written here in numpy and minimised
+    with ``rho_r = +-(A_ij x + b_ij) - delta (c_i^T x + d_i)``, written here in numpy and minimised
     by scipy's trust-region Newton method from ``x0``."""
     p = homography_problem(np.asarray(src), np.asarray(dst), DELTA, "linf")
     A, b, c, d, delta = (np.asarray(a, np.float64) for a in (p.A, p.b, p.c, p.d, p.delta))

@@ -21,7 +21,7 @@ HOMOGR = DATA / "homography_homogr" / "homogr"
 @pytest.mark.slow
 @pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
 def test_dinosaur_l1_exact():
-    """NOTES section 4: with unit-q3 cameras and normalised image coordinates, the exact L1 program at
+    """With unit-q3 cameras and normalised image coordinates, the exact L1 program at
     delta = 5 px removes about 100 of 16432 observations (the paper: 179), all for reprojection error."""
     data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)

@@ -1,6 +1,7 @@
 """Smoothed programs: entropic regularisation of the dual sets, solved by Newton's method in JAX.
 
-Both programs are ``min_x max_{y in Y} sum_r y_r rho_r(x)`` (NOTES section 1) with ``rho`` the LP rows
+Both programs are ``min_x max_{y in Y} sum_r y_r rho_r(x)`` (the saddle form of
+:mod:`dualoutlier_jax.solvers.pdhg`) with ``rho`` the LP rows
 or the SOCP cone residuals (for a cone, the maximum over ``||w|| <= z`` is already taken, leaving the
 scalar dual ``z_i``). Subtracting ``eps`` times an entropy of ``y`` from the inner maximum gives smooth
 programs:

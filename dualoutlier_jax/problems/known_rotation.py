@@ -12,7 +12,8 @@ fix the scale. Each observation touches ``q = 6`` columns ``(X_j, t_i)``, with l
 ``A = [[q1 - u q3, e1 - u e3], [q2 - v q3, e2 - v e3]]``, ``b = 0``, ``c = (q3, e3)``, ``d = 0``
 (camera 0 has no translation columns: they point at column 0 with zero coefficients).
 
-Conditioning (NOTES section 4): each camera is multiplied by ``sign(det Q_i) / ||q3_i||`` so that
+Conditioning (metric depths and a Hartley normalisation, without which the first-order solvers
+stall): each camera is multiplied by ``sign(det Q_i) / ||q3_i||`` so that
 ``q3^T X + t_3`` is the metric depth and ``depth_bounds`` are in world units; a common Hartley
 normalisation ``T`` of all image points is applied (``Q_i <- T Q_i``, ``uv <- T uv``), so internal
 ``delta = delta_px s`` and ``residual_scale = 1 / s``. The translation unknowns are therefore

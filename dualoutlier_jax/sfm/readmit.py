@@ -1,6 +1,6 @@
 """``l1-readmit``: Algorithm 2, then per-track re-admission at the cameras of its solution, certified at one ``x``.
 
-Algorithm 2 on a known-rotation problem with gross outliers removes many good observations (NOTES section 11):
+Algorithm 2 on a known-rotation problem with gross outliers removes many good observations:
 its slack ``|num| - delta den`` is cheapest where the depths ``den`` are small, so the program shrinks the scene
 onto the lower depth bound (good observations then violate their depth rows) and drags points towards the camera
 of an outlier of their track (their other observations then leave their cones). The camera translations of its

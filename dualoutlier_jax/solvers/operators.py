@@ -1,6 +1,6 @@
 """Matrix-free linear maps of one :class:`~dualoutlier_jax.problems.fractional.Problem`, in JAX.
 
-The saddle function of both programs is (NOTES section 1)
+The saddle function of both programs (:mod:`dualoutlier_jax.solvers.pdhg`) is
 
     L(x, y, z, w) = sum_r y_r (G_r x - g_r) + sum_i [w_i^T (A_i x + b_i) - z_i delta (c_i^T x + d_i)]
 

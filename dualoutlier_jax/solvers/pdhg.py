@@ -1,6 +1,6 @@
 """The PDHG core: restarted primal-dual hybrid gradient on the saddle form of one program (pure JAX).
 
-Programs (NOTES section 1; those of :mod:`dualoutlier_jax.solvers.results`), for the active measurements of one
+Programs (those of :mod:`dualoutlier_jax.solvers.results`, in saddle form), for the active measurements of one
 problem:
 
     min_x max_{(y, z, w) in Y}  L(x, y, z, w) = y^T (G x - g) + sum_i [w_i^T (A_i x + b_i) - z_i delta (c_i^T x + d_i)]

@@ -7,7 +7,8 @@ The programs (in internal units, for the active measurements ``i`` with rows ``r
       min_{x, s >= 0} s   s.t.  G_r x - g_r <= s,  ||A_i x + b_i||_2 <= delta (c_i^T x + d_i) + s
 
   whose dual is ``max -g^T y - (delta d^T z + b^T w)`` over ``y >= 0``, ``||w_i|| <= z_i``,
-  ``1^T y + 1^T z <= 1`` with ``G^T y = delta C^T z + A^T w`` (the capped simplex of NOTES section 1).
+  ``1^T y + 1^T z <= 1`` with ``G^T y = delta C^T z + A^T w`` (a capped
+  simplex: the dual of ``min s`` bounds the duals' total by 1).
 * ``"l1"`` (Algorithm 2, eq. (14)-(16)): one slack per row and per cone, ``min sum_i w_i sum_{r in i} s_r``,
   ``s >= 0``; its duals lie in the box ``0 <= y_r <= w_i``, ``z_i <= w_i``.
 

@@ -1,4 +1,4 @@
-"""Euclidean projections onto the dual sets of the saddle form (NOTES section 1), in JAX.
+"""Euclidean projections onto the dual sets of the saddle form (:mod:`dualoutlier_jax.solvers.pdhg`), in JAX.
 
 All functions work on one problem and are written with ``jnp.where`` only, so they ``jit`` and
 ``vmap``. ``ok`` masks say which entries are free; the others are projected to 0.
