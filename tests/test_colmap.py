@@ -87,10 +87,16 @@ def test_read_matches_the_model(tmp_path, ext):
         point2D = image.points2D[int(model.point2D_idx[k])]
         assert point2D.point3D_id == model.point3D_ids[data.point_idx[k]]
         np.testing.assert_array_equal(data.uv[k], point2D.xy)  # a pinhole model is taken as it is
+        np.testing.assert_array_equal(model.xy[k], point2D.xy)
     for i, image_id in enumerate(model.image_ids):
         image = rec.images[int(image_id)]
         K = rec.cameras[image.camera_id].calibration_matrix()
         np.testing.assert_allclose(data.cameras[i], K @ image.cam_from_world().matrix(), atol=1e-9)
+        np.testing.assert_array_equal(model.rotations[i], image.cam_from_world().rotation.matrix())
+        np.testing.assert_array_equal(model.translations[i], image.cam_from_world().translation)
+    R, t = colmap.poses_from_cameras(model, data.cameras)  # the poses back from the camera rows
+    np.testing.assert_allclose(R, model.rotations, atol=1e-9)
+    np.testing.assert_allclose(t, model.translations, atol=1e-9)
     # The model's own points and translations are an exact solution of the known-rotation rows.
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 1.0, depth_bounds=(0.01, 1e3))
     x = known_rotation_x(problem, model.points, data.cameras[:, :, 3])
@@ -109,6 +115,7 @@ def test_distorted_observations_are_undistorted(name):
         image_id, index = int(model.image_ids[model.data.cam_idx[k]]), int(model.point2D_idx[k])
         truth = _true_projection(rec, image_id, index)
         np.testing.assert_allclose(model.data.uv[k], truth, atol=1e-6)
+        np.testing.assert_array_equal(model.xy[k], rec.images[image_id].points2D[index].xy)  # as stored, distorted
         moved = max(moved, float(np.linalg.norm(rec.images[image_id].points2D[index].xy - truth)))
     assert moved > 2.0  # the distortion is large enough to matter: reading xy as it is would fail the check above
 

@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from ..io.output import fmt
+from ..sfm.readmit import CRITERIA, ReadmitSettings
 from .arguments import NORMS, positive_float, positive_int
 from .backends import check_backend, exact_missing, resolve_backend_name
 from .report import (
@@ -53,7 +54,7 @@ def add_parser(sub, common, single) -> None:
     )
     group.add_argument(
         "--criterion",
-        choices=("least-squares", "max-residual"),
+        choices=CRITERIA,
         default=None,
         help="with l1-readmit, what an outlier is: 'least-squares' (default: points and translations fitted to the "
         "kept observations, then every observation within delta there kept) or 'max-residual' (the paper's: any set "
@@ -219,7 +220,7 @@ def run(args) -> int:
 
     if args.criterion is not None and (args.all_methods or args.method != "l1-readmit"):
         raise CLIError("--criterion applies to --method l1-readmit (without --all-methods)", EXIT_USAGE)
-    args.criterion = args.criterion or "least-squares"  # l1-readmit's default; the other methods ignore it
+    args.criterion = args.criterion or ReadmitSettings.criterion  # l1-readmit's default; the other methods ignore it
     if args.groups != 1 and (args.all_methods or args.method != "iterated-dual"):
         raise CLIError("--groups applies to --method iterated-dual (without --all-methods)", EXIT_USAGE)
     _check_colmap_options(args)
@@ -250,7 +251,7 @@ def run(args) -> int:
     )
     log(args, f"  {problem.n} unknowns")
     if args.method == "l1-readmit":
-        from ..sfm import ReadmitSettings, l1_readmit
+        from ..sfm import l1_readmit
 
         with solver_output_to_stderr(args.quiet):
             result = l1_readmit(problem, solver, ReadmitSettings(criterion=args.criterion))

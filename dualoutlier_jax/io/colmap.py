@@ -50,6 +50,9 @@ class ColmapModel(NamedTuple):
         point3D_ids: ``(P,)`` COLMAP point id of each point row.
         point2D_idx: ``(N,)`` index of each observation in its image's ``points2D``.
         points: ``(P, 3)`` the model's point positions.
+        rotations, translations: ``(C, 3, 3)``, ``(C, 3)`` each camera row's ``cam_from_world`` pose.
+        xy: ``(N, 2)`` the observations as the model stores them (pixels, distorted), what COLMAP's reprojection
+            error compares with.
         intrinsics: ``(C, 3, 3)`` the pinhole part ``K_i`` of each camera row's model.
         camera_models: the COLMAP model name of each camera row.
         skipped_images: ids of the images left out: without a pose, or observing no point.
@@ -62,6 +65,9 @@ class ColmapModel(NamedTuple):
     point3D_ids: np.ndarray
     point2D_idx: np.ndarray
     points: np.ndarray
+    rotations: np.ndarray
+    translations: np.ndarray
+    xy: np.ndarray
     intrinsics: np.ndarray
     camera_models: tuple[str, ...]
     skipped_images: tuple[int, ...]
@@ -174,18 +180,19 @@ def read_colmap(model) -> ColmapModel:
         raise ValueError("COLMAP model: no image with a pose observes a 3D point")
     row = {int(image_id): i for i, image_id in enumerate(image_ids)}
     cam_idx = np.asarray([row[int(i)] for i in image_of], np.int64)
-    cameras, intrinsics, names = [], [], []
-    uv = np.empty((len(image_of), 2))
+    cameras, intrinsics, names, poses = [], [], [], []
+    uv, observed_xy = np.empty((len(image_of), 2)), np.empty((len(image_of), 2))
     for i, image_id in enumerate(image_ids):
         image = rec.images[int(image_id)]
         camera = rec.cameras[image.camera_id]
         names.append(_camera_model(camera, int(image_id)))
         K = np.asarray(camera.calibration_matrix(), dtype=np.float64)
-        cameras.append(K @ np.asarray(image.cam_from_world().matrix(), dtype=np.float64))
+        poses.append(np.asarray(image.cam_from_world().matrix(), dtype=np.float64))
+        cameras.append(K @ poses[-1])
         intrinsics.append(K)
         mine = np.flatnonzero(cam_idx == i)
         xy = np.asarray([image.points2D[int(k)].xy for k in index_of[mine]], dtype=np.float64).reshape(-1, 2)
-        uv[mine] = _undistorted(camera, names[-1], xy)
+        observed_xy[mine], uv[mine] = xy, _undistorted(camera, names[-1], xy)
     if not np.all(np.isfinite(uv)):
         k = int(np.flatnonzero(~np.isfinite(uv).all(axis=1))[0])
         raise ValueError(
@@ -193,9 +200,10 @@ def read_colmap(model) -> ColmapModel:
         )
     data = KnownRotationData(np.stack(cameras), cam_idx, np.asarray(row_of, np.int64), uv)
     points = np.stack([np.asarray(rec.points3D[int(p)].xyz, dtype=np.float64) for p in point3D_ids])
+    poses = np.stack(poses)
     return ColmapModel(
-        data, image_ids, point3D_ids, index_of, points, np.stack(intrinsics), tuple(names), skipped_images,
-        skipped_observations, rec,
+        data, image_ids, point3D_ids, index_of, points, poses[:, :, :3], poses[:, :, 3], observed_xy,
+        np.stack(intrinsics), tuple(names), skipped_images, skipped_observations, rec,
     )  # fmt: skip
 
 
@@ -214,8 +222,7 @@ def align_to_model(model: ColmapModel, R, t, points) -> tuple[np.ndarray, np.nda
     """``(t, points)`` moved by the world similarity ``X -> s X + a`` (``s > 0``, no rotation: the rotations are
     shared) that puts the camera centres ``-R_i^T t_i`` nearest, in least squares, to the model's; unchanged when
     the model's centres do not fix a scale. Reprojections and depth signs are unchanged."""
-    R_model, t_model = poses_from_cameras(model, model.data.cameras)
-    old = -np.einsum("cji,cj->ci", R_model, t_model)
+    old = -np.einsum("cji,cj->ci", model.rotations, model.translations)
     new = -np.einsum("cji,cj->ci", R, t)
     new_c, old_c = new - new.mean(axis=0), old - old.mean(axis=0)
     denominator = float(np.sum(new_c**2))
@@ -239,8 +246,7 @@ def reprojection_errors(model: ColmapModel, R, t, points) -> np.ndarray:
         local = X[mine] @ np.asarray(R[i]).T + np.asarray(t[i])
         front = local[:, 2] > 0
         projected = np.asarray(rec.cameras[image.camera_id].img_from_cam(local, check_cheirality=False))
-        observed = np.asarray([image.points2D[int(k)].xy for k in model.point2D_idx[mine]]).reshape(-1, 2)
-        errors[mine] = np.where(front, np.linalg.norm(projected - observed, axis=1), np.inf)
+        errors[mine] = np.where(front, np.linalg.norm(projected - model.xy[mine], axis=1), np.inf)
     return errors
 
 
@@ -364,8 +370,7 @@ def clean_model(
         return CleanedModel(kept, over, dropped, readmitted, errors, R, t, points, None, float("nan"), certified)
     report = write_colmap(model, inliers & ~over, out_dir, R=R, t=t, points=points, text=text)
     written = read_colmap(report.path)
-    R_w, t_w = poses_from_cameras(written, written.data.cameras)
-    back = reprojection_errors(written, R_w, t_w, written.points)
+    back = reprojection_errors(written, written.rotations, written.translations, written.points)
     worst = float(np.max(back)) if back.size else 0.0
     # certified: every observation of the model read back within delta, and exactly the predicted ones in it
     certified = bool(worst <= delta * (1 + rtol)) and len(written.data.uv) == int(kept.sum())

@@ -41,12 +41,12 @@ import numpy as np
 
 from ..algorithms.entry import remove_outliers
 from ..algorithms.result import OutlierRemovalResult, RemovalStatus
-from ..problems.fractional import Problem, denominators, depth_violations, residuals, with_norm
+from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals, with_norm
 from ..problems.known_rotation import decode_known_rotation, known_rotation_observations, known_rotation_x
 from ..refine import refine_structure_and_motion
 from ..solvers.certificates import FeasibilityCertificate, certify_feasible
 from ..solvers.settings import PDHG
-from .tracks import TRACK_METHODS, TrackBatch, solve_joint, solve_tracks, track_batch
+from .tracks import TRACK_METHODS, TrackBatch, joint_problem, solve_joint, solve_tracks, track_batch
 
 CRITERIA = ("least-squares", "max-residual")
 
@@ -105,9 +105,13 @@ class ReadmitSettings:
 
 def consistent(problem: Problem, x, rtol: float = 1e-6) -> np.ndarray:
     """``(N,)`` bool: the observation passes the kept-set rule of ``certify_feasible`` at ``x`` (module docstring)."""
+    return _passes(problem, np.asarray(problem.mask, bool), *_measured(host_copy(problem), x), rtol)
+
+
+def _measured(host: Problem, x) -> tuple[np.ndarray, np.ndarray | None]:
+    """Residuals (pixels) and depth violations (None without depth rows) of a :func:`host_copy` at ``x``."""
     x = np.asarray(x, np.float64)
-    violation = np.asarray(depth_violations(problem, x)) if problem.has_depth else None
-    return _passes(problem, np.asarray(problem.mask, bool), np.asarray(residuals(problem, x)), violation, rtol)
+    return residuals(host, x, np), depth_violations(host, x, np) if host.has_depth else None
 
 
 def _passes(problem: Problem, mask, res, violation, rtol: float) -> np.ndarray:
@@ -165,15 +169,14 @@ def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> n
     return X
 
 
-def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float) -> np.ndarray:
+def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float, joint=None) -> np.ndarray:
     """``(B, L)`` bool: each slot passes :func:`consistent`'s rule with its track's point at ``X (B, 3)`` (the
-    translations of the batch held)."""
-    num = np.einsum("blkq,bq->blk", tracks.A, X) + tracks.b
-    den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
-    size = np.max(np.abs(num), axis=-1) if problem.norm == "linf" else np.linalg.norm(num, axis=-1)
-    res = np.where(den > 0, size / np.where(den > 0, den, 1.0), np.inf) * tracks.residual_scale
-    violation = np.maximum(0.0, np.maximum(tracks.depth_lower - den, den - tracks.depth_upper))
-    return _passes(problem, tracks.mask, res, violation if problem.has_depth else None, rtol)
+    translations of the batch held). ``joint``: ``host_copy(joint_problem(problem, tracks))``, when the caller
+    has it."""
+    joint = host_copy(joint_problem(problem, tracks)) if joint is None else joint
+    ok = np.zeros(tracks.mask.shape, bool)
+    ok[tracks.mask] = _passes(problem, np.ones(joint.num_measurements, bool), *_measured(joint, X.reshape(-1)), rtol)
+    return ok
 
 
 def _pair_slots(length: np.ndarray, width: int, pairs: int, seed: int = 0) -> np.ndarray:
@@ -195,14 +198,15 @@ def _pair_seeds(problem: Problem, tracks: TrackBatch, X: np.ndarray, settings) -
     length = tracks.mask.sum(axis=1)
     slots = _pair_slots(length, tracks.mask.shape[1], settings.pairs)
     rows = np.arange(length.size)[:, None]
-    best, count = np.array(X, copy=True), track_consistent(problem, tracks, X, settings.rtol).sum(axis=1)
+    joint = host_copy(joint_problem(problem, tracks))
+    kept = lambda X: track_consistent(problem, tracks, X, settings.rtol, joint)  # noqa: E731
+    best, count = np.array(X, copy=True), kept(X).sum(axis=1)
     for q in range(slots.shape[1]):
         keep = np.zeros(tracks.mask.shape, bool)
         keep[rows, slots[:, q]] = True
         candidate = _refit(tracks, X, keep, settings.irls_steps)
-        ok = track_consistent(problem, tracks, candidate, settings.rtol)
-        candidate = _refit(tracks, candidate, ok, settings.irls_steps)
-        new = track_consistent(problem, tracks, candidate, settings.rtol).sum(axis=1)
+        candidate = _refit(tracks, candidate, kept(candidate), settings.irls_steps)
+        new = kept(candidate).sum(axis=1)
         better = new > count
         best[better], count[better] = candidate[better], new[better]
     return best
