@@ -381,16 +381,46 @@ def test_sparse_l2_matches_exact(program):
 
 
 def test_host_backend_keeps_its_own_defaults_unless_the_settings_name_others():
-    """The host backend screens at HOST_SCREEN_TOL and warm-finishes with HOST_WARM_FINISH_PIVOTS (the traced
-    solver's defaults differ); from_settings keeps the host's where the settings are the traced defaults and
-    passes on what a caller set."""
+    """``screen_tol`` and ``warm_finish_pivots`` default to ``None``, each path's own default (PATH_DEFAULTS); a value
+    the caller set is passed on as it is, even one equal to the other path's default (it used to be replaced)."""
     from dualoutlier_jax.solvers.backend import HOST_SCREEN_TOL, HOST_WARM_FINISH_PIVOTS
+    from dualoutlier_jax.solvers.settings import PATH_DEFAULTS, resolved
     from dualoutlier_jax.solvers.settings import PDHG as Settings
 
-    assert Settings().screen_tol != HOST_SCREEN_TOL and Settings().warm_finish_pivots != HOST_WARM_FINISH_PIVOTS
+    traced = PATH_DEFAULTS["traced"]
+    assert traced["screen_tol"] != HOST_SCREEN_TOL and traced["warm_finish_pivots"] != HOST_WARM_FINISH_PIVOTS
+    assert (Settings().screen_tol, Settings().warm_finish_pivots) == (None, None)
+    on_trace = resolved(Settings(), "traced")
+    assert (on_trace.screen_tol, on_trace.warm_finish_pivots) == (traced["screen_tol"], traced["warm_finish_pivots"])
     plain = PDHGBackend()
     assert (plain.screen_tol, plain.warm_finish_pivots) == (HOST_SCREEN_TOL, HOST_WARM_FINISH_PIVOTS)
     derived = PDHGBackend.from_settings(Settings())
     assert (derived.screen_tol, derived.warm_finish_pivots) == (HOST_SCREEN_TOL, HOST_WARM_FINISH_PIVOTS)
     named = PDHGBackend.from_settings(Settings(screen_tol=0.05, warm_finish_pivots=6, tol=1e-7))
     assert (named.screen_tol, named.warm_finish_pivots, named.tol) == (0.05, 6, 1e-7)
+    explicit = Settings(screen_tol=traced["screen_tol"], warm_finish_pivots=traced["warm_finish_pivots"])
+    kept = PDHGBackend.from_settings(explicit)
+    assert (kept.screen_tol, kept.warm_finish_pivots) == (traced["screen_tol"], traced["warm_finish_pivots"])
+    assert resolved(Settings(screen_tol=HOST_SCREEN_TOL), "traced").screen_tol == HOST_SCREEN_TOL
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("tol", -1.0),
+        ("screen_tol", float("nan")),
+        ("max_iterations", 0),
+        ("warm_finish_pivots", -1),
+        ("batch_mode", "loop"),
+    ],
+)
+def test_settings_validated_once_with_one_message_per_field(field, value):
+    """PDHG and the host backend share one validation: the same rule and message for each shared field."""
+    from dualoutlier_jax.solvers.settings import PDHG as Settings
+
+    messages = []
+    for owner in (Settings, PDHGBackend):
+        with pytest.raises(ValueError, match=f"{owner.__name__}.{field} must be") as error:
+            owner(**{field: value})
+        messages.append(str(error.value).split(".", 1)[1])
+    assert messages[0] == messages[1]

@@ -32,7 +32,7 @@ from .finish.host import StartPoint, finish_lp, finish_socp, pdhg_solution
 from .operators import rows_per_measurement
 from .pdhg import NUMERICAL, batched_core, pdhg_core, to_host
 from .results import PROGRAMS, ProgramSolution
-from .settings import BATCH_MODES, PDHG
+from .settings import PATH_DEFAULTS, PDHG, check_fields
 
 FLOAT32_TOL_FLOOR = 1e-5
 _DTYPES = (None, jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
@@ -79,21 +79,21 @@ def _rows_of(value, name: str, B: int) -> list:
     return list(arr)
 
 
-HOST_SCREEN_TOL = 1e-3
-HOST_WARM_FINISH_PIVOTS = 4
+HOST_SCREEN_TOL = PATH_DEFAULTS["host"]["screen_tol"]
+HOST_WARM_FINISH_PIVOTS = PATH_DEFAULTS["host"]["warm_finish_pivots"]
+# The PDHG settings the host backend shares with the traced solver (same meaning, same validation).
+SHARED_SETTINGS = ("tol", "screen_tol", "feasibility_screen_tol", "socp_screen_tol", "max_iterations", "check_every")
+SHARED_SETTINGS += ("max_pivots", "warm_finish_pivots", "batch_mode")
 
 
 @dataclasses.dataclass(frozen=True)
 class PDHGBackend:
     """Restarted PDHG (JAX) with the exact finish on the host; see the module docstring.
 
-    The PDHG settings shared with the traced solver have its meaning and, but for ``screen_tol`` and
-    ``warm_finish_pivots``, its defaults (:class:`~dualoutlier_jax.solvers.settings.PDHG`: ``tol``, ``screen_tol``,
-    ``feasibility_screen_tol``, ``socp_screen_tol``, ``max_iterations``, ``check_every``, ``max_pivots``,
-    ``warm_finish_pivots``, ``batch_mode``); :meth:`from_settings` builds a backend from such settings. Those two
-    default to ``HOST_SCREEN_TOL`` and ``HOST_WARM_FINISH_PIVOTS`` here: the host's simplex pivots in numpy and
-    gains more from a closer start than the extra PDHG iterations cost, where the compiled finish does not (a
-    screen of 1e-2 measured slower on the host, 1e-3 slower in the trace). The host's own:
+    The PDHG settings shared with the traced solver (:data:`SHARED_SETTINGS`) have its meaning, defaults and
+    validation (:class:`~dualoutlier_jax.solvers.settings.PDHG`); ``screen_tol`` and ``warm_finish_pivots`` left
+    at ``None`` take the host's defaults (:data:`~dualoutlier_jax.solvers.settings.PATH_DEFAULTS`), and
+    :meth:`from_settings` builds a backend from such settings. The host's own:
 
     Attributes:
         finish: run the exact finish (``linf``; ``l2`` without depth rows).
@@ -108,13 +108,13 @@ class PDHGBackend:
     """
 
     tol: float = PDHG.tol
-    screen_tol: float = HOST_SCREEN_TOL
+    screen_tol: float | None = None
     feasibility_screen_tol: float = PDHG.feasibility_screen_tol
     socp_screen_tol: float = PDHG.socp_screen_tol
     max_iterations: int = PDHG.max_iterations
     check_every: int = PDHG.check_every
     max_pivots: int = PDHG.max_pivots
-    warm_finish_pivots: int = HOST_WARM_FINISH_PIVOTS
+    warm_finish_pivots: int | None = None
     batch_mode: str = PDHG.batch_mode
     finish: bool = True
     finish_max_n: int = 400
@@ -123,32 +123,19 @@ class PDHGBackend:
     name: str = "pdhg"
 
     def __post_init__(self):
-        if self.batch_mode not in BATCH_MODES:
-            raise ValueError(f"batch_mode must be one of {BATCH_MODES}, got {self.batch_mode!r}")
+        check_fields("PDHGBackend", {name: getattr(self, name) for name in SHARED_SETTINGS})
+        for name, value in PATH_DEFAULTS["host"].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)  # frozen: the host's default, resolved once here
         _iteration_dtype(self.dtype)
-        for name in ("tol", "screen_tol", "feasibility_screen_tol", "socp_screen_tol"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if int(self.max_iterations) < 1 or int(self.check_every) < 1:
-            raise ValueError("max_iterations and check_every must be positive integers")
-        if int(self.warm_finish_pivots) < 0:
-            raise ValueError(f"warm_finish_pivots must be an integer >= 0, got {self.warm_finish_pivots!r}")
-        if int(self.socp_cut_rounds) < 0:
-            raise ValueError(f"socp_cut_rounds must be an integer >= 0, got {self.socp_cut_rounds!r}")
+        if not (isinstance(self.socp_cut_rounds, int) and self.socp_cut_rounds >= 0):
+            raise ValueError(f"PDHGBackend.socp_cut_rounds must be an integer >= 0, got {self.socp_cut_rounds!r}")
 
     @classmethod
     def from_settings(cls, settings: PDHG, **host) -> PDHGBackend:
-        """The backend with the traced solver's ``settings`` (and the host options ``host``); a setting left at the
-        traced solver's default whose host default differs (``screen_tol``, ``warm_finish_pivots``) takes the
-        host's."""
-        shared = ("tol", "screen_tol", "feasibility_screen_tol", "socp_screen_tol", "max_iterations", "check_every")
-        shared += ("max_pivots", "warm_finish_pivots", "batch_mode")
-        values = {name: getattr(settings, name) for name in shared}
-        for name, own in (("screen_tol", HOST_SCREEN_TOL), ("warm_finish_pivots", HOST_WARM_FINISH_PIVOTS)):
-            if values[name] == getattr(PDHG, name):
-                values[name] = own
-        return cls(**values, **host)
+        """The backend with the traced solver's ``settings`` (and the host options ``host``): every shared setting
+        as it is, those left at ``None`` taking the host's default."""
+        return cls(**{name: getattr(settings, name) for name in SHARED_SETTINGS}, **host)
 
     @property
     def iteration_dtype(self):

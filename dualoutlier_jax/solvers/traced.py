@@ -32,7 +32,7 @@ from .finish.compiled_cones import socp_feasibility_finish, socp_l1_finish
 from .finish.compiled_lp import feasibility_vertex_finish, l1_vertex_finish
 from .operators import rows_per_measurement
 from .pdhg import NUMERICAL, PDHGOutput, pdhg_core
-from .settings import PDHG
+from .settings import PDHG, resolved
 
 
 class Solved(NamedTuple):
@@ -98,7 +98,7 @@ def _from_finish(problem: Problem, finish, out: PDHGOutput, iterations) -> Solve
 def _screen(problem: Problem, program: str, settings: PDHG) -> float:
     if problem.norm == "l2":
         return settings.socp_screen_tol
-    return settings.feasibility_screen_tol if program == "feasibility" else settings.screen_tol
+    return settings.feasibility_screen_tol if program == "feasibility" else resolved(settings, "traced").screen_tol
 
 
 def _core(problem, active, weights, x0, y0, tol, max_iterations, program: str, settings: PDHG) -> PDHGOutput:
@@ -190,6 +190,7 @@ def feasibility_program(
     traced), the finish alone otherwise (module docstring). The duals of a positive value sum to 1."""
     active = active & problem.mask
     weights = jnp.ones(active.shape, problem.A.dtype)
+    settings = resolved(settings, "traced")
     cold = jnp.asarray(cold) | (settings.warm_finish_pivots == 0)
 
     def finish(active, weights, x, z, max_pivots):
