@@ -67,11 +67,32 @@ class Layout(NamedTuple):
     pair_block: jax.Array
 
 
-def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layout:
+def pair_count(point: np.ndarray) -> int:
+    """``sum_p n_p (n_p + 1) / 2``: the pairs :func:`make_layout` holds for observations of the points ``point``."""
+    counts = np.bincount(np.asarray(point, np.int64))
+    return int(np.sum(counts * (counts + 1) // 2))
+
+
+def make_layout(
+    point: np.ndarray,
+    camera: np.ndarray,
+    num_cameras: int,
+    num_observations: int | None = None,
+    num_pairs: int | None = None,
+) -> Layout:
     """The :class:`Layout` of observations with host indices ``point``, ``camera`` (``sum_p n_p (n_p + 1) / 2``
-    pairs)."""
+    pairs, :func:`pair_count`).
+
+    ``num_observations``, ``num_pairs`` (default: the observations' own counts) pad the layout to fixed shapes:
+    observations beyond ``len(point)`` get point 0 and camera 0 and no pair (the caller freezes their rows, so they
+    add nothing), and the pair list is padded to ``num_pairs`` before it is cut into chunks, with pairs ``(0, 0)``
+    whose block ``num_cameras ** 2`` is out of range. ``num_cameras`` may exceed the cameras observed (padded cameras
+    have no observation). The chunks then depend on ``num_pairs`` alone."""
     point = np.asarray(point, np.int64)
     camera = np.asarray(camera, np.int64)
+    num_observations = point.size if num_observations is None else int(num_observations)
+    if num_observations < point.size:
+        raise ValueError(f"num_observations {num_observations} is below the {point.size} observations")
     order = np.argsort(point, kind="stable")
     counts = np.bincount(point)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -82,11 +103,16 @@ def make_layout(point: np.ndarray, camera: np.ndarray, num_cameras: int) -> Layo
     offset = np.arange(pair_a.size) - np.repeat(np.cumsum(per_obs) - per_obs, per_obs)
     pair_b = order[np.repeat(np.arange(point.size), per_obs) + offset]  # a's own sorted position, then onwards
     block = camera[pair_a] * num_cameras + camera[pair_b]
-    chunks = max(1, -(-pair_a.size // PAIR_CHUNK))
-    size = -(-pair_a.size // chunks)
+    num_pairs = pair_a.size if num_pairs is None else int(num_pairs)
+    if num_pairs < pair_a.size:
+        raise ValueError(f"num_pairs {num_pairs} is below the {pair_a.size} pairs")
+    chunks = max(1, -(-num_pairs // PAIR_CHUNK))
+    size = -(-num_pairs // chunks)
     padded = lambda v, fill: np.pad(v, (0, chunks * size - v.size), constant_values=fill).reshape(chunks, size)
     as32 = lambda v: jnp.asarray(v, jnp.int32)
     pairs = (padded(pair_a, 0), padded(pair_b, 0), padded(block, num_cameras * num_cameras))
+    extra = num_observations - point.size
+    point, camera = (np.pad(v, (0, extra)) for v in (point, camera))
     return Layout(as32(point), as32(camera), *(as32(v) for v in pairs))
 
 
