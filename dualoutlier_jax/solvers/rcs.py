@@ -16,6 +16,24 @@ solved; float64 must be enabled (:mod:`.precision`). Programs on fewer than ``1 
 measurements (Algorithm 1's certification solves on a removed set alone) are handed to the host ``ipm`` (same
 program, same tolerances, on the active rows only).
 
+Shape buckets (``RCSBackend(buckets=True)``, the default): the compiled start and iteration take their shapes from
+the observations ``N``, points ``P``, cameras ``C`` and the observation pairs ``K`` of the camera system's sums
+(:class:`~.schur.Layout`), so every new size compiled them again (9-13 s on a CPU). Each of the four is padded to
+its bucket (:func:`bucket`): the smallest ``j 2^e >= n`` with ``j`` in ``4..7``, and at least ``MIN_BUCKET`` = 16
+(..., 16, 20, 24, 28, 32, 40, 48, 56, 64, 80, ...: four sizes an octave), so a problem whose four sizes fall in the
+same buckets as an earlier one's runs the programs already compiled (in memory, and from one run to the next
+through a persistent compilation cache, as the ``dualoutlier`` command keeps). The padding changes nothing: padded
+observations have zero rows and are frozen (weight 0, the rows of inactive measurements), padded points and cameras
+have no observation, so their blocks are empty and replaced by identities (as the gauge camera's is) and their
+unknowns solve to 0, and padded pairs add to the out-of-range block ``C^2``, which the scatter-adds drop. The
+solution (``x``, duals, slacks, value, iterations) is the problem's own, equal to the exact-shape solve's to
+rounding, and ``camera_solver="auto"`` chooses by the real camera count. Overhead: each size is padded by less than
+25% (9% on average over sizes spread evenly on a log scale), so the work and memory linear in the observations and
+pairs grow by at most 1.25x; the dense camera system ``(3C)^2`` by at most 1.56x and its Cholesky ``(3C)^3`` by at
+most 1.95x (1.3x on average); a million observations pad to 1,048,576 (+5%). Not bucketed: the problem's rows
+(:func:`program_rows`, 0.2 s to compile) and the small operations around the solve, compiled once per problem shape.
+``buckets=False`` keeps the exact shapes.
+
 Sharding: ``RCSBackend(mesh=device_mesh("obs"))`` splits the observations (rows, their duals and every sum over
 them) over the devices of a 1-D :class:`jax.sharding.Mesh`; the per-point and per-camera sums and ``S`` are then
 combined across devices by XLA's all-reduce (the camera system is replicated, being small). The values equal one
@@ -53,18 +71,41 @@ SMALL_FRACTION = 16
 # S is (3C)^2 float64 (288 MB at 2,000 cameras) and its Cholesky (3C)^3 / 3 flops (7e10) every iteration.
 AUTO_CHOLESKY_CAMERAS = 2000
 CAMERA_SOLVER_CHOICES = ("auto", *schur.CAMERA_SOLVERS)
+# Shape buckets (RCSBackend(buckets=True), module docstring): sizes padded to j 2^e, j in 4..7, at least MIN_BUCKET.
+BUCKET_STEPS = 4
+MIN_BUCKET = 16
 
 
-def problem_layout(problem: Problem) -> tuple[schur.Layout, int, int]:
+def bucket(n: int) -> int:
+    """The padded size of ``n``: the smallest ``j 2^e >= n`` with ``j`` in ``4..7`` (``BUCKET_STEPS`` steps an
+    octave: ..., 16, 20, 24, 28, 32, 40, 48, 56, 64, ...), and at least ``MIN_BUCKET``. Monotone, ``>= n``, and
+    below ``1.25 n`` from ``MIN_BUCKET`` on (a size just above ``4 2^e`` pads to ``5 2^e``)."""
+    n = int(n)
+    if n <= MIN_BUCKET:
+        return MIN_BUCKET
+    step = 1 << (n.bit_length() - BUCKET_STEPS.bit_length())  # 2^e with 4 2^e <= n < 8 2^e
+    return -(-n // step) * step
+
+
+def problem_sizes(problem: Problem) -> tuple[int, int, int]:
+    """``(m, P, C)``: the problem's measurements (padding included), points and cameras."""
+    return problem.num_measurements, int(problem.aux["num_points"]), int(problem.aux["Q"].shape[-3])
+
+
+def problem_layout(problem: Problem, buckets: bool = False) -> tuple[schur.Layout, int, int]:
     """``(layout, P, C)``: the observations' points and cameras from the problem's columns (camera 0, the gauge,
-    has zero translation coefficients)."""
-    num_points = int(problem.aux["num_points"])
-    num_cameras = int(problem.aux["Q"].shape[-3])
+    has zero translation coefficients). ``buckets``: the observations, points, cameras and pairs padded to their
+    :func:`bucket` sizes (module docstring; ``P``, ``C`` are then the padded counts)."""
+    m, num_points, num_cameras = problem_sizes(problem)
     cols = np.asarray(problem.cols)
     point = cols[:, 0] // 3
     t_col = cols[:, 3]
     camera = np.where(t_col >= 3 * num_points, (t_col - 3 * num_points) // 3 + 1, 0)
-    return schur.make_layout(point, camera, num_cameras), num_points, num_cameras
+    if not buckets:
+        return schur.make_layout(point, camera, num_cameras), num_points, num_cameras
+    padded_points, padded_cameras = bucket(num_points), bucket(num_cameras)
+    layout = schur.make_layout(point, camera, padded_cameras, bucket(m), bucket(schur.pair_count(point)))
+    return layout, padded_points, padded_cameras
 
 
 def check_known_rotation(problem: Problem, backend: str = "rcs") -> None:
@@ -96,6 +137,9 @@ class RCSBackend:
             matrix-free products lose digits and it can stall short of the direction Cholesky finds (a known limit,
             tested as such; the interior point's own measures then judge the iterate): it is for camera systems too
             large to hold dense, not for speed.
+        buckets: pad the observations, points, cameras and observation pairs to :func:`bucket` sizes (default
+            True), so that problems of nearby sizes share compiled programs (module docstring); False: the exact
+            shapes. The solution is the same either way (to rounding; it is for the real problem only).
     """
 
     tol: float = 1e-10
@@ -104,6 +148,7 @@ class RCSBackend:
     regularisation: float = 1e-15
     mesh: Mesh | None = None
     camera_solver: str = "auto"
+    buckets: bool = True
     name: str = "rcs"
 
     def __post_init__(self):
@@ -136,33 +181,38 @@ class RCSBackend:
         if active.sum() * SMALL_FRACTION < int(np.sum(problem.mask)):
             host = IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)
             return host.solve(problem, program, active=active, weights=weights, slack_lower=slack_lower)
-        coef, rhs = program_rows(problem)
-        structure = problem_layout(problem)
+        structure = problem_layout(problem, self.buckets)
+        size = structure[0].point.shape[0]  # the observations, padded to their bucket (m without buckets)
+        coef, rhs = padded_rows(problem, size)
         r = coef.shape[1]
         costs = np.repeat(weights[:, None], r, axis=1) if program == "l1" else np.ones((m, r))
         active_rows = np.repeat(active[:, None], r, axis=1)
         largest = float(costs[active_rows].max(initial=0.0))
         live = active_rows & (costs > WEIGHT_FLOOR * largest)
-        _, num_points, num_cameras = structure
+        _, num_points, num_cameras = problem_sizes(problem)
         if not live.any():  # every weight is 0: any x is optimal, with value 0
             solution = StandardFormSolution(None, None, Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
-            X, T, y_rows = np.zeros((num_points, 3)), np.zeros((num_cameras, 3)), np.zeros((m, r))
+            X, T, y_rows = np.zeros((structure[1], 3)), np.zeros((structure[2], 3)), np.zeros((m, r))
         else:
-            prog, sizes = standard_form(structure, program, coef, rhs, costs, live, slack_lower)
+            grow = lambda rows, fill: np.pad(rows, [(0, size - m), (0, 0)], constant_values=fill)  # noqa: E731
+            prog, sizes = standard_form(structure, program, coef, rhs, grow(costs, 0.0), grow(live, False), slack_lower)
             if self.mesh is not None:  # the sharded copy of the rows is the program's: this one is not held
                 prog = shard_program(prog, self.mesh)
                 del coef, rhs
-            solution, X, T, y_rows = self._solve(prog, sizes, program, costs, live)
+            solution, X, T, y_rows = self._solve(prog, sizes, program, costs, live, num_cameras)
             del prog
             if self.mesh is not None:
-                coef, rhs = program_rows(problem)
-        residual = np.asarray(_row_residuals(coef, structure[0], jnp.asarray(X.T), jnp.asarray(T.T), rhs)).T
+                coef, rhs = padded_rows(problem, size)
+        residual = np.asarray(_row_residuals(coef, structure[0], jnp.asarray(X.T), jnp.asarray(T.T), rhs)).T[:m]
+        X, T = X[:num_points], T[:num_cameras]  # the padded points and cameras (zero, unobserved) are dropped
         return _packaged(problem, program, solution, (X, T, y_rows), (residual, costs, active_rows), slack_lower, begin)
 
-    def _solve(self, prog, sizes, program, costs, live):
+    def _solve(self, prog, sizes, program, costs, live, num_cameras):
         """The interior-point solve of ``prog`` (sharded by the caller when there is a mesh) on the device(s):
-        ``(solution, X, T, row duals (m, r))`` on the host."""
-        sizes = sizes._replace(camera_solver=camera_solver_for(self.camera_solver, sizes.cameras))
+        ``(solution, X, T, row duals (m, r))`` on the host (``X``, ``T`` with the padded points and cameras, the
+        duals of the ``m`` rows of ``costs``, ``live`` only); ``num_cameras``: the problem's own cameras, by which
+        ``"auto"`` chooses the camera solver (padded or not, the same one)."""
+        sizes = sizes._replace(camera_solver=camera_solver_for(self.camera_solver, num_cameras))
         solution = solve_program(
             prog,
             sizes,
@@ -193,6 +243,17 @@ def program_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
     observations)."""
     coef, rhs = linear_rows(problem)
     return jnp.transpose(coef, (2, 1, 0)), rhs.T
+
+
+def padded_rows(problem: Problem, size: int) -> tuple[jax.Array, jax.Array]:
+    """:func:`program_rows` with the observation axis padded with zeros to ``size`` (the rows of padded
+    observations: zero coefficients and right-hand sides, frozen by the caller)."""
+    coef, rhs = program_rows(problem)
+    extra = size - coef.shape[-1]
+    if extra == 0:
+        return coef, rhs
+    pad = lambda leaf: jnp.pad(leaf, [(0, 0)] * (leaf.ndim - 1) + [(0, extra)])  # noqa: E731
+    return pad(coef), pad(rhs)
 
 
 @jax.jit
