@@ -5,8 +5,8 @@ The public names (the README's "Library" section shows them at work):
 * problem builders: :func:`homography_problem`, :func:`triangulation_problem`, :func:`triangulation_1d_problem`,
   :func:`known_rotation_problem`, and :func:`stack_problems` for a batch;
 * the algorithms as JAX functions (``jit``, ``vmap``, ``grad``): :func:`l1` (Algorithm 2) and
-  :func:`iterated_dual` (Algorithm 1), returning a :class:`Removal` with a :class:`RESULTS` status, configured by
-  :class:`PDHG`; :func:`certify` re-checks a removal on the host;
+  :func:`iterated_dual` (Algorithm 1), returning a :class:`Removal`, configured by :class:`PDHG`; :func:`certify`
+  re-checks a removal on the host;
 * the host entry point :func:`remove_outliers` (certified, with the host finishes as fallback, any backend), the
   Sim-Hartley baseline :func:`iterated_linf`, the host backends :class:`PDHGBackend` and :class:`IPMBackend`, and
   :class:`RCSBackend` (known-rotation LPs by an interior point in JAX on the reduced camera system). The exact
@@ -15,13 +15,15 @@ The public names (the README's "Library" section shows them at work):
 Importing the package changes no JAX setting. The solvers work in float64: enable 64-bit floats before building
 problems (``jax.config.update("jax_enable_x64", True)``, ``JAX_ENABLE_X64=1`` or ``with jax.enable_x64(True):``);
 otherwise the solving functions raise :class:`Float64Required`, which says so.
+
+* the status vocabulary (:mod:`dualoutlier_jax.status`): every result's ``status`` is a :class:`RESULTS` member
+  (compare ``status == RESULTS.certified``; ``RESULTS[status]`` says what to do), and :class:`FINISH` says why a
+  compiled exact finish gave up.
 """
 
 from .algorithms import (
-    RESULTS,
     OutlierRemovalResult,
     Removal,
-    RemovalStatus,
     iterated_dual,
     iterated_dual_host,
     iterated_linf,
@@ -39,12 +41,14 @@ from .solvers.certificates import FeasibilityCertificate, InfeasibilityCertifica
 from .solvers.ipm import IPMBackend
 from .solvers.precision import Float64Required
 from .solvers.rcs import RCSBackend
-from .solvers.results import ProgramSolution, Status
+from .solvers.results import ProgramSolution
 from .solvers.settings import PDHG
+from .status import FINISH, RESULTS
 
 __version__ = "0.2.0"
 
 __all__ = [
+    "FINISH",
     "PDHG",
     "RESULTS",
     "Certification",
@@ -58,8 +62,6 @@ __all__ = [
     "ProgramSolution",
     "RCSBackend",
     "Removal",
-    "RemovalStatus",
-    "Status",
     "certify",
     "decode_known_rotation",
     "homography_from_x",

@@ -24,7 +24,8 @@ from .problems.rows import rows_per_measurement
 from .refine import StructureRefineResult, refine_structure_and_motion, triangulate_linear
 from .sfm.readmit import l1_readmit
 from .solvers.precision import require_x64
-from .solvers.results import ProgramSolution, Status, failed_solution
+from .solvers.results import ProgramSolution, failed_solution
+from .status import RESULTS, to_json
 
 METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat", "l1-readmit")
 
@@ -99,7 +100,7 @@ def _stopped_solution(problem, message: str) -> ProgramSolution:
     m, k = problem.num_measurements, problem.measurement_dim
     r = rows_per_measurement(problem)
     nan = np.full(problem.n, np.nan)
-    return failed_solution(nan, Status.ITERATION_LIMIT, 0.0, message, m=m, r=r, k=k)._replace(iterations=0)
+    return failed_solution(nan, RESULTS.iteration_limit, 0.0, message, m=m, r=r, k=k)._replace(iterations=0)
 
 
 def run_method(problem, method: str, backend):
@@ -310,7 +311,7 @@ def compare_methods(
             "ba_seconds": float(result.ba_seconds),
             "ba_converged": bool(result.ba_converged),
             "total_seconds": time.perf_counter() - started,
-            "status": removal.status.value,
+            "status": to_json(removal.status),
             "certified": bool(removal.certified),
             "capped": bool(getattr(backend, "capped", False)),
             "message": removal.message,

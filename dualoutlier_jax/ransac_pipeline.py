@@ -47,6 +47,7 @@ from .problems.homography import NUM_UNKNOWNS, homography_from_x, homography_pro
 from .problems.normalise import as_finite_array, check_delta
 from .ransac import RANSAC_STATUSES, opencv_homography, ransac_homography
 from .refine import RefineResult, refine_homography
+from .status import to_json
 
 __all__ = [
     "FRONT_ENDS",
@@ -232,7 +233,7 @@ def _advice(front: RansacFrontEnd, removal, scope, seen, kept, method) -> list[s
             f"outlier share is beyond the method's breakdown point; {hint}"
         )
     if not removal.certified:
-        messages.append(f"the final set is not certified ({removal.status.value}): {removal.message}")
+        messages.append(f"the final set is not certified ({to_json(removal.status)}): {removal.message}")
     if 0 < kept <= NUM_UNKNOWNS + 1:
         messages.append(
             f"only {kept} matches kept (at most n + 1 = {NUM_UNKNOWNS + 1}): the homography is barely "
@@ -333,5 +334,5 @@ def ransac_homography_pipeline(
             except ValueError:
                 ba_max = float("inf")
     return RansacPipelineResult(
-        stage, inliers, H, H_dual, front, removal, refined, ba_max, scope, removal.status.value, advice, seconds
+        stage, inliers, H, H_dual, front, removal, refined, ba_max, scope, to_json(removal.status), advice, seconds
     )

@@ -37,6 +37,7 @@ from dualoutlier_jax.algorithms import iterated_dual_host, l1_host  # noqa: E402
 from dualoutlier_jax.io import load_dinosaur  # noqa: E402
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem  # noqa: E402
 from dualoutlier_jax.solvers.ipm import IPMBackend  # noqa: E402
+from dualoutlier_jax.status import to_json  # noqa: E402
 
 SLACK_TOL = 1e-6  # Algorithm 2's removal rule: a slack above 1e-6 delta (internal units)
 
@@ -106,14 +107,14 @@ def main(argv=None) -> int:
         {
             "solver": "ipm (this library), Algorithm 2 end to end",
             "seconds": alg2_seconds,
-            "status": alg2.status.value,
+            "status": to_json(alg2.status),
             "removed": alg2.n_removed,
             "value": float(ours_lp.value),
         },
         {
             "solver": "ipm, the L1 LP alone",
             "seconds": ours_lp_seconds,
-            "status": ours_lp.status.name,
+            "status": to_json(ours_lp.status),
             "iterations": int(ours_lp.iterations),
             "removed": int(ours_removed.sum()),
             "value": float(ours_lp.value),
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
         {
             "solver": "HiGHS interior point (highspy)",
             "seconds": ref_ipm_seconds,
-            "status": ref_ipm.status.name,
+            "status": to_json(ref_ipm.status),
             "iterations": int(ref_ipm.iterations),
             "removed": int(removed_by(problem, ref_ipm).sum()),
             "value": float(ref_ipm.value),
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
             {
                 "solver": f"HiGHS dual simplex (highspy, {args.highs_time_limit:g} s limit)",
                 "seconds": ref_simplex_seconds,
-                "status": ref_simplex.status.name,
+                "status": to_json(ref_simplex.status),
                 "iterations": int(ref_simplex.iterations),
                 "removed": int(removed_by(problem, ref_simplex).sum()),
                 "value": float(ref_simplex.value),
@@ -151,7 +152,7 @@ def main(argv=None) -> int:
     if not args.skip_alg1:
         alg1, alg1_seconds = timed(lambda: iterated_dual_host(problem, "ipm"))
         print(
-            f"Algorithm 1 (ipm): {alg1.status.value}, removed {alg1.n_removed} in {alg1.n_solves} LPs "
+            f"Algorithm 1 (ipm): {to_json(alg1.status)}, removed {alg1.n_removed} in {alg1.n_solves} LPs "
             f"(+{alg1.certification_solves} certification LPs), {alg1_seconds:.1f} s",
             flush=True,
         )
@@ -172,14 +173,14 @@ def main(argv=None) -> int:
                     "ipm_value": float(ours.value),
                     "highs_ipm_seconds": ref_seconds,
                     "highs_ipm_value": float(ref.value),
-                    "highs_status": ref.status.name,
+                    "highs_status": to_json(ref.status),
                 }
             )
             print(f"  LP {k + 1}: {steps[-1]}", flush=True)
             if removed is not None:
                 active[removed] = False
         report["algorithm1"] = {
-            "status": alg1.status.value,
+            "status": to_json(alg1.status),
             "removed": alg1.n_removed,
             "programs": alg1.n_solves,
             "certification_programs": alg1.certification_solves,
@@ -203,7 +204,7 @@ def main(argv=None) -> int:
         report["pdhg"] = {
             "iterations": int(pdhg.iterations),
             "seconds": pdhg_seconds,
-            "status": pdhg.status.name,
+            "status": to_json(pdhg.status),
             "value": float(pdhg.value),
             "relative_excess_over_optimum": float((pdhg.value - ref_ipm.value) / (1 + abs(ref_ipm.value))),
             "removed": int(removed_by(problem, pdhg).sum()),

@@ -27,8 +27,8 @@ import numpy as np
 
 import dualoutlier_jax as dj
 from dualoutlier_jax import sharding
-from dualoutlier_jax.algorithms.status import status_names
 from dualoutlier_jax.problems.fractional import unstack_problems
+from dualoutlier_jax.status import count as count_statuses
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 METHODS = {"alg2": (dj.l1, dj.l1_host), "alg1": (dj.iterated_dual, dj.iterated_dual_host)}
@@ -49,7 +49,6 @@ def run(batch, key: str, args) -> tuple[dj.Removal, dict]:
         out = jax.block_until_ready(f(placed))
         times.append(time.perf_counter() - start)
     out = jax.tree_util.tree_map(lambda leaf: leaf[:count], jax.device_get(out))
-    names, counts = np.unique(status_names(out.status), return_counts=True)
     return out, {
         "method": key,
         "problems": count,
@@ -58,7 +57,7 @@ def run(batch, key: str, args) -> tuple[dj.Removal, dict]:
         "solve_s_all": times,
         "per_problem_ms": 1e3 * float(np.median(times)) / count,
         "programs_mean": float(np.mean(out.n_programs)),
-        "statuses": {str(k): int(v) for k, v in zip(names, counts, strict=True)},
+        "statuses": count_statuses(out.status),
     }
 
 

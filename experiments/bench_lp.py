@@ -39,6 +39,7 @@ from dualoutlier_jax.solvers.finish.compiled_lp import l1_vertex_finish
 from dualoutlier_jax.solvers.finish.host_rows import has_duplicate_rows as _has_duplicate_rows
 from dualoutlier_jax.solvers.pdhg import pdhg_core
 from dualoutlier_jax.solvers.settings import PDHG
+from dualoutlier_jax.status import to_json
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 DELTA_PX = 5.0
@@ -580,7 +581,7 @@ def bench_dinosaur(args):
         "pdhg_ms_per_iteration": per_iter * 1e3,
         "pdhg_max_iterations": iters,
         "pdhg_s": pd_s,
-        "pdhg_status": sol.status.name,
+        "pdhg_status": to_json(sol.status),
         "pdhg_iterations": int(sol.iterations),
         "pdhg_message": sol.message,
         "pdhg_value": float(sol.value),

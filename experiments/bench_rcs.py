@@ -37,6 +37,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from dualoutlier_jax.status import to_json
+
 ROOT = Path(__file__).resolve().parents[1]
 DINO = ROOT.parent / "shared" / "data" / "oxford_dinosaur"
 BACKENDS = ("ipm", "rcs", "highs")  # run order: ipm first, the others are compared with it
@@ -132,7 +134,7 @@ def worker(args) -> int:
         "removed": result.n_removed,
         "programs": result.n_solves,
         "certification_solves": result.certification_solves,
-        "status": result.status.value,
+        "status": to_json(result.status),
         "message": result.message[:300],
         "solver_iterations": result.solver_iterations,
         "max_inlier_residual_px": result.max_inlier_residual,

@@ -41,7 +41,7 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.reference.clarabel_direct import ClarabelDirectBackend
 from dualoutlier_jax.reference.exact import ExactBackend
 from dualoutlier_jax.solvers.backend import PDHGBackend
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS, to_json
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 DELTA_PX = 5.0
@@ -79,7 +79,7 @@ def run_program(backend, instances, ref_removed, ref_values):
         times.append(now() - t)
         agree.append(agreement(removed_of(inst, sol), ref))
         vals.append(sol.value)
-        statuses.append(sol.status == Status.OPTIMAL)
+        statuses.append(bool(sol.status == RESULTS.optimal))
         iters.append(sol.iterations)
     return times, agree, vals, statuses, iters
 
@@ -183,7 +183,7 @@ def bench_alg2(instances, args):
             extra={
                 "compile_plus_first_run_s": warm,
                 "stack_problems_s": stack_s,
-                "optimal": int(sum(s.status == Status.OPTIMAL for s in sols)),
+                "optimal": sum(bool(s.status == RESULTS.optimal) for s in sols),
                 "mean_iterations": float(np.mean([s.iterations for s in sols])),
             },
         )
@@ -229,7 +229,7 @@ def bench_alg1(instances, args):
             "ms_per_program": 1e3 * float(np.sum(times)) / max(1, sum(programs)),
             "mean_removed": float(np.mean([r.n_removed for _, r in out])),
             "certified": int(sum(r.certified for _, r in out)),
-            "statuses": sorted({r.status.value for _, r in out}),
+            "statuses": sorted({to_json(r.status) for _, r in out}),
             "max_removed_per_step": int(max((len(s) for _, r in out for s in r.removed_per_iteration), default=0)),
             "steps_above_n_plus_1": int(sum(len(s) > n_bound for _, r in out for s in r.removed_per_iteration)),
             "same_program_count_as_reference": int(
@@ -242,7 +242,7 @@ def bench_alg1(instances, args):
         extra["per_instance"] = [
             {
                 "seed": inst.seed,
-                "status": r.status.value,
+                "status": to_json(r.status),
                 "programs": r.n_solves,
                 "removed": r.n_removed,
                 "agreement": a,

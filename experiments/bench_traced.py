@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 from benchkit import log, machine_notes, markdown_table, now, uptime  # noqa: E402
 
 import dualoutlier_jax as dj  # noqa: E402
-from dualoutlier_jax.algorithms.status import status_names  # noqa: E402
+from dualoutlier_jax.status import count as count_statuses  # noqa: E402
 from dualoutlier_jax.synthetic import paper_homography_scene  # noqa: E402
 
 DELTA_PX = 5.0
@@ -73,10 +73,7 @@ def ours(batch, f, count: int) -> list[dict]:
                 "compile_s": first - seconds,
                 "total_s": seconds,
                 "ms_per_instance": 1e3 * seconds / count,
-                "statuses": {
-                    str(k): int(v)
-                    for k, v in zip(*np.unique(status_names(host.status), return_counts=True), strict=True)
-                },
+                "statuses": count_statuses(host.status),
                 "certified_on_host": int(sum(c.valid for c in checks)),
                 "inliers": np.asarray(host.inliers),
                 "programs": float(np.mean(host.n_programs)),

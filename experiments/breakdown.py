@@ -43,6 +43,7 @@ from dualoutlier_jax.problems.fractional import residuals
 from dualoutlier_jax.problems.homography import homography_problem, transfer
 from dualoutlier_jax.ransac import ransac_homography
 from dualoutlier_jax.ransac_pipeline import ransac_homography_pipeline
+from dualoutlier_jax.status import to_json
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 METHODS = (
@@ -61,7 +62,7 @@ def run_method(name, src, dst, args, seed) -> tuple[np.ndarray, str, float]:
     if name in ("alg1", "alg2"):
         problem = homography_problem(src, dst, args.delta, norm=args.norm)
         result = (iterated_dual_host if name == "alg1" else l1_host)(problem, args.backend)
-        return np.asarray(result.inliers, bool), result.status.value, time.perf_counter() - start
+        return np.asarray(result.inliers, bool), to_json(result.status), time.perf_counter() - start
     if name == "ransac":
         result, problem = ransac_homography(src, dst, args.delta, norm=args.norm, seed=seed)
         kept = np.asarray(result.inliers, bool)

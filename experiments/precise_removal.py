@@ -158,6 +158,7 @@ def track_screen(problem, cameras):
     from dualoutlier_jax.problems.fractional import with_mask
     from dualoutlier_jax.sfm.readmit import certify_readmission, consistent
     from dualoutlier_jax.sfm.tracks import joint_problem, track_batch
+    from dualoutlier_jax.status import to_json
 
     point_idx = np.asarray(problem.cols)[:, 0] // 3
     num_points = int(problem.aux["num_points"])
@@ -174,15 +175,16 @@ def track_screen(problem, cameras):
     x = np.asarray(second.x, np.float64)
     inliers = consistent(problem, x)
     certified, _, message = certify_readmission(problem, inliers, x)
-    stages = {"screen_removed": int((~survivors).sum()), "screen_status": screen.status.value}
-    stages.update(algorithm2_removed=int(survivors.sum() - np.sum(second.inliers)), algorithm2=second.status.value)
+    stages = {"screen_removed": int((~survivors).sum()), "screen_status": to_json(screen.status)}
+    stages.update(algorithm2_removed=int(survivors.sum() - np.sum(second.inliers)), algorithm2=to_json(second.status))
     return stages, inliers, x, certified and second.certified, message
 
 
 def _screen_result(problem, stages, inliers, x, certified, message):
     """``track_screen``'s outcome as an :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult`."""
-    from dualoutlier_jax.algorithms.result import OutlierRemovalResult, RemovalStatus
+    from dualoutlier_jax.algorithms.result import OutlierRemovalResult
     from dualoutlier_jax.solvers.certificates import certify_feasible
+    from dualoutlier_jax.status import RESULTS
 
     feasibility = certify_feasible(problem, inliers, x)
     return OutlierRemovalResult(
@@ -195,7 +197,7 @@ def _screen_result(problem, stages, inliers, x, certified, message):
         n_solves=2,
         max_inlier_residual=feasibility.max_residual,
         delta=feasibility.delta,
-        status=RemovalStatus.CERTIFIED if certified else RemovalStatus.NOT_CERTIFIED,
+        status=RESULTS.certified if certified else RESULTS.not_certified,
         certificates=[],
         feasibility=feasibility,
         seconds=0.0,
@@ -209,6 +211,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
     from dualoutlier_jax.pipeline import TimeCappedBackend
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.sfm import l1_readmit
+    from dualoutlier_jax.status import to_json
     from dualoutlier_jax.synthetic import plant_uniform_outliers
 
     base, image_size = load_set(name, data_dir)
@@ -251,7 +254,7 @@ def run_one(name, fraction, args, data_dir) -> list[dict]:
             "good_removed_fraction": float(removed[~planted].mean()),
             "seconds": seconds,
             "time_vs_l1": seconds / l1_seconds,
-            "status": result.status.value,
+            "status": to_json(result.status),
             "certified": bool(result.certified),
             "message": result.message,
             "programs": int(result.n_solves),

@@ -16,6 +16,8 @@ import time
 import jax
 import numpy as np
 
+from dualoutlier_jax.status import to_json
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -44,7 +46,7 @@ def main() -> None:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(
             f"{solver}: {seconds:.2f} s (first call, with compile: {first:.2f} s), {solution.iterations} iterations, "
-            f"value {solution.value:.10g}, status {solution.status.name}, peak RSS so far {peak:.0f} MB"
+            f"value {solution.value:.10g}, status {to_json(solution.status)}, peak RSS so far {peak:.0f} MB"
         )
     a, b = results["cholesky"], results["cg"]
     removed = lambda s: s.measurement_slack > 1e-6 * 5.0  # noqa: E731

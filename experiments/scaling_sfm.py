@@ -36,6 +36,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from dualoutlier_jax.status import to_json
+
 ROOT = Path(__file__).resolve().parents[1]
 SLACK_TOL = 1e-6  # Algorithm 2's default removal rule: a slack above 1e-6 delta (internal units)
 
@@ -82,7 +84,7 @@ def worker(args) -> int:
         run = {
             "removed": result.n_removed,
             "programs": result.n_solves,
-            "status": result.status.value,
+            "status": to_json(result.status),
             "message": result.message[:300],
             "solver_iterations": result.solver_iterations,
             "max_inlier_residual_px": result.max_inlier_residual,
@@ -100,7 +102,7 @@ def worker(args) -> int:
         run = {
             "removed": int(np.sum(~inliers)),
             "programs": 1,
-            "status": solution.status.name,
+            "status": to_json(solution.status),
             "message": solution.message[:300],
             "solver_iterations": [int(solution.iterations)],
             "ms_per_iteration": 1e3 * seconds / max(1, int(solution.iterations)),

@@ -31,6 +31,7 @@ import numpy as np
 import dualoutlier_jax
 from dualoutlier_jax.io import load_dinosaur
 from dualoutlier_jax.pipeline import METHODS, TimeCappedBackend, bundle_adjust_all, structure_and_motion
+from dualoutlier_jax.status import to_json
 
 LINF_METHODS = "linf-gugat,linf-bisection"
 
@@ -123,7 +124,7 @@ def main(argv=None) -> int:
                 "seconds": seconds,
                 "removal_seconds": removal.seconds,
                 "ba_seconds": result.ba_seconds,
-                "status": removal.status.value,
+                "status": to_json(removal.status),
                 "ba_converged": result.ba_converged,
                 "max_removed_per_step": max((len(r) for r in removal.removed_per_iteration), default=0),
                 "removal_steps": len(removal.removed_per_iteration),
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
         rms_text = "-" if result.rms_after_ba is None else f"{result.rms_after_ba:.4f}"
         print(
             f"{method}: removed {removal.n_removed}, RMS {rms_text} px, {removal.n_solves} programs, "
-            f"{seconds:.1f} s, {removal.status.value}" + (" (capped)" if rows[-1]["capped"] else ""),
+            f"{seconds:.1f} s, {to_json(removal.status)}" + (" (capped)" if rows[-1]["capped"] else ""),
             flush=True,
         )
         write_outputs(args, argv, rows, inlier_sets, tag)

@@ -8,15 +8,12 @@ from .iterated_dual import iterated_dual
 from .l1 import l1
 from .linf import iterated_linf
 from .removal import Removal
-from .result import OutlierRemovalResult, RemovalStatus
-from .status import RESULTS
+from .result import OutlierRemovalResult
 
 __all__ = [
     "BACKENDS",
-    "RESULTS",
     "OutlierRemovalResult",
     "Removal",
-    "RemovalStatus",
     "iterated_dual",
     "iterated_dual_host",
     "iterated_linf",

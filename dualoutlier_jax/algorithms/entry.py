@@ -22,6 +22,7 @@ from ..solvers.backend import PDHGBackend
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import finish_kind
+from ..status import RESULTS, to_json
 from .certify import Certification, certify
 from .groups import checked_groups
 from .host_iterated_dual import iterated_dual_host
@@ -29,10 +30,12 @@ from .host_l1 import l1_host
 from .iterated_dual import iterated_dual
 from .l1 import l1
 from .removal import Removal
-from .result import OutlierRemovalResult, RemovalStatus
-from .status import HOST_RETRY, status_names
+from .result import OutlierRemovalResult
 
 METHODS = ("l1", "iterated-dual")
+#: The traced run's statuses after which :func:`remove_outliers` re-solves on the host: the trace could not finish or
+#: prove the answer, or it refused the input.
+HOST_RETRY = (RESULTS.finish_failed, RESULTS.certificate_failed, RESULTS.inliers_not_certified, RESULTS.invalid_input)
 OPTIONS = {
     "l1": ("weights", "slack_tol", "rtol"),
     "iterated-dual": ("max_programs", "dual_tol", "feasible_tol", "rtol", "groups"),
@@ -61,13 +64,12 @@ def _host(problem: Problem, method: str, backend, options: dict, progress=None) 
 def as_result(problem: Problem, removal: Removal, check: Certification, seconds: float) -> OutlierRemovalResult:
     """The :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult` of one traced run and its host check."""
     host = jax.device_get(removal)
-    name = status_names(host.status)[0]
-    if name == "program_limit":
-        status, message = RemovalStatus.ITERATION_LIMIT, RemovalStatus.ITERATION_LIMIT.message
+    if host.status == RESULTS.iteration_limit:
+        status, message = RESULTS.iteration_limit, RESULTS[RESULTS.iteration_limit]
     elif check.valid:
-        status, message = RemovalStatus.CERTIFIED, ""
+        status, message = RESULTS.certified, ""
     else:
-        status, message = RemovalStatus.NOT_CERTIFIED, check.message
+        status, message = RESULTS.not_certified, check.message
     return OutlierRemovalResult(
         method=removal.method,
         norm=problem.norm,
@@ -138,11 +140,12 @@ def remove_outliers(
 
 def _result_or_host(problem, method, run: Removal, check: Certification, seconds, options, solver: PDHG):
     """The traced result, or the host loop's where the trace could not finish or prove it."""
-    name = status_names(jax.device_get(run.status))[0]
-    if name in HOST_RETRY or name == "invalid_input" or not (check.valid or name == "program_limit"):
+    status = jax.device_get(run.status)
+    retry = any(bool(status == member) for member in HOST_RETRY)
+    if retry or not (check.valid or status == RESULTS.iteration_limit):
         start = time.perf_counter()
         result = _host(problem, method, PDHGBackend.from_settings(solver), options)
-        note = f"re-solved on the host after the traced run ended with '{name}'"
+        note = f"re-solved on the host after the traced run ended with '{to_json(status)}'"
         result.seconds = seconds + time.perf_counter() - start
         result.message = f"{result.message}; {note}" if result.message else note
         return result

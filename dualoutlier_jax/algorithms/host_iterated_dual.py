@@ -19,11 +19,11 @@ import numpy as np
 
 from ..problems.fractional import Problem, map_over_batch
 from ..solvers.certificates import certify_feasible
-from ..solvers.results import Status
+from ..status import RESULTS, to_json
 from .backends import resolve_backend
 from .groups import GroupSchedule
 from .interior import deepest_point
-from .result import OutlierRemovalResult, RemovalStatus, checked_status
+from .result import OutlierRemovalResult, checked_status
 from .support import CountedResolve, certified_support
 
 
@@ -84,7 +84,7 @@ def iterated_dual_host(
     max_iterations = default_cap if max_iterations is None else int(max_iterations)
     delta_internal = float(problem.delta)
     removed, certificates, iterations = [], [], []
-    status, message = RemovalStatus.ITERATION_LIMIT, ""
+    status, message = RESULTS.iteration_limit, ""
     x = np.zeros(problem.n)
     warm = None
     n_solves = 0
@@ -92,7 +92,7 @@ def iterated_dual_host(
 
     while n_solves < max_iterations:
         if not active.any():
-            status, message = RemovalStatus.CERTIFIED, "every measurement was removed"
+            status, message = RESULTS.certified, "every measurement was removed"
             break
         group, subset = schedule.current, schedule.subset(active)
         warm = warm if schedule.current == group else None  # another group's point is no start for this one
@@ -101,28 +101,28 @@ def iterated_dual_host(
         n_solves += 1
         iterations.append(int(solution.iterations))
         schedule.solved(time.perf_counter() - began)
-        if solution.status != Status.OPTIMAL and warm is not None:
+        if solution.status != RESULTS.optimal and warm is not None:
             # A warm start from the previous step's point can stall a first-order method; start cold once.
             began = time.perf_counter()
             solution = solver.solve(problem, "feasibility", active=subset)
             n_solves += 1
             iterations.append(int(solution.iterations))
             schedule.solved(time.perf_counter() - began)
-        if solution.status != Status.OPTIMAL:
-            status = RemovalStatus.SOLVER_FAILED
-            message = f"program {n_solves}: {solution.status.name}: {solution.status.message} {solution.message}"
+        if solution.status != RESULTS.optimal:
+            status = RESULTS.solver_failed
+            message = f"program {n_solves}: {to_json(solution.status)}: {RESULTS[solution.status]} {solution.message}"
             break
         x = np.asarray(solution.x)
         warm = solution
         if solution.value <= feasible_tol * delta_internal:
             if schedule.whole:
-                status = RemovalStatus.CERTIFIED
+                status = RESULTS.certified
                 break
             schedule.feasible()
             continue
         support, certificate = certified_support(problem, solution, subset, dual_tol, resolve=own_program)
         if not support.any():
-            status = RemovalStatus.SOLVER_FAILED
+            status = RESULTS.solver_failed
             message = f"program {n_solves}: s* = {solution.value:.3e} > 0 but no dual is positive"
             break
         certificates.append(certificate)
@@ -132,7 +132,7 @@ def iterated_dual_host(
         if progress is not None:
             progress(n_solves, int(sum(len(r) for r in removed)))
     feasibility = certify_feasible(problem, active, x, rtol=rtol)
-    if status == RemovalStatus.CERTIFIED and active.any() and not feasibility.valid:
+    if status == RESULTS.certified and active.any() and not feasibility.valid:
         # s* = 0 on the boundary of the consistent set (e.g. a denominator at 0): take its deepest point.
         began = time.perf_counter()
         found = deepest_point(solver, problem, active, warm, rtol)

@@ -16,10 +16,10 @@ import numpy as np
 
 from ..problems.fractional import Problem
 from ..solvers.certificates import certify_feasible
-from ..solvers.results import Status
+from ..status import RESULTS, to_json
 from .backends import resolve_backend
 from .interior import deepest_point
-from .result import OutlierRemovalResult, RemovalStatus
+from .result import OutlierRemovalResult
 
 
 def l1_host(
@@ -61,7 +61,7 @@ def l1_host(
     n_solves = 1
     iterations = [int(solution.iterations)]
     name = getattr(solver, "name", type(solver).__name__)
-    if solution.status != Status.OPTIMAL:
+    if solution.status != RESULTS.optimal:
         feasibility = certify_feasible(problem, np.zeros_like(mask), np.full(problem.n, np.nan))
         return OutlierRemovalResult(
             method="l1",
@@ -73,11 +73,11 @@ def l1_host(
             n_solves=n_solves,
             max_inlier_residual=float("nan"),
             delta=feasibility.delta,
-            status=RemovalStatus.SOLVER_FAILED,
+            status=RESULTS.solver_failed,
             certificates=[],
             feasibility=feasibility,
             seconds=time.perf_counter() - start,
-            message=f"{solution.status.name}: {solution.status.message} {solution.message}",
+            message=f"{to_json(solution.status)}: {RESULTS[solution.status]} {solution.message}",
             solver_iterations=iterations,
         )
     slack = solution.measurement_slack
@@ -89,7 +89,7 @@ def l1_host(
         found = deepest_point(solver, problem, inliers, solution, rtol)
         if found is None:
             kept = solver.solve(problem, "feasibility", active=inliers, warm_start=solution)
-            ok = kept.status == Status.OPTIMAL
+            ok = bool(kept.status == RESULTS.optimal)
             found = (
                 (np.asarray(kept.x), certify_feasible(problem, inliers, kept.x, rtol=rtol), kept.iterations)
                 if ok
@@ -100,8 +100,8 @@ def l1_host(
             iterations.append(int(found[2]))
             if found[1].valid or found[1].max_residual < feasibility.max_residual:
                 x, feasibility = found[0], found[1]
-    status = RemovalStatus.CERTIFIED if feasibility.valid or not inliers.any() else RemovalStatus.NOT_CERTIFIED
-    message = "" if status == RemovalStatus.CERTIFIED else feasibility.explanation
+    status = RESULTS.certified if feasibility.valid or not inliers.any() else RESULTS.not_certified
+    message = "" if status == RESULTS.certified else feasibility.explanation
     return OutlierRemovalResult(
         method="l1",
         norm=problem.norm,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..solvers.certificates import certify_feasible
-from ..solvers.results import Status
+from ..status import RESULTS
 
 
 def deepest_point(solver, problem, active, warm_start, rtol):
@@ -23,7 +23,7 @@ def deepest_point(solver, problem, active, warm_start, rtol):
         )
     except TypeError:
         return None
-    if solution.status != Status.OPTIMAL:
+    if solution.status != RESULTS.optimal:
         return None
     x = np.asarray(solution.x)
     return x, certify_feasible(problem, active, x, rtol=rtol), int(solution.iterations)

@@ -30,18 +30,17 @@ from ..solvers.operators import rows_per_measurement
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import feasibility_program, finish_kind
+from ..status import RESULTS
 from .checks import certified_support, inlier_check, measurement_slack, valid_input
 from .removal import Removal
-from .status import RESULTS
-
-_RUNNING, _FINISH_FAILED, _CERTIFICATE_FAILED, _LIMIT = 0, 1, 2, 3
 
 
 class _State(NamedTuple):
     """The loop's state: the kept set and the point so far, what each removed measurement was removed with, and
     what the next program is (``tier``: 0 the warm finish alone, 1-3 PDHG first to the tolerance of
     :func:`_tier_tolerance`; ``deep``: the deepest point of the consistent kept set, after a boundary point failed
-    the kept-set check)."""
+    the kept-set check; ``ended``: how the loop ended before the kept set's check, ``RESULTS.certified`` while
+    nothing has failed, else ``finish_failed``, ``certificate_failed`` or ``iteration_limit``)."""
 
     active: jax.Array
     x: jax.Array
@@ -58,7 +57,7 @@ class _State(NamedTuple):
     tier: jax.Array
     deep: jax.Array
     done: jax.Array
-    code: jax.Array
+    ended: RESULTS
 
 
 def _init(problem: Problem) -> _State:
@@ -81,7 +80,7 @@ def _init(problem: Problem) -> _State:
         tier=jnp.asarray(_first_tier(problem), jnp.int32),
         deep=jnp.zeros((), bool),
         done=~jnp.any(problem.mask),
-        code=zero,
+        ended=RESULTS.certified,
     )
 
 
@@ -102,7 +101,7 @@ def _first_tier(problem: Problem) -> int:
 def _step(problem: Problem, solver: PDHG, cap, dual_tol: float, feasible_tol: float, rtol: float, s: _State):
     """One program and what follows from it: a certified removal, the end (a consistent kept set that passes its
     check), the deepest-point program next (one that does not, LPs), the same program again at the next tier (a
-    finish that gave up), or a failure code."""
+    finish that gave up), or a failure."""
     lower = jnp.where(s.deep, -problem.delta, 0.0)
     screen = _tier_tolerance(problem, solver, s.tier)
     sol = feasibility_program(problem, s.active, s.x, s.tier > 0, solver, slack_lower=lower, screen=screen)
@@ -116,11 +115,13 @@ def _step(problem: Problem, solver: PDHG, cap, dual_tol: float, feasible_tol: fl
     ok, max_res = inlier_check(problem, active, sol.x, rtol)
     deep_next = consistent & ~ok & ~s.deep & (finish_kind(problem) == "vertex")
     unproved = finished & ~consistent & ~bound.valid
-    failure = jnp.where(~finished & ~retry, _FINISH_FAILED, jnp.where(unproved, _CERTIFICATE_FAILED, _RUNNING))
-    failure = jnp.where(s.deep, 0, failure)  # a deepest point that fails leaves the boundary point's check standing
-    stop = s.deep | (consistent & ~deep_next) | (failure != _RUNNING) | ~jnp.any(active)
+    failure = RESULTS.where(unproved, RESULTS.certificate_failed, RESULTS.certified)
+    failure = RESULTS.where(~finished & ~retry, RESULTS.finish_failed, failure)
+    # a deepest point that fails leaves the boundary point's check standing
+    failure = RESULTS.where(s.deep, RESULTS.certified, failure)
+    stop = s.deep | (consistent & ~deep_next) | (failure != RESULTS.certified) | ~jnp.any(active)
     go_on = ~stop & (retry | deep_next | remove.any())
-    code = jnp.where(go_on & (programs >= cap), _LIMIT, failure)
+    ended = RESULTS.where(go_on & (programs >= cap), RESULTS.iteration_limit, failure)
     pick = lambda new, old: jnp.where(remove.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
     better = jnp.where(s.deep, ok, finished & jnp.all(jnp.isfinite(sol.x)))
     return _State(
@@ -139,7 +140,7 @@ def _step(problem: Problem, solver: PDHG, cap, dual_tol: float, feasible_tol: fl
         tier=jnp.where(retry, s.tier + 1, _first_tier(problem)).astype(jnp.int32),
         deep=deep_next,
         done=~go_on | (programs >= cap),
-        code=code.astype(jnp.int32),
+        ended=ended,
     )
 
 
@@ -210,7 +211,7 @@ def _run(problem: Problem, max_programs, *, solver: PDHG, dual_tol, feasible_tol
         removed_at=final.removed_at,
         value=final.value,
         n_programs=final.programs,
-        status=_status(problem, final.code, final.inliers_ok),
+        status=_status(problem, final.ended, final.inliers_ok),
         max_inlier_residual=final.max_residual,
         lower_bound=final.lower,
         row_dual=final.row_dual,
@@ -223,11 +224,9 @@ def _run(problem: Problem, max_programs, *, solver: PDHG, dual_tol, feasible_tol
     )
 
 
-def _status(problem: Problem, code, inliers_ok):
+def _status(problem: Problem, ended: RESULTS, inliers_ok):
     status = RESULTS.where(inliers_ok, RESULTS.certified, RESULTS.inliers_not_certified)
     if finish_kind(problem) is None:
         status = RESULTS.where(inliers_ok, RESULTS.approximate, status)
-    status = RESULTS.where(code == _LIMIT, RESULTS.program_limit, status)
-    status = RESULTS.where(code == _CERTIFICATE_FAILED, RESULTS.certificate_failed, status)
-    status = RESULTS.where(code == _FINISH_FAILED, RESULTS.finish_failed, status)
+    status = RESULTS.where(ended == RESULTS.certified, status, ended)
     return RESULTS.where(valid_input(problem), status, RESULTS.invalid_input)

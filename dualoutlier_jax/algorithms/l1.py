@@ -29,9 +29,9 @@ from ..solvers.batching import batched_by
 from ..solvers.precision import require_float64
 from ..solvers.settings import PDHG
 from ..solvers.traced import finish_kind, l1_program
+from ..status import RESULTS
 from .checks import inlier_check, measurement_slack, valid_input
 from .removal import Removal
-from .status import RESULTS
 
 
 def _weights(problem: Problem, weights) -> jax.Array:

@@ -44,9 +44,9 @@ import numpy as np
 from ..problems.fractional import Problem, denominators, depth_violations, map_over_batch, residual_ratios
 from ..solvers.certificates import certify_feasible, certify_infeasible
 from ..solvers.precision import require_float64
-from ..solvers.results import Status
+from ..status import RESULTS, to_json
 from .backends import resolve_backend
-from .result import OutlierRemovalResult, RemovalStatus, checked_status
+from .result import OutlierRemovalResult, checked_status
 from .support import CountedResolve, certified_support
 
 INNER_METHODS = ("bisection", "gugat")
@@ -93,9 +93,9 @@ def _solve(solver, problem, active, counter, allow_inaccurate=False, **kwargs):
     are still checked by the certificate)."""
     solution = solver.solve(problem, "feasibility", active=active, **kwargs)
     counter.append(int(solution.iterations))
-    usable = allow_inaccurate and solution.status == Status.NUMERICAL_ERROR and np.isfinite(solution.value)
-    if solution.status != Status.OPTIMAL and not usable:
-        raise _Failure(f"{solution.status.name}: {solution.status.message} {solution.message}")
+    usable = allow_inaccurate and bool(solution.status == RESULTS.numerical_error) and np.isfinite(solution.value)
+    if solution.status != RESULTS.optimal and not usable:
+        raise _Failure(f"{to_json(solution.status)}: {RESULTS[solution.status]} {solution.message}")
     return solution
 
 
@@ -108,7 +108,7 @@ def _certified_at_delta(problem: Problem, support: np.ndarray, certificate, reso
     baseline removes); the earlier certificate is kept when this one fails too. ``resolve(support, problem)``
     solves the program."""
     own = resolve(support, problem)
-    if own.status != Status.OPTIMAL:
+    if own.status != RESULTS.optimal:
         return certificate
     at_delta = certify_infeasible(problem, support, own)
     return at_delta if at_delta.valid else certificate
@@ -215,18 +215,18 @@ def iterated_linf(
     counter: list[int] = []
     own_program = CountedResolve(solver, problem)  # a support alone, when the whole program's duals fall short
     removed, certificates = [], []
-    status, message = RemovalStatus.ITERATION_LIMIT, ""
+    status, message = RESULTS.iteration_limit, ""
     x = np.zeros(problem.n)
     upper = np.inf
     try:
         for _ in range(max_removals + 1):
             if not active.any():
-                status = RemovalStatus.CERTIFIED
+                status = RESULTS.certified
                 break
             at_delta = _solve(solver, problem, active, counter)
             x = np.asarray(at_delta.x)
             if at_delta.value <= feasible_tol * delta:
-                status = RemovalStatus.CERTIFIED
+                status = RESULTS.certified
                 break
             if len(removed) == max_removals:
                 break
@@ -259,7 +259,7 @@ def iterated_linf(
             removed.append(np.flatnonzero(support))
             active &= ~support
     except _Failure as failure:
-        status, message = RemovalStatus.SOLVER_FAILED, f"program {len(counter)}: {failure}"
+        status, message = RESULTS.solver_failed, f"program {len(counter)}: {failure}"
     feasibility = certify_feasible(problem, active, x, rtol=rtol)
     status, message = checked_status(status, message, active, feasibility, certificates)
     return OutlierRemovalResult(

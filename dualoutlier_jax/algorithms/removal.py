@@ -6,7 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .status import RESULTS
+from ..status import RESULTS
 
 
 class Removal(eqx.Module):
@@ -22,7 +22,9 @@ class Removal(eqx.Module):
         value: Algorithm 2: the optimum of the weighted L1 program; Algorithm 1: the optimum ``s*`` of the last
             program (0 when the kept set is consistent). Internal units.
         n_programs: int32, the programs solved (the deepest-point program of a boundary solution included).
-        status: a :class:`~dualoutlier_jax.algorithms.status.RESULTS` item.
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member (an array of them under ``vmap``): ``certified``,
+            ``approximate``, ``finish_failed``, ``certificate_failed``, ``iteration_limit``, ``inliers_not_certified``
+            or ``invalid_input``.
         max_inlier_residual: the largest kept residual at ``x`` in the user's units (pixels; degrees for angular
             problems), 0 when nothing is kept.
         lower_bound: ``(m,)`` Algorithm 1: the lower bound on ``min s`` over the set each removed measurement was

@@ -2,52 +2,25 @@
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..solvers.certificates import FeasibilityCertificate, InfeasibilityCertificate
+from ..status import RESULTS, to_json
 
 
-class RemovalStatus(str, enum.Enum):
-    """Outcome of an outlier-removal run. ``message`` says what it means and what to do."""
-
-    CERTIFIED = "certified"
-    NOT_CERTIFIED = "not_certified"
-    SOLVER_FAILED = "solver_failed"
-    ITERATION_LIMIT = "iteration_limit"
-
-    @property
-    def message(self) -> str:
-        return _MESSAGES[self]
-
-
-_MESSAGES = {
-    RemovalStatus.CERTIFIED: (
-        "Every removed set of Algorithm 1 is certified infeasible and the inlier set has residuals <= delta "
-        "(within rtol) at the returned x."
-    ),
-    RemovalStatus.NOT_CERTIFIED: (
-        "The run finished but a certificate failed (see the certificates and feasibility fields); tighten the "
-        "solver tolerance or use backend='exact'."
-    ),
-    RemovalStatus.SOLVER_FAILED: "A program solve failed; the message field names the solver's status.",
-    RemovalStatus.ITERATION_LIMIT: "max_iterations was reached before the remaining set became feasible.",
-}
-
-
-def checked_status(status: RemovalStatus, message: str, inliers, feasibility, certificates):
-    """Downgrade a ``CERTIFIED`` run to ``NOT_CERTIFIED`` when the inlier check or a removal certificate
-    failed, with the reason as the message."""
-    if status != RemovalStatus.CERTIFIED:
+def checked_status(status, message: str, inliers, feasibility, certificates):
+    """Downgrade a ``certified`` run (a :class:`~dualoutlier_jax.status.RESULTS` member) to ``not_certified``
+    when the inlier check or a removal certificate failed, with the reason as the message."""
+    if status != RESULTS.certified:
         return status, message
     if np.any(inliers) and not feasibility.valid:
-        return RemovalStatus.NOT_CERTIFIED, feasibility.explanation
+        return RESULTS.not_certified, feasibility.explanation
     bad = [i for i, c in enumerate(certificates) if not c.valid]
     if bad:
         return (
-            RemovalStatus.NOT_CERTIFIED,
+            RESULTS.not_certified,
             f"removed sets {bad} not certified infeasible: {certificates[bad[0]].message}",
         )
     return status, message
@@ -70,11 +43,12 @@ class OutlierRemovalResult:
         n_solves: number of programs solved.
         max_inlier_residual: largest inlier residual at ``x`` in the user's units.
         delta: threshold in the user's units.
-        status: a :class:`RemovalStatus`.
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member: ``certified``, ``not_certified``,
+            ``solver_failed`` or ``iteration_limit``.
         certificates: infeasibility certificate of each removed set (Algorithm 1).
         feasibility: the check of the inlier set at ``x``.
         seconds: wall time of the run.
-        message: details when the status is not ``CERTIFIED``.
+        message: details when the status is not ``certified``.
         solver_iterations: iterations of each program solve.
         certification_solves: programs solved on a removed set alone to certify it, when the whole
             program's duals did not (interior-point duals; see
@@ -93,7 +67,7 @@ class OutlierRemovalResult:
     n_solves: int
     max_inlier_residual: float
     delta: float
-    status: RemovalStatus
+    status: RESULTS
     certificates: list[InfeasibilityCertificate]
     feasibility: FeasibilityCertificate
     seconds: float
@@ -115,7 +89,7 @@ class OutlierRemovalResult:
 
     @property
     def certified(self) -> bool:
-        return self.status == RemovalStatus.CERTIFIED
+        return bool(self.status == RESULTS.certified)
 
     @property
     def advice(self) -> list[str]:
@@ -156,7 +130,7 @@ class OutlierRemovalResult:
             "seconds": float(self.seconds),
             "max_inlier_residual": float(self.max_inlier_residual),
             "delta": float(self.delta),
-            "status": self.status.value,
+            "status": to_json(self.status),
             "message": self.message,
             "advice": self.advice,
             "removed_per_iteration": [[int(i) for i in r] for r in self.removed_per_iteration],

@@ -7,7 +7,7 @@ import numpy as np
 from ..problems.fractional import Problem
 from ..problems.rows import explicit_program, row_positions
 from ..solvers.certificates import certify_infeasible
-from ..solvers.results import Status
+from ..status import RESULTS
 
 
 class CountedResolve:
@@ -61,7 +61,7 @@ def certified_support(problem: Problem, solution, active: np.ndarray, dual_tol: 
         name their own support, re-thresholded at ``dual_tol``: a candidate that picked up noise is infeasible
         too (it holds the true support), and would otherwise be removed whole."""
         own = resolve(support)
-        if own is None or own.status != Status.OPTIMAL:
+        if own is None or own.status != RESULTS.optimal:
             return None
         own_mass = own.measurement_dual * support
         own_support = support & (own_mass > dual_tol * own_mass.sum())

@@ -5,7 +5,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
+
+from ..status import RESULTS
 
 
 class DiffSolution(NamedTuple):
@@ -28,9 +29,10 @@ class DiffSolution(NamedTuple):
         removed: ``(m,)`` bool, the discrete decision (``"l1"``: positive slack; ``"feasibility"``: positive
             dual). Piecewise constant in the data, so it has no useful derivative: differentiate
             ``slack``, ``margin`` or ``dual`` instead.
-        status: int, a :class:`~dualoutlier_jax.solvers.results.Status` for the exact path: 0 when the compiled
-            finish certified the forward solution, else PDHG's (1 iteration limit, 2 non-finite) or 3 (the finish
-            gave up); 0 / 1 (converged / iteration limit) for the smoothed path's Newton iteration.
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member: for the exact path ``optimal`` when the
+            compiled finish certified the forward solution, else PDHG's (``iteration_limit``, ``numerical_error``)
+            or ``finish_failed`` (the finish gave up); ``optimal`` / ``iteration_limit`` (converged / not) for the
+            smoothed path's Newton iteration.
         regular: bool, True when the derivatives are the true (classical) derivatives: exact path, unique
             solution, strict complementarity, nonsingular active system. False at degenerate
             points (ties, a dual at a bound, a feasible ``"feasibility"`` program, a failed exact finish),
@@ -46,11 +48,11 @@ class DiffSolution(NamedTuple):
     slack: jax.Array
     dual: jax.Array
     removed: jax.Array
-    status: jax.Array
+    status: RESULTS
     regular: jax.Array
 
 
-def forward_status(solution) -> jax.Array:
+def forward_status(solution) -> RESULTS:
     """The ``status`` of :class:`DiffSolution` from a :class:`~dualoutlier_jax.solvers.traced.Solved`."""
-    failed = jnp.where(solution.status != 0, solution.status, 3)
-    return jnp.where(solution.exact, 0, failed).astype(jnp.int32)
+    failed = RESULTS.where(solution.status == RESULTS.optimal, RESULTS.finish_failed, solution.status)
+    return RESULTS.where(solution.exact, RESULTS.optimal, failed)

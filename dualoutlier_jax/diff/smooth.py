@@ -35,6 +35,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..status import RESULTS
 from .implicit import implicit_root
 from .programs import ProgramData, measurement_scores, per_measurement, program_residuals
 from .result import DiffSolution
@@ -131,6 +132,6 @@ def smoothed_solution(
         slack=slack,
         dual=per_measurement(dual_rows, m, jnp.sum),
         removed=removed,
-        status=jnp.where(converged, 0, 1).astype(jnp.int32),
+        status=RESULTS.where(converged, RESULTS.optimal, RESULTS.iteration_limit),
         regular=converged,
     )

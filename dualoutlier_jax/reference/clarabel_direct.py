@@ -27,7 +27,8 @@ import scipy.sparse as sp
 
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program
-from ..solvers.results import PROGRAMS, ProgramSolution, Status
+from ..solvers.results import PROGRAMS, ProgramSolution
+from ..status import RESULTS
 from .exact import failed, place_cones, place_rows
 
 TIGHT = (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9))
@@ -132,11 +133,11 @@ class ClarabelDirectBackend:
                 break
         seconds = time.perf_counter() - start
         if status_name.endswith("Solved") and "Almost" not in status_name:
-            status = Status.OPTIMAL
+            status = RESULTS.optimal
         elif "Almost" in status_name:
-            status = Status.NUMERICAL_ERROR
+            status = RESULTS.numerical_error
         else:
-            return failed(problem, np.full(problem.n, np.nan), Status.SOLVER_ERROR, seconds, status_name)
+            return failed(problem, np.full(problem.n, np.nan), RESULTS.solver_failed, seconds, status_name)
         v = np.asarray(solution.x, float)
         dual = np.asarray(solution.z, float)
         x = v[: ep.n]
@@ -163,5 +164,5 @@ class ClarabelDirectBackend:
             status=status,
             iterations=int(solution.iterations),
             seconds=seconds,
-            message="" if status == Status.OPTIMAL else status_name,
+            message="" if status == RESULTS.optimal else status_name,
         )

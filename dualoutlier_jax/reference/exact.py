@@ -18,7 +18,8 @@ import numpy as np
 
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program, row_positions
-from ..solvers.results import PROGRAMS, ProgramSolution, Status, failed_solution, lp_solution
+from ..solvers.results import PROGRAMS, ProgramSolution, failed_solution, lp_solution
+from ..status import RESULTS
 
 
 def _cvxpy():
@@ -139,9 +140,9 @@ class ExactBackend:
             if prog.status == "optimal":
                 break
         seconds = time.perf_counter() - start
-        status = Status.OPTIMAL if prog.status == "optimal" else Status.SOLVER_ERROR
+        status = RESULTS.optimal if prog.status == "optimal" else RESULTS.solver_failed
         if prog.status == "optimal_inaccurate":
-            status = Status.NUMERICAL_ERROR
+            status = RESULTS.numerical_error
         if x.value is None:
             nan = np.full(problem.n, np.nan)
             return failed(problem, nan, status, seconds, message or f"cvxpy status {prog.status}")

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..solvers.results import Status
+from ..status import RESULTS
 
 
 def solve_lp_highs(
@@ -61,8 +61,8 @@ def solve_lp_highs(
     info = h.getInfo()
     iterations = int(info.simplex_iteration_count + info.ipm_iteration_count)
     if model_status != highspy.HighsModelStatus.kOptimal:
-        return None, float("nan"), None, Status.SOLVER_ERROR, iterations, seconds, h.modelStatusToString(model_status)
+        return None, float("nan"), None, RESULTS.solver_failed, iterations, seconds, h.modelStatusToString(model_status)
     solution = h.getSolution()
     col = np.asarray(solution.col_value)
     y = np.clip(-np.asarray(solution.row_dual), 0.0, None)
-    return col[:n], float(info.objective_function_value), y, Status.OPTIMAL, iterations, seconds, ""
+    return col[:n], float(info.objective_function_value), y, RESULTS.optimal, iterations, seconds, ""

@@ -40,12 +40,13 @@ import jax
 import numpy as np
 
 from ..algorithms.entry import remove_outliers
-from ..algorithms.result import OutlierRemovalResult, RemovalStatus
+from ..algorithms.result import OutlierRemovalResult
 from ..problems.fractional import Problem, denominators, depth_violations, residuals, with_norm
 from ..problems.known_rotation import decode_known_rotation, known_rotation_observations, known_rotation_x
 from ..refine import refine_structure_and_motion
 from ..solvers.certificates import FeasibilityCertificate, certify_feasible
 from ..solvers.settings import PDHG
+from ..status import RESULTS, to_json
 from .tracks import TRACK_METHODS, TrackBatch, solve_joint, solve_tracks, track_batch
 
 CRITERIA = ("least-squares", "max-residual")
@@ -361,9 +362,9 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     first = remove_outliers(problem, "l1", backend, rtol=settings.rtol)
     l1_seconds = time.perf_counter() - start
     stages = {"algorithm2": _stage(first, l1_seconds)}
-    if first.status != RemovalStatus.CERTIFIED:
+    if first.status != RESULTS.certified:
         first.method, first.stages = "l1-readmit", stages
-        first.message = f"Algorithm 2 ended '{first.status.value}', nothing re-admitted: {first.message}"
+        first.message = f"Algorithm 2 ended '{to_json(first.status)}', nothing re-admitted: {first.message}"
         return first
     started = time.perf_counter()
     x, factor = rescaled(problem, first.x, first.inliers)
@@ -394,7 +395,7 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
         n_solves=int(first.n_solves) + (1 if info["orphan_tracks"] else 0),
         max_inlier_residual=feasibility.max_residual,
         delta=feasibility.delta,
-        status=RemovalStatus.CERTIFIED if valid else RemovalStatus.NOT_CERTIFIED,
+        status=RESULTS.certified if valid else RESULTS.not_certified,
         certificates=[],
         feasibility=feasibility,
         seconds=time.perf_counter() - start,
@@ -408,7 +409,7 @@ def _stage(result: OutlierRemovalResult, seconds: float) -> dict:
     return {
         "removed": int(result.n_removed),
         "kept": int(np.sum(result.inliers)),
-        "status": result.status.value,
+        "status": to_json(result.status),
         "programs": int(result.n_solves),
         "seconds": float(seconds),
     }

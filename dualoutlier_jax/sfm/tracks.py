@@ -30,9 +30,9 @@ from ..algorithms.backends import solves
 from ..algorithms.entry import remove_outliers
 from ..algorithms.iterated_dual import iterated_dual
 from ..algorithms.l1 import l1
-from ..algorithms.status import status_names
 from ..problems.fractional import Problem, assemble_problem
 from ..solvers.settings import PDHG
+from ..status import RESULTS
 
 TRACK_METHODS = ("l1", "iterated-dual")
 
@@ -206,6 +206,5 @@ def solve_tracks(problem: Problem, tracks: TrackBatch, method: str = "l1", solve
         part = _padded(TrackBatch(*(a[start:stop] for a in tracks)), int(chunk))
         removal = jax.block_until_ready(run(batch_problem(problem, part, slice(None)), solver))
         X[start:stop] = np.asarray(removal.x)[: stop - start]
-        names = status_names(jax.device_get(removal.status))[: stop - start]
-        ok[start:stop] = [name == "certified" for name in names]
+        ok[start:stop] = np.asarray(jax.device_get(removal.status) == RESULTS.certified)[: stop - start]
     return X, ok

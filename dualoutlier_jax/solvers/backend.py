@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem, unstack_problems, with_dtype
+from ..status import RESULTS
 from .batching import resolved_mode
 from .finish.host import StartPoint, finish_lp, finish_socp, pdhg_solution
 from .operators import rows_per_measurement
-from .pdhg import NUMERICAL, batched_core, pdhg_core, to_host
+from .pdhg import batched_core, pdhg_core, to_host
 from .results import PROGRAMS, ProgramSolution
 from .settings import BATCH_MODES, PDHG
 
@@ -190,7 +191,7 @@ class PDHGBackend:
             )
 
         out = run(core_problem, dtype)
-        if int(out.status) == NUMERICAL and dtype != jnp.float64:
+        if bool(out.status == RESULTS.numerical_error) and dtype != jnp.float64:
             out = run(with_dtype(problem, jnp.float64), jnp.float64)
             return out, "float32 iterate became non-finite; rerun in float64"
         return out, ""
@@ -256,7 +257,7 @@ class PDHGBackend:
         if not finishing:
             return pdhg_solution(problem, ok, out, iterations, time.perf_counter() - start, note)
         sol, message = self._finish(problem, program, ok, inputs[1], out)
-        if sol is None and int(out.status) != NUMERICAL and iterations < self.max_iterations:
+        if sol is None and bool(out.status != RESULTS.numerical_error) and iterations < self.max_iterations:
             more = (inputs[0], inputs[1], out.x, out.y)
             out, note2 = self._core(
                 problem, core_problem, more, self._tol(self.tol), self.max_iterations - iterations, program
@@ -328,7 +329,7 @@ class PDHGBackend:
         """Member ``i`` of a batched core's outputs, finished on the host (or solved again alone)."""
         out = jax.tree_util.tree_map(lambda leaf: leaf[i], outs)
         ok = inputs[0] & np.asarray(problem.mask, bool)
-        if int(out.status) == NUMERICAL and self.low_precision:
+        if bool(out.status == RESULTS.numerical_error) and self.low_precision:
             return self.solve(problem, program, active=inputs[0], weights=inputs[1])
         if not self._finishes(problem):
             return pdhg_solution(problem, ok, out, int(out.iterations), seconds, "")

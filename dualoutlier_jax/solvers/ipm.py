@@ -44,7 +44,8 @@ import scipy.sparse.linalg as spla
 
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program, row_positions
-from .results import PROGRAMS, ProgramSolution, Status, lp_solution
+from ..status import RESULTS
+from .results import PROGRAMS, ProgramSolution, lp_solution
 
 
 class StandardFormSolution(NamedTuple):
@@ -53,7 +54,8 @@ class StandardFormSolution(NamedTuple):
     Attributes:
         y: ``(N,)`` primal variables of the standard form (the program's duals).
         multipliers: ``(m,)`` multipliers of ``A y = b`` (the program's primal ``x``).
-        status: :class:`Status` (``OPTIMAL`` when every relative measure is ``<= tol``).
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member (``optimal`` when every relative measure is
+            ``<= tol``).
         iterations: interior-point iterations.
         primal_residual, dual_residual, gap: the relative measures of the termination test at the end.
         message: why the method stopped early (empty when optimal).
@@ -61,7 +63,7 @@ class StandardFormSolution(NamedTuple):
 
     y: np.ndarray
     multipliers: np.ndarray
-    status: Status
+    status: RESULTS
     iterations: int
     primal_residual: float
     dual_residual: float
@@ -239,19 +241,19 @@ def combine_passes(run_pass, *, tol: float, acceptable_tol: float, max_iteration
     first = run_pass(False, max_iterations)
     passes, used = [first], first.iterations
     # NUMERICAL_ERROR: stalled, a singular normal matrix or a non-finite iterate; ITERATION_LIMIT is final.
-    first_stalled = first.status == Status.NUMERICAL_ERROR
+    first_stalled = bool(first.status == RESULTS.numerical_error)
     if first_stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
         passes.append(run_pass(True, max_iterations - used))
         used += passes[1].iterations
     result = min(passes, key=_worst_measure)
     history = "; ".join(f"{name} pass: {p.message or 'optimal'}" for name, p in zip(("first", "cautious"), passes))
-    if result.status == Status.OPTIMAL:
+    if result.status == RESULTS.optimal:
         result = result._replace(message="" if result is first else history)
     elif first_stalled and _worst_measure(result) <= acceptable_tol:
         message = f"solved to {_worst_measure(result):.1e} (not {tol:g}) after a stall: {history}"
-        result = result._replace(status=Status.OPTIMAL, message=message)
+        result = result._replace(status=RESULTS.optimal, message=message)
     elif first_stalled:
-        result = result._replace(status=Status.NUMERICAL_ERROR, message=history)
+        result = result._replace(status=RESULTS.numerical_error, message=history)
     else:
         result = result._replace(message=history)
     return result._replace(iterations=used)
@@ -331,7 +333,7 @@ def interior_solution(problem: Problem, solution, x, value, row_dual, row_slack,
         status=solution.status,
         iterations=solution.iterations,
         seconds=time.perf_counter() - start,
-        message=solution.message if solution.status == Status.OPTIMAL else f"{solution.message}; {detail}",
+        message=solution.message if solution.status == RESULTS.optimal else f"{solution.message}; {detail}",
         interior_duals=True,
     )
 
@@ -386,7 +388,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
     n_comp = N + int(bounded.sum())
     norm_b = 1.0 + float(np.linalg.norm(b))
     norm_c = 1.0 + float(np.linalg.norm(c))
-    status, message = Status.ITERATION_LIMIT, f"no convergence to {tol:g} in {max_iterations} iterations"
+    status, message = RESULTS.iteration_limit, f"no convergence to {tol:g} in {max_iterations} iterations"
     iteration = 0
     primal_residual = dual_residual = gap = float("inf")
     history = []
@@ -400,15 +402,15 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
         dual_residual = float(np.linalg.norm(r_d)) / norm_c
         gap = abs(primal_value - dual_value) / (1.0 + abs(primal_value))
         if not all(np.isfinite((primal_residual, dual_residual, gap))):
-            status, message = Status.NUMERICAL_ERROR, f"non-finite iterate at iteration {iteration}"
+            status, message = RESULTS.numerical_error, f"non-finite iterate at iteration {iteration}"
             break
         if max(primal_residual, dual_residual, gap) <= tol:
-            status, message = Status.OPTIMAL, ""
+            status, message = RESULTS.optimal, ""
             break
         mu = (float(y @ z) + float(v[bounded] @ w[bounded])) / n_comp
         history.append((max(primal_residual, dual_residual, gap), mu))
         if stalled(history, tol):
-            status, message = Status.NUMERICAL_ERROR, stall_message(iteration, primal_residual, dual_residual, gap)
+            status, message = RESULTS.numerical_error, stall_message(iteration, primal_residual, dual_residual, gap)
             break
         if iteration == max_iterations:
             break
@@ -416,7 +418,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
         D = 1.0 / (inv_D + PRIMAL_REG * scale_c)
         normal = _NormalSolver(A, D, regularisation)
         if normal.factor is None:
-            status, message = Status.NUMERICAL_ERROR, f"singular normal matrix at iteration {iteration}"
+            status, message = RESULTS.numerical_error, f"singular normal matrix at iteration {iteration}"
             break
 
         point = _Point(y, z, w, v, bounded)
@@ -555,7 +557,7 @@ class IPMBackend:
                 regularisation=self.regularisation,
             )
         else:  # every weight is 0: any x is optimal, with value 0
-            solution = StandardFormSolution(np.zeros(0), np.zeros(0), Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
+            solution = StandardFormSolution(np.zeros(0), np.zeros(0), RESULTS.optimal, 0, 0.0, 0.0, 0.0)
         x = np.zeros(n)
         x[used] = solution.multipliers[: used.size]
         residual = G @ x - g

@@ -21,9 +21,9 @@ after 36% of all iterations (PDLP's adaptive restarts).
 Termination test, on the scored candidate: the primal value ``P(x) = max_Y L(x, .)`` (exact: a max
 of residuals, or a weighted sum of slacks) and the dual value ``D = -g^T y + b^T w - delta d^T z``
 satisfy ``|P - D| <= tol (1 + |P| + |D|)`` and ``||K^T y|| <= tol (1 + 1^T y + 1^T z)``; or ``P(x) = 0``
-(then ``y = 0`` is optimal). Status ``OPTIMAL``, ``ITERATION_LIMIT`` after ``max_iterations`` or
-``NUMERICAL_ERROR`` on a non-finite iterate, per problem (also under ``vmap``). An iterate that becomes non-finite
-stops the loop at the next check.
+(then ``y = 0`` is optimal). Status (a :class:`~dualoutlier_jax.status.RESULTS` member) ``optimal``,
+``iteration_limit`` after ``max_iterations`` or ``numerical_error`` on a non-finite iterate, per problem (also
+under ``vmap``). An iterate that becomes non-finite stops the loop at the next check.
 
 The exact finishes that turn a PDHG point into a certified vertex or KKT point are elsewhere: compiled, inside a
 trace (:mod:`dualoutlier_jax.solvers.traced`), or on the host (:mod:`dualoutlier_jax.solvers.backend`).
@@ -39,10 +39,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..problems.fractional import Problem
+from ..status import RESULTS
 from .operators import Operator, adjoint, build_operator, dual_constant, forward, operator_norm, transposed_blocks
 from .sets import project_box, project_capped_simplex, project_capped_soc, project_coupled_simplex_soc
-
-OPTIMAL, LIMIT, NUMERICAL = 0, 1, 2  # the core's status codes (:class:`~dualoutlier_jax.solvers.results.Status`)
 
 
 class PDHGState(NamedTuple):
@@ -66,7 +65,7 @@ class PDHGState(NamedTuple):
     omega: jax.Array
     iteration: jax.Array
     done: jax.Array
-    status: jax.Array
+    status: RESULTS
     restarts: jax.Array
 
 
@@ -86,7 +85,7 @@ class PDHGOutput(NamedTuple):
     rel_gap: jax.Array
     rel_dual: jax.Array
     iterations: jax.Array
-    status: jax.Array
+    status: RESULTS
     restarts: jax.Array
 
 
@@ -143,7 +142,7 @@ def pdhg_core(
 
     ``x0 (n,)`` (unscaled) and ``y0 (m, r)`` start the iteration; inactive rows are ignored. See the
     module docstring for the program, the iteration and the termination test. ``max_iterations <= 0`` runs no
-    iteration (the output is the scored start, status ``ITERATIONLIMIT``).
+    iteration (the output is the scored start, status ``iteration_limit``).
 
     One function on purpose: it is one ``lax.while_loop`` (step, average, restart test, termination test) whose
     carry holds a dozen arrays; split, every helper would take and return the whole carry. The commented blocks are
@@ -181,7 +180,7 @@ def pdhg_core(
         omega=omega,
         iteration=jnp.zeros((), jnp.int32),
         done=jnp.asarray(max_iterations) <= 0,
-        status=jnp.asarray(LIMIT, jnp.int32),
+        status=RESULTS.iteration_limit,
         restarts=jnp.zeros((), jnp.int32),
     )
 
@@ -243,7 +242,9 @@ def pdhg_core(
             omega=omega,
             iteration=iteration,
             done=converged | ~finite | (iteration >= max_iterations),
-            status=jnp.where(~finite, NUMERICAL, jnp.where(converged, OPTIMAL, LIMIT)).astype(jnp.int32),
+            status=RESULTS.where(
+                ~finite, RESULTS.numerical_error, RESULTS.where(converged, RESULTS.optimal, RESULTS.iteration_limit)
+            ),
             restarts=s.restarts + restart.astype(jnp.int32),
         )
         return jax.tree_util.tree_map(lambda old, upd: jnp.where(s.done, old, upd), s, new)

@@ -39,11 +39,12 @@ from jax.sharding import PartitionSpec as P
 
 from ..problems.fractional import Problem
 from ..problems.rows import linear_rows
+from ..status import RESULTS
 from . import schur
 from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution, checked_weights, interior_solution
 from .precision import require_float64
 from .rcs_ipm import Program, Rows, Sizes, solve_program, with_constants
-from .results import PROGRAMS, ProgramSolution, Status
+from .results import PROGRAMS, ProgramSolution
 
 # A program on fewer than 1 / SMALL_FRACTION of the problem's measurements (Algorithm 1's certification solves on a
 # removed set alone) goes to the host ipm: the same program and tolerances on the active rows only, where the
@@ -145,7 +146,7 @@ class RCSBackend:
         live = active_rows & (costs > WEIGHT_FLOOR * largest)
         _, num_points, num_cameras = structure
         if not live.any():  # every weight is 0: any x is optimal, with value 0
-            solution = StandardFormSolution(None, None, Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
+            solution = StandardFormSolution(None, None, RESULTS.optimal, 0, 0.0, 0.0, 0.0)
             X, T, y_rows = np.zeros((num_points, 3)), np.zeros((num_cameras, 3)), np.zeros((m, r))
         else:
             prog, sizes = standard_form(structure, program, coef, rhs, costs, live, slack_lower)

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..status import RESULTS
 from . import schur
 from .ipm import (
     CAUTIOUS_NEIGHBOURHOOD,
@@ -40,7 +41,6 @@ from .ipm import (
     stall_message,
     stalled,
 )
-from .results import Status
 
 _tm = jax.tree_util.tree_map
 
@@ -358,7 +358,7 @@ def _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w) -> State:
 def _one_pass(prog, sizes, state: State, regularisation, tol, max_iterations, cautious) -> StandardFormSolution:
     """One pass from ``state`` with the host ``ipm``'s termination and stall tests (host loop over :func:`iterate`,
     each iterate judged by the measures of the call that steps from it; no earlier iterate is held)."""
-    status, message = Status.ITERATION_LIMIT, f"no convergence to {tol:g} in {max_iterations} iterations"
+    status, message = RESULTS.iteration_limit, f"no convergence to {tol:g} in {max_iterations} iterations"
     history, iteration = [], 0
     for iteration in range(max_iterations + 1):
         if iteration < max_iterations:
@@ -367,20 +367,20 @@ def _one_pass(prog, sizes, state: State, regularisation, tol, max_iterations, ca
             values, stepped = np.asarray(measures(prog, sizes, state)), None
         primal_residual, dual_residual, gap, mu = (float(v) for v in values)
         if not all(np.isfinite((primal_residual, dual_residual, gap))):
-            status, message = Status.NUMERICAL_ERROR, f"non-finite iterate at iteration {iteration}"
+            status, message = RESULTS.numerical_error, f"non-finite iterate at iteration {iteration}"
             break
         worst = max(primal_residual, dual_residual, gap)
         if worst <= tol:
-            status, message = Status.OPTIMAL, ""
+            status, message = RESULTS.optimal, ""
             break
         history.append((worst, mu))
         if stalled(history, tol):
-            status, message = Status.NUMERICAL_ERROR, stall_message(iteration, primal_residual, dual_residual, gap)
+            status, message = RESULTS.numerical_error, stall_message(iteration, primal_residual, dual_residual, gap)
             break
         if iteration == max_iterations:
             break
         if stepped is None:
-            status, message = Status.NUMERICAL_ERROR, f"singular normal matrix at iteration {iteration}"
+            status, message = RESULTS.numerical_error, f"singular normal matrix at iteration {iteration}"
             break
         state = stepped
     return StandardFormSolution(state.y, state.lam, status, iteration, primal_residual, dual_residual, gap, message)

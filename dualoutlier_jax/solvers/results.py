@@ -1,4 +1,5 @@
-"""Solver statuses and the solution of one program, shared by every backend.
+"""The solution of one program, shared by every backend (its status a :class:`~dualoutlier_jax.status.RESULTS`
+member: ``optimal``, ``iteration_limit``, ``numerical_error``, ``solver_failed``).
 
 The programs (in internal units, for the active measurements ``i`` with rows ``r`` of ``i``):
 
@@ -20,69 +21,13 @@ rows ``lower, upper``), and ``cone_z[i], cone_w[i]`` for the Euclidean cone of m
 
 from __future__ import annotations
 
-import enum
 from typing import NamedTuple
 
 import numpy as np
 
+from ..status import RESULTS
+
 PROGRAMS = ("feasibility", "l1")
-
-
-class Status(enum.IntEnum):
-    """Outcome of one program solve, and why an exact finish gave up (the one status vocabulary of the solvers).
-    ``message`` says what it means and what to do.
-
-    ``OPTIMAL`` .. ``SOLVER_ERROR`` are a solve's outcomes (PDHG's core reports the first three). The other members
-    are the reasons a compiled finish (:mod:`dualoutlier_jax.solvers.finish`) gave up, in its ``reason`` field
-    (``OPTIMAL``: it did not); the solve then falls back (a tighter PDHG tier, or the host finish).
-    """
-
-    OPTIMAL = 0
-    ITERATION_LIMIT = 1
-    NUMERICAL_ERROR = 2
-    SOLVER_ERROR = 3
-    CRASH_UNBOUNDED = 10
-    EDGE_UNBOUNDED = 11
-    DEGENERATE_STALL = 12
-    SINGULAR_BASIS = 13
-    PIVOT_CAP = 14
-    WORKING_SETS_EXHAUSTED = 15
-    ZERO_NUMERATOR = 16
-    NON_FINITE_STEP = 17
-    SLOTS_FULL = 18
-    CLASSES_UNSETTLED = 19
-    CERTIFICATE_FAILED = 20
-
-    @property
-    def message(self) -> str:
-        return _MESSAGES[self]
-
-
-_MESSAGES = {
-    Status.OPTIMAL: "Solved to the requested tolerance.",
-    Status.ITERATION_LIMIT: (
-        "The iteration or time limit was reached before the tolerance; raise max_iterations or loosen "
-        "the tolerance, and check the problem's conditioning (normalised coordinates)."
-    ),
-    Status.NUMERICAL_ERROR: (
-        "A non-finite value appeared or the solver lost accuracy; check the input for extreme "
-        "coordinates and use float64."
-    ),
-    Status.SOLVER_ERROR: (
-        "The underlying solver failed or returned no solution; the message field says why. Try another backend."
-    ),
-    Status.CRASH_UNBOUNDED: "the crash found no minimum along a line (the working rows alone are unbounded)",
-    Status.EDGE_UNBOUNDED: "an edge with no entering row (the working rows alone are unbounded)",
-    Status.DEGENERATE_STALL: "degenerate pivots stalled",
-    Status.SINGULAR_BASIS: "singular basis",
-    Status.PIVOT_CAP: "pivot cap reached",
-    Status.WORKING_SETS_EXHAUSTED: "working-set rounds exhausted",
-    Status.ZERO_NUMERATOR: "a cone's numerator vanished (Newton needs ||A_i x + b_i|| > 0)",
-    Status.NON_FINITE_STEP: "a Newton step was not finite",
-    Status.SLOTS_FULL: "more boundary cones than the boundary slots hold",
-    Status.CLASSES_UNSETTLED: "the classes did not settle within the round cap",
-    Status.CERTIFICATE_FAILED: "the finish's certificate check failed (duals, stationarity or gap)",
-}
 
 
 class ProgramSolution(NamedTuple):
@@ -95,7 +40,8 @@ class ProgramSolution(NamedTuple):
         row_slack: ``(m, r)`` ``max(0, G_r x - g_r)``.
         cone_z, cone_w: ``(m,)`` and ``(m, k)`` duals of the Euclidean cones (zeros for ``linf``).
         cone_slack: ``(m,)`` ``max(0, ||A_i x + b_i|| - delta (c_i^T x + d_i))`` (zeros for ``linf``).
-        status: a :class:`Status`.
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member (``optimal``, ``iteration_limit``,
+            ``numerical_error`` or ``solver_failed``).
         iterations: solver iterations (simplex/IPM/PDHG; -1 when the solver does not report them).
         seconds: wall time of the solve.
         message: free text from the solver (empty when there is nothing to add).
@@ -116,7 +62,7 @@ class ProgramSolution(NamedTuple):
     cone_z: np.ndarray
     cone_w: np.ndarray
     cone_slack: np.ndarray
-    status: Status
+    status: RESULTS
     iterations: int
     seconds: float
     message: str = ""

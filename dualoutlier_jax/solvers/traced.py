@@ -28,10 +28,11 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem
+from ..status import FINISH, RESULTS
 from .finish.compiled_cones import socp_feasibility_finish, socp_l1_finish
 from .finish.compiled_lp import feasibility_vertex_finish, l1_vertex_finish
 from .operators import rows_per_measurement
-from .pdhg import NUMERICAL, PDHGOutput, pdhg_core
+from .pdhg import PDHGOutput, pdhg_core
 from .settings import PDHG
 
 
@@ -41,9 +42,10 @@ class Solved(NamedTuple):
     ``x (n,)``; ``value`` the program's optimum (internal units); ``row_dual (m, r)``, ``cone_z (m,)`` and
     ``cone_w (m, k)`` the duals in the layout of :class:`~dualoutlier_jax.solvers.results.ProgramSolution` (the
     certificate's sign convention); ``exact`` whether a compiled finish certified the answer; ``status`` a
-    :class:`~dualoutlier_jax.solvers.results.Status` code: ``OPTIMAL`` when exact, else PDHG's where it stopped short
-    (iteration limit, non-finite iterate) or the finish's reason for giving up; ``iterations`` PDHG's iterations
-    over every stage.
+    :class:`~dualoutlier_jax.status.RESULTS` member: ``optimal`` when exact (or, where no finish applies, when PDHG
+    converged), else PDHG's where it stopped short (``iteration_limit``, ``numerical_error``) or ``finish_failed``;
+    ``reason`` a :class:`~dualoutlier_jax.status.FINISH` member, why the finish gave up (``none`` where it did not or
+    none ran); ``iterations`` PDHG's iterations over every stage.
     """
 
     x: jax.Array
@@ -52,7 +54,8 @@ class Solved(NamedTuple):
     cone_z: jax.Array
     cone_w: jax.Array
     exact: jax.Array
-    status: jax.Array
+    status: RESULTS
+    reason: FINISH
     iterations: jax.Array
 
 
@@ -75,24 +78,26 @@ def _empty_duals(problem: Problem):
 def _from_core(problem: Problem, out: PDHGOutput, iterations) -> Solved:
     row_dual, cone_z, cone_w = _empty_duals(problem)
     w = out.w if problem.norm == "l2" else cone_w
-    return Solved(out.x, out.primal, out.y, out.z, w, jnp.zeros((), bool), out.status, iterations)
+    return Solved(out.x, out.primal, out.y, out.z, w, jnp.zeros((), bool), out.status, FINISH.none, iterations)
 
 
 def _from_finish(problem: Problem, finish, out: PDHGOutput, iterations) -> Solved:
     """A :class:`Solved` from a compiled finish (:class:`~dualoutlier_jax.solvers.finish.compiled_lp.VertexFinish`
     or :class:`~dualoutlier_jax.solvers.finish.compiled_cones.ConeFinish`) after PDHG's ``out``: the finish's answer
-    where it certified one, PDHG's point otherwise, whose status is PDHG's where PDHG stopped short and the finish's
-    reason (a :class:`~dualoutlier_jax.solvers.results.Status`) where PDHG converged or did not run."""
+    where it certified one, PDHG's point otherwise, whose status is PDHG's where PDHG stopped short and
+    ``finish_failed`` where PDHG converged or did not run (its ``reason`` the finish's)."""
     row_dual, cone_z, cone_w = _empty_duals(problem)
     if hasattr(finish, "row_dual"):
         row_dual = finish.row_dual
     else:
         cone_z, cone_w = finish.z, finish.w
-    finished = Solved(finish.x, finish.value, row_dual, cone_z, cone_w, finish.ok, jnp.zeros((), jnp.int32), iterations)
+    finished = Solved(
+        finish.x, finish.value, row_dual, cone_z, cone_w, finish.ok, RESULTS.optimal, FINISH.none, iterations
+    )
     unfinished = _from_core(problem, out, iterations)
-    stopped_short = (out.status != 0) & (out.iterations > 0)  # no iteration (a warm start): the finish's reason
-    why = jnp.where(stopped_short, out.status, finish.reason).astype(jnp.int32)
-    return _select(finish.ok, finished, unfinished._replace(status=why))
+    stopped_short = (out.status != RESULTS.optimal) & (out.iterations > 0)  # no iteration (a warm start): the finish
+    status = RESULTS.where(stopped_short, out.status, RESULTS.finish_failed)
+    return _select(finish.ok, finished, unfinished._replace(status=status, reason=finish.reason))
 
 
 def _screen(problem: Problem, program: str, settings: PDHG) -> float:
@@ -154,7 +159,11 @@ def _tiered(problem, active, weights, x0, program: str, settings: PDHG, finish, 
         iterations = s.iterations + out.iterations
         fin = finish(active, weights, out.x, out.z, settings.max_pivots)
         solved = _from_finish(problem, fin, out, iterations)
-        last = (s.tier + 1 >= tols.shape[0]) | (out.status == NUMERICAL) | (iterations >= settings.max_iterations)
+        last = (
+            (s.tier + 1 >= tols.shape[0])
+            | (out.status == RESULTS.numerical_error)
+            | (iterations >= settings.max_iterations)
+        )
         return _Tier(s.tier + 1, out.x, out.y, solved, iterations, fin.ok | last)
 
     start = _from_core(problem, _unmoved(problem, x0), jnp.zeros((), jnp.int32))
@@ -208,10 +217,10 @@ def feasibility_program(
 
 
 def _unmoved(problem: Problem, x) -> PDHGOutput:
-    """The :class:`PDHGOutput` of no PDHG iteration from ``x`` (zero duals, status ``ITERATION_LIMIT``), with the
+    """The :class:`PDHGOutput` of no PDHG iteration from ``x`` (zero duals, status ``iteration_limit``), with the
     shapes of :func:`~dualoutlier_jax.solvers.pdhg.pdhg_core`'s output."""
     row_dual, cone_z, _ = _empty_duals(problem)
     k = problem.measurement_dim if problem.norm == "l2" else 0
     zero, count = jnp.zeros((), x.dtype), jnp.zeros((), jnp.int32)
     w = jnp.zeros((cone_z.shape[0], k), x.dtype)
-    return PDHGOutput(x, row_dual, cone_z, w, zero, zero, zero, zero, count, jnp.ones((), jnp.int32), count)
+    return PDHGOutput(x, row_dual, cone_z, w, zero, zero, zero, zero, count, RESULTS.iteration_limit, count)

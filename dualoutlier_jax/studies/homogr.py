@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.output import one_line
+from ..status import to_json
 
 HOMOGR_METHODS = (("iterated-dual", "Alg.1"), ("l1", "Alg.2"))
 
@@ -130,7 +131,7 @@ def pair_record(base: dict, method: str, label: str, result, correct, gt_error) 
         n_solves=int(result.n_solves),
         seconds=float(result.seconds),
         max_inlier_residual=float(result.max_inlier_residual),
-        status=result.status.value,
+        status=to_json(result.status),
         message=result.message,
         inliers=kept,
         gt_error=gt_error,

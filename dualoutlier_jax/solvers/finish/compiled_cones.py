@@ -30,9 +30,10 @@ moves one of them to ``0`` or ``u_i`` with stationarity kept, and the rounds go 
 Termination and verification: the answer is accepted (``ok``) only when a round ended with no offender after the
 strict Newton run and, on all cones, ``0 <= z <= u``, the stationarity ``||sum_i z_i grad h_i||_inf <= 1e-10 s
 (1 + sum z)`` (``s`` the largest coefficient) and the primal-dual gap ``|f(x) - sum_i z_i (uhat_i^T b_i - delta
-d_i)| <= 1e-9 (1 + f)`` hold: the host method's certificate. It gives up (``ok = False``, with a ``Status``
-entry) when a cone's numerator vanishes or a Newton step is not finite, when a cone should join ``B`` but every
-slot is taken, after ``max_rounds`` reclassifications, or when the final check fails.
+d_i)| <= 1e-9 (1 + f)`` hold: the host method's certificate. It gives up (``ok = False``, with a
+:class:`~dualoutlier_jax.status.FINISH` reason) when a cone's numerator vanishes or a Newton step is not finite,
+when a cone should join ``B`` but every slot is taken, after ``max_rounds`` reclassifications, or when the final
+check fails.
 
 Its time and its agreement with the host method (values, removed sets, certificates) are measured in
 ``experiments/results/bench_socp/README.md``.
@@ -46,18 +47,11 @@ import jax
 import jax.numpy as jnp
 
 from ...problems.fractional import Problem
-from ..results import Status
+from ...status import FINISH
 from ..selection import top_k
 from ..sets import safe_norm
 from .checks import CLASSIFY_TOL, CONE_STATIONARITY_TOL, gap_ok, newton_converged
 
-# Why the method gave up: ``Status`` codes in :attr:`ConeFinish.reason`.
-_ZERO_NUMERATOR, _NON_FINITE, _SLOTS_FULL = (
-    int(Status.ZERO_NUMERATOR),
-    int(Status.NON_FINITE_STEP),
-    int(Status.SLOTS_FULL),
-)
-_ROUNDS, _CERTIFICATE = int(Status.CLASSES_UNSETTLED), int(Status.CERTIFICATE_FAILED)
 LINE_SEARCH_HALVINGS = 20
 
 
@@ -67,7 +61,7 @@ class ConeFinish(NamedTuple):
     ``x (n,)``; ``z (M,)`` the cone duals and ``w (M, k) = -z_i uhat_i`` (the certificate's sign convention);
     ``value`` the L1 objective at ``x``; ``rounds`` the reclassifications and ``steps`` the Newton steps; ``ok``
     whether the certificate of the module docstring holds (otherwise the other fields are not meaningful) and
-    ``reason`` why not (a ``Status`` code).
+    ``reason`` why not (a :class:`~dualoutlier_jax.status.FINISH` member).
     """
 
     x: jax.Array
@@ -77,7 +71,7 @@ class ConeFinish(NamedTuple):
     rounds: jax.Array
     steps: jax.Array
     ok: jax.Array
-    reason: jax.Array
+    reason: FINISH
 
 
 class _Classes(NamedTuple):
@@ -97,7 +91,7 @@ class _RoundState(NamedTuple):
     rounds: jax.Array
     steps: jax.Array
     done: jax.Array
-    reason: jax.Array
+    reason: FINISH
 
 
 class _NewtonState(NamedTuple):
@@ -106,7 +100,7 @@ class _NewtonState(NamedTuple):
     previous: jax.Array
     count: jax.Array
     stop: jax.Array
-    failure: jax.Array
+    failure: FINISH
 
 
 def _in_boundary(classes: _Classes, M: int) -> jax.Array:
@@ -155,7 +149,8 @@ def _newton(A, b, c, d, delta, weights, linear, x, classes: _Classes, in_boundar
     """Newton's method on the optimality conditions with the classes fixed (``in_boundary`` from
     :func:`_in_boundary`; ``linear`` the gradient of the objective's linear term). With ``merit`` the step in ``x``
     is also halved while it raises the program's objective (the multipliers take the full step). Returns ``(x, zb,
-    steps, failure)``, ``failure`` a ``Status`` code (``0``, a vanished numerator, or a non-finite step)."""
+    steps, failure)``, ``failure`` a :class:`~dualoutlier_jax.status.FINISH` member (``none``, ``zero_numerator`` or
+    ``non_finite_step``)."""
     n = A.shape[2]
     fixed = classes.violated & ~in_boundary
     used = fixed | in_boundary
@@ -203,19 +198,20 @@ def _newton(A, b, c, d, delta, weights, linear, x, classes: _Classes, in_boundar
             step = jnp.concatenate([step[:n], full[n:]])
         x = s.x + step[:n]
         converged = newton_converged(step, x, s.previous, strict)
-        failure = jnp.where(zero, _ZERO_NUMERATOR, jnp.where(jnp.all(jnp.isfinite(step)), 0, _NON_FINITE))
-        bad = failure != 0
+        failure = FINISH.where(jnp.all(jnp.isfinite(step)), FINISH.none, FINISH.non_finite_step)
+        failure = FINISH.where(zero, FINISH.zero_numerator, failure)
+        bad = failure != FINISH.none
         return _NewtonState(
             x=jnp.where(bad, s.x, x),
             zb=jnp.where(bad, s.zb, s.zb + step[n:]),
             previous=jnp.max(jnp.abs(step)),
             count=s.count + 1,
             stop=converged | bad,
-            failure=failure.astype(jnp.int32),
+            failure=failure,
         )
 
     zero = jnp.zeros((), jnp.int32)
-    start = _NewtonState(x, classes.zb, jnp.asarray(jnp.inf, x.dtype), zero, jnp.asarray(False), zero)
+    start = _NewtonState(x, classes.zb, jnp.asarray(jnp.inf, x.dtype), zero, jnp.asarray(False), FINISH.none)
     final = jax.lax.while_loop(lambda s: ~s.stop & (s.count < newton_steps), body, start)
     return final.x, final.zb, final.count, final.failure
 
@@ -373,11 +369,12 @@ def l1_socp_finish(
             ~offending & s.strict, settled_classes, lambda: (new_classes, jnp.asarray(False))
         )
         changed = offending | reduce
-        failed = (failure != 0) | slots_full
-        reason = jnp.where(failure != 0, failure, jnp.where(slots_full, _SLOTS_FULL, 0))
+        newton_failed = failure != FINISH.none
+        failed = newton_failed | slots_full
+        reason = FINISH.where(newton_failed, failure, FINISH.where(slots_full, FINISH.slots_full, FINISH.none))
         rounds = s.rounds + changed.astype(jnp.int32)
         out_of_rounds = changed & (rounds >= max_rounds)
-        reason = jnp.where(failed, reason, jnp.where(out_of_rounds, _ROUNDS, 0))
+        reason = FINISH.where(failed, reason, FINISH.where(out_of_rounds, FINISH.classes_unsettled, FINISH.none))
         return _RoundState(
             x=x,
             classes=new_classes,
@@ -385,15 +382,19 @@ def l1_socp_finish(
             rounds=rounds,
             steps=s.steps + count,
             done=failed | out_of_rounds | (~changed & s.strict),
-            reason=reason.astype(jnp.int32),
+            reason=reason,
         )
 
     zero = jnp.zeros((), jnp.int32)
-    start = _RoundState(x0, classes, jnp.asarray(False), zero, zero, jnp.asarray(False), zero)
+    start = _RoundState(x0, classes, jnp.asarray(False), zero, zero, jnp.asarray(False), FINISH.none)
     final = jax.lax.while_loop(lambda s: ~s.done, body, start)
     check = _certificate(A, b, c, d, delta, weights, linear, final.x, final.classes, scale)
-    ok = (final.reason == 0) & check.certified
-    reason = jnp.where(final.reason != 0, final.reason, jnp.where(check.certified, 0, _CERTIFICATE))
+    ok = (final.reason == FINISH.none) & check.certified
+    reason = FINISH.where(
+        final.reason != FINISH.none,
+        final.reason,
+        FINISH.where(check.certified, FINISH.none, FINISH.certificate_failed),
+    )
     return ConeFinish(
         x=final.x,
         z=check.z,
@@ -402,7 +403,7 @@ def l1_socp_finish(
         rounds=final.rounds,
         steps=final.steps,
         ok=ok,
-        reason=reason.astype(jnp.int32),
+        reason=reason,
     )
 
 
@@ -482,7 +483,9 @@ def socp_feasibility_finish(problem: Problem, active, x0, z0, max_rounds=60, new
     # A point inside every cone, given or found on the way: the set is consistent (value 0, y = 0 optimal).
     consistent = (s0 <= 0.0) | (jnp.isfinite(value) & (value <= 0.0))
     solved = finish.ok & exact & (s > 0.0)
-    reason = jnp.where(consistent | solved, 0, jnp.where(finish.ok, _CERTIFICATE, finish.reason))
+    reason = FINISH.where(
+        consistent | solved, FINISH.none, FINISH.where(finish.ok, FINISH.certificate_failed, finish.reason)
+    )
     keep = lambda solved_value, zero: jnp.where(consistent, zero, solved_value)  # noqa: E731
     return ConeFinish(
         x=jnp.where(s0 <= 0.0, x0, x),
@@ -492,5 +495,5 @@ def socp_feasibility_finish(problem: Problem, active, x0, z0, max_rounds=60, new
         rounds=keep(finish.rounds, 0),
         steps=keep(finish.steps, 0),
         ok=consistent | solved,
-        reason=reason.astype(jnp.int32),
+        reason=reason,
     )

@@ -31,10 +31,10 @@ Termination and verification: the answer is accepted (``ok``) only when a round 
 vertex with no outside row changed, the basis rows are at their breakpoints to the classification
 tolerance, and on all rows the duals are within ``[0, u]``, the primal-dual gap is at most ``1e-9 (1 + f)``
 and ``||G^T y||_inf <= 1e-9 || |G|^T y ||_inf``: the certificate the host finish checks. The method gives up
-(``ok = False``, with a ``Status`` reason) after ``max_pivots`` pivots, after ``5 n + 20`` pivots in a
-row that do not move (degenerate cycling, which is also what duplicated measurements lead to: a basis row
-that needs a dual above its weight lets its copy in and out), on a singular basis, when a line has no
-minimum even on all rows (e.g. unknowns that no row determines), or after ``max_rounds`` rounds; the caller
+(``ok = False``, with a :class:`~dualoutlier_jax.status.FINISH` reason) after ``max_pivots`` pivots, after
+``5 n + 20`` pivots in a row that do not move (degenerate cycling, which is also what duplicated measurements
+lead to: a basis row that needs a dual above its weight lets its copy in and out), on a singular basis, when a
+line has no minimum even on all rows (e.g. unknowns that no row determines), or after ``max_rounds`` rounds; the caller
 then uses the host method, which merges duplicates, perturbs degenerate vertices and works in the row space.
 """
 
@@ -47,16 +47,11 @@ import jax.numpy as jnp
 
 from ...problems.fractional import Problem
 from ...problems.rows import linear_rows
-from ..results import Status
+from ...status import FINISH
 from .checks import CLASSIFY_TOL, DUAL_TOL, GAP_TOL, classify_tol, gap_ok
 
 _CLOSENESS_BINS = 130  # powers of two 2^-64 .. 2^64 of |res| / tol, and 0
 MAX_ROUNDS = 32  # working-set rounds before the finish gives up (PDHG.finish_rounds)
-
-# Why the method gave up: ``Status`` codes in :attr:`VertexFinish.reason`.
-_CRASH_UNBOUNDED, _EDGE_UNBOUNDED = int(Status.CRASH_UNBOUNDED), int(Status.EDGE_UNBOUNDED)
-_STALLED, _SINGULAR, _PIVOT_CAP = int(Status.DEGENERATE_STALL), int(Status.SINGULAR_BASIS), int(Status.PIVOT_CAP)
-_ROUNDS, _CERTIFICATE = int(Status.WORKING_SETS_EXHAUSTED), int(Status.CERTIFICATE_FAILED)
 
 
 class VertexFinish(NamedTuple):
@@ -65,7 +60,7 @@ class VertexFinish(NamedTuple):
     ``x (n,)``; ``row_dual (m, r)`` and ``row_slack (m, r) = max(0, G x - g)`` on the active rows (zero
     elsewhere); ``value`` the L1 objective at ``x``; ``pivots`` counts crash steps and pivots; ``rounds``
     the working sets used; ``ok`` says whether the certificate of the module docstring holds (otherwise the
-    other fields are not meaningful) and ``reason`` why not (a ``Status`` code).
+    other fields are not meaningful) and ``reason`` why not (a :class:`~dualoutlier_jax.status.FINISH` member).
     """
 
     x: jax.Array
@@ -75,7 +70,7 @@ class VertexFinish(NamedTuple):
     pivots: jax.Array
     rounds: jax.Array
     ok: jax.Array
-    reason: jax.Array
+    reason: FINISH
 
 
 class _RowsVertex(NamedTuple):
@@ -87,7 +82,7 @@ class _RowsVertex(NamedTuple):
     pivots: jax.Array
     rounds: jax.Array
     ok: jax.Array
-    reason: jax.Array
+    reason: FINISH
 
 
 class _SearchState(NamedTuple):
@@ -108,7 +103,7 @@ class _PivotState(NamedTuple):
     pivots: jax.Array
     stalled: jax.Array
     optimal: jax.Array
-    reason: jax.Array
+    reason: FINISH
     ray: jax.Array
     leaving: jax.Array
     leaving_slope: jax.Array
@@ -132,7 +127,7 @@ class _RoundState(NamedTuple):
     pivots: jax.Array
     rounds: jax.Array
     done: jax.Array
-    reason: jax.Array
+    reason: FINISH
 
 
 def _edge_slope(res, a, u, tie, eligible, extra_slope):
@@ -310,12 +305,11 @@ def _pivots(rows: _Rows, c, basis, z, max_pivots):
         t, row, found = _first_crossing(*edge)
         moved = jnp.abs(t) * jnp.max(jnp.abs(d)) > 1e-12 * (1.0 + jnp.max(jnp.abs(z)))
         stalled = jnp.where(moved, 0, s.stalled + 1)
-        reason = jnp.where(
-            ~finite,
-            _SINGULAR,
-            jnp.where(optimal, 0, jnp.where(~found, _EDGE_UNBOUNDED, jnp.where(stalled > stall_limit, _STALLED, 0))),
-        ).astype(jnp.int32)
-        pivot = ~optimal & (reason == 0)
+        reason = FINISH.where(stalled > stall_limit, FINISH.degenerate_stall, FINISH.none)
+        reason = FINISH.where(~found, FINISH.edge_unbounded, reason)
+        reason = FINISH.where(optimal, FINISH.none, reason)
+        reason = FINISH.where(~finite, FINISH.singular_basis, reason)
+        pivot = ~optimal & (reason == FINISH.none)
         return _PivotState(
             ray=d,
             leaving=j.astype(jnp.int32),
@@ -336,14 +330,14 @@ def _pivots(rows: _Rows, c, basis, z, max_pivots):
         pivots=jnp.zeros((), jnp.int32),
         stalled=jnp.zeros((), jnp.int32),
         optimal=jnp.zeros((), bool),
-        reason=jnp.zeros((), jnp.int32),
+        reason=FINISH.none,
         ray=jnp.zeros(n, G.dtype),
         leaving=jnp.zeros((), jnp.int32),
         leaving_slope=jnp.zeros((), G.dtype),
     )
-    final = jax.lax.while_loop(lambda s: ~s.optimal & (s.reason == 0) & (s.pivots < max_pivots), body, init)
-    capped = ~final.optimal & (final.reason == 0)
-    return final._replace(reason=jnp.where(capped, _PIVOT_CAP, final.reason).astype(jnp.int32))
+    final = jax.lax.while_loop(lambda s: ~s.optimal & (s.reason == FINISH.none) & (s.pivots < max_pivots), body, init)
+    capped = ~final.optimal & (final.reason == FINISH.none)
+    return final._replace(reason=FINISH.where(capped, FINISH.pivot_cap, final.reason))
 
 
 def _nearest_rows(closeness, first, promote, valid, W: int):
@@ -414,7 +408,7 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
         basis = working[pivots.basis]
         # An edge along which the working rows alone have no minimum: minimise along it on all rows (a long
         # step), and go on from the vertex reached with a working set around it.
-        unbounded = pivots.reason == _EDGE_UNBOUNDED
+        unbounded = pivots.reason == FINISH.edge_unbounded
         t, row, found = jax.lax.cond(
             unbounded,
             lambda: _search_all_rows(
@@ -427,7 +421,9 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
         residual, tie_tol, violated = classify(z_next)  # also the next round's classification
         # (after a long step the round is not done and promotes nothing, so ``changed`` only counts without one)
         changed = outside & valid_rows & (violated != outside_violated)
-        reason = jnp.where(jnp.any(local < 0), _SINGULAR, jnp.where(long_step, 0, pivots.reason))
+        reason = FINISH.where(
+            jnp.any(local < 0), FINISH.singular_basis, FINISH.where(long_step, FINISH.none, pivots.reason)
+        )
         return _RoundState(
             basis=jnp.where(long_step, basis.at[pivots.leaving].set(row), basis),
             z=z_next,
@@ -440,8 +436,8 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
             dual=pivots.dual,
             pivots=s.pivots + pivots.pivots + long_step.astype(jnp.int32),
             rounds=s.rounds + 1,
-            done=pivots.optimal & ~jnp.any(changed) & (reason == 0),
-            reason=reason.astype(jnp.int32),
+            done=pivots.optimal & ~jnp.any(changed) & (reason == FINISH.none),
+            reason=reason,
         )
 
     residual, tie_tol, violated = classify(z)
@@ -458,9 +454,11 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
         pivots=jnp.zeros((), jnp.int32),
         rounds=jnp.zeros((), jnp.int32),
         done=jnp.zeros((), bool),
-        reason=jnp.where(crash_ok, 0, _CRASH_UNBOUNDED).astype(jnp.int32),
+        reason=FINISH.where(crash_ok, FINISH.none, FINISH.crash_unbounded),
     )
-    final = jax.lax.while_loop(lambda s: ~s.done & (s.reason == 0) & (s.rounds < max_rounds), round_body, init)
+    final = jax.lax.while_loop(
+        lambda s: ~s.done & (s.reason == FINISH.none) & (s.rounds < max_rounds), round_body, init
+    )
 
     x = final.z
     outside = jnp.ones(R, bool).at[final.working].set(False)
@@ -481,10 +479,10 @@ def _vertex_rows(G, g, u, c0, x0, max_pivots, max_rounds):
         & jnp.all((y >= 0) & (y <= u))
         & jnp.all(jnp.isfinite(x))
     )
-    reason = jnp.where(
-        final.reason != 0, final.reason, jnp.where(~final.done, _ROUNDS, jnp.where(certified, 0, _CERTIFICATE))
-    )
-    return _RowsVertex(x, y, value, final.pivots + n, final.rounds, final.done & certified, reason.astype(jnp.int32))
+    reason = FINISH.where(certified, FINISH.none, FINISH.certificate_failed)
+    reason = FINISH.where(~final.done, FINISH.working_sets_exhausted, reason)
+    reason = FINISH.where(final.reason != FINISH.none, final.reason, reason)
+    return _RowsVertex(x, y, value, final.pivots + n, final.rounds, final.done & certified, reason)
 
 
 @jax.jit
@@ -580,7 +578,7 @@ def feasibility_vertex_finish(
         pivots=vertex.pivots,
         rounds=vertex.rounds,
         ok=ok,
-        reason=jnp.where(vertex.ok & ~exact, _CERTIFICATE, vertex.reason).astype(jnp.int32),
+        reason=FINISH.where(vertex.ok & ~exact, FINISH.certificate_failed, vertex.reason),
     )
 
 

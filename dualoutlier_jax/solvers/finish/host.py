@@ -20,7 +20,8 @@ import numpy as np
 
 from ...problems.fractional import Problem
 from ...problems.rows import explicit_program, host_rows
-from ..results import ProgramSolution, Status, lp_solution
+from ...status import RESULTS
+from ..results import ProgramSolution, lp_solution
 from .host_cones import finish_socp_feasibility, finish_socp_l1
 from .host_cuts import socp_feasibility_by_cuts
 from .host_feasibility import finish_feasibility
@@ -90,7 +91,7 @@ def finish_lp(problem: Problem, program: str, ok, weights, out, max_pivots: int)
         y.reshape(m, r),
         row_slack,
         measurement_dim=problem.measurement_dim,
-        status=Status.OPTIMAL,
+        status=RESULTS.optimal,
         iterations=0,
         seconds=0.0,
         message=f"exact vertex finish: {pol.pivots} pivots",
@@ -156,7 +157,7 @@ def finish_socp(problem: Problem, program: str, ok, weights, out, cut_rounds: in
         cone_z=cone_z,
         cone_w=cone_w,
         cone_slack=cone_slack,
-        status=Status.OPTIMAL,
+        status=RESULTS.optimal,
         iterations=0,
         seconds=0.0,
         message=how,
@@ -178,7 +179,7 @@ def pdhg_solution(problem: Problem, ok, out, iterations: int, seconds: float, me
         cone_z=np.asarray(out.z, np.float64) * ok,
         cone_w=np.asarray(out.w, np.float64) * ok[:, None],
         cone_slack=cone_slack,
-        status=Status(int(out.status)),
+        status=out.status,
         iterations=iterations,
         seconds=seconds,
         message=f"{message}; {detail}" if message else detail,

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ...io.output import fmt_spec, solver_output_to_stderr
+from ...status import to_json
 
 FAMILIES = ("homography-lp", "homography-socp", "triangulation-lp", "triangulation-socp", "dinosaur-lp")
 
@@ -283,7 +284,7 @@ def _record(family, seed, rep, program, setting, problem, rows, sol, seconds, re
         seconds=float(seconds),
         solver_seconds=float(sol.seconds),
         iterations=int(sol.iterations),
-        status=sol.status.name,
+        status=to_json(sol.status),
         message=str(sol.message)[:200],
         value=value,
         primal_value=P,
