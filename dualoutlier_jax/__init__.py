@@ -10,15 +10,15 @@ The public names (the README's "Library" section shows them at work):
 * the host entry point :func:`remove_outliers` (certified, with the host finishes as fallback, any backend), the
   Sim-Hartley baseline :func:`iterated_linf`, the host backends :class:`PDHGBackend` and :class:`IPMBackend`, and
   :class:`RCSBackend` (known-rotation LPs by an interior point in JAX on the reduced camera system). The exact
-  references, cvxpy with HiGHS / Clarabel, are in :mod:`dualoutlier_jax.reference` behind the ``test`` extra.
+  references, cvxpy with HiGHS / Clarabel, are in :mod:`dualoutlier_jax.reference` behind the ``test`` extra;
+* the status vocabulary (:mod:`dualoutlier_jax.status`): every result's ``status`` is a :class:`RESULTS` member
+  (compare ``status == RESULTS.certified``; ``RESULTS[status]`` says what to do), and :class:`FINISH` says why a
+  compiled exact finish gave up.
 
 Importing the package changes no JAX setting. The solvers work in float64: enable 64-bit floats before building
 problems (``jax.config.update("jax_enable_x64", True)``, ``JAX_ENABLE_X64=1`` or ``with jax.enable_x64(True):``);
 otherwise the solving functions raise :class:`Float64Required`, which says so.
 
-* the status vocabulary (:mod:`dualoutlier_jax.status`): every result's ``status`` is a :class:`RESULTS` member
-  (compare ``status == RESULTS.certified``; ``RESULTS[status]`` says what to do), and :class:`FINISH` says why a
-  compiled exact finish gave up.
 """
 
 from .algorithms import (

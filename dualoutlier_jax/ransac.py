@@ -44,10 +44,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .problems.fractional import Problem, denominators, depth_violations, residuals
+from .status import RANSAC
 
 __all__ = [
     "BATCH_MODES",
-    "RANSAC_STATUSES",
     "RansacResult",
     "hypotheses_needed",
     "opencv_homography",
@@ -56,12 +56,6 @@ __all__ = [
     "ransac_triangulation",
     "sample_size",
 ]
-
-RANSAC_STATUSES = ("converged", "hypothesis_limit", "no_consensus", "too_few_measurements")
-"""``status`` values of :class:`RansacResult`, by index: the confidence was reached; ``max_hypotheses`` were
-drawn first; no hypothesis had more support than its own minimal sample; fewer than ``s`` measurements."""
-
-CONVERGED, HYPOTHESIS_LIMIT, NO_CONSENSUS, TOO_FEW = range(4)
 
 
 class RansacResult(NamedTuple):
@@ -76,7 +70,9 @@ class RansacResult(NamedTuple):
         num_inliers: size of the consensus set.
         num_hypotheses: minimal samples drawn (a multiple of ``chunk_size``, at most ``max_hypotheses``).
         hypotheses_needed: ``N`` of the stopping rule at the final inlier ratio.
-        status: index into :data:`RANSAC_STATUSES`.
+        status: a :class:`~dualoutlier_jax.status.RANSAC` member: ``converged`` (the confidence was reached),
+            ``hypothesis_limit`` (``max_hypotheses`` were drawn first), ``no_consensus`` (no hypothesis had more
+            support than its own minimal sample) or ``too_few_measurements`` (fewer than ``s``).
     """
 
     model: jax.Array
@@ -85,12 +81,7 @@ class RansacResult(NamedTuple):
     num_inliers: jax.Array
     num_hypotheses: jax.Array
     hypotheses_needed: jax.Array
-    status: jax.Array
-
-    @property
-    def status_name(self) -> str:
-        """The status as a string (single problem)."""
-        return RANSAC_STATUSES[int(self.status)]
+    status: RANSAC
 
 
 class _LoopState(NamedTuple):
@@ -238,13 +229,11 @@ def _ransac_one(
     inliers, _ = _consensus(problem, x)
     count = jnp.sum(inliers, dtype=jnp.int32)
     needed = hypotheses_needed(count / jnp.maximum(num_valid, 1), s, confidence)
-    status = jnp.where(
-        num_valid < s,
-        TOO_FEW,
-        jnp.where(count <= s, NO_CONSENSUS, jnp.where(state.drawn >= needed, CONVERGED, HYPOTHESIS_LIMIT)),
-    )
+    status = RANSAC.where(state.drawn >= needed, RANSAC.converged, RANSAC.hypothesis_limit)
+    status = RANSAC.where(count <= s, RANSAC.no_consensus, status)
+    status = RANSAC.where(num_valid < s, RANSAC.too_few_measurements, status)
     inliers = inliers & (num_valid >= s)
-    return RansacResult(x, x, inliers, jnp.sum(inliers, dtype=jnp.int32), state.drawn, needed, status.astype(jnp.int32))
+    return RansacResult(x, x, inliers, jnp.sum(inliers, dtype=jnp.int32), state.drawn, needed, status)
 
 
 BATCH_MODES = ("auto", "vmap", "map")

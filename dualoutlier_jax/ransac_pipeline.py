@@ -45,9 +45,9 @@ from .algorithms.result import OutlierRemovalResult
 from .problems.fractional import residuals, with_mask
 from .problems.homography import NUM_UNKNOWNS, homography_from_x, homography_problem, x_from_homography
 from .problems.normalise import as_finite_array, check_delta
-from .ransac import RANSAC_STATUSES, opencv_homography, ransac_homography
+from .ransac import opencv_homography, ransac_homography
 from .refine import RefineResult, refine_homography
-from .status import to_json
+from .status import RANSAC, RESULTS, to_json
 
 __all__ = [
     "FRONT_ENDS",
@@ -74,7 +74,7 @@ class RansacFrontEnd(NamedTuple):
         H: the RANSAC homography (unit Frobenius norm), None when OpenCV found none.
         consensus: ``(m,)`` bool, residual ``<= delta`` at ``H`` (the dual methods' residual).
         num_hypotheses: minimal samples drawn (JAX front end; None for OpenCV).
-        status: a :data:`~dualoutlier_jax.ransac.RANSAC_STATUSES` entry (``"converged"`` for OpenCV with a model).
+        status: a :class:`~dualoutlier_jax.status.RANSAC` member (``converged`` for OpenCV with a model).
         seconds: wall time, compilation included on the first call.
         delta: RANSAC's threshold (pixels).
     """
@@ -83,7 +83,7 @@ class RansacFrontEnd(NamedTuple):
     H: np.ndarray | None
     consensus: np.ndarray
     num_hypotheses: int | None
-    status: str
+    status: RANSAC
     seconds: float
     delta: float
 
@@ -102,8 +102,8 @@ class RansacPipelineResult(NamedTuple):
         refined: the :class:`~dualoutlier_jax.refine.RefineResult`, None without bundle adjustment.
         ba_max_residual: largest final-set residual (px, the problem's norm) at ``H`` after bundle adjustment.
         scope: ``"consensus"`` or ``"all"``.
-        status: the removal's status value (``"certified"`` when the final set is certified), or
-            ``"no_consensus"``.
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member: the removal's status (``certified`` when the
+            final set is certified), or ``no_consensus``.
         advice: messages where the data looks out of a method's range.
         seconds: wall time per stage (``ransac``, ``dual``, ``bundle_adjustment``).
     """
@@ -117,13 +117,13 @@ class RansacPipelineResult(NamedTuple):
     refined: RefineResult | None
     ba_max_residual: float | None
     scope: str
-    status: str
+    status: RESULTS
     advice: list[str]
     seconds: dict
 
     @property
     def certified(self) -> bool:
-        return self.status == "certified"
+        return bool(self.status == RESULTS.certified)
 
     def stage_counts(self) -> dict:
         return {name: int(np.sum(self.stage == name)) for name in STAGES}
@@ -133,7 +133,7 @@ class RansacPipelineResult(NamedTuple):
         fe = self.front_end
         return {
             "scope": self.scope,
-            "status": self.status,
+            "status": to_json(self.status),
             "certified": self.certified,
             "stage": [str(s) for s in self.stage],
             "stage_counts": self.stage_counts(),
@@ -141,7 +141,7 @@ class RansacPipelineResult(NamedTuple):
             "ransac": {
                 "front_end": fe.name,
                 "delta": float(fe.delta),
-                "status": fe.status,
+                "status": to_json(fe.status),
                 "num_hypotheses": fe.num_hypotheses,
                 "consensus": int(np.sum(fe.consensus)),
                 "H": None if fe.H is None else np.asarray(fe.H).tolist(),
@@ -180,7 +180,7 @@ def _front_end(src, dst, delta, norm, front_end, key, seed, confidence, max_hypo
             np.asarray(result.model),
             np.asarray(result.inliers, bool),
             int(result.num_hypotheses),
-            RANSAC_STATUSES[int(result.status)],
+            result.status,
             time.perf_counter() - start,
             delta,
         )
@@ -193,7 +193,7 @@ def _front_end(src, dst, delta, norm, front_end, key, seed, confidence, max_hypo
             consensus = np.asarray(residuals(problem, x) <= problem.delta_user) & np.asarray(problem.mask)
         except ValueError:  # OpenCV's H outside the problem's chart: nothing it explains counts
             pass
-    status = "no_consensus" if consensus.sum() <= 4 else "converged"
+    status = RANSAC.no_consensus if consensus.sum() <= 4 else RANSAC.converged
     return RansacFrontEnd("opencv", H, consensus, None, status, time.perf_counter() - start, delta)
 
 
@@ -209,12 +209,12 @@ def _dual_problem(src, dst, delta, norm, full, consensus):
 def _advice(front: RansacFrontEnd, removal, scope, seen, kept, method) -> list[str]:
     name = "Algorithm 1" if method == "iterated-dual" else "Algorithm 2"
     messages = []
-    if front.status == "hypothesis_limit":
+    if front.status == RANSAC.hypothesis_limit:
         messages.append(
             "RANSAC stopped at its hypothesis limit before reaching the requested confidence (a small inlier "
             "share); raise max_hypotheses (--ransac-iterations)"
         )
-    elif front.status == "no_consensus":
+    elif front.status == RANSAC.no_consensus:
         messages.append(
             "RANSAC found no model with more support than a minimal sample: no homography explains these "
             "matches at this delta"
@@ -275,7 +275,7 @@ def ransac_homography_pipeline(
         bundle_adjust: run the final least-squares refinement.
 
     Returns:
-        :class:`RansacPipelineResult`. Its ``status`` is the dual method's: ``"certified"`` means the final
+        :class:`RansacPipelineResult`. Its ``status`` is the dual method's: ``certified`` means the final
         set has residuals ``<= delta`` at the dual ``x`` (and, for Algorithm 1, every removed set of the dual
         stage is certified infeasible).
 
@@ -306,7 +306,7 @@ def ransac_homography_pipeline(
         stage = stage.astype(str)
         advice = _advice(front, None, scope, 0, 0, method)
         return RansacPipelineResult(
-            stage, np.zeros(m, bool), None, None, front, None, None, None, scope, "no_consensus", advice, seconds
+            stage, np.zeros(m, bool), None, None, front, None, None, None, scope, RESULTS.no_consensus, advice, seconds
         )
     problem = _dual_problem(src, dst, delta, norm, full, consensus) if scope == "consensus" else full
     start = time.perf_counter()
@@ -334,5 +334,5 @@ def ransac_homography_pipeline(
             except ValueError:
                 ba_max = float("inf")
     return RansacPipelineResult(
-        stage, inliers, H, H_dual, front, removal, refined, ba_max, scope, to_json(removal.status), advice, seconds
+        stage, inliers, H, H_dual, front, removal, refined, ba_max, scope, removal.status, advice, seconds
     )

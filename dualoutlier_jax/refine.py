@@ -47,6 +47,7 @@ import optimistix as optx
 from .problems.normalise import as_finite_array, as_index_array, hartley_transform, normalised_camera_scale
 from .solvers import schur
 from .solvers.precision import require_x64
+from .status import RESULTS
 
 __all__ = [
     "PointRefineResult",
@@ -62,14 +63,20 @@ __all__ = [
 
 
 class RefineResult(NamedTuple):
-    """Refined homography ``H`` (``dst ~ H src``, Frobenius norm 1, same sign as ``H0``)."""
+    """Refined homography ``H`` (``dst ~ H src``, Frobenius norm 1, same sign as ``H0``).
+
+    ``status`` (here and in :class:`PointRefineResult`, :class:`StructureRefineResult`) is a
+    :class:`~dualoutlier_jax.status.RESULTS` member, the same words for every bundle adjustment (:func:`_outcome`):
+    ``optimal`` (converged), ``iteration_limit`` (``max_steps`` first) or ``numerical_error`` (stopped short of
+    both: a diverging or stalled Levenberg-Marquardt iteration, or a failed linear solve).
+    """
 
     H: np.ndarray
     rms_before: float
     rms_after: float
     steps: int
     converged: bool
-    status: str
+    status: RESULTS
     num_residuals: int
 
 
@@ -81,7 +88,7 @@ class PointRefineResult(NamedTuple):
     rms_after: float
     steps: int
     converged: bool
-    status: str
+    status: RESULTS
     num_residuals: int
 
 
@@ -99,7 +106,7 @@ class StructureRefineResult(NamedTuple):
     rms_after: float
     steps: int
     converged: bool
-    status: str
+    status: RESULTS
     num_residuals: int
 
 
@@ -156,13 +163,16 @@ def _inlier_mask(inliers, length: int, name: str = "inliers") -> np.ndarray:
     raise ValueError(f"{name} must be a boolean mask (or 0/1), got dtype {raw.dtype}")
 
 
-def _status(result) -> tuple[bool, str]:
+def _outcome(converged: bool, at_step_cap: bool):
+    """The ``status`` of every refinement: ``optimal``, ``iteration_limit`` or ``numerical_error``."""
+    if converged:
+        return RESULTS.optimal
+    return RESULTS.iteration_limit if at_step_cap else RESULTS.numerical_error
+
+
+def _status(result) -> tuple[bool, RESULTS]:
     ok = bool(result.result == optx.RESULTS.successful)
-    if ok:
-        return True, "converged"
-    if bool(result.result == optx.RESULTS.nonlinear_max_steps_reached):
-        return False, "max_steps"
-    return False, "failed"
+    return ok, _outcome(ok, bool(result.result == optx.RESULTS.nonlinear_max_steps_reached))
 
 
 def _lm_solver(rtol: float, atol: float) -> optx.LevenbergMarquardt:
@@ -626,7 +636,7 @@ def refine_structure_and_motion(
     after = float(np.sqrt(2.0 * float(state.cost) / used))
     cameras = np.asarray(cams) / scale[:, None, None]
     converged = bool(state.converged)
-    status = "converged" if converged else ("max_steps" if int(state.step) >= max_steps else "stalled")
+    status = _outcome(converged, int(state.step) >= max_steps)
     return StructureRefineResult(cameras, np.asarray(state.X), before, after, int(state.step), converged, status, used)
 
 

@@ -17,7 +17,8 @@ the same thing (``iteration_limit``: a limit was reached first; ``solver_failed`
 :class:`FINISH` is not an outcome: it says why a compiled finish (:mod:`dualoutlier_jax.solvers.finish`) gave up, in
 its ``reason`` field and in :attr:`~dualoutlier_jax.solvers.traced.Solved.reason`, whose outcome is then
 ``RESULTS.finish_failed`` (or PDHG's, where PDHG stopped short first). Keeping it apart keeps the outcomes few and
-lets ``==`` refuse to compare a reason with an outcome.
+lets ``==`` refuse to compare a reason with an outcome. :class:`RANSAC` is, likewise, how a RANSAC front end
+ended, not an outcome of the dual methods.
 
 The JSON form of a status is its member's name (:func:`to_json`, read back by :func:`from_json`); the command line's
 exit code of each outcome is in :data:`dualoutlier_jax.cli.report.OUTCOMES`.
@@ -89,6 +90,19 @@ class RESULTS(eqx.Enumeration):
     )
 
 
+class RANSAC(eqx.Enumeration):
+    """How a RANSAC front end (:mod:`dualoutlier_jax.ransac`) ended: its own vocabulary, since RANSAC proves nothing
+    and its outcomes are not a removal's; a RANSAC pipeline whose front end found no consensus ends
+    :attr:`RESULTS.no_consensus`."""
+
+    converged = "The requested confidence was reached."
+    hypothesis_limit = (
+        "max_hypotheses were drawn before the requested confidence (a small inlier share); raise max_hypotheses."
+    )
+    no_consensus = "No hypothesis had more support than its own minimal sample."
+    too_few_measurements = "Fewer measurements than a minimal sample."
+
+
 class FINISH(eqx.Enumeration):
     """Why a compiled exact finish gave up (its ``reason``; ``none`` where it did not, or where none ran). The
     program's outcome is then :attr:`RESULTS.finish_failed`, and the solve falls back (a tighter PDHG tier, or the
@@ -109,7 +123,8 @@ class FINISH(eqx.Enumeration):
 
 
 def members(enumeration) -> list:
-    """Every member of ``enumeration`` (:class:`RESULTS` or :class:`FINISH`), in declaration order."""
+    """Every member of ``enumeration`` (:class:`RESULTS`, :class:`FINISH` or :class:`RANSAC`), in declaration
+    order."""
     return list(enumeration._name_to_item.values())
 
 

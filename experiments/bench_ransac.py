@@ -36,7 +36,8 @@ import numpy as np
 import dualoutlier_jax  # noqa: F401  (float64)
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_from_x, homography_problem, transfer
-from dualoutlier_jax.ransac import RANSAC_STATUSES, ransac
+from dualoutlier_jax.ransac import ransac
+from dualoutlier_jax.status import RANSAC, members, to_json
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 
@@ -98,7 +99,6 @@ def main(argv=None) -> int:
             times.append(time.perf_counter() - start)
         H = np.asarray(homography_from_x(batch, result.x))
         errors = [model_error(H[i], s) for i, s in enumerate(scenes)]
-        statuses = np.asarray(result.status)
         drawn = np.asarray(result.num_hypotheses)
         rows.append(
             _summary(
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
                     "build_problems_seconds": build_seconds,
                     "mean_hypotheses": float(drawn.mean()),
                     "max_hypotheses": int(drawn.max()),
-                    "status_counts": {name: int(np.sum(statuses == k)) for k, name in enumerate(RANSAC_STATUSES)},
+                    "status_counts": {to_json(m): int(np.sum(result.status == m)) for m in members(RANSAC)},
                 },
             )
         )

@@ -219,7 +219,7 @@ def homogr_study(args) -> list[dict]:
             try:
                 kept, status, seconds = run_method(name, xB, xA, args, 0)  # dst = xA ~ H src = xB
             except ValueError as error_:
-                record[name] = {"status": "input_rejected", "message": str(error_)}
+                record[name] = {"status": "invalid_input", "message": str(error_)}
                 continue
             record[name] = {
                 "kept": int(kept.sum()),

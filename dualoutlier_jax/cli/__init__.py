@@ -28,10 +28,12 @@ from .report import (
     EXIT_NOT_CERTIFIED,
     EXIT_OK,
     EXIT_USAGE,
+    OUTCOMES,
     PROG,
     CLIError,
     Progress,
     exit_code,
+    outcome,
 )
 
 __all__ = [
@@ -40,6 +42,7 @@ __all__ = [
     "EXIT_NOT_CERTIFIED",
     "EXIT_OK",
     "EXIT_USAGE",
+    "OUTCOMES",
     "PROG",
     "RUNNERS",
     "SUBCOMMANDS",
@@ -48,4 +51,5 @@ __all__ = [
     "build_parser",
     "exit_code",
     "main",
+    "outcome",
 ]

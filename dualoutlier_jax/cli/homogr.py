@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.output import one_line
+from ..status import RESULTS, to_json
 from ..studies.homogr import (
     HOMOGR_METHODS,
     HOMOGR_RANSAC_METHODS,
@@ -70,11 +71,6 @@ def add_parser(sub, common, single) -> None:
     add_ransac_arguments(homogr)
 
 
-class _StatusValue:
-    def __init__(self, value: str):
-        self.value = value
-
-
 class _HomogrRansacRun:
     """The fields of an :class:`OutlierRemovalResult` that the homogr table reads, for RANSAC alone (at
     ``--delta``, its set checked by its residuals) or a RANSAC pipeline run."""
@@ -82,7 +78,7 @@ class _HomogrRansacRun:
     def __init__(self, inliers, n_solves, seconds, max_residual, status, message, advice, stage, removed_by_ransac):
         self.inliers, self.n_solves, self.seconds = inliers, n_solves, seconds
         self.max_inlier_residual, self.message, self.advice = max_residual, message, advice
-        self.status = _StatusValue(status)
+        self.status = status
         self.stage, self.removed_by_ransac = stage, removed_by_ransac
 
 
@@ -106,7 +102,7 @@ def _homogr_ransac_method(args, method: str, src, dst, problem, backend: str) ->
                 src, dst, args.delta, norm=args.norm, seed=args.seed, max_hypotheses=args.ransac_iterations
             )
             x = np.asarray(result.x)
-            about = f"RANSAC {result.status_name}, {int(result.num_hypotheses)} hypotheses"
+            about = f"RANSAC {to_json(result.status)}, {int(result.num_hypotheses)} hypotheses"
         res = np.asarray(residuals(problem, x))
         kept = np.asarray(problem.mask, bool) & (res <= float(problem.delta_user))
         check = certify_feasible(problem, kept, x)
@@ -115,7 +111,7 @@ def _homogr_ransac_method(args, method: str, src, dst, problem, backend: str) ->
             0,
             time.perf_counter() - start,
             float(res[kept].max(initial=0.0)),
-            "certified" if check.valid else "not_certified",
+            RESULTS.certified if check.valid else RESULTS.not_certified,
             about,
             [],
             None,
@@ -230,7 +226,9 @@ def run(args) -> int:
             problem = homography_problem(xB, xA, args.delta, norm=args.norm)  # dst = xA ~ H src = xB
         except ValueError as error:
             for method, label in methods:
-                records.append(dict(base, method=method, label=label, status="input_rejected", message=str(error)))
+                records.append(
+                    dict(base, method=method, label=label, status=to_json(RESULTS.invalid_input), message=str(error))
+                )
             bar.advance(f"{scene}: rejected ({one_line(error)[:80]})")
             continue
         done, kept_masks = [], {}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.output import fmt
+from ..status import to_json
 from .arguments import add_ransac_arguments
 from .backends import check_backend, resolve_backend_name
 from .report import (
@@ -119,7 +120,7 @@ def _run_homography_ransac(args, x1, x2, backend: str) -> int:
         inliers=[bool(v) for v in run.inliers],
         n_removed=counts["ransac"] + counts["dual"],
         n_remaining=counts["kept"],
-        status=run.status,
+        status=to_json(run.status),
         stage=pipeline["stage"],
         stage_counts=counts,
         advice=run.advice,

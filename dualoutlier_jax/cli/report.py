@@ -1,5 +1,9 @@
 """What every subcommand shares: exit codes, one-line errors, progress on stderr, JSON and files under
-``--out``, and the result table of one run."""
+``--out``, and the result table of one run.
+
+A run's outcome is a :class:`~dualoutlier_jax.status.RESULTS` member; :data:`OUTCOMES` is the one table of its exit
+code and :func:`outcome` the one function that gives both the exit code and the JSON ``status`` string
+(:func:`~dualoutlier_jax.status.to_json`, the member's name)."""
 
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ import time
 from pathlib import Path
 
 from ..io.output import fmt, json_ready, kv_table, one_line, solver_output_to_stderr
+from ..status import RESULTS, from_json, to_json
 
 PROG = "dualoutlier"
 
@@ -23,6 +28,34 @@ EXIT_USAGE = 2
 EXIT_MISSING_DEPENDENCY = 3
 
 EXIT_NOT_CERTIFIED = 4
+
+#: The exit code of every outcome: ``EXIT_OK`` for a certified run alone, ``EXIT_NOT_CERTIFIED`` for everything else
+#: (a run that is approximate, not proved, stopped at a limit or failed). Every member of RESULTS is here (a test keeps
+#: it so), including the program-solve outcomes a run passes on (``optimal``, ``numerical_error``).
+OUTCOMES = (
+    (RESULTS.certified, EXIT_OK),
+    (RESULTS.approximate, EXIT_NOT_CERTIFIED),
+    (RESULTS.optimal, EXIT_NOT_CERTIFIED),
+    (RESULTS.not_certified, EXIT_NOT_CERTIFIED),
+    (RESULTS.certificate_failed, EXIT_NOT_CERTIFIED),
+    (RESULTS.inliers_not_certified, EXIT_NOT_CERTIFIED),
+    (RESULTS.finish_failed, EXIT_NOT_CERTIFIED),
+    (RESULTS.solver_failed, EXIT_NOT_CERTIFIED),
+    (RESULTS.numerical_error, EXIT_NOT_CERTIFIED),
+    (RESULTS.iteration_limit, EXIT_NOT_CERTIFIED),
+    (RESULTS.invalid_input, EXIT_NOT_CERTIFIED),
+    (RESULTS.no_consensus, EXIT_NOT_CERTIFIED),
+)
+
+
+def outcome(status) -> tuple[str, int]:
+    """``(JSON status, exit code)`` of a :class:`~dualoutlier_jax.status.RESULTS` member, or of the JSON ``status`` of
+    a payload (read back with :func:`~dualoutlier_jax.status.from_json`): both come from here."""
+    member = from_json(status) if isinstance(status, str) else status
+    for known, code in OUTCOMES:
+        if bool(member == known):
+            return to_json(member), code
+    raise ValueError(f"no exit code for {member!r}: add it to OUTCOMES")
 
 
 class CLIError(Exception):
@@ -62,18 +95,22 @@ def table_to_stdout(args) -> bool:
 
 
 def exit_code(results) -> int:
-    """``EXIT_OK`` when every ``(label, status, message)`` of the run is ``certified``; otherwise one line per
-    failure on stderr (the first five, then a count) and ``EXIT_NOT_CERTIFIED``. Called after the outputs
-    are written, so a failed run still leaves its table and JSON."""
-    failed = [(label, status, message) for label, status, message in results if status != "certified"]
+    """``EXIT_OK`` when every ``(label, status, message)`` of the run has that exit code in :data:`OUTCOMES` (``status``
+    a RESULTS member or its JSON form); otherwise one line per failure on stderr (the first five, then a count) and
+    the largest failing code. Called after the outputs are written, so a failed run still leaves its table and JSON."""
+    failed = []
+    for label, status, message in results:
+        text, code = outcome(status)
+        if code != EXIT_OK:
+            failed.append((label, text, message, code))
     if not failed:
         return EXIT_OK
-    for label, status, message in failed[:5]:
+    for label, text, message, _ in failed[:5]:
         detail = f": {one_line(message)}" if message else ""
-        print(f"{PROG}: error: {label}: not certified ({status}){detail}", file=sys.stderr, flush=True)
+        print(f"{PROG}: error: {label}: not certified ({text}){detail}", file=sys.stderr, flush=True)
     if len(failed) > 5:
         print(f"{PROG}: error: ... and {len(failed) - 5} more runs not certified", file=sys.stderr, flush=True)
-    return EXIT_NOT_CERTIFIED
+    return max(code for *_, code in failed)
 
 
 def run_method(args, method: str, problem, backend: str, progress=None, **options):

@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from ..io.output import fmt
+from ..status import RESULTS
 from .arguments import NORMS, positive_float, positive_int
 from .backends import check_backend, exact_missing, resolve_backend_name
 from .report import (
@@ -302,7 +303,7 @@ def run(args) -> int:
         write_json(args, payload)
     outcomes = [(f"sfm {source}", payload["status"], payload["message"])]
     if model is not None and not payload["colmap"]["certified"]:
-        outcomes.append((f"sfm {source}: written model", "not_certified", payload["colmap"]["message"]))
+        outcomes.append((f"sfm {source}: written model", RESULTS.not_certified, payload["colmap"]["message"]))
     return exit_code(outcomes)
 
 

@@ -7,6 +7,7 @@ import argparse
 import time
 from pathlib import Path
 
+from ..status import RESULTS, from_json
 from ..studies.table1 import (
     DEMO_COLUMNS,
     PAPER_SETTINGS,
@@ -131,7 +132,7 @@ def run(args) -> int:
         done = []
         for record in scene_runs(args, rep, columns, solve, note):
             runs[record["column"]].append(record)
-            flag = "" if record["status"] == "certified" else f" {record['status']}"
+            flag = "" if from_json(record["status"]) == RESULTS.certified else f" {record['status']}"
             label = record["label"]
             done.append(f"{label} {record['n_removed']}/{record['n_solves']}/{record['seconds']:.2f}s{flag}")
         bar.advance(f"(seed {seed}) removed/programs/time: " + ", ".join(done))

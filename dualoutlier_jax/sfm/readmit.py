@@ -308,7 +308,7 @@ def _least_squares(problem: Problem, x, inliers, settings: ReadmitSettings):
         x, inliers, fit = least_squares_round(
             problem, x, inliers, settings.rtol, settings.robust_scale, settings.robust_steps, observations
         )
-        steps.append({"status": fit.status, "rms_px": float(fit.rms_after), "kept": int(inliers.sum())})
+        steps.append({"status": to_json(fit.status), "rms_px": float(fit.rms_after), "kept": int(inliers.sum())})
     info = {
         "rounds": steps,
         "readmitted": int(np.sum(inliers & ~kept0)),

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.output import one_line
-from ..status import to_json
+from ..status import RESULTS, from_json, to_json
 
 HOMOGR_METHODS = (("iterated-dual", "Alg.1"), ("l1", "Alg.2"))
 
@@ -40,7 +40,7 @@ def homogr_cell(record, field):
     if "kept" not in record:
         return "-"
     text = str(record[field])
-    if field == "kept" and record["status"] != "certified":
+    if field == "kept" and from_json(record["status"]) != RESULTS.certified:
         text += "*"
     return text
 
@@ -72,7 +72,7 @@ def homogr_text(payload) -> str:
         "threshold of x_A ~ H_gt x_B; ok-removed: correct matches the algorithm removed.",
     ]
     for r in payload["pairs"]:
-        if r["status"] != "certified":
+        if from_json(r["status"]) != RESULTS.certified:
             lines.append(f"{r['scene']} {r['label']}: {r['status']}: {one_line(r['message'])[:160]}")
     return "\n".join(lines)
 
@@ -146,6 +146,6 @@ def method_summary(records, methods) -> dict:
         summary[method] = {"label": label, "pairs": len(rows)}
         for field in ("tentative", "correct", "kept", "kept_correct", "kept_wrong", "removed_correct"):
             summary[method][field] = int(sum(r[field] for r in rows))
-        summary[method]["certified"] = int(sum(r["status"] == "certified" for r in rows))
+        summary[method]["certified"] = int(sum(bool(from_json(r["status"]) == RESULTS.certified) for r in rows))
         summary[method]["seconds"] = float(sum(r["seconds"] for r in rows))
     return summary

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.output import fmt, one_line
+from ..status import RESULTS, from_json
 
 DEMO_COLUMNS = (
     ("alg1_lp", "Alg.1 LP", "iterated-dual", "linf"),
@@ -50,14 +51,14 @@ def column_summary(records, label, method, norm) -> dict:
         "outlier_recall": (
             sum(r["n_planted_outliers_removed"] for r in records) / planted_total if planted_total else None
         ),
-        "certified": int(sum(r["status"] == "certified" for r in records)),
+        "certified": int(sum(bool(from_json(r["status"]) == RESULTS.certified) for r in records)),
         "reps": len(records),
         "removed_per_iteration_histogram": histogram,
         "max_removed_per_iteration": int(max(sizes)) if sizes else None,
         "not_certified": [
             {"seed": r["seed"], "status": r["status"], "message": r["message"]}
             for r in records
-            if r["status"] != "certified"
+            if from_json(r["status"]) != RESULTS.certified
         ],
     }
 

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from ...io.output import fmt_spec
+from ...status import RESULTS, from_json
 from .records import CURVE_ORDER, FAMILIES, GAP_TOL, LOOSE_SLACK_TOL, PROGRAMS
 
 
@@ -48,7 +49,9 @@ def summarise(records) -> list[dict]:
             objective_diff_median=_median([r["objective_diff"] for r in ok]),
             seconds_mean=_mean([r["seconds"] for r in ok]),
             iterations_median=_median([r["iterations"] for r in ok]),
-            optimal_fraction=_mean([r["status"] == "OPTIMAL" for r in ok]) if ok else float("nan"),
+            optimal_fraction=_mean([bool(from_json(r["status"]) == RESULTS.optimal) for r in ok])
+            if ok
+            else float("nan"),
             jaccard_mean=_mean(jac),
             jaccard_min=float(min(jac)) if jac else float("nan"),
             jaccard_one_fraction=_mean([j == 1.0 for j in jac]) if jac else float("nan"),
