@@ -18,7 +18,6 @@ The public names (the README's "Library" section shows them at work):
 Importing the package changes no JAX setting. The solvers work in float64: enable 64-bit floats before building
 problems (``jax.config.update("jax_enable_x64", True)``, ``JAX_ENABLE_X64=1`` or ``with jax.enable_x64(True):``);
 otherwise the solving functions raise :class:`Float64Required`, which says so.
-
 """
 
 from .algorithms import (

@@ -8,7 +8,7 @@ from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
 
 pytest.importorskip("clarabel")
@@ -28,7 +28,7 @@ def test_matches_cvxpy_clarabel_on_socp(program):
     problem = _socp_homography()
     direct = ClarabelDirectBackend().solve(problem, program)
     reference = ExactBackend().solve(problem, program)
-    assert direct.status == Status.OPTIMAL
+    assert direct.status == RESULTS.optimal
     assert abs(direct.value - reference.value) <= 1e-6 * (1 + abs(reference.value))
     tol = 1e-6 * float(problem.delta)
     np.testing.assert_array_equal(direct.measurement_slack > tol, reference.measurement_slack > tol)
@@ -47,7 +47,7 @@ def test_lp_rows_and_slack_lower():
     reference = ExactBackend().solve(problem, "l1")
     assert abs(direct.value - reference.value) <= 1e-6 * (1 + abs(reference.value))
     low = ClarabelDirectBackend().solve(problem, "feasibility", slack_lower=-0.5)
-    assert low.status == Status.OPTIMAL and low.value >= -0.5 - 1e-7
+    assert low.status == RESULTS.optimal and low.value >= -0.5 - 1e-7
     with pytest.raises(ValueError, match="slack_lower"):
         ClarabelDirectBackend().solve(problem, "feasibility", slack_lower=1.0)
     with pytest.raises(ValueError, match="program"):

@@ -24,9 +24,9 @@ from dualoutlier_jax.solvers.finish.compiled_cones import (
     l1_socp_finish,
     socp_l1_finish,
 )
-from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.solvers.settings import PDHG
 from dualoutlier_jax.solvers.traced import feasibility_program, l1_program
+from dualoutlier_jax.status import FINISH
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -79,7 +79,7 @@ def test_matches_clarabel_and_the_host_finish(make, seed):
     active, weights, x0, z0 = screened(problem)
     A, b, c, d = dense(problem)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
-    assert bool(finish.ok), Status(int(finish.reason)).message
+    assert bool(finish.ok), FINISH[finish.reason]
     check_certified(problem, weights, finish)
     exact = ExactBackend().solve(problem, "l1")
     assert float(finish.value) == pytest.approx(exact.value, rel=1e-7)
@@ -101,7 +101,7 @@ def test_weights_and_inactive_cones():
     act, w, x0, z0 = screened(problem, weights=weights, active=active)
     u = np.where(act, w, 0.0)
     finish = jax.device_get(socp_l1_finish(problem, act, w, x0, z0))
-    assert bool(finish.ok), Status(int(finish.reason)).message
+    assert bool(finish.ok), FINISH[finish.reason]
     assert np.all(np.asarray(finish.z)[~act] == 0)
     check_certified(problem, u, finish)
     A, b, c, d = dense(problem)
@@ -136,7 +136,7 @@ def test_more_boundary_cones_than_unknowns():
     host = finish_socp_l1(A, b, c, d, float(problem.delta), weights, x0, z0)
     assert not host[4] and "gap" in host[5]
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0))
-    assert bool(finish.ok), Status(int(finish.reason)).message
+    assert bool(finish.ok), FINISH[finish.reason]
     check_certified(problem, weights, finish)
     boundary = (np.asarray(finish.z) > 0) & (np.asarray(finish.z) < weights)
     assert boundary.sum() <= problem.n
@@ -150,7 +150,7 @@ def test_fewer_active_cones_than_unknowns():
     active[:5] = True
     act, w, x0, z0 = screened(problem, active=active)
     finish = jax.device_get(socp_l1_finish(problem, act, w, x0, z0))
-    assert bool(finish.ok), Status(int(finish.reason)).message
+    assert bool(finish.ok), FINISH[finish.reason]
     assert np.all(np.asarray(finish.z)[~act] == 0)
     exact = ExactBackend().solve(problem, "l1", active=active)
     assert abs(float(finish.value) - exact.value) <= 1e-7
@@ -181,7 +181,7 @@ def certified_finish(problem):
     A, b, c, d = dense(problem)
     delta = float(problem.delta)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, delta, weights, x0, z0))
-    assert bool(finish.ok), Status(int(finish.reason)).message
+    assert bool(finish.ok), FINISH[finish.reason]
     return weights, (A, b, c, d), delta, finish
 
 
@@ -241,7 +241,7 @@ def test_gives_up_with_a_reason():
     A, b, c, d = dense(problem)
     finish = jax.device_get(l1_socp_finish(A, b, c, d, float(problem.delta), weights, x0, z0, max_rounds=1))
     assert not bool(finish.ok)
-    assert Status(int(finish.reason)).message == "the classes did not settle within the round cap"
+    assert finish.reason == FINISH.classes_unsettled
 
 
 def test_traced_l1_program_matches_the_host_finish():

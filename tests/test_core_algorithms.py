@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import make_problem, residuals, stack_problems
 from dualoutlier_jax.solvers.certificates import certify_feasible, certify_infeasible
+from dualoutlier_jax.status import RESULTS
 
 pytest.importorskip("cvxpy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
@@ -31,7 +32,7 @@ def random_problem(seed, m=60, n=3, outliers=6, norm="linf", delta=0.03, noise=0
 def test_iterated_dual_certified_and_lemma1(norm, seed):
     problem, is_outlier = random_problem(seed, norm=norm)
     result = iterated_dual_host(problem, "exact")
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     n = problem.n
     assert all(1 <= len(r) <= n + 1 for r in result.removed_per_iteration)
     assert all(c.valid and c.lower_bound > 0 for c in result.certificates)
@@ -52,7 +53,7 @@ def test_l1_keeps_consistent_set_and_hits_every_alg1_set(norm, seed):
     problem, is_outlier = random_problem(seed, norm=norm)
     res1 = iterated_dual_host(problem, "exact")
     res2 = l1_host(problem, "exact")
-    assert res2.status == RemovalStatus.CERTIFIED, res2.message
+    assert res2.status == RESULTS.certified, res2.message
     assert res2.n_solves in (1, 2)
     assert res2.max_inlier_residual <= res2.delta * (1 + 1e-6)
     removed2 = set(res2.removed.tolist())
@@ -65,7 +66,7 @@ def test_feasible_problem_removes_nothing():
     problem, _ = random_problem(0, outliers=0, noise=0.001)
     for run in (iterated_dual_host, l1_host):
         result = run(problem, "exact")
-        assert result.status == RemovalStatus.CERTIFIED
+        assert result.status == RESULTS.certified
         assert result.n_removed == 0
         assert result.inliers.sum() == problem.num_measurements
 
@@ -100,7 +101,7 @@ def test_weighted_l1_heavy_weight_keeps_that_measurement():
     weights = np.ones(problem.num_measurements)
     weights[0] = 1e3  # make removing outlier 0 expensive: L1 then keeps it and fits around it
     result = l1_host(problem, "exact", weights=weights)
-    assert result.status == RemovalStatus.CERTIFIED
+    assert result.status == RESULTS.certified
     assert not l1_host(problem, "exact").inliers[0]
     assert result.inliers[0]
     with pytest.raises(ValueError, match="weights"):

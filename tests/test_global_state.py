@@ -55,7 +55,7 @@ X64_ON = """
 import json
 import jax
 import dualoutlier_jax as dj
-from dualoutlier_jax.algorithms.status import status_names
+from dualoutlier_jax.status import to_json
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 scene = paper_homography_scene(0, num_points=20)
@@ -64,13 +64,13 @@ if __import__("os").environ.get("SCOPED"):
     with jax.enable_x64(True):
         problem = dj.homography_problem(scene.src, scene.dst, 5.0)
         removal = dj.l1(problem)
-        report["status"] = status_names(removal.status)[0]
+        report["status"] = to_json(removal.status)
         report["dtype"] = str(removal.x.dtype)
     report["x64_after"] = bool(jax.config.jax_enable_x64)
 else:
     problem = dj.homography_problem(scene.src, scene.dst, 5.0)
     removal = dj.l1(problem)
-    report["status"] = status_names(removal.status)[0]
+    report["status"] = to_json(removal.status)
     report["dtype"] = str(removal.x.dtype)
 print(json.dumps(report))
 """

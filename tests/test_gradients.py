@@ -20,6 +20,7 @@ from dualoutlier_jax.diff import (
 from dualoutlier_jax.diff.programs import lp_rows
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 
 DELTA = 5.0
@@ -98,7 +99,7 @@ def test_exact_l1_solution_matches_algorithm_2():
     sol = _solution(src, dst, jnp.ones(dst.shape[0]), jnp.asarray(DELTA), norm="linf", program="l1")
     res = l1_host(homography_problem(np.asarray(src), np.asarray(dst), DELTA), "pdhg")
     np.testing.assert_array_equal(np.asarray(sol.removed), ~res.inliers)
-    assert bool(sol.regular) and int(sol.status) == 0
+    assert bool(sol.regular) and sol.status == RESULTS.optimal
 
 
 @pytest.mark.parametrize(("norm", "program"), CASES)
@@ -307,7 +308,7 @@ def test_gradients_reach_the_cameras_of_a_triangulation():
         return jnp.stack([sol.value, sol.x @ probe])
 
     sol = solve(cameras)
-    assert bool(sol.regular) and int(sol.status) == 0
+    assert bool(sol.regular) and sol.status == RESULTS.optimal
     np.testing.assert_array_equal(np.asarray(sol.removed), ~l1_host(lib, "exact").inliers)
     jac = np.asarray(jax.jit(jax.jacrev(scalars))(cameras)).reshape(2, -1)
     coords = np.random.default_rng(5).choice(cameras.size, 4, replace=False)

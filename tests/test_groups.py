@@ -4,11 +4,12 @@ alone, every removal certified, the final set certified by a program over all of
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host
+from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.algorithms.entry import remove_outliers
 from dualoutlier_jax.algorithms.groups import GroupSchedule, group_labels
 from dualoutlier_jax.problems.fractional import with_mask
 from dualoutlier_jax.problems.triangulation import triangulation_problem
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import triangulation_scene
 
 GROUPS = 3
@@ -33,7 +34,7 @@ def test_each_group_runs_algorithm_1_on_its_own(sfm_problem):
     """Within the first phase, group g's removals are Algorithm 1's on group g alone; every removal is certified
     and lies in one group; the final set is certified by a program over all of it."""
     result = iterated_dual_host(sfm_problem, "ipm", groups=GROUPS)
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     assert all(c.valid for c in result.certificates) and len(result.certificates) == len(result.removed_per_iteration)
     assert result.feasibility.valid and np.any(result.inliers)
     phases = result.stages["groups"]
@@ -47,7 +48,7 @@ def test_each_group_runs_algorithm_1_on_its_own(sfm_problem):
     alone = []
     for g in range(GROUPS):
         own = iterated_dual_host(with_mask(sfm_problem, np.asarray(sfm_problem.mask) & (labels == g)), "ipm")
-        assert own.status == RemovalStatus.CERTIFIED
+        assert own.status == RESULTS.certified
         alone += [set(r.tolist()) for r in own.removed_per_iteration]
     assert sorted(map(sorted, grouped)) == sorted(map(sorted, alone)) and alone
 
@@ -65,7 +66,7 @@ def test_entry_point_and_other_problems_group_by_measurement():
     labels = group_labels(problem, 4)
     assert np.bincount(labels).tolist() == [3, 3, 3, 3]
     result = remove_outliers(problem, "iterated-dual", "pdhg", groups=4)  # the traced path has no groups: host loop
-    assert result.status == RemovalStatus.CERTIFIED and result.stages["groups"][0]["groups"] == 4
+    assert result.status == RESULTS.certified and result.stages["groups"][0]["groups"] == 4
     assert all(c.valid for c in result.certificates)
 
 
@@ -99,7 +100,7 @@ def test_more_groups_than_points(sfm_problem):
     points = np.unique(point_of(sfm_problem)).size
     assert GroupSchedule(sfm_problem, 10 * points).groups == points
     result = iterated_dual_host(sfm_problem, "ipm", groups=10 * points)
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     assert all(c.valid for c in result.certificates) and result.feasibility.valid
     assert all(p["programs"] <= p["groups"] + p["removed"] for p in result.stages["groups"])
     assert result.stages["groups"][0]["groups"] == points and not np.any(result.inliers & ~sfm_problem.mask)

@@ -6,13 +6,13 @@ import pytest
 import scipy.optimize
 import scipy.sparse as sp
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host, resolve_backend
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host, resolve_backend
 from dualoutlier_jax.algorithms.support import certified_support
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
 from dualoutlier_jax.solvers.ipm import PROGRESS_WINDOW, STALL_WINDOW, IPMBackend, solve_standard_form, stalled
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -51,7 +51,7 @@ def test_standard_form_matches_highs(seed, bounded):
         c = np.abs(c)
     ours = solve_standard_form(A, b, c, upper)
     ref = scipy.optimize.linprog(c, A_eq=A.toarray(), b_eq=b, bounds=list(zip(np.zeros(N), upper)), method="highs")
-    assert ours.status == Status.OPTIMAL, ours.message
+    assert ours.status == RESULTS.optimal, ours.message
     assert relative(c @ ours.y, ref.fun) <= 1e-8
     assert np.abs(A @ ours.y - b).max() <= 1e-8
     assert ours.y.min() >= 0 and np.all(ours.y <= upper)
@@ -63,7 +63,7 @@ def test_programs_match_exact(case, program, request):
     problem = request.getfixturevalue(case)
     ours = IPMBackend().solve(problem, program)
     ref = ExactBackend().solve(problem, program)
-    assert ours.status == Status.OPTIMAL, ours.message
+    assert ours.status == RESULTS.optimal, ours.message
     assert relative(ours.value, ref.value) <= 1e-6
     if program == "l1":
         tol = 1e-6 * float(problem.delta)
@@ -85,11 +85,11 @@ def test_weights_active_and_slack_lower_match_exact(sfm_problem):
     assert np.all(ours.row_dual[~active] == 0) and np.all(ours.row_slack[~active] == 0)
     assert np.all(ours.row_dual <= weights[:, None] + 1e-12)
     lower = -float(sfm_problem.delta)
-    assert ours.status == Status.OPTIMAL, ours.message
+    assert ours.status == RESULTS.optimal, ours.message
     for lower in (-float(sfm_problem.delta), -1e4):  # a large |L| must not loosen the accuracy
         ours = IPMBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
         ref = ExactBackend().solve(sfm_problem, "feasibility", active=active, slack_lower=lower)
-        assert ours.status == Status.OPTIMAL, ours.message
+        assert ours.status == RESULTS.optimal, ours.message
         assert abs(ours.value - ref.value) <= 1e-8 * (1 + abs(ref.value - lower))
 
 
@@ -99,7 +99,7 @@ def test_unused_columns_are_left_at_zero(sfm_problem):
     scene_points = np.asarray(sfm_problem.cols)[:, 0] // 3
     active = scene_points != 0
     solution = IPMBackend().solve(sfm_problem, "l1", active=active)
-    assert solution.status == Status.OPTIMAL, solution.message
+    assert solution.status == RESULTS.optimal, solution.message
     np.testing.assert_array_equal(solution.x[:3], 0.0)
 
 
@@ -109,7 +109,7 @@ def test_algorithms_certified_like_exact(case, request):
     for run in (l1_host, iterated_dual_host):
         ours = run(problem, "ipm")
         ref = run(problem, "exact")
-        assert ours.status == RemovalStatus.CERTIFIED, ours.message
+        assert ours.status == RESULTS.certified, ours.message
         assert ours.backend == "ipm"
         assert all(c.valid for c in ours.certificates)
         assert ours.max_inlier_residual <= ours.delta * (1 + 1e-6)
@@ -157,11 +157,11 @@ def test_certified_support_resolves_on_the_support_alone(sfm_problem):
 
 def test_iteration_limit_is_reported(homography):
     solution = IPMBackend(max_iterations=2).solve(homography, "l1")
-    assert solution.status == Status.ITERATION_LIMIT
+    assert solution.status == RESULTS.iteration_limit
     assert "2 interior-point iterations" in solution.message
     result = l1_host(homography, IPMBackend(max_iterations=2))
-    assert result.status == RemovalStatus.SOLVER_FAILED
-    assert "ITERATION_LIMIT" in result.message
+    assert result.status == RESULTS.solver_failed
+    assert "iteration_limit" in result.message
 
 
 def test_resolve_backend_by_name():
@@ -210,11 +210,11 @@ def test_zero_weights_leave_the_l1_program(homography):
     weights[::3] = 0.0
     ours = IPMBackend().solve(homography, "l1", weights=weights)
     ref = ExactBackend().solve(homography, "l1", weights=weights)
-    assert ours.status == Status.OPTIMAL, ours.message
+    assert ours.status == RESULTS.optimal, ours.message
     assert relative(ours.value, ref.value) <= 1e-6
     assert np.all(ours.row_dual[::3] == 0)
     nothing = IPMBackend().solve(homography, "l1", weights=np.zeros(m))
-    assert nothing.status == Status.OPTIMAL and nothing.value == 0.0
+    assert nothing.status == RESULTS.optimal and nothing.value == 0.0
 
 
 def test_standard_form_refuses_a_zero_upper_bound():
@@ -236,10 +236,10 @@ def test_degenerate_program_near_gamma_star_takes_the_cautious_pass(sfm_problem)
     level = _at_level(sfm_problem, hi * (1 - 1e-6))
     ours = IPMBackend().solve(level, "feasibility")
     ref = exact.solve(level, "feasibility")
-    assert ours.status == Status.OPTIMAL, ours.message
+    assert ours.status == RESULTS.optimal, ours.message
     assert "cautious pass" in ours.message and "stalled" in ours.message
     assert abs(ours.value - ref.value) <= 1e-9
-    assert IPMBackend(acceptable_tol=1e-10, max_iterations=20).solve(level, "feasibility").status != Status.OPTIMAL
+    assert IPMBackend(acceptable_tol=1e-10, max_iterations=20).solve(level, "feasibility").status != RESULTS.optimal
 
 
 def test_certification_solves_in_the_json(sfm_problem):

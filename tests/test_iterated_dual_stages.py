@@ -13,7 +13,6 @@ import scipy.optimize
 
 import dualoutlier_jax as dj
 from dualoutlier_jax.algorithms import checks
-from dualoutlier_jax.algorithms.status import status_names
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -56,7 +55,7 @@ def test_a_removal_without_a_valid_certificate_ends_certificate_failed(sfm_probl
     the 1e-9 equality of the Farkas check. Nothing is removed and the result says the certificate failed (not that
     the kept set merely failed its check: the host re-solves on ``certificate_failed``)."""
     removal = dj.iterated_dual(sfm_problem, dj.PDHG(max_iterations=2000), max_programs=3)
-    assert status_names(removal.status) == ["certificate_failed"]
+    assert removal.status == dj.RESULTS.certificate_failed
     assert int(removal.n_programs) == 1
     assert bool(np.all(np.asarray(removal.inliers) == np.asarray(sfm_problem.mask)))
     assert not dj.certify(sfm_problem, removal).valid  # the whole set is infeasible: not a certified result

@@ -18,7 +18,6 @@ import pytest
 import scipy.optimize
 
 import dualoutlier_jax as dj
-from dualoutlier_jax.algorithms.status import status_names
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.synthetic import paper_homography_scene
 
@@ -73,7 +72,7 @@ def test_l1_gradients_through_the_public_function_match_central_differences(norm
     f = _jvp(norm, 0.0)
     c = _cotangent()
     _, _, (status, regular), _ = f(dst, weights, jnp.zeros_like(dst), jnp.zeros_like(weights), c)
-    assert status_names(status) == ["certified"]
+    assert status == dj.RESULTS.certified
     assert bool(regular)  # a nondegenerate active set: the implicit rule is the classical derivative
     h = 1e-6
     for name, (td, tw) in _directions().items():

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_linf
+from dualoutlier_jax.algorithms import iterated_linf
 from dualoutlier_jax.problems.fractional import make_problem, residual_ratios, residuals
 from dualoutlier_jax.problems.homography import homography_problem
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("cvxpy")
@@ -46,7 +47,7 @@ def test_bisection_and_gugat_agree(norm, seed):
     bis = iterated_linf(problem, "exact", inner="bisection")
     gug = iterated_linf(problem, "exact", inner="gugat")
     for result in (bis, gug):
-        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert result.status == RESULTS.certified, result.message
         assert all(c.valid for c in result.certificates)
         assert all(len(r) <= problem.n + 1 for r in result.removed_per_iteration)
         assert result.max_inlier_residual <= result.delta * (1 + 1e-6)
@@ -76,7 +77,7 @@ def test_homography_linf_baselines():
     problem = homography_problem(scene.src, scene.dst, 5.0)
     for inner in ("bisection", "gugat"):
         result = iterated_linf(problem, "exact", inner=inner)
-        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert result.status == RESULTS.certified, result.message
         assert np.mean(~result.inliers[scene.is_outlier]) >= 0.9
     with pytest.raises(ValueError, match="inner"):
         iterated_linf(problem, "exact", inner="newton")
@@ -108,7 +109,7 @@ def test_gugat_stopped_above_gamma_star_falls_back_to_bisection():
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, uv, 3.0)
     gugat = iterated_linf(problem, ExactBackend(), inner="gugat")
     bisection = iterated_linf(problem, ExactBackend(), inner="bisection")
-    assert gugat.status == RemovalStatus.CERTIFIED, gugat.message
+    assert gugat.status == RESULTS.certified, gugat.message
     assert all(c.valid for c in gugat.certificates)
     np.testing.assert_array_equal(gugat.inliers, bisection.inliers)
 
@@ -147,7 +148,7 @@ def test_gugat_matches_bisection_on_structure_and_motion(backend):
     bisection = iterated_linf(problem, backend, inner="bisection")
     gugat = iterated_linf(problem, backend, inner="gugat")
     for result in (bisection, gugat):
-        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert result.status == RESULTS.certified, result.message
         assert all(c.valid for c in result.certificates)
         assert result.max_inlier_residual <= result.delta * (1 + 1e-6)
     if backend == "exact":

@@ -5,12 +5,12 @@ batch whose members differ in size, and Algorithm 1's removal path."""
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import stack_problems
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
 from dualoutlier_jax.solvers.backend import PDHGBackend
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import figure1_scene, paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -46,7 +46,7 @@ def assert_same_program(problem, program):
     """Objective within 1e-6 relative; for ``"l1"`` the removed sets agree on at least 99.9% of measurements."""
     exact = EXACT.solve(problem, program)
     pdhg = PDHG.solve(problem, program)
-    assert pdhg.status == Status.OPTIMAL, pdhg.message
+    assert pdhg.status == RESULTS.optimal, pdhg.message
     if abs(exact.value) < 1e-9:
         assert abs(pdhg.value) <= 1e-9
     else:
@@ -80,7 +80,7 @@ def test_algorithm1_with_pdhg_follows_the_exact_run(family):
     of the exact run's size within 1%; Algorithm 2's removed set agrees on at least 99.9% of measurements."""
     for problem in PROBLEMS[family]:
         ours, exact = iterated_dual_host(problem, PDHG), iterated_dual_host(problem, EXACT)
-        assert ours.status == RemovalStatus.CERTIFIED, ours.message
+        assert ours.status == RESULTS.certified, ours.message
         assert all(1 <= len(r) <= problem.n + 1 for r in ours.removed_per_iteration)
         assert all(c.valid for c in ours.certificates)
         assert abs(int(ours.inliers.sum()) - int(exact.inliers.sum())) <= 0.01 * problem.num_measurements
@@ -94,7 +94,7 @@ def test_algorithm1_with_pdhg_on_homographies_ends_within_one_percent_of_exact()
         scene = paper_homography_scene(seed, num_points=200)
         problem = homography_problem(scene.src, scene.dst, 5.0)
         ours, exact = iterated_dual_host(problem, PDHG), iterated_dual_host(problem, EXACT)
-        assert ours.status == RemovalStatus.CERTIFIED, ours.message
+        assert ours.status == RESULTS.certified, ours.message
         assert max(len(r) for r in ours.removed_per_iteration) <= problem.n + 1
         assert abs(int(ours.inliers.sum()) - int(exact.inliers.sum())) <= 0.01 * problem.num_measurements
 
@@ -111,7 +111,7 @@ def test_a_200_problem_batch_of_different_sizes_solves_as_each_alone(program):
     for index, (problem, got) in enumerate(zip(problems, batched)):
         m = problem.num_measurements
         alone = PDHG.solve(problem, program)
-        assert got.status == Status.OPTIMAL, (index, got.message)
+        assert got.status == RESULTS.optimal, (index, got.message)
         assert got.value == pytest.approx(alone.value, rel=1e-9, abs=1e-12)
         assert np.all(got.row_dual[m:] == 0.0)
         if program == "l1":

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import figure1_scene, paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -27,13 +28,13 @@ def triangulation(seed, norm):
 def check_alg1_alg2(problem, is_outlier):
     """Lemma 1 (<= n + 1 per step), certificates, Section 2.2 (Algorithm 2 hits every Algorithm 1 set)."""
     res1 = iterated_dual_host(problem, "exact")
-    assert res1.status == RemovalStatus.CERTIFIED, res1.message
+    assert res1.status == RESULTS.certified, res1.message
     sizes = [len(r) for r in res1.removed_per_iteration]
     assert all(1 <= size <= problem.n + 1 for size in sizes), sizes
     assert all(c.valid for c in res1.certificates)
     assert res1.max_inlier_residual <= res1.delta * (1 + 1e-6)
     res2 = l1_host(problem, "exact")
-    assert res2.status == RemovalStatus.CERTIFIED, res2.message
+    assert res2.status == RESULTS.certified, res2.message
     assert res2.max_inlier_residual <= res2.delta * (1 + 1e-6)
     removed2 = set(res2.removed.tolist())
     for removed in res1.removed_per_iteration:

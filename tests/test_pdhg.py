@@ -7,15 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host
+from dualoutlier_jax.algorithms import iterated_dual_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, with_norm
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.certificates import certify_infeasible
 from dualoutlier_jax.solvers.operators import adjoint, build_operator, forward, operator_norm
 from dualoutlier_jax.solvers.pdhg import pdhg_core
-from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.solvers.sets import project_capped_simplex, project_coupled_simplex_soc
+from dualoutlier_jax.status import RESULTS
 
 pytest.importorskip("cvxpy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
@@ -86,7 +86,7 @@ def support(solution, active=None):
 def check_against_exact(problem, program, active=None):
     exact = EXACT.solve(problem, program, active=active)
     pdhg = PDHG.solve(problem, program, active=active)
-    assert pdhg.status == Status.OPTIMAL, pdhg.message
+    assert pdhg.status == RESULTS.optimal, pdhg.message
     assert_value_close(pdhg, exact)
     if program == "l1":
         # Clarabel (interior point) leaves boundary cones with slacks near 1e-7 delta; HiGHS is exact.
@@ -169,7 +169,7 @@ def test_warm_start_finish_skips_pdhg_and_matches_a_cold_solve(program):
     active[np.argsort(-np.asarray(first.measurement_slack))[:3]] = False
     cold = PDHG.solve(problem, program, active=active)
     warm = PDHG.solve(problem, program, active=active, warm_start=first)
-    assert warm.status == Status.OPTIMAL and warm.iterations == 0
+    assert warm.status == RESULTS.optimal and warm.iterations == 0
     assert "from the warm start" in warm.message
     assert warm.value == pytest.approx(cold.value, rel=1e-9, abs=1e-12)
     no_shortcut = dataclasses.replace(PDHG, warm_finish_pivots=0).solve(
@@ -208,7 +208,7 @@ def test_homography_matches_exact(program):
 def test_iterated_dual_with_pdhg_is_certified_and_respects_lemma1():
     problem = homography(1, num_points=100)
     result = iterated_dual_host(problem, PDHG)
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     assert all(1 <= len(r) <= problem.n + 1 for r in result.removed_per_iteration)
     assert all(c.valid for c in result.certificates)
     reference = iterated_dual_host(problem, EXACT)
@@ -225,7 +225,7 @@ def test_padding_invariance_of_solve_batch(program, mode):
     for problem, got in zip(problems, batched):
         alone = PDHG.solve(problem, program)
         m = problem.num_measurements
-        assert got.status == Status.OPTIMAL
+        assert got.status == RESULTS.optimal
         assert got.value == pytest.approx(alone.value, rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(got.x, alone.x, rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(got.row_dual[:m], alone.row_dual, atol=1e-9)
@@ -238,7 +238,7 @@ def test_vmapped_core_statuses_and_iteration_counts():
     B, m = 3, 40
     core = jax.vmap(lambda p, a, w, x, y: pdhg_core(p, a, w, x, y, 1e-6, 20000, program="l1"))
     out = core(batch, jnp.ones((B, m), bool), jnp.ones((B, m)), jnp.zeros((B, 4)), jnp.zeros((B, m, 4)))
-    assert np.all(np.asarray(out.status) == 0)
+    assert np.all(out.status == RESULTS.optimal)
     assert np.all(np.asarray(out.iterations) % 64 == 0)
     for i, problem in enumerate(problems):
         exact = EXACT.solve(problem, "l1")
@@ -248,7 +248,7 @@ def test_vmapped_core_statuses_and_iteration_counts():
 def test_iteration_limit_status_without_finish():
     backend = PDHGBackend(finish=False, tol=1e-14, max_iterations=128)
     solution = backend.solve(random_problem(0), "feasibility")
-    assert solution.status == Status.ITERATION_LIMIT
+    assert solution.status == RESULTS.iteration_limit
     assert solution.iterations == 128
 
 
@@ -273,7 +273,7 @@ def test_l2_warm_feasibility_by_cuts_skips_pdhg_and_matches_exact(seed):
     active = np.asarray(problem.mask, bool) & ~support(first)
     warm = PDHG.solve(problem, "feasibility", active=active, warm_start=first)
     exact = EXACT.solve(problem, "feasibility", active=active)
-    assert warm.status == Status.OPTIMAL and warm.iterations == 0, warm.message
+    assert warm.status == RESULTS.optimal and warm.iterations == 0, warm.message
     assert "from the warm start" in warm.message and "cut LPs" in warm.message
     assert_value_close(warm, exact)
     if warm.value > 1e-9:
@@ -302,7 +302,7 @@ def test_l2_feasibility_falls_back_to_newton_from_the_pdhg_duals(monkeypatch):
 
     monkeypatch.setattr(finish_module, "socp_feasibility_by_cuts", failing)
     sol = PDHG.solve(problem, "feasibility")
-    assert sol.status == Status.OPTIMAL, sol.message
+    assert sol.status == RESULTS.optimal, sol.message
     assert "exact KKT finish" in sol.message and "cut LPs failed (test); Newton from PDHG's duals" in sol.message
     assert_value_close(sol, exact)
 
@@ -311,14 +311,14 @@ def test_l2_without_finish_reaches_tolerance():
     problem = with_norm(random_problem(2, m=40), "l2")
     exact = EXACT.solve(problem, "l1")
     pdhg = PDHGBackend(finish=False).solve(problem, "l1")
-    assert pdhg.status == Status.OPTIMAL, pdhg.message
+    assert pdhg.status == RESULTS.optimal, pdhg.message
     assert pdhg.value == pytest.approx(exact.value, rel=1e-6)
 
 
 def test_iterated_dual_l2_with_pdhg():
     problem = homography(2, num_points=60, norm="l2")
     result = iterated_dual_host(problem, PDHG)
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     assert all(1 <= len(r) <= problem.n + 1 for r in result.removed_per_iteration)
     assert all(c.valid for c in result.certificates)
 
@@ -332,7 +332,7 @@ def test_iterated_dual_l2_with_pdhg_matches_exact_on_paper_scenes(seed, cut_roun
     problem = homography(seed, num_points=600, norm="l2")
     pdhg = iterated_dual_host(problem, dataclasses.replace(PDHG, socp_cut_rounds=cut_rounds))
     exact = iterated_dual_host(problem, EXACT)
-    assert pdhg.status == RemovalStatus.CERTIFIED, pdhg.message
+    assert pdhg.status == RESULTS.certified, pdhg.message
     assert pdhg.n_solves == exact.n_solves
     np.testing.assert_array_equal(pdhg.inliers, exact.inliers)
 

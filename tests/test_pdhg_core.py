@@ -19,6 +19,7 @@ from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("highspy")
 from dualoutlier_jax.reference.exact import ExactBackend  # noqa: E402
+from dualoutlier_jax.status import RESULTS
 
 TOL = 1e-7
 
@@ -49,7 +50,7 @@ def test_l1_core_reaches_the_optimum_and_its_duals_certify_it(seed):
     exact = ExactBackend().solve(problem, "l1")
     G, g = _rows(problem)
     x, y = np.asarray(out.x), np.asarray(out.y).reshape(-1)
-    assert int(out.status) == 0
+    assert out.status == RESULTS.optimal
     scale = 1.0 + abs(exact.value)
     primal = np.sum(np.maximum(G @ x - g, 0.0))  # the L1 objective at PDHG's point, recomputed here
     assert abs(primal - exact.value) <= 10 * TOL * scale
@@ -71,7 +72,7 @@ def test_feasibility_core_reaches_the_optimum_and_its_duals_certify_it(seed):
     exact = ExactBackend().solve(problem, "feasibility")
     G, g = _rows(problem)
     x, y = np.asarray(out.x), np.asarray(out.y).reshape(-1)
-    assert int(out.status) == 0 and exact.value > 0
+    assert out.status == RESULTS.optimal and exact.value > 0
     scale = 1.0 + abs(exact.value)
     assert abs(max(0.0, np.max(G @ x - g)) - exact.value) <= 10 * TOL * scale
     assert abs(-g @ y - exact.value) <= 10 * TOL * scale

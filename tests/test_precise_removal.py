@@ -7,7 +7,6 @@ import inspect
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms.result import RemovalStatus
 from dualoutlier_jax.pipeline import structure_and_motion
 from dualoutlier_jax.problems.fractional import residuals
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem, known_rotation_x
@@ -15,6 +14,7 @@ from dualoutlier_jax.sfm import readmit
 from dualoutlier_jax.sfm.readmit import ReadmitSettings, certify_readmission, l1_readmit
 from dualoutlier_jax.sfm.tracks import joint_problem, track_batch
 from dualoutlier_jax.solvers.certificates import certify_feasible
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import plant_uniform_outliers, sequence_scene
 
 DELTA = 5.0
@@ -36,7 +36,7 @@ def run():
 def test_targets_on_20k_observations_with_3_percent_planted(run):
     scene, planted, problem, result = run
     assert 19_000 <= planted.size <= 23_000
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     removed = ~result.inliers
     recall = removed[planted].mean()
     good_removed = removed[~planted].mean()
@@ -83,7 +83,7 @@ def test_a_broken_admission_rule_ends_not_certified(monkeypatch, criterion, loos
 
     monkeypatch.setattr(readmit, "consistent", sloppy)
     result = l1_readmit(problem, "ipm", ReadmitSettings(criterion=criterion))
-    assert result.status == RemovalStatus.NOT_CERTIFIED
+    assert result.status == RESULTS.not_certified
     assert "exceeds delta" in result.message
 
 

@@ -22,11 +22,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.fractional import with_norm
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
 from dualoutlier_jax.solvers.certificates import certify_feasible
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -86,10 +87,10 @@ def assert_certified(problem, result):
     """Certified, or the documented degenerate exception (a kept denominator at 0)."""
     mask = np.asarray(problem.mask, bool)
     assert not np.any(result.inliers & ~mask)
-    if result.status == RemovalStatus.NOT_CERTIFIED:
+    if result.status == RESULTS.not_certified:
         assert "denominator" in result.message, result.message
         return
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     check = certify_feasible(problem, result.inliers, result.x)
     assert check.valid and check.max_residual <= check.delta * (1 + 1e-6)
 

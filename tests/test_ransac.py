@@ -23,6 +23,7 @@ from dualoutlier_jax.ransac import (
 )
 from dualoutlier_jax.ransac_pipeline import STAGES, ransac_homography_pipeline
 from dualoutlier_jax.solvers.certificates import certify_feasible
+from dualoutlier_jax.status import RANSAC, RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 
 DELTA = 5.0
@@ -51,7 +52,7 @@ def test_ransac_finds_planted_homography_with_70_percent_outliers(seed):
     scene = _scene(seed, 0.7)
     assert scene.is_outlier.mean() == pytest.approx(0.7)
     result, problem = ransac_homography(scene.src, scene.dst, DELTA, seed=seed)
-    assert result.status_name == "converged"
+    assert result.status == RANSAC.converged
     inlier_src = scene.src[~scene.is_outlier]
     error = np.linalg.norm(_transfer(result.model, inlier_src) - _transfer(scene.H_true, inlier_src), axis=1)
     assert np.median(error) < 2.5 and np.quantile(error, 0.9) < 5.0  # images of 100 px, 2 px noise in both
@@ -74,15 +75,16 @@ def test_same_key_same_result_and_batch_equals_single_runs(batch_mode):
     keys = jax.random.split(jax.random.key(11), 3)
     batched = ransac(batch, keys, batch_mode=batch_mode)
     again = ransac(batch, keys, batch_mode=batch_mode)
-    for field in ("x", "inliers", "num_hypotheses", "status"):
+    for field in ("x", "inliers", "num_hypotheses"):
         np.testing.assert_array_equal(np.asarray(getattr(batched, field)), np.asarray(getattr(again, field)))
+    assert np.all(batched.status == again.status)
     for i, (single_problem, padded) in enumerate(zip(problems, unstack_problems(batch), strict=True)):
         for problem in (single_problem, padded) if i == 2 else (padded,):
             single = ransac(problem, keys[i])
             m = problem.num_measurements
             np.testing.assert_array_equal(np.asarray(single.inliers), np.asarray(batched.inliers[i])[:m])
             assert int(single.num_hypotheses) == int(batched.num_hypotheses[i])
-            assert int(single.status) == int(batched.status[i])
+            assert single.status == jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], batched.status)
             np.testing.assert_allclose(np.asarray(single.x), np.asarray(batched.x[i]), rtol=1e-9, atol=1e-12)
     assert not np.asarray(batched.inliers[2])[280:].any()  # padding is never in a consensus set
 
@@ -92,7 +94,7 @@ def test_adaptive_stopping_draws_fewer_hypotheses_on_clean_data():
     dirty = _scene(6, 0.7)
     clean_result, _ = ransac_homography(clean.src, clean.dst, DELTA, seed=0)
     dirty_result, _ = ransac_homography(dirty.src, dirty.dst, DELTA, seed=0)
-    assert clean_result.status_name == dirty_result.status_name == "converged"
+    assert clean_result.status == RANSAC.converged and dirty_result.status == RANSAC.converged
     assert int(clean_result.num_hypotheses) < int(dirty_result.num_hypotheses)
     assert int(clean_result.num_hypotheses) <= 256
     # the stop is the rule N = log(1 - p) / log(1 - w^s) at the final ratio, drawn in chunks of 64
@@ -109,7 +111,7 @@ def test_hypotheses_needed_formula():
 def test_ransac_triangulation_finds_planted_point():
     scene = triangulation_scene(2, num_cameras=20, outlier_fraction=0.4)
     result, problem = ransac_triangulation(scene.cameras, scene.points, DELTA, seed=0)
-    assert result.status_name == "converged"
+    assert result.status == RANSAC.converged
     assert np.linalg.norm(np.asarray(result.model) - scene.X_true) < 0.02  # cameras at distance 5, 1 px noise
     np.testing.assert_array_equal(np.asarray(result.inliers), ~scene.is_outlier)
     assert np.all(np.asarray(residuals(problem, result.x))[~scene.is_outlier] <= DELTA)
@@ -119,7 +121,7 @@ def test_ransac_triangulation_finds_planted_point():
 def test_pipeline_final_set_certified_and_stages_consistent(method):
     scene = _scene(7, 0.7)
     run = ransac_homography_pipeline(scene.src, scene.dst, DELTA, method=method, backend="exact", seed=0)
-    assert run.status == "certified" and run.certified and run.removal.certified
+    assert run.status == RESULTS.certified and run.certified and run.removal.certified
     if method == "iterated-dual":
         assert all(c.valid for c in run.removal.certificates)
     assert run.stage.shape == (M,) and set(np.unique(run.stage)) <= set(STAGES)

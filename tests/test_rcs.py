@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host, resolve_backend
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host, resolve_backend
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
@@ -18,7 +18,7 @@ from dualoutlier_jax.solvers.ipm import REFINE_SHARE, IPMBackend, _NormalSolver,
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, standard_form
 from dualoutlier_jax.solvers.rcs_ipm import Rows, apply_A, apply_AT, iterate, measures, normal_solver, start
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("cvxpy")
@@ -223,7 +223,7 @@ def test_iteration_limit_matches_ipm_step_for_step(sfm_problem, program):
     (the host loop's last pass measures the state it does not step from), as the host ``ipm`` does."""
     ours = RCSBackend(max_iterations=3).solve(sfm_problem, program)
     ipm = IPMBackend(max_iterations=3).solve(sfm_problem, program)
-    assert ours.status == ipm.status == Status.ITERATION_LIMIT
+    assert ours.status == ipm.status == RESULTS.iteration_limit
     assert ours.iterations == ipm.iterations == 3
     np.testing.assert_allclose(ours.row_dual, ipm.row_dual, rtol=1e-6, atol=1e-9)
     assert ours.message == ipm.message
@@ -247,7 +247,7 @@ def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_probl
 
     monkeypatch.setattr(rcs_ipm, "iterate", failing_from_the_third)
     solution = rcs_ipm._one_pass(prog, sizes, first, 1e-15, 1e-10, 50, False)
-    assert solution.status == Status.NUMERICAL_ERROR
+    assert solution.status == RESULTS.numerical_error
     assert solution.message == "singular normal matrix at iteration 2"
     assert solution.iterations == 2
     assert calls == [1e-15, 1e-15, 1e-15, 1e-12, 1e-9]
@@ -266,7 +266,7 @@ def test_an_indefinite_normal_matrix_is_reported_singular(sfm_problem):
     for reg in (1e-15, 1e-12, 1e-9):
         assert not bool(iterate(prog, sizes, state, reg, 1e-10, False)[2])
     solution = rcs_ipm._one_pass(prog, sizes, state, 1e-15, 1e-10, 50, False)
-    assert solution.status == Status.NUMERICAL_ERROR
+    assert solution.status == RESULTS.numerical_error
     assert solution.message == "singular normal matrix at iteration 0"
     np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(state.y.obs))
 
@@ -289,7 +289,7 @@ def test_auto_camera_solver_is_cholesky_up_to_the_threshold_and_cg_beyond(sfm_pr
     cg = RCSBackend(camera_solver="cg").solve(sfm_problem, "l1")
     cholesky = RCSBackend(camera_solver="cholesky").solve(sfm_problem, "l1")
     assert used == ["cholesky", "cg", "cg", "cholesky"]
-    assert at.status == beyond.status == 0
+    assert at.status == RESULTS.optimal and beyond.status == RESULTS.optimal
     np.testing.assert_array_equal(at.row_dual, cholesky.row_dual)
     np.testing.assert_array_equal(beyond.row_dual, cg.row_dual)
 
@@ -306,7 +306,7 @@ def test_programs_match_ipm_and_highs(sfm_problem, program, camera_solver):
     ours = RCSBackend(camera_solver=camera_solver).solve(sfm_problem, program)
     ipm = IPMBackend().solve(sfm_problem, program)
     exact = ExactBackend().solve(sfm_problem, program)
-    assert ours.status == 0 and ours.interior_duals
+    assert ours.status == RESULTS.optimal and ours.interior_duals
     assert relative(ours.value, ipm.value) <= 1e-8
     assert relative(ours.value, exact.value) <= 1e-8
     assert ours.iterations == ipm.iterations  # the same method, step for step
@@ -327,7 +327,7 @@ def test_weights_active_and_slack_lower_match_ipm(sfm_problem):
     ]
     for program, kwargs in cases:
         ours, ipm = RCS.solve(sfm_problem, program, **kwargs), IPMBackend().solve(sfm_problem, program, **kwargs)
-        assert ours.status == 0 and ipm.status == 0
+        assert ours.status == RESULTS.optimal and ipm.status == RESULTS.optimal
         assert relative(ours.value, ipm.value) <= 1e-8, (program, kwargs.keys())
         if "active" in kwargs:
             assert np.all(ours.row_dual[~active] == 0) and np.all(ours.row_slack[~active] == 0)
@@ -337,7 +337,7 @@ def test_weights_active_and_slack_lower_match_ipm(sfm_problem):
 def test_both_algorithms_remove_what_ipm_and_highs_remove(sfm_problem, camera_solver):
     for algorithm in (l1_host, iterated_dual_host):
         ours = algorithm(sfm_problem, RCSBackend(camera_solver=camera_solver))
-        assert ours.status == RemovalStatus.CERTIFIED, ours.message
+        assert ours.status == RESULTS.certified, ours.message
         assert ours.backend == "rcs"
         np.testing.assert_array_equal(ours.inliers, algorithm(sfm_problem, "ipm").inliers)
         np.testing.assert_array_equal(ours.inliers, algorithm(sfm_problem, ExactBackend()).inliers)
@@ -404,11 +404,11 @@ def test_dinosaur_matches_ipm():
     data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
     ours, ipm = RCS.solve(problem, "l1"), IPMBackend().solve(problem, "l1")
-    assert ours.status == 0 and relative(ours.value, ipm.value) <= 1e-8
+    assert ours.status == RESULTS.optimal and relative(ours.value, ipm.value) <= 1e-8
     for backend in ("ipm", "rcs"):
         alg2, alg1 = l1_host(problem, backend), iterated_dual_host(problem, backend)
         for result in (alg2, alg1):
-            assert result.status == RemovalStatus.CERTIFIED, (backend, result.message)
+            assert result.status == RESULTS.certified, (backend, result.message)
         assert 100 <= alg2.n_removed <= 120  # the exact optimum removes 108 (experiments/results/table2)
         assert all(c.valid for c in alg1.certificates)
         assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
@@ -427,6 +427,7 @@ from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.sharding import device_mesh
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, shard_program, standard_form
+from dualoutlier_jax.status import to_json
 from dualoutlier_jax.synthetic import known_rotation_scene
 
 scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
@@ -439,11 +440,12 @@ prog, _ = standard_form(problem_layout(problem), "l1", coef, rhs, np.ones(rows),
 report = {"devices": len(jax.devices()), "shards": len(shard_program(prog, mesh).coef.sharding.device_set)}
 for program in ("l1", "feasibility"):
     b = four.solve(problem, program)
-    report[program] = {"value": b.value, "x": b.x.tolist(), "row_dual": b.row_dual.tolist(), "status": int(b.status)}
+    report[program] = {"value": b.value, "x": b.x.tolist(), "row_dual": b.row_dual.tolist(),
+                       "status": to_json(b.status)}
 for name, algorithm in (("alg2", l1_host), ("alg1", iterated_dual_host)):
     b = algorithm(problem, four)
     report[name] = {"inliers": b.inliers.tolist(), "steps": [list(map(int, r)) for r in b.removed_per_iteration],
-                    "status": b.status.value}
+                    "status": to_json(b.status)}
 print("REPORT" + json.dumps(report))
 """
 
@@ -464,7 +466,7 @@ def test_sharded_over_four_devices_equals_one_device(sfm_problem):
     assert report["devices"] == 4 and report["shards"] == 4
     for program in ("l1", "feasibility"):
         one, four = RCS.solve(sfm_problem, program), report[program]
-        assert four["status"] == 0
+        assert four["status"] == "optimal"
         assert relative(four["value"], one.value) <= 1e-10
         np.testing.assert_allclose(four["x"], one.x, atol=1e-6)
         np.testing.assert_allclose(four["row_dual"], one.row_dual, atol=1e-6)

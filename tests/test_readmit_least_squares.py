@@ -19,6 +19,7 @@ from dualoutlier_jax.refine import refine_structure_and_motion
 from dualoutlier_jax.sfm import ReadmitSettings, l1_readmit
 from dualoutlier_jax.sfm import readmit as R
 from dualoutlier_jax.sfm.tracks import track_batch
+from dualoutlier_jax.status import RESULTS
 
 
 @pytest.fixture(scope="module")
@@ -179,7 +180,7 @@ def test_pair_seeds_keep_the_good_observations(sequence):
     without = l1_readmit(problem, "ipm", ReadmitSettings(pairs=0, criterion="max-residual"))
     with_pairs = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
     for result in (without, with_pairs):
-        assert result.status.value == "certified", result.message
+        assert result.status == RESULTS.certified, result.message
     recall0, lost0 = _rates(without.inliers, planted)
     recall1, lost1 = _rates(with_pairs.inliers, planted)
     assert with_pairs.stages["readmission"]["seeded_tracks"] > 0
@@ -207,7 +208,7 @@ def test_least_squares_criterion_removes_near_mismatches():
     loose = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
     strict = l1_readmit(problem, "ipm")  # the default: least squares
     for result in (loose, strict):
-        assert result.status.value == "certified", result.message
+        assert result.status == RESULTS.certified, result.message
     assert "least_squares" in strict.stages and "least_squares" not in loose.stages
     recall_loose, lost_loose = _rates(loose.inliers, planted)
     recall_strict, lost_strict = _rates(strict.inliers, planted)

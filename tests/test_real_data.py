@@ -5,10 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.io import load_dinosaur, load_homogr_model, load_homogr_pair
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
+from dualoutlier_jax.status import RESULTS
 
 pytest.importorskip("cvxpy")
 from dualoutlier_jax.reference import ExactBackend  # noqa: E402
@@ -27,7 +28,7 @@ def test_dinosaur_l1_exact():
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
     backend = ExactBackend(lp_options=(("solver", "ipm"),))  # L1 needs no vertex duals; IPM is faster here
     result = l1_host(problem, backend)
-    assert result.status == RemovalStatus.CERTIFIED, result.message
+    assert result.status == RESULTS.certified, result.message
     assert 50 <= result.n_removed <= 300
     assert result.max_inlier_residual <= 5.0 * (1 + 1e-6)
 
@@ -43,7 +44,7 @@ def test_homogr_pairs_certified(scene):
     truth = np.max(np.abs(proj[:, :2] / proj[:, 2:] - dst), axis=1) <= 5.0
     for run in (l1_host, iterated_dual_host):
         result = run(problem, "exact")
-        assert result.status == RemovalStatus.CERTIFIED, result.message
+        assert result.status == RESULTS.certified, result.message
         assert result.max_inlier_residual <= 5.0 * (1 + 1e-6)
         if run is iterated_dual_host:
             assert all(len(r) <= 9 for r in result.removed_per_iteration)

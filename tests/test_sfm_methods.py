@@ -9,7 +9,7 @@ import pytest
 from dualoutlier_jax.cli import main
 from dualoutlier_jax.pipeline import METHODS, TimeCappedBackend, compare_methods
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import known_rotation_scene
 
 pytest.importorskip("cvxpy")
@@ -56,7 +56,7 @@ def _exact_feasibility_value(scene, inliers) -> float:
 
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, DELTA)
     solution = ExactBackend().solve(problem, "feasibility", active=np.asarray(inliers, bool))
-    assert solution.status == Status.OPTIMAL
+    assert solution.status == RESULTS.optimal
     return float(solution.value) / float(problem.delta)
 
 

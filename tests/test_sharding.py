@@ -26,12 +26,12 @@ FOUR_DEVICES = textwrap.dedent(
     from jax.sharding import NamedSharding, PartitionSpec as P
     import dualoutlier_jax
     from dualoutlier_jax import sharding
-    from dualoutlier_jax.algorithms.status import status_names
     from dualoutlier_jax.problems.fractional import stack_problems
     from dualoutlier_jax.problems.homography import homography_problem
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.solvers.operators import adjoint, build_operator, forward
     from dualoutlier_jax.solvers.backend import PDHGBackend
+    from dualoutlier_jax.status import to_json
     from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
 
     report = {"devices": len(jax.devices())}
@@ -57,7 +57,7 @@ FOUR_DEVICES = textwrap.dedent(
             "same_inliers": bool(np.array_equal(one.inliers, many.inliers)),
             "same_removed_at": bool(np.array_equal(one.removed_at, many.removed_at)),
             "same_status": bool(np.array_equal(one.status._value, many.status._value)),
-            "certified": status_names(many.status)[:count],
+            "certified": bool(np.all((many.status == dualoutlier_jax.RESULTS.certified)[:count])),
         }
 
     scene = known_rotation_scene(0, num_cameras=5, num_points=30)
@@ -93,7 +93,7 @@ FOUR_DEVICES = textwrap.dedent(
             "x_diff": float(np.max(np.abs(a.x - b.x))),
             "x_size": float(np.max(np.abs(a.x))),
             "value_diff": abs(a.value - b.value),
-            "status": [int(a.status), int(b.status)],
+            "status": [to_json(a.status), to_json(b.status)],
             "iterations": [a.iterations, b.iterations],
             "inliers_equal": bool(np.array_equal(a.measurement_slack[: problem.num_measurements] > 1e-9,
                                                  b.measurement_slack[: problem.num_measurements] > 1e-9)),
@@ -122,7 +122,7 @@ def test_traced_batch_on_a_mesh_equals_one_device(four_device_report, name):
     assert case["count"] == 6 and case["padded"] == 8 and case["shards"] == 4
     assert case["same_inliers"] and case["same_removed_at"] and case["same_status"]
     assert case["x_diff"] <= 1e-12
-    assert case["certified"] == ["certified"] * 6
+    assert case["certified"]
 
 
 def test_known_rotation_operator_sharded_over_observations(four_device_report):

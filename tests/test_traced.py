@@ -13,7 +13,6 @@ import pytest
 
 import dualoutlier_jax as dj
 import dualoutlier_jax.problems.fractional
-from dualoutlier_jax.algorithms.status import status_names
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene
 
 pytest.importorskip("cvxpy")
@@ -33,8 +32,10 @@ def _exact(seed: int, norm: str, method: str, num_points: int = 100):
     return run(_problem(seed, norm, num_points), "exact")
 
 
-def _names(removal) -> list[str]:
-    return status_names(jax.device_get(removal.status))
+def _is(removal, *members) -> bool:
+    """Whether the (unbatched) status of ``removal`` is one of ``members``."""
+    status = jax.device_get(removal.status)
+    return any(bool(status == member) for member in members)
 
 
 @pytest.mark.parametrize("norm", ["linf", "l2"])
@@ -42,7 +43,7 @@ def test_l1_matches_the_exact_backend(norm):
     for seed in SEEDS:
         removal = jax.device_get(dj.l1(_problem(seed, norm)))
         exact = _exact(seed, norm, "l1")
-        assert _names(removal) == ["certified"]
+        assert _is(removal, dj.RESULTS.certified)
         np.testing.assert_array_equal(removal.inliers, exact.inliers)
         assert float(removal.max_inlier_residual) <= 5.0 * (1 + 1e-6)
         np.testing.assert_allclose(float(removal.value), _exact_value(seed, norm), rtol=1e-7)
@@ -62,7 +63,7 @@ def test_iterated_dual_matches_the_exact_backend_lp():
         problem = _problem(seed)
         removal = jax.device_get(dj.iterated_dual(problem))
         exact = _exact(seed, "linf", "iterated-dual")
-        assert _names(removal) == ["certified"]
+        assert _is(removal, dj.RESULTS.certified)
         np.testing.assert_array_equal(removal.inliers, exact.inliers)
         check = dj.certify(problem, removal)
         assert check.valid, check.message
@@ -80,7 +81,7 @@ def test_iterated_dual_retries_a_program_whose_warm_finish_gives_up():
     removal = jax.device_get(dj.iterated_dual(problem, dj.PDHG(warm_finish_pivots=1)))
     default = jax.device_get(dj.iterated_dual(problem))
     exact = _exact(0, "linf", "iterated-dual")
-    assert _names(removal) == ["certified"] and int(removal.iterations) > int(default.iterations)
+    assert _is(removal, dj.RESULTS.certified) and int(removal.iterations) > int(default.iterations)
     assert int(removal.n_programs) > int(default.n_programs)  # each retry is a program
     check = dj.certify(problem, removal)
     assert check.valid, check.message
@@ -91,7 +92,7 @@ def test_iterated_dual_matches_the_exact_backend_socp():
     problem = _problem(1, "l2", num_points=60)
     removal = jax.device_get(dj.iterated_dual(problem))
     exact = dj.iterated_dual_host(problem, "exact")
-    assert _names(removal) == ["certified"]
+    assert _is(removal, dj.RESULTS.certified)
     np.testing.assert_array_equal(removal.inliers, exact.inliers)
     check = dj.certify(problem, removal)
     assert check.valid, check.message
@@ -118,7 +119,7 @@ def test_jit_vmap_map_and_one_by_one_agree(method):
         exact = _exact(i, "linf", method.replace("_", "-"), sizes[i])
         np.testing.assert_array_equal(alone.inliers[:m], exact.inliers)
         np.testing.assert_allclose(vmapped.x[i], alone.x, rtol=1e-9, atol=1e-12)
-    assert status_names(vmapped.status) == ["certified"] * 3 == status_names(mapped.status)
+    assert np.all(vmapped.status == dj.RESULTS.certified) and np.all(mapped.status == dj.RESULTS.certified)
     assert all(check.valid for check in dj.certify(batch, mapped))
 
 
@@ -144,12 +145,12 @@ def test_a_finish_that_gives_up_says_so_and_the_host_entry_point_recovers(monkey
 
     def refuse(*args, **kwargs):
         finish = real(*args, **kwargs)
-        return finish._replace(ok=jnp.zeros((), bool), reason=jnp.asarray(int(dj.Status.PIVOT_CAP), jnp.int32))
+        return finish._replace(ok=jnp.zeros((), bool), reason=dj.FINISH.pivot_cap)
 
     monkeypatch.setattr(traced_module, "l1_vertex_finish", refuse)
     solver = dj.PDHG(check_every=32)  # settings of its own: a fresh trace, which sees the refusing finish
     removal = jax.device_get(dj.l1(_problem(0), solver))
-    assert _names(removal) == ["finish_failed"] and removal.iterations > 0
+    assert _is(removal, dj.RESULTS.finish_failed) and removal.iterations > 0
     result = dj.remove_outliers(_problem(0), "l1", solver=solver)
     assert result.certified and "re-solved on the host" in result.message
     np.testing.assert_array_equal(result.inliers, _exact(0, "linf", "l1").inliers)
@@ -158,24 +159,24 @@ def test_a_finish_that_gives_up_says_so_and_the_host_entry_point_recovers(monkey
 def test_program_limit_keeps_the_certified_removals():
     problem = _problem(0)
     removal = jax.device_get(dj.iterated_dual(problem, max_programs=3))
-    assert _names(removal) == ["program_limit"] and int(removal.n_programs) == 3
+    assert removal.status == dj.RESULTS.iteration_limit and int(removal.n_programs) == 3
     check = dj.certify(problem, removal)
     assert check.certificates and all(c.valid for c in check.certificates)
     result = dj.remove_outliers(problem, "iterated-dual", max_programs=3)
-    assert result.status == dj.RemovalStatus.ITERATION_LIMIT
+    assert result.status == dj.RESULTS.iteration_limit
 
 
 def test_invalid_input_is_a_status_under_a_trace():
     problem = _problem(0)
     bad = eqx.tree_at(lambda p: p.A, problem, problem.A.at[3, 0, 0].set(jnp.nan))
-    assert _names(dj.l1(bad)) == ["invalid_input"]  # dj.l1 is jitted: the check runs inside the trace
+    assert _is(dj.l1(bad), dj.RESULTS.invalid_input)  # dj.l1 is jitted: the check runs inside the trace
 
 
 def test_a_block_sparse_problem_is_approximate_and_the_entry_point_goes_to_the_host():
     scene = known_rotation_scene(0, num_cameras=4, num_points=30)
     problem = dj.known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
     removal = dj.l1(problem, dj.PDHG(max_iterations=256))
-    assert _names(removal)[0] in ("approximate", "inliers_not_certified")
+    assert _is(removal, dj.RESULTS.approximate, dj.RESULTS.inliers_not_certified)
     result = dj.remove_outliers(problem, "l1", backend="ipm")
     assert result.certified and result.backend == "ipm"
 
@@ -208,4 +209,4 @@ def test_weighted_l1_matches_the_exact_backend():
     weighted = jax.device_get(dj.l1(problem, weights=weights))
     exact = dj.l1_host(problem, "exact", weights=weights)
     np.testing.assert_array_equal(weighted.inliers, exact.inliers)
-    assert _names(weighted) == ["certified"]
+    assert _is(weighted, dj.RESULTS.certified)

@@ -30,14 +30,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, iterated_linf, l1_host
+from dualoutlier_jax.algorithms import iterated_dual_host, iterated_linf, l1_host
 from dualoutlier_jax.problems.fractional import make_problem, stack_problems, with_dtype, with_mask
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.triangulation import triangulation_1d_problem, triangulation_problem
 from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.pdhg import pdhg_core
-from dualoutlier_jax.solvers.results import Status
+from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import known_rotation_scene, paper_homography_scene, triangulation_scene
 
 pytest.importorskip("cvxpy")
@@ -180,7 +180,7 @@ def test_camera_centre_at_the_point_is_never_certified_with_zero_depth():
             assert result.feasibility.min_denominator > 0
             assert np.all(np.isfinite(result.max_inlier_residual))
         else:
-            assert result.status == RemovalStatus.NOT_CERTIFIED
+            assert result.status == RESULTS.not_certified
             assert "denominator" in result.message or "exceeds delta" in result.message
 
 
@@ -243,13 +243,13 @@ def test_nan_inside_the_pdhg_loop_stops_with_numerical_error(scene):
     problem = poisoned(homography_problem(scene.src, scene.dst, 5.0))
     m = problem.num_measurements
     out = pdhg_core(problem, jnp.ones(m, bool), jnp.ones(m), jnp.zeros(8), jnp.zeros((m, 4)), 1e-8, 20000, program="l1")
-    assert int(out.status) == int(Status.NUMERICAL_ERROR)
+    assert out.status == RESULTS.numerical_error
     assert int(out.iterations) == 64  # stopped at the first check, not at the cap
     solution = PDHGBackend().solve(problem, "l1")
-    assert solution.status == Status.NUMERICAL_ERROR
+    assert solution.status == RESULTS.numerical_error
     result = l1_host(problem, PDHGBackend())
-    assert result.status == RemovalStatus.SOLVER_FAILED
-    assert "NUMERICAL_ERROR" in result.message and not result.inliers.any()
+    assert result.status == RESULTS.solver_failed
+    assert "numerical_error" in result.message and not result.inliers.any()
 
 
 def test_float32_overflow_is_rerun_in_float64():
@@ -271,10 +271,10 @@ def test_iteration_limit_reaches_the_algorithms(scene):
     problem = homography_problem(scene.src, scene.dst, 5.0)
     backend = PDHGBackend(finish=False, max_iterations=64, tol=1e-12)
     result = l1_host(problem, backend)
-    assert result.status == RemovalStatus.SOLVER_FAILED
-    assert "ITERATION_LIMIT" in result.message
+    assert result.status == RESULTS.solver_failed
+    assert "iteration_limit" in result.message
     first = iterated_dual_host(problem, backend)
-    assert first.status == RemovalStatus.SOLVER_FAILED and "ITERATION_LIMIT" in first.message
+    assert first.status == RESULTS.solver_failed and "iteration_limit" in first.message
 
 
 class ShiftedX:
@@ -302,10 +302,10 @@ class PermutedDuals:
 def test_failed_certificates_are_reported(scene):
     problem = homography_problem(scene.src, scene.dst, 5.0)
     result = l1_host(problem, ShiftedX())
-    assert result.status == RemovalStatus.NOT_CERTIFIED
+    assert result.status == RESULTS.not_certified
     assert "exceeds delta" in result.message
     result = iterated_dual_host(problem, PermutedDuals(), max_iterations=3)
-    assert result.status != RemovalStatus.CERTIFIED and result.message
+    assert result.status != RESULTS.certified and result.message
     assert result.certificates and not any(c.valid for c in result.certificates)
 
 

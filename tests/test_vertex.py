@@ -25,9 +25,9 @@ from dualoutlier_jax.solvers.finish.compiled_lp import (
 )
 from dualoutlier_jax.solvers.operators import rows_per_measurement
 from dualoutlier_jax.solvers.pdhg import pdhg_core
-from dualoutlier_jax.solvers.results import Status
 from dualoutlier_jax.solvers.settings import PDHG
 from dualoutlier_jax.solvers.traced import feasibility_program, l1_program
+from dualoutlier_jax.status import FINISH, RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene
 
 pytest.importorskip("highspy")
@@ -105,7 +105,7 @@ def test_paper_homographies_from_pdhg_points_match_highs(seed):
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
     else:
-        assert int(finish.reason) > 0 and Status(int(finish.reason)).message
+        assert finish.reason != FINISH.none and FINISH[finish.reason]
 
 
 def test_most_paper_homographies_finish_compiled():
@@ -117,7 +117,7 @@ def test_most_paper_homographies_finish_compiled():
         active, weights = np.ones(m, bool), np.ones(m)
         finish = l1_vertex_finish(problem, active, weights, pdhg_point(problem, active, weights))
         oks.append(bool(finish.ok))
-        assert bool(finish.ok) == (int(finish.reason) == 0)
+        assert bool(finish.ok) == bool(finish.reason == FINISH.none)
     assert sum(oks) >= 17, oks
 
 
@@ -133,7 +133,7 @@ def test_weights_inactive_measurements_and_any_start(seed, start):
     x0 = {"truth": x_true, "rough": x_true + 0.05 * rng.normal(size=x_true.size), "zero": np.zeros(x_true.size)}
     finish = l1_vertex_finish(problem, active, weights, x0[start])
     if start != "zero":
-        assert bool(finish.ok), Status(int(finish.reason)).message
+        assert bool(finish.ok), FINISH[finish.reason]
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
 
@@ -147,7 +147,7 @@ def test_duplicate_rows_are_certified_or_given_up():
     if bool(finish.ok):
         check_certified(problem, active, weights, finish)
     else:
-        assert Status(int(finish.reason)).message == "degenerate pivots stalled"
+        assert finish.reason == FINISH.degenerate_stall
     solution = PDHGBackend().solve(problem, "l1")  # through the host fallback, which merges duplicates
     assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
 
@@ -160,7 +160,7 @@ def test_pivot_cap_and_round_cap_give_up_with_a_reason():
     full = l1_vertex_finish(problem, active, weights, x0)
     assert bool(full.ok) and int(full.pivots) > problem.n  # it needs pivots beyond the crash
     capped = l1_vertex_finish(problem, active, weights, x0, 0)
-    assert not bool(capped.ok) and Status(int(capped.reason)).message == "pivot cap reached"
+    assert not bool(capped.ok) and capped.reason == FINISH.pivot_cap
 
 
 def test_round_cap_gives_up_with_a_reason():
@@ -179,7 +179,7 @@ def test_round_cap_gives_up_with_a_reason():
     else:
         pytest.fail("no seed needed more than one working set")
     one_round = l1_vertex_finish(problem, active, weights, x0, 200, 1)
-    assert not bool(one_round.ok) and Status(int(one_round.reason)).message == "working-set rounds exhausted"
+    assert not bool(one_round.ok) and one_round.reason == FINISH.working_sets_exhausted
 
 
 def test_vmap_over_a_padded_batch_equals_each_problem_alone():
@@ -213,7 +213,8 @@ def test_vmap_lanes_that_give_up_do_not_disturb_the_others():
     for i, member in enumerate(unstack_problems(batch)):
         alone = l1_vertex_finish(member, active[i], weights[i], x0[i])
         for other in (vmapped, mapped):
-            assert bool(other.ok[i]) == bool(alone.ok) and int(other.reason[i]) == int(alone.reason)
+            assert bool(other.ok[i]) == bool(alone.ok)
+            assert jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], other.reason) == alone.reason
             np.testing.assert_allclose(np.asarray(other.x[i]), np.asarray(alone.x), rtol=1e-12, atol=1e-12)
         if bool(alone.ok):
             check_certified(member, active[i], weights[i], alone)
@@ -236,15 +237,16 @@ def test_traced_programs_finish_as_the_host_does():
 
 def test_a_warm_finish_that_gives_up_reports_its_own_reason():
     """A warm-started feasibility program runs no PDHG; where its finish gives up (here: one pivot allowed), the
-    status is the finish's reason (the pivot cap), not PDHG's iteration limit; with pivots enough it certifies."""
+    status is ``finish_failed`` with the finish's reason (the pivot cap), not PDHG's iteration limit; with pivots
+    enough it certifies."""
     problem = homography(0, num_points=300)
     mask = np.asarray(problem.mask)
     x0 = jnp.ones(problem.n)
     capped = jax.device_get(feasibility_program(problem, mask, x0, False, PDHG(warm_finish_pivots=1)))
     assert not bool(capped.exact) and int(capped.iterations) == 0
-    assert int(capped.status) == int(Status.PIVOT_CAP)
+    assert capped.status == RESULTS.finish_failed and capped.reason == FINISH.pivot_cap
     enough = jax.device_get(feasibility_program(problem, mask, x0, False, PDHG(warm_finish_pivots=1000)))
-    assert bool(enough.exact) and int(enough.status) == int(Status.OPTIMAL)
+    assert bool(enough.exact) and enough.status == RESULTS.optimal and enough.reason == FINISH.none
 
 
 def test_float32_batch_finish_uses_the_float64_weights():
@@ -284,12 +286,13 @@ def test_degenerate_integer_data_stream_is_never_wrong():
         problem = make_problem(A, b, np.zeros((m, n)), np.ones(m), delta=1.0, norm="linf", kind="test")
         active, weights = np.ones(m, bool), np.ones(m)
         finish = l1_vertex_finish(problem, active, weights, rng.integers(-1, 2, size=n).astype(float))
-        reasons.append(Status(int(finish.reason)))
+        reasons.append(finish.reason)
         if bool(finish.ok):
             check_certified(problem, active, weights, finish)
         solution = PDHGBackend().solve(problem, "l1")
         assert solution.value == pytest.approx(highs_value(*rows_and_weights(problem, active, weights)), rel=1e-9)
-    assert set(reasons) <= {Status.OPTIMAL, Status.DEGENERATE_STALL} and Status.OPTIMAL in reasons, reasons
+    assert all(bool(r == FINISH.none) or bool(r == FINISH.degenerate_stall) for r in reasons), reasons
+    assert any(bool(r == FINISH.none) for r in reasons), reasons
 
 
 def highs_feasibility_value(G, g, u):
@@ -328,7 +331,7 @@ def test_feasibility_finish_matches_highs(seed, start):
         x0 = PDHGBackend().solve(problem, "feasibility", active=active).x
         x0 = x0 + 1e-3 * np.random.default_rng(seed).normal(size=problem.n)
     finish = feasibility_vertex_finish(problem, active, x0)
-    assert bool(finish.ok), Status(int(finish.reason)).message
+    assert bool(finish.ok), FINISH[finish.reason]
     check_feasibility_certified(problem, active, finish)
 
 

@@ -137,11 +137,11 @@ class ExactBackend:
                 message = ""
             except Exception as error:  # cvxpy raises SolverError and others; report, do not crash
                 message = f"{type(error).__name__}: {error}"
-            if prog.status == "optimal":
+            if prog.status == cp.OPTIMAL:
                 break
         seconds = time.perf_counter() - start
-        status = RESULTS.optimal if prog.status == "optimal" else RESULTS.solver_failed
-        if prog.status == "optimal_inaccurate":
+        status = RESULTS.optimal if prog.status == cp.OPTIMAL else RESULTS.solver_failed
+        if prog.status == cp.OPTIMAL_INACCURATE:
             status = RESULTS.numerical_error
         if x.value is None:
             nan = np.full(problem.n, np.nan)
