@@ -55,7 +55,7 @@ class SfmResult(NamedTuple):
 
 class TimeCappedBackend:
     """A backend that stops solving after a wall-time budget: every ``solve`` called once ``seconds`` have
-    passed since the first one returns at once with status ``ITERATION_LIMIT`` and a message naming the cap,
+    passed since the first one returns at once with status ``iteration_limit`` and a message naming the cap,
     so the algorithm stops with ``solver_failed`` and keeps what it removed so far (the partial progress).
 
     Attributes:

@@ -201,12 +201,12 @@ def solve_standard_form(
     A first pass takes long separate primal and dual steps (``STEP_FRACTION``). On nearly degenerate programs
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
     ``A y = b`` needs while ``mu`` still falls, and the primal residual (or with it the gap) stops decreasing:
-    the pass is then stopped as stalled (see :func:`stalled`; ``NUMERICAL_ERROR``, as for a singular normal
+    the pass is then stopped as stalled (see :func:`stalled`; ``numerical_error``, as for a singular normal
     matrix), and unless it already reached ``acceptable_tol`` a second, cautious pass (one step length for both
     sides, half the way to the boundary, products kept above 0.1 of their mean) starts over with the iterations
-    left. The better pass is returned: ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol``
-    after a stall (the message then says so and names both passes); ``NUMERICAL_ERROR`` after a stall that
-    neither pass overcame; ``ITERATION_LIMIT`` when the first pass used every iteration without stalling. ``A``
+    left. The better pass is returned: ``optimal`` when its measures are ``<= tol``, or ``<= acceptable_tol``
+    after a stall (the message then says so and names both passes); ``numerical_error`` after a stall that
+    neither pass overcame; ``iteration_limit`` when the first pass used every iteration without stalling. ``A``
     must have no all-zero row; ``upper`` must be positive (``inf`` allowed).
     """
     upper = np.asarray(upper, np.float64)
@@ -233,14 +233,14 @@ def combine_passes(run_pass, *, tol: float, acceptable_tol: float, max_iteration
     """The two-pass policy and status rule of :func:`solve_standard_form`, for any implementation of a pass.
 
     ``run_pass(cautious, iterations)`` runs one predictor-corrector pass from the standard start with at most
-    ``iterations`` iterations and returns its :class:`StandardFormSolution` (``NUMERICAL_ERROR`` when it stalled,
-    met a singular normal matrix or a non-finite iterate; ``ITERATION_LIMIT`` when it used every iteration). The
+    ``iterations`` iterations and returns its :class:`StandardFormSolution` (``numerical_error`` when it stalled,
+    met a singular normal matrix or a non-finite iterate; ``iteration_limit`` when it used every iteration). The
     cautious pass runs after a stall short of ``acceptable_tol``; the better pass is returned with the statuses and
     messages described in :func:`solve_standard_form` and ``iterations`` counting both passes.
     """
     first = run_pass(False, max_iterations)
     passes, used = [first], first.iterations
-    # NUMERICAL_ERROR: stalled, a singular normal matrix or a non-finite iterate; ITERATION_LIMIT is final.
+    # numerical_error: stalled, a singular normal matrix or a non-finite iterate; iteration_limit is final.
     first_stalled = bool(first.status == RESULTS.numerical_error)
     if first_stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
         passes.append(run_pass(True, max_iterations - used))
@@ -476,9 +476,9 @@ class IPMBackend:
 
     Attributes:
         tol: relative primal residual, dual residual and gap at which it stops.
-        acceptable_tol: the same measures accepted as ``OPTIMAL`` when both passes stall short of ``tol``
+        acceptable_tol: the same measures accepted as ``optimal`` when both passes stall short of ``tol``
             (the solution's message then gives the accuracy reached).
-        max_iterations: interior-point iterations (both passes together) before ``ITERATION_LIMIT``.
+        max_iterations: interior-point iterations (both passes together) before ``iteration_limit``.
         regularisation: relative diagonal regularisation of the normal matrix.
     """
 
