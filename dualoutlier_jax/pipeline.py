@@ -24,7 +24,8 @@ from .problems.rows import rows_per_measurement
 from .refine import StructureRefineResult, refine_structure_and_motion, triangulate_linear
 from .sfm.readmit import l1_readmit
 from .solvers.precision import require_x64
-from .solvers.results import ProgramSolution, Status, failed_solution
+from .solvers.results import ProgramSolution, failed_solution
+from .status import RESULTS, to_json
 
 METHODS = ("l1", "iterated-dual", "linf-bisection", "linf-gugat", "l1-readmit")
 
@@ -54,7 +55,7 @@ class SfmResult(NamedTuple):
 
 class TimeCappedBackend:
     """A backend that stops solving after a wall-time budget: every ``solve`` called once ``seconds`` have
-    passed since the first one returns at once with status ``ITERATION_LIMIT`` and a message naming the cap,
+    passed since the first one returns at once with status ``iteration_limit`` and a message naming the cap,
     so the algorithm stops with ``solver_failed`` and keeps what it removed so far (the partial progress).
 
     Attributes:
@@ -99,7 +100,7 @@ def _stopped_solution(problem, message: str) -> ProgramSolution:
     m, k = problem.num_measurements, problem.measurement_dim
     r = rows_per_measurement(problem)
     nan = np.full(problem.n, np.nan)
-    return failed_solution(nan, Status.ITERATION_LIMIT, 0.0, message, m=m, r=r, k=k)._replace(iterations=0)
+    return failed_solution(nan, RESULTS.iteration_limit, 0.0, message, m=m, r=r, k=k)._replace(iterations=0)
 
 
 def run_method(problem, method: str, backend):
@@ -310,7 +311,7 @@ def compare_methods(
             "ba_seconds": float(result.ba_seconds),
             "ba_converged": bool(result.ba_converged),
             "total_seconds": time.perf_counter() - started,
-            "status": removal.status.value,
+            "status": to_json(removal.status),
             "certified": bool(removal.certified),
             "capped": bool(getattr(backend, "capped", False)),
             "message": removal.message,

@@ -37,6 +37,7 @@ def worker(observations: int, low: int, high: int, seed: int) -> dict:
     from dualoutlier_jax.problems.known_rotation import known_rotation_problem
     from dualoutlier_jax.solvers import schur
     from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout
+    from dualoutlier_jax.status import to_json
     from dualoutlier_jax.synthetic import known_rotation_scene
 
     mean = (low + high) / 2
@@ -54,7 +55,7 @@ def worker(observations: int, low: int, high: int, seed: int) -> dict:
         "points": int(scene.points.shape[0]),
         "mean_track_length": float(np.bincount(scene.point_idx).mean()),
         "pairs": int(schur.pair_count(np.asarray(layout.point))),
-        "status": str(solution.status),
+        "status": to_json(solution.status),
         "iterations": int(solution.iterations),
         "first_s": runs[0],
         "warm_s": runs[1],

@@ -4,7 +4,8 @@ both algorithms' removed sets), and problems of nearby sizes sharing the compile
 import numpy as np
 import pytest
 
-from dualoutlier_jax.algorithms import RemovalStatus, iterated_dual_host, l1_host
+from dualoutlier_jax import RESULTS
+from dualoutlier_jax.algorithms import iterated_dual_host, l1_host
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.solvers import rcs, rcs_ipm, schur
 from dualoutlier_jax.solvers.rcs import (
@@ -83,7 +84,7 @@ def assert_same_solution(padded, exact, program):
     maximum leave directions free), and the interior point's rounding moves it along the optimal face (by 1e-6
     here, as ``ipm``'s and ``rcs``'s differ), so ``x`` is held to 1e-5 and its optimality by the value (the largest
     residual at ``x``, computed from it) to 1e-12."""
-    assert padded.status == exact.status == 0
+    assert padded.status == exact.status == RESULTS.optimal
     assert padded.iterations == exact.iterations
     assert abs(padded.value - exact.value) <= 1e-12 * (1 + abs(exact.value))
     assert padded.x.shape == exact.x.shape and padded.row_dual.shape == exact.row_dual.shape
@@ -116,7 +117,7 @@ def test_padded_programs_equal_exact_shapes(problem, program, camera_solver):
 @pytest.mark.parametrize("algorithm", [l1_host, iterated_dual_host], ids=["alg2", "alg1"])
 def test_both_algorithms_remove_the_same_padded_or_not(problem, algorithm):
     padded, exact = algorithm(problem, PADDED), algorithm(problem, EXACT)
-    assert padded.status == exact.status == RemovalStatus.CERTIFIED, padded.message
+    assert padded.status == exact.status == RESULTS.certified, padded.message
     np.testing.assert_array_equal(padded.inliers, exact.inliers)
     assert [list(r) for r in padded.removed_per_iteration] == [list(r) for r in exact.removed_per_iteration]
     assert padded.n_solves == exact.n_solves
@@ -132,9 +133,9 @@ def test_nearby_sizes_share_the_compiled_programs(problem):
     shapes = lambda problem: jax_shapes(problem_layout(problem, buckets=True))  # noqa: E731
     assert shapes(first) == shapes(second)
     compiled = lambda: (rcs_ipm.start._cache_size(), rcs_ipm.iterate._cache_size())  # noqa: E731
-    assert PADDED.solve(first, "l1").status == 0
+    assert PADDED.solve(first, "l1").status == RESULTS.optimal
     before = compiled()
-    assert PADDED.solve(second, "l1").status == 0
+    assert PADDED.solve(second, "l1").status == RESULTS.optimal
     assert compiled() == before
     coef, rhs = program_rows(second)
     rows = rhs.T.shape

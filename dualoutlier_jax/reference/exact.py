@@ -18,7 +18,8 @@ import numpy as np
 
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program, row_positions
-from ..solvers.results import PROGRAMS, ProgramSolution, Status, failed_solution, lp_solution
+from ..solvers.results import PROGRAMS, ProgramSolution, failed_solution, lp_solution
+from ..status import RESULTS
 
 
 def _cvxpy():
@@ -136,12 +137,12 @@ class ExactBackend:
                 message = ""
             except Exception as error:  # cvxpy raises SolverError and others; report, do not crash
                 message = f"{type(error).__name__}: {error}"
-            if prog.status == "optimal":
+            if prog.status == cp.OPTIMAL:
                 break
         seconds = time.perf_counter() - start
-        status = Status.OPTIMAL if prog.status == "optimal" else Status.SOLVER_ERROR
-        if prog.status == "optimal_inaccurate":
-            status = Status.NUMERICAL_ERROR
+        status = RESULTS.optimal if prog.status == cp.OPTIMAL else RESULTS.solver_failed
+        if prog.status == cp.OPTIMAL_INACCURATE:
+            status = RESULTS.numerical_error
         if x.value is None:
             nan = np.full(problem.n, np.nan)
             return failed(problem, nan, status, seconds, message or f"cvxpy status {prog.status}")

@@ -44,7 +44,8 @@ import scipy.sparse.linalg as spla
 
 from ..problems.fractional import Problem, num_rows_per_measurement
 from ..problems.rows import explicit_program, row_positions
-from .results import PROGRAMS, ProgramSolution, Status, lp_solution
+from ..status import RESULTS
+from .results import PROGRAMS, ProgramSolution, lp_solution
 
 
 class StandardFormSolution(NamedTuple):
@@ -53,7 +54,8 @@ class StandardFormSolution(NamedTuple):
     Attributes:
         y: ``(N,)`` primal variables of the standard form (the program's duals).
         multipliers: ``(m,)`` multipliers of ``A y = b`` (the program's primal ``x``).
-        status: :class:`Status` (``OPTIMAL`` when every relative measure is ``<= tol``).
+        status: a :class:`~dualoutlier_jax.status.RESULTS` member (``optimal`` when every relative measure is
+            ``<= tol``).
         iterations: interior-point iterations.
         primal_residual, dual_residual, gap: the relative measures of the termination test at the end.
         message: why the method stopped early (empty when optimal).
@@ -61,7 +63,7 @@ class StandardFormSolution(NamedTuple):
 
     y: np.ndarray
     multipliers: np.ndarray
-    status: Status
+    status: RESULTS
     iterations: int
     primal_residual: float
     dual_residual: float
@@ -199,12 +201,12 @@ def solve_standard_form(
     A first pass takes long separate primal and dual steps (``STEP_FRACTION``). On nearly degenerate programs
     (a tiny ``s*``, near ``gamma*`` in the L-infinity bisection) the normal equations lose the rank that
     ``A y = b`` needs while ``mu`` still falls, and the primal residual (or with it the gap) stops decreasing:
-    the pass is then stopped as stalled (see :func:`stalled`; ``NUMERICAL_ERROR``, as for a singular normal
+    the pass is then stopped as stalled (see :func:`stalled`; ``numerical_error``, as for a singular normal
     matrix), and unless it already reached ``acceptable_tol`` a second, cautious pass (one step length for both
     sides, half the way to the boundary, products kept above 0.1 of their mean) starts over with the iterations
-    left. The better pass is returned: ``OPTIMAL`` when its measures are ``<= tol``, or ``<= acceptable_tol``
-    after a stall (the message then says so and names both passes); ``NUMERICAL_ERROR`` after a stall that
-    neither pass overcame; ``ITERATION_LIMIT`` when the first pass used every iteration without stalling. ``A``
+    left. The better pass is returned: ``optimal`` when its measures are ``<= tol``, or ``<= acceptable_tol``
+    after a stall (the message then says so and names both passes); ``numerical_error`` after a stall that
+    neither pass overcame; ``iteration_limit`` when the first pass used every iteration without stalling. ``A``
     must have no all-zero row; ``upper`` must be positive (``inf`` allowed).
     """
     upper = np.asarray(upper, np.float64)
@@ -231,27 +233,27 @@ def combine_passes(run_pass, *, tol: float, acceptable_tol: float, max_iteration
     """The two-pass policy and status rule of :func:`solve_standard_form`, for any implementation of a pass.
 
     ``run_pass(cautious, iterations)`` runs one predictor-corrector pass from the standard start with at most
-    ``iterations`` iterations and returns its :class:`StandardFormSolution` (``NUMERICAL_ERROR`` when it stalled,
-    met a singular normal matrix or a non-finite iterate; ``ITERATION_LIMIT`` when it used every iteration). The
+    ``iterations`` iterations and returns its :class:`StandardFormSolution` (``numerical_error`` when it stalled,
+    met a singular normal matrix or a non-finite iterate; ``iteration_limit`` when it used every iteration). The
     cautious pass runs after a stall short of ``acceptable_tol``; the better pass is returned with the statuses and
     messages described in :func:`solve_standard_form` and ``iterations`` counting both passes.
     """
     first = run_pass(False, max_iterations)
     passes, used = [first], first.iterations
-    # NUMERICAL_ERROR: stalled, a singular normal matrix or a non-finite iterate; ITERATION_LIMIT is final.
-    first_stalled = first.status == Status.NUMERICAL_ERROR
+    # numerical_error: stalled, a singular normal matrix or a non-finite iterate; iteration_limit is final.
+    first_stalled = bool(first.status == RESULTS.numerical_error)
     if first_stalled and _worst_measure(first) > acceptable_tol and used < max_iterations:
         passes.append(run_pass(True, max_iterations - used))
         used += passes[1].iterations
     result = min(passes, key=_worst_measure)
     history = "; ".join(f"{name} pass: {p.message or 'optimal'}" for name, p in zip(("first", "cautious"), passes))
-    if result.status == Status.OPTIMAL:
+    if result.status == RESULTS.optimal:
         result = result._replace(message="" if result is first else history)
     elif first_stalled and _worst_measure(result) <= acceptable_tol:
         message = f"solved to {_worst_measure(result):.1e} (not {tol:g}) after a stall: {history}"
-        result = result._replace(status=Status.OPTIMAL, message=message)
+        result = result._replace(status=RESULTS.optimal, message=message)
     elif first_stalled:
-        result = result._replace(status=Status.NUMERICAL_ERROR, message=history)
+        result = result._replace(status=RESULTS.numerical_error, message=history)
     else:
         result = result._replace(message=history)
     return result._replace(iterations=used)
@@ -331,7 +333,7 @@ def interior_solution(problem: Problem, solution, x, value, row_dual, row_slack,
         status=solution.status,
         iterations=solution.iterations,
         seconds=time.perf_counter() - start,
-        message=solution.message if solution.status == Status.OPTIMAL else f"{solution.message}; {detail}",
+        message=solution.message if solution.status == RESULTS.optimal else f"{solution.message}; {detail}",
         interior_duals=True,
     )
 
@@ -386,7 +388,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
     n_comp = N + int(bounded.sum())
     norm_b = 1.0 + float(np.linalg.norm(b))
     norm_c = 1.0 + float(np.linalg.norm(c))
-    status, message = Status.ITERATION_LIMIT, f"no convergence to {tol:g} in {max_iterations} iterations"
+    status, message = RESULTS.iteration_limit, f"no convergence to {tol:g} in {max_iterations} iterations"
     iteration = 0
     primal_residual = dual_residual = gap = float("inf")
     history = []
@@ -400,15 +402,15 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
         dual_residual = float(np.linalg.norm(r_d)) / norm_c
         gap = abs(primal_value - dual_value) / (1.0 + abs(primal_value))
         if not all(np.isfinite((primal_residual, dual_residual, gap))):
-            status, message = Status.NUMERICAL_ERROR, f"non-finite iterate at iteration {iteration}"
+            status, message = RESULTS.numerical_error, f"non-finite iterate at iteration {iteration}"
             break
         if max(primal_residual, dual_residual, gap) <= tol:
-            status, message = Status.OPTIMAL, ""
+            status, message = RESULTS.optimal, ""
             break
         mu = (float(y @ z) + float(v[bounded] @ w[bounded])) / n_comp
         history.append((max(primal_residual, dual_residual, gap), mu))
         if stalled(history, tol):
-            status, message = Status.NUMERICAL_ERROR, stall_message(iteration, primal_residual, dual_residual, gap)
+            status, message = RESULTS.numerical_error, stall_message(iteration, primal_residual, dual_residual, gap)
             break
         if iteration == max_iterations:
             break
@@ -416,7 +418,7 @@ def _mehrotra(A, b, c, upper, start, tol, max_iterations, regularisation, cautio
         D = 1.0 / (inv_D + PRIMAL_REG * scale_c)
         normal = _NormalSolver(A, D, regularisation)
         if normal.factor is None:
-            status, message = Status.NUMERICAL_ERROR, f"singular normal matrix at iteration {iteration}"
+            status, message = RESULTS.numerical_error, f"singular normal matrix at iteration {iteration}"
             break
 
         point = _Point(y, z, w, v, bounded)
@@ -474,9 +476,9 @@ class IPMBackend:
 
     Attributes:
         tol: relative primal residual, dual residual and gap at which it stops.
-        acceptable_tol: the same measures accepted as ``OPTIMAL`` when both passes stall short of ``tol``
+        acceptable_tol: the same measures accepted as ``optimal`` when both passes stall short of ``tol``
             (the solution's message then gives the accuracy reached).
-        max_iterations: interior-point iterations (both passes together) before ``ITERATION_LIMIT``.
+        max_iterations: interior-point iterations (both passes together) before ``iteration_limit``.
         regularisation: relative diagonal regularisation of the normal matrix.
     """
 
@@ -555,7 +557,7 @@ class IPMBackend:
                 regularisation=self.regularisation,
             )
         else:  # every weight is 0: any x is optimal, with value 0
-            solution = StandardFormSolution(np.zeros(0), np.zeros(0), Status.OPTIMAL, 0, 0.0, 0.0, 0.0)
+            solution = StandardFormSolution(np.zeros(0), np.zeros(0), RESULTS.optimal, 0, 0.0, 0.0, 0.0)
         x = np.zeros(n)
         x[used] = solution.multipliers[: used.size]
         residual = G @ x - g

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.output import one_line
+from ..status import RESULTS, from_json, to_json
 
 HOMOGR_METHODS = (("iterated-dual", "Alg.1"), ("l1", "Alg.2"))
 
@@ -39,7 +40,7 @@ def homogr_cell(record, field):
     if "kept" not in record:
         return "-"
     text = str(record[field])
-    if field == "kept" and record["status"] != "certified":
+    if field == "kept" and from_json(record["status"]) != RESULTS.certified:
         text += "*"
     return text
 
@@ -71,7 +72,7 @@ def homogr_text(payload) -> str:
         "threshold of x_A ~ H_gt x_B; ok-removed: correct matches the algorithm removed.",
     ]
     for r in payload["pairs"]:
-        if r["status"] != "certified":
+        if from_json(r["status"]) != RESULTS.certified:
             lines.append(f"{r['scene']} {r['label']}: {r['status']}: {one_line(r['message'])[:160]}")
     return "\n".join(lines)
 
@@ -130,7 +131,7 @@ def pair_record(base: dict, method: str, label: str, result, correct, gt_error) 
         n_solves=int(result.n_solves),
         seconds=float(result.seconds),
         max_inlier_residual=float(result.max_inlier_residual),
-        status=result.status.value,
+        status=to_json(result.status),
         message=result.message,
         inliers=kept,
         gt_error=gt_error,
@@ -145,6 +146,6 @@ def method_summary(records, methods) -> dict:
         summary[method] = {"label": label, "pairs": len(rows)}
         for field in ("tentative", "correct", "kept", "kept_correct", "kept_wrong", "removed_correct"):
             summary[method][field] = int(sum(r[field] for r in rows))
-        summary[method]["certified"] = int(sum(r["status"] == "certified" for r in rows))
+        summary[method]["certified"] = int(sum(bool(from_json(r["status"]) == RESULTS.certified) for r in rows))
         summary[method]["seconds"] = float(sum(r["seconds"] for r in rows))
     return summary
