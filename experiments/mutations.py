@@ -64,10 +64,10 @@ MUTATIONS = (
         ("tests/test_vertex.py", "tests/test_finish.py"),
     ),
     Mutation(
-        "4: traced Algorithm 1 never sets _CERTIFICATE_FAILED",
+        "4: traced Algorithm 1 never sets certificate_failed",
         "dualoutlier_jax/algorithms/iterated_dual.py",
-        "jnp.where(unproved, _CERTIFICATE_FAILED, _RUNNING)",
-        "jnp.where(unproved, _RUNNING, _RUNNING)",
+        "RESULTS.where(unproved, RESULTS.certificate_failed, RESULTS.certified)",
+        "RESULTS.where(unproved, RESULTS.certified, RESULTS.certified)",
         (_ALG1 + "::test_a_removal_without_a_valid_certificate_ends_certificate_failed",),
         ("tests/test_traced.py", "tests/test_core_algorithms.py", "tests/test_certify.py"),
     ),
@@ -140,8 +140,8 @@ MUTATIONS = (
     Mutation(
         "c2: reader: K left out of the cameras",
         "dualoutlier_jax/io/colmap.py",
-        "cameras.append(K @ np.asarray(image.cam_from_world().matrix(), dtype=np.float64))",
-        "cameras.append(np.asarray(image.cam_from_world().matrix(), dtype=np.float64))",
+        "cameras.append(K @ poses[-1])",
+        "cameras.append(poses[-1])",
         ("tests/test_colmap.py::test_read_matches_the_model",),
         (),
     ),
@@ -211,7 +211,7 @@ MUTATIONS = (
     ),
     Mutation(
         "c11: least squares: rotations not held",
-        "dualoutlier_jax/refine.py",
+        "dualoutlier_jax/refine/structure.py",
         "        free[:, :3] = 0.0",
         "        pass",
         ("tests/test_readmit_least_squares.py::test_fixed_rotations_bundle_adjustment_is_the_least_squares_optimum",),
@@ -219,7 +219,7 @@ MUTATIONS = (
     ),
     Mutation(
         "c12: refine: weights ignored",
-        "dualoutlier_jax/refine.py",
+        "dualoutlier_jax/refine/structure.py",
         "        weight = weight * weights",
         "        weight = weight * 1.0",
         ("tests/test_readmit_least_squares.py::test_bundle_adjustment_weights_are_scipys_weighted_least_squares",),
@@ -227,7 +227,7 @@ MUTATIONS = (
     ),
     Mutation(
         "c13: refine: unused rows multiplied, not masked",
-        "dualoutlier_jax/refine.py",
+        "dualoutlier_jax/refine/structure.py",
         "    return jnp.where(w[:, None] > 0, _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv) * w[:, None], 0.0)",  # noqa: E501
         "    return _obs_residuals(theta[cam], X[pt], M0[cam], t0[cam], uv) * w[:, None]",
         ("tests/test_readmit_least_squares.py::test_bundle_adjustment_weights_equal_the_sliced_observations",),
@@ -236,8 +236,8 @@ MUTATIONS = (
     Mutation(
         "c14: robust weights inverted",
         "dualoutlier_jax/sfm/readmit.py",
-        "1.0 / (1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2)",
-        "(1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2)",
+        "weights = 1.0 / (1.0 + (error / scale) ** 2)",
+        "weights = (1.0 + (np.where(np.isfinite(error), error, 0.0) / scale) ** 2)",
         ("tests/test_readmit_least_squares.py::test_robust_round_is_iteratively_reweighted_least_squares",),
         (),
     ),

@@ -11,7 +11,8 @@ from dualoutlier_jax.algorithms.support import certified_support
 from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.triangulation import triangulation_problem
 from dualoutlier_jax.solvers.certificates import certify_infeasible
-from dualoutlier_jax.solvers.ipm import PROGRESS_WINDOW, STALL_WINDOW, IPMBackend, solve_standard_form, stalled
+from dualoutlier_jax.solvers.ipm import IPMBackend, solve_standard_form
+from dualoutlier_jax.solvers.standard_form import PROGRESS_WINDOW, STALL_WINDOW, stalled
 from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene, triangulation_scene
 

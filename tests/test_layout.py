@@ -15,3 +15,13 @@ def test_no_citation_of_files_outside_the_repository():
         if re.search(r"\bNOTES\b", line)
     ]
     assert not cited, f"cites NOTES, which is outside the repository: {cited}"
+
+
+def test_modules_stay_under_500_lines():
+    """One job per module, a few hundred lines each: none over 500 (issue 33's rule)."""
+    long = {
+        str(p.relative_to(PACKAGE.parent)): n
+        for p in PACKAGE.rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > 500
+    }
+    assert not long, f"modules over 500 lines: {long}"

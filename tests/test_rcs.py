@@ -14,10 +14,11 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.known_rotation import known_rotation_problem
 from dualoutlier_jax.problems.rows import host_rows
 from dualoutlier_jax.solvers import rcs, rcs_ipm, schur
-from dualoutlier_jax.solvers.ipm import REFINE_SHARE, IPMBackend, _NormalSolver, refinement_floor
+from dualoutlier_jax.solvers.ipm import IPMBackend, _NormalSolver
 from dualoutlier_jax.solvers.precision import Float64Required
 from dualoutlier_jax.solvers.rcs import RCSBackend, problem_layout, program_rows, standard_form
 from dualoutlier_jax.solvers.rcs_ipm import Rows, apply_A, apply_AT, iterate, measures, normal_solver, start
+from dualoutlier_jax.solvers.standard_form import REFINE_SHARE, refinement_floor
 from dualoutlier_jax.status import RESULTS
 from dualoutlier_jax.synthetic import paper_homography_scene
 

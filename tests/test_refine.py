@@ -213,7 +213,7 @@ def _ba_rows(cams0, cam, pt, uv, points0, dc, seed):
     rows there: ``(free (C, dc), data, theta, r, coef)``."""
     import jax.numpy as jnp
 
-    from dualoutlier_jax import refine as R
+    from dualoutlier_jax.refine import structure as R
 
     C = cams0.shape[0]
     free = np.ones((C, dc))
@@ -232,7 +232,7 @@ def test_structure_and_motion_step_equals_a_dense_damped_solve(sfm_data, dc):
     Camera 0 and one parameter of camera 1 are frozen, and point 5 has no observation."""
     import jax.numpy as jnp
 
-    from dualoutlier_jax import refine as R
+    from dualoutlier_jax.refine import structure as R
     from dualoutlier_jax.solvers import schur
 
     scene, cams0, points0 = sfm_data
@@ -283,7 +283,7 @@ def test_structure_and_motion_jacobian_rows_equal_autodiff(sfm_data):
     import jax
     import jax.numpy as jnp
 
-    from dualoutlier_jax import refine as R
+    from dualoutlier_jax.refine import structure as R
 
     scene, cams0, points0 = sfm_data
     cam, pt, uv = scene.cam_idx, scene.point_idx, scene.uv

@@ -15,13 +15,15 @@ from dualoutlier_jax.problems.homography import homography_problem
 from dualoutlier_jax.problems.rows import explicit_program
 from dualoutlier_jax.solvers.backend import PDHGBackend
 from dualoutlier_jax.solvers.finish.compiled_lp import (
-    LONG_STEP_PASSES,
-    _first_crossing_all_rows,
-    _first_crossing_sorted,
     feasibility_vertex_finish,
     l1_vertex_finish,
     vertex_finish,
     working_set_size,
+)
+from dualoutlier_jax.solvers.finish.line_search import (
+    LONG_STEP_PASSES,
+    _first_crossing_all_rows,
+    _first_crossing_sorted,
 )
 from dualoutlier_jax.solvers.operators import rows_per_measurement
 from dualoutlier_jax.solvers.pdhg import pdhg_core

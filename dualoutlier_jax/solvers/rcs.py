@@ -59,10 +59,11 @@ from ..problems.fractional import Problem
 from ..problems.rows import linear_rows
 from ..status import RESULTS
 from . import schur
-from .ipm import WEIGHT_FLOOR, IPMBackend, StandardFormSolution, checked_weights, interior_solution
+from .ipm import IPMBackend
 from .precision import require_float64
 from .rcs_ipm import Program, Rows, Sizes, solve_program, with_constants
 from .results import PROGRAMS, ProgramSolution
+from .standard_form import WEIGHT_FLOOR, StandardFormSolution, checked_weights, interior_solution
 
 # A program on fewer than 1 / SMALL_FRACTION of the problem's measurements (Algorithm 1's certification solves on a
 # removed set alone) goes to the host ipm: the same program and tolerances on the active rows only, where the

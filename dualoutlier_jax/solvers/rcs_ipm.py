@@ -28,7 +28,7 @@ import numpy as np
 
 from ..status import RESULTS
 from . import schur
-from .ipm import (
+from .standard_form import (
     CAUTIOUS_NEIGHBOURHOOD,
     CAUTIOUS_STEP_FRACTION,
     PRIMAL_REG,

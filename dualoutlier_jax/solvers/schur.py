@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from .ipm import REFINE_STEPS, REFINE_TOL  # the refinement's limits are the host ipm's (one source)
+from .standard_form import REFINE_STEPS, REFINE_TOL  # the refinement's limits are the host ipm's (one source)
 
 CAMERA_SOLVERS = ("cholesky", "cg")
 CG_RTOL = 1e-12  # residual of the camera system, relative to its right-hand side (max norm), at which CG stops
