@@ -395,7 +395,7 @@ def test_eliminate_refuses_unknown_solvers_and_cg_on_wide_camera_blocks():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not (DINO / "viff.xy").is_file(), reason="dinosaur data not present")
-def test_dinosaur_matches_ipm():
+def test_dinosaur_matches_ipm(monkeypatch):
     """The dinosaur (16,432 observations, 36 cameras, 98,592 rows, where PDHG does not converge): Algorithm 2's
     objective and removed set equal ``ipm``'s (and Algorithm 1's removed sets, step by step), every set of both
     backends certified. (This is also ``ipm``'s dinosaur test: one run of its two algorithms serves both.)"""
@@ -403,8 +403,18 @@ def test_dinosaur_matches_ipm():
 
     data = load_dinosaur(DINO / "viff.xy", DINO / "dino_Ps.mat")
     problem = known_rotation_problem(data.cameras, data.cam_idx, data.point_idx, data.uv, 5.0)
-    ours, ipm = RCS.solve(problem, "l1"), IPMBackend().solve(problem, "l1")
-    assert ours.status == 0 and relative(ours.value, ipm.value) <= 1e-8
+    # Algorithm 2's L1 program on the whole problem, as each backend solves it inside l1_host (one solve per backend,
+    # not a second one outside it): its objective is compared below.
+    l1_programs = {}
+    for name, cls in (("ipm", IPMBackend), ("rcs", RCSBackend)):
+
+        def recording(self, problem, program, *, _solve=cls.solve, _name=name, **kwargs):
+            solution = _solve(self, problem, program, **kwargs)
+            if program == "l1" and kwargs.get("active") is None:
+                l1_programs.setdefault(_name, solution)
+            return solution
+
+        monkeypatch.setattr(cls, "solve", recording)
     for backend in ("ipm", "rcs"):
         alg2, alg1 = l1_host(problem, backend), iterated_dual_host(problem, backend)
         for result in (alg2, alg1):
@@ -414,6 +424,8 @@ def test_dinosaur_matches_ipm():
         assert alg1.max_inlier_residual <= 5.0 * (1 + 1e-6)
         if backend == "ipm":
             reference = alg2, alg1
+    ours, ipm = l1_programs["rcs"], l1_programs["ipm"]
+    assert ours.status == 0 and relative(ours.value, ipm.value) <= 1e-8
     np.testing.assert_array_equal(alg2.inliers, reference[0].inliers)
     assert [list(r) for r in alg1.removed_per_iteration] == [list(r) for r in reference[1].removed_per_iteration]
 
