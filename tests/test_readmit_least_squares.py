@@ -4,6 +4,8 @@ independent computation (scipy's least squares, brute force over a track's pairs
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import scipy.optimize
@@ -198,13 +200,20 @@ def _near_outliers(seed=6):
     return scene._replace(uv=uv), planted
 
 
+@functools.cache
+def _near_outliers_loose(seed=6):
+    """The near-mismatch sequence, its problem and ``l1-readmit`` with the max-residual criterion on it (shared by the
+    two tests below: one run, one set of compiled shapes)."""
+    scene, planted = _near_outliers(seed)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    return scene, planted, problem, l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
+
+
 def test_least_squares_criterion_removes_near_mismatches():
     """The max-residual criterion keeps most mismatches displaced 8-12 px at delta 5 (two observations up to 2 delta
     apart share a point); the least-squares criterion (fit, then threshold) removes most of them and loses no more
     good observations; both certified at their x."""
-    scene, planted = _near_outliers()
-    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
-    loose = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
+    scene, planted, problem, loose = _near_outliers_loose()
     strict = l1_readmit(problem, "ipm")  # the default: least squares
     for result in (loose, strict):
         assert result.status.value == "certified", result.message
@@ -219,9 +228,7 @@ def test_least_squares_round_keeps_what_is_consistent_at_the_fit():
     """One round of step 5 (no reweighting): the kept set is the consistent set at the returned x, which differs
     from the set it was given (near mismatches leave it), and whose points and translations are the fixed-rotation
     least-squares fit to the given observations (the same fit computed directly)."""
-    scene, _ = _near_outliers(7)
-    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
-    result = l1_readmit(problem, "ipm", ReadmitSettings(criterion="max-residual"))
+    scene, _, problem, result = _near_outliers_loose()
     x, kept, fit = R.least_squares_round(problem, result.x, result.inliers)
     np.testing.assert_array_equal(kept, R.consistent(problem, x))
     assert np.sum(kept != np.asarray(result.inliers)) > 20
