@@ -134,16 +134,10 @@ def test_l1_gradients_in_weights_and_delta(norm):
     _, jac_w, jac_delta = _scalar_jacobian(src, dst, weights, delta, probe, norm=norm, program="l1")
     f = functools.partial(_scalar, norm=norm, program="l1")
     coords = np.array([0, 7, 14, 21, 28])
-    fd_w = np.stack(
-        [_central_differences(lambda w, j=j: f(src, dst, w, delta, probe)[j], weights, coords, 1e-6) for j in range(2)]
-    )
+    # Both outputs (value, probe . x*) from each pair of solves: shape (2, len(coords)).
+    fd_w = _central_differences(lambda w: f(src, dst, w, delta, probe), weights, coords, 1e-6)
     np.testing.assert_allclose(np.asarray(jac_w)[:, coords], fd_w, rtol=1e-5, atol=1e-9)
-    fd_delta = np.array(
-        [
-            _central_differences(lambda dl, j=j: f(src, dst, weights, dl, probe)[j], delta, [0], 1e-6)[0]
-            for j in range(2)
-        ]
-    )
+    fd_delta = _central_differences(lambda dl: f(src, dst, weights, dl, probe), delta, [0], 1e-6)[:, 0]
     np.testing.assert_allclose(np.asarray(jac_delta), fd_delta, rtol=1e-5, atol=1e-9)
     # Envelope theorem: dV/dw_i is the measurement's slack.
     np.testing.assert_allclose(jac_w[0], sol.slack, rtol=1e-9, atol=1e-12)
@@ -233,7 +227,8 @@ def test_smoothed_gradients_match_central_differences(norm, program):
 
 def test_feasible_program_is_flagged_and_has_zero_value_gradient():
     """A consistent problem (no outliers, large delta): s* = 0, the minimiser is not unique."""
-    scene = paper_homography_scene(0, num_points=20, outlier_fraction=0.0)
+    # 30 points, as _scene: the compiled linf feasibility solve and its Jacobian are the other tests'.
+    scene = paper_homography_scene(0, num_points=30, outlier_fraction=0.0)
     src, dst = jnp.asarray(scene.src), jnp.asarray(scene.dst)
     sol = _solution(src, dst, jnp.ones(dst.shape[0]), jnp.asarray(50.0), norm="linf", program="feasibility")
     assert float(sol.value) == 0.0 and not bool(sol.regular)
