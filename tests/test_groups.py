@@ -1,6 +1,8 @@
 """Algorithm 1's grouped schedule (dualoutlier_jax.algorithms.groups): groups of whole tracks, each group's program
 alone, every removal certified, the final set certified by a program over all of it."""
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -105,11 +107,18 @@ def test_more_groups_than_points(sfm_problem):
     assert result.stages["groups"][0]["groups"] == points and not np.any(result.inliers & ~sfm_problem.mask)
 
 
-@pytest.mark.parametrize("one", [1, np.int64(1)])
-def test_one_group_keeps_the_traced_path(one):
+@functools.cache
+def _plain_traced_run():
+    """The triangulation and Algorithm 1 on it through the entry point without ``groups`` (run once for both
+    parametrizations below)."""
     scene = triangulation_scene(2, num_cameras=12, outlier_fraction=0.25)
     problem = triangulation_problem(scene.cameras, scene.points, 2.0)
-    plain = remove_outliers(problem, "iterated-dual", "pdhg")
+    return problem, remove_outliers(problem, "iterated-dual", "pdhg")
+
+
+@pytest.mark.parametrize("one", [1, np.int64(1)])
+def test_one_group_keeps_the_traced_path(one):
+    problem, plain = _plain_traced_run()
     ours = remove_outliers(problem, "iterated-dual", "pdhg", groups=one)
     np.testing.assert_array_equal(ours.inliers, plain.inliers)
     assert ours.stages == {} and ours.n_solves == plain.n_solves
