@@ -27,10 +27,21 @@ def _problem(seed: int, norm: str = "linf", num_points: int = 100):
     return dj.homography_problem(scene.src, scene.dst, 5.0, norm)
 
 
-@functools.cache
 def _exact(seed: int, norm: str, method: str, num_points: int = 100):
+    return _exact_run(seed, norm, method, num_points)  # one cache key whether num_points is given or not
+
+
+@functools.cache
+def _exact_run(seed: int, norm: str, method: str, num_points: int):
     run = dj.l1_host if method == "l1" else dj.iterated_dual_host
     return run(_problem(seed, norm, num_points), "exact")
+
+
+@functools.cache
+def _traced(method: str, seed: int, norm: str = "linf"):
+    """``dj.l1`` or ``dj.iterated_dual`` with its default settings on ``_problem(seed, norm)``, run once for the tests
+    that check it."""
+    return jax.device_get(getattr(dj, method)(_problem(seed, norm)))
 
 
 def _names(removal) -> list[str]:
@@ -40,7 +51,7 @@ def _names(removal) -> list[str]:
 @pytest.mark.parametrize("norm", ["linf", "l2"])
 def test_l1_matches_the_exact_backend(norm):
     for seed in SEEDS:
-        removal = jax.device_get(dj.l1(_problem(seed, norm)))
+        removal = _traced("l1", seed, norm)
         exact = _exact(seed, norm, "l1")
         assert _names(removal) == ["certified"]
         np.testing.assert_array_equal(removal.inliers, exact.inliers)
@@ -60,7 +71,7 @@ def test_iterated_dual_matches_the_exact_backend_lp():
     """Same final sets as the exact backend; every removed set at most n + 1 and certified on the host."""
     for seed in SEEDS:
         problem = _problem(seed)
-        removal = jax.device_get(dj.iterated_dual(problem))
+        removal = _traced("iterated_dual", seed)
         exact = _exact(seed, "linf", "iterated-dual")
         assert _names(removal) == ["certified"]
         np.testing.assert_array_equal(removal.inliers, exact.inliers)
@@ -78,7 +89,7 @@ def test_iterated_dual_retries_a_program_whose_warm_finish_gives_up():
     next tier), and the removals are still the exact backend's, each certified."""
     problem = _problem(0)
     removal = jax.device_get(dj.iterated_dual(problem, dj.PDHG(warm_finish_pivots=1)))
-    default = jax.device_get(dj.iterated_dual(problem))
+    default = _traced("iterated_dual", 0)
     exact = _exact(0, "linf", "iterated-dual")
     assert _names(removal) == ["certified"] and int(removal.iterations) > int(default.iterations)
     assert int(removal.n_programs) > int(default.n_programs)  # each retry is a program
@@ -202,7 +213,7 @@ def test_weighted_l1_matches_the_exact_backend():
     """Algorithm 2's weights change the program (here: five removed measurements made free); the traced run keeps
     what the exact backend's weighted run keeps."""
     problem = _problem(0)
-    base = jax.device_get(dj.l1(problem))
+    base = _traced("l1", 0)
     weights = np.ones(problem.num_measurements)
     weights[np.flatnonzero(~base.inliers)[:5]] = 0.0
     weighted = jax.device_get(dj.l1(problem, weights=weights))
