@@ -7,12 +7,17 @@ import pytest
 # The tests are the library's caller: they enable float64 for themselves (the library changes no JAX setting).
 jax.config.update("jax_enable_x64", True)
 # Compiled programs are kept on disk for the session, so a module that compiles what an earlier one did (after the
-# cache is dropped below) loads it in a fraction of the compile time. A fresh directory per run: no state is kept.
-_CACHE = tempfile.TemporaryDirectory(prefix="dualoutlier-jax-cache-")
-jax.config.update("jax_compilation_cache_dir", _CACHE.name)
+# cache is dropped below, or in the other xdist worker, or in a subprocess) loads it in a fraction of the compile
+# time. A fresh directory per run, made by the first process (pytest itself, before it starts the workers, which
+# inherit its environment) and removed when that process ends: no state is kept from one run to the next.
+_SESSION_CACHE = "DUALOUTLIER_TEST_SESSION_CACHE"
+if _SESSION_CACHE not in os.environ:
+    _CACHE = tempfile.TemporaryDirectory(prefix="dualoutlier-jax-cache-")
+    os.environ[_SESSION_CACHE] = _CACHE.name
+jax.config.update("jax_compilation_cache_dir", os.environ[_SESSION_CACHE])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # The command line run in a subprocess keeps its cache there too, not in the user's ~/.cache.
-os.environ["DUALOUTLIER_CACHE_DIR"] = _CACHE.name
+os.environ["DUALOUTLIER_CACHE_DIR"] = os.environ[_SESSION_CACHE]
 
 
 @pytest.fixture(autouse=True, scope="module")
