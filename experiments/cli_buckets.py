@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from cli_cache import timing_row
 
 EXACT = """# the command with RCSBackend's default buckets=False (the exact shapes, as before buckets)
 import dataclasses, runpy, sys
@@ -67,18 +68,7 @@ def run_once(folder: Path, cache_dir: str, exact: bool) -> dict:
     if done.returncode != 0:
         raise SystemExit(f"{folder}: exit {done.returncode}: {done.stderr.strip()[-800:]}")
     payload = json.loads(done.stdout)
-    compilation = payload["compilation"]
-    return {
-        "wall": wall,
-        "removal": float(payload["seconds"]),
-        "seconds_total": payload["seconds_total"],
-        "compile_seconds": compilation["compile_seconds"],
-        "backend_compile_seconds": compilation["backend_compile_seconds"],
-        "executables": compilation["executables"],
-        "hits": compilation["cache_hits"],
-        "writes": compilation["cache_writes"],
-        "n_removed": payload.get("n_removed"),
-    }
+    return timing_row(payload, wall, float(payload["seconds"]))
 
 
 def main() -> None:

@@ -50,10 +50,15 @@ def run_once(argv, cache: list[str]) -> dict:
     if done.returncode != 0:
         raise SystemExit(f"{argv}: exit {done.returncode}: {done.stderr.strip()[-500:]}")
     payload = json.loads(done.stdout)
+    return timing_row(payload, wall, _removal_seconds(payload))
+
+
+def timing_row(payload: dict, wall: float, removal: float) -> dict:
+    """One run's timings from its JSON (``seconds_total`` and the ``compilation`` record) and the wall time."""
     compilation = payload["compilation"]
     return {
         "wall": wall,
-        "removal": _removal_seconds(payload),
+        "removal": removal,
         "seconds_total": payload["seconds_total"],
         "compile_seconds": compilation["compile_seconds"],
         "trace_seconds": compilation["trace_seconds"],
