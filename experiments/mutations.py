@@ -1,7 +1,8 @@
 """The deliberate bugs of issue 33 (item 5), and the tests that kill them.
 
 Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
-issue 32 added, which have no older tests). ``python experiments/mutations.py`` applies each in
+issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's). ``python
+experiments/mutations.py`` applies each in
 turn, runs its killing tests (``--old``: the area's older tests instead, which it survived), reverts the file with
 ``git checkout -- FILE`` and prints a Markdown table of the outcomes. ``apply N`` applies mutation ``N`` and leaves it
 (revert with ``git checkout -- FILE``); ``list`` prints the table of mutations. Run from the repository root, with a
@@ -263,6 +264,65 @@ MUTATIONS = (
         "    return fitted, consistent(problem, fitted, rtol), fit",
         "    return fitted, inliers, fit",
         ("tests/test_readmit_least_squares.py::test_least_squares_round_keeps_what_is_consistent_at_the_fit",),
+        (),
+    ),
+    # This session's changes (issue 33 items 2-4, issue 34's buckets, one-source mends): no older tests either.
+    Mutation(
+        "s1: from_settings replaces an explicit value equal to the traced default",
+        "dualoutlier_jax/solvers/backend.py",
+        "        return cls(**{name: getattr(settings, name) for name in SHARED_SETTINGS}, **host)",
+        "        values = {name: getattr(settings, name) for name in SHARED_SETTINGS}\n"
+        "        values = {k: (None if v == PATH_DEFAULTS['traced'].get(k) else v) for k, v in values.items()}\n"
+        "        return cls(**values, **host)",
+        ("tests/test_pdhg.py::test_host_backend_keeps_its_own_defaults_unless_the_settings_name_others",),
+        (),
+    ),
+    Mutation(
+        "s2: the host backend skips the shared validation",
+        "dualoutlier_jax/solvers/backend.py",
+        '        check_fields("PDHGBackend", {name: getattr(self, name) for name in SHARED_SETTINGS})',
+        "        pass",
+        ("tests/test_pdhg.py::test_settings_validated_once_with_one_message_per_field",),
+        (),
+    ),
+    Mutation(
+        "s3: track_consistent measures at the wrong points",
+        "dualoutlier_jax/sfm/readmit.py",
+        "*_measured(joint, X.reshape(-1))",
+        "*_measured(joint, 0.5 * X.reshape(-1))",
+        ("tests/test_readmit_least_squares.py::test_pair_seeds_find_the_largest_consistent_pair_fit",),
+        (),
+    ),
+    Mutation(
+        "s4: COLMAP's reprojection error against the undistorted observations",
+        "dualoutlier_jax/io/colmap.py",
+        "np.linalg.norm(projected - model.xy[mine], axis=1)",
+        "np.linalg.norm(projected - model.data.uv[mine], axis=1)",
+        ("tests/test_colmap.py",),
+        (),
+    ),
+    Mutation(
+        "s5: a non-certified outcome exits 0",
+        "dualoutlier_jax/cli/report.py",
+        "    (RESULTS.approximate, EXIT_NOT_CERTIFIED),",
+        "    (RESULTS.approximate, EXIT_OK),",
+        ("tests/test_status.py",),
+        (),
+    ),
+    Mutation(
+        "s6: buckets: a size pads below itself",
+        "dualoutlier_jax/solvers/rcs.py",
+        "    return -(-n // step) * step",
+        "    return (n // step) * step",
+        ("tests/test_rcs_buckets.py::test_bucket_rule",),
+        (),
+    ),
+    Mutation(
+        "s7: traced programs read the None default",
+        "dualoutlier_jax/solvers/traced.py",
+        '    settings = resolved(settings, "traced")\n',
+        "",
+        ("tests/test_vertex.py::test_traced_programs_finish_as_the_host_does",),
         (),
     ),
 )
