@@ -290,7 +290,7 @@ MUTATIONS = (
         "dualoutlier_jax/sfm/readmit.py",
         "*_measured(joint, X.reshape(-1))",
         "*_measured(joint, 0.5 * X.reshape(-1))",
-        ("tests/test_readmit_least_squares.py::test_pair_seeds_find_the_largest_consistent_pair_fit",),
+        ("tests/test_readmit_least_squares.py::test_track_consistent_is_consistent_at_the_points_put_into_x",),
         (),
     ),
     Mutation(
@@ -298,7 +298,7 @@ MUTATIONS = (
         "dualoutlier_jax/io/colmap.py",
         "np.linalg.norm(projected - model.xy[mine], axis=1)",
         "np.linalg.norm(projected - model.data.uv[mine], axis=1)",
-        ("tests/test_colmap.py",),
+        ("tests/test_colmap.py::test_reprojection_errors_are_colmaps_through_the_distortion",),
         (),
     ),
     Mutation(

@@ -120,6 +120,19 @@ def test_distorted_observations_are_undistorted(name):
     assert moved > 2.0  # the distortion is large enough to matter: reading xy as it is would fail the check above
 
 
+@pytest.mark.parametrize("name", ["PINHOLE", "SIMPLE_RADIAL", "OPENCV"])
+def test_reprojection_errors_are_colmaps_through_the_distortion(name):
+    """At the model's own poses and points (noise-free) every observation reprojects onto what the model stores, through
+    its distortion: COLMAP's error is 0 there, and a planted 3 px shift is measured as 3 px."""
+    rec = _synthetic(2, model=name, noise=0.0)
+    model = colmap.read_colmap(rec)
+    errors = colmap.reprojection_errors(model, model.rotations, model.translations, model.points)
+    assert float(errors.max()) < 1e-6
+    shifted = model._replace(xy=model.xy + np.array([3.0, 0.0]))
+    errors = colmap.reprojection_errors(shifted, model.rotations, model.translations, model.points)
+    np.testing.assert_allclose(errors, 3.0, atol=1e-6)
+
+
 def test_unsupported_model_is_named(tmp_path, capsys):
     rec = _synthetic(0, model="OPENCV_FISHEYE", noise=0.0, images=3, points=20)
     rec.write(str(tmp_path))

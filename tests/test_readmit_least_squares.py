@@ -145,6 +145,24 @@ def test_pair_slots_enumerate_or_sample_pairs():
     assert np.all(sampled < np.array([30, 40])[:, None, None])
 
 
+def test_track_consistent_is_consistent_at_the_points_put_into_x(sequence):
+    """Each track slot passes ``track_consistent`` at ``X`` exactly when its observation passes ``consistent`` on the
+    whole problem at ``x`` with the tracks' points replaced by ``X`` (the translations held)."""
+    _, _, problem = sequence
+    point_idx = np.asarray(problem.cols)[:, 0] // 3
+    x = np.asarray(l1_readmit(problem, "ipm", ReadmitSettings(pairs=0, refits=0, criterion="max-residual")).x)
+    todo = np.arange(0, np.bincount(point_idx).size, 3)
+    tracks = track_batch(problem, x, point_idx, todo)
+    rng = np.random.default_rng(0)
+    X = x[R._point_columns(todo)].reshape(-1, 3) + 0.02 * rng.normal(size=(todo.size, 3))
+    moved = x.copy()
+    moved[R._point_columns(todo)] = X.reshape(-1)
+    expected = R.consistent(problem, moved)[np.maximum(tracks.obs, 0)] & tracks.mask
+    got = R.track_consistent(problem, tracks, X, 1e-6)
+    np.testing.assert_array_equal(got, expected)
+    assert 0 < got.sum() < tracks.mask.sum()  # both outcomes occur
+
+
 def test_pair_seeds_find_the_largest_consistent_pair_fit(sequence):
     """On every track with an inconsistent observation, the seed keeps at least as many observations consistent as the
     best of its pairs, found here by brute force over the pairs (each fitted alone, then to its consistent set)."""
