@@ -14,7 +14,6 @@ import equinox as eqx
 from .finish.compiled_lp import MAX_ROUNDS
 
 BATCH_MODES = ("auto", "vmap", "map")
-PATHS = ("traced", "host")
 
 #: The settings that default to ``None``, "this path's default", and their value per path (:func:`resolved`). The
 #: host's simplex pivots in numpy and gains more from a closer start than the extra PDHG iterations cost, where the
@@ -45,7 +44,7 @@ def check_fields(owner: str, values: dict) -> None:
 
 def resolved(settings, path: str):
     """``settings`` (a :class:`PDHG` or the host backend) with each field left at ``None`` given ``path``'s default
-    (:data:`PATH_DEFAULTS`; ``path`` one of :data:`PATHS`). A value the caller set is kept, whatever it is."""
+    (:data:`PATH_DEFAULTS`; ``path`` ``"traced"`` or ``"host"``). A value the caller set is kept, whatever it is."""
     defaults = PATH_DEFAULTS[path]
     missing = {name: value for name, value in defaults.items() if getattr(settings, name) is None}
     return dataclasses.replace(settings, **missing) if missing else settings
