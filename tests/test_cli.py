@@ -717,7 +717,6 @@ def test_sfm_rcs_backend_removes_what_ipm_removes(known_rotation_files, tmp_path
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["sfm", "--norm", "l2"], "--backend rcs solves LPs only"),
         (["homography"], "--backend rcs solves known-rotation structure and motion only"),
     ],
 )

@@ -230,7 +230,7 @@ def test_iteration_limit_matches_ipm_step_for_step(sfm_problem, program):
     assert ours.message == ipm.message
 
 
-def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_problem, monkeypatch):
+def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_problem):
     """Where the step is not finite at the regularisation, 1e3 and 1e6 times it (in that order, from the same state),
     the pass stops with the host ipm's status and message, and returns the iterate it could not step from."""
     prog, sizes = _program(sfm_problem, "l1")
@@ -246,8 +246,8 @@ def test_a_factorisation_failing_at_every_regularisation_ends_the_pass(sfm_probl
         new, values, finite = iterate(prog, sizes, state, regularisation, tol, cautious)
         return new, values, finite & (len(calls) <= 2)
 
-    monkeypatch.setattr(rcs_ipm, "iterate", failing_from_the_third)
-    solution = rcs_ipm._one_pass(prog, sizes, first, 1e-15, 1e-10, 50, False)
+    method = rcs_ipm.Method(start, failing_from_the_third, measures)
+    solution = rcs_ipm._one_pass(prog, sizes, first, 1e-15, 1e-10, 50, False, method)
     assert solution.status == RESULTS.numerical_error
     assert solution.message == "singular normal matrix at iteration 2"
     assert solution.iterations == 2
@@ -266,7 +266,7 @@ def test_an_indefinite_normal_matrix_is_reported_singular(sfm_problem):
     assert np.all(np.isfinite(measures(prog, sizes, state)))
     for reg in (1e-15, 1e-12, 1e-9):
         assert not bool(iterate(prog, sizes, state, reg, 1e-10, False)[2])
-    solution = rcs_ipm._one_pass(prog, sizes, state, 1e-15, 1e-10, 50, False)
+    solution = rcs_ipm._one_pass(prog, sizes, state, 1e-15, 1e-10, 50, False, rcs_ipm.LP)
     assert solution.status == RESULTS.numerical_error
     assert solution.message == "singular normal matrix at iteration 0"
     np.testing.assert_array_equal(np.asarray(solution.y.obs), np.asarray(state.y.obs))

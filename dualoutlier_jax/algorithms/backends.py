@@ -29,7 +29,7 @@ def solves(backend, problem: Problem) -> bool:
 def resolve_backend(backend) -> Backend:
     """``"exact"`` (cvxpy: HiGHS / Clarabel, needs the test extra), ``"pdhg"`` (JAX), ``"ipm"`` (sparse
     interior point, LPs only), ``"rcs"`` (JAX interior point on the reduced camera system, known-rotation LPs
-    only), or a backend object."""
+    and SOCPs only), or a backend object."""
     if not isinstance(backend, str):
         if not hasattr(backend, "solve"):
             raise TypeError(f"backend must be a name in {BACKENDS} or an object with a solve method, got {backend!r}")

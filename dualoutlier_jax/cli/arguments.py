@@ -107,9 +107,9 @@ def common_options() -> argparse.ArgumentParser:
         choices=BACKEND_NAMES,
         default=None,
         help="program solver: 'exact' (cvxpy / HiGHS / Clarabel), 'pdhg' (JAX), 'ipm' (sparse interior point, "
-        "LPs only: --norm linf) or 'rcs' (JAX interior point on the reduced camera system: sfm with --norm linf "
+        "LPs only: --norm linf) or 'rcs' (JAX interior point on the reduced camera system, LPs and SOCPs: sfm "
         "only); default 'pdhg' when dualoutlier_jax.solvers.pdhg imports, else 'exact' (sfm with --norm linf: "
-        "'ipm' below 100,000 observations, 'rcs' from there)",
+        "'ipm' below 100,000 observations, 'rcs' from there; sfm with --norm l2: 'rcs')",
     )
     group.add_argument(
         "--json",

@@ -35,8 +35,8 @@ def exact_missing(norms) -> list[str]:
 
 
 def check_backend(name: str, norms, known_rotation: bool = False) -> None:
-    """Fail early, with one line, when the chosen backend cannot run here (``rcs`` solves only the LPs of
-    known-rotation problems: ``known_rotation`` says whether the subcommand builds them)."""
+    """Fail early, with one line, when the chosen backend cannot run here (``rcs`` solves only known-rotation
+    problems, LP or SOCP: ``known_rotation`` says whether the subcommand builds them)."""
     if name == "exact":
         missing = exact_missing(norms)
         if missing:
@@ -54,8 +54,6 @@ def check_backend(name: str, norms, known_rotation: bool = False) -> None:
         raise CLIError("--backend ipm solves LPs only; use --norm linf, or --backend pdhg / exact for --norm l2")
     elif name == "rcs" and not known_rotation:
         raise CLIError("--backend rcs solves known-rotation structure and motion only (the sfm subcommand)")
-    elif name == "rcs" and "l2" in norms:
-        raise CLIError("--backend rcs solves LPs only; use --norm linf, or --backend pdhg / exact for --norm l2")
 
 
 def preload_backend(name: str) -> None:

@@ -11,7 +11,7 @@ from ..io.output import fmt
 from ..sfm.readmit import CRITERIA, ReadmitSettings
 from ..status import RESULTS
 from .arguments import NORMS, positive_float, positive_int
-from .backends import check_backend, exact_missing, resolve_backend_name
+from .backends import check_backend
 from .report import (
     EXIT_USAGE,
     CLIError,
@@ -137,18 +137,16 @@ RCS_FROM_OBSERVATIONS = 100_000
 
 
 def _sfm_backend(args, observations: int):
-    """The sfm default for LPs (``--norm linf``) is an interior point method: PDHG does not converge on sequences
-    of the dinosaur's size (and its exact finish stops at n = 400 unknowns), while the interior point methods
-    solve them several times faster than HiGHS. Below ``RCS_FROM_OBSERVATIONS`` observations that is ``ipm``
-    (sparse, on the host), from there ``rcs`` (the same method in JAX on the reduced camera system, whose compile
-    is repaid there). For ``--norm l2`` the default is ``exact`` when its solvers are installed, else ``pdhg``.
-    With ``exact``, Algorithm 2's LP uses HiGHS's interior point method (no vertex duals are needed, and it is
-    faster there than the simplex)."""
+    """The sfm default is an interior point method: PDHG does not converge on sequences of the dinosaur's size (and
+    its exact finish stops at n = 400 unknowns), while the interior point methods solve them several times faster
+    than HiGHS or Clarabel. For LPs (``--norm linf``) below ``RCS_FROM_OBSERVATIONS`` observations that is ``ipm``
+    (sparse, on the host), from there ``rcs`` (the same method in JAX on the reduced camera system, whose compile is
+    repaid there); for SOCPs (``--norm l2``) it is ``rcs`` at every size, the only interior point here that takes
+    cones (``exact``, cvxpy + Clarabel, is opt-in). With ``exact``, Algorithm 2's LP uses HiGHS's interior point
+    method (no vertex duals are needed, and it is faster there than the simplex)."""
     name = args.backend
-    if name is None and args.norm == "linf":
-        name = "rcs" if observations >= RCS_FROM_OBSERVATIONS else "ipm"
-    elif name is None:
-        name = "exact" if not exact_missing(NORMS) else resolve_backend_name(args)
+    if name is None:
+        name = "rcs" if args.norm == "l2" or observations >= RCS_FROM_OBSERVATIONS else "ipm"
     check_backend(name, {args.norm}, known_rotation=True)
     if name == "exact" and args.method in ("l1", "l1-readmit") and args.norm == "linf":
         from ..reference.exact import ExactBackend

@@ -11,10 +11,13 @@ equations ``G^T D G`` are solved by eliminating the points (3x3 blocks) and fact
 system by Cholesky (:mod:`.schur`), so the work per iteration is linear in the observations plus ``O(C^3)``
 (``camera_solver="cg"``, the default beyond ``AUTO_CHOLESKY_CAMERAS`` cameras: preconditioned conjugate gradients
 on that system, matrix-free, instead).
-Only known-rotation problems with max-norm residuals (``kind == "known_rotation"``, ``norm == "linf"``) are
-solved; float64 must be enabled (:mod:`.precision`). Programs on fewer than ``1 / SMALL_FRACTION`` of the
-measurements (Algorithm 1's certification solves on a removed set alone) are handed to the host ``ipm`` (same
-program, same tolerances, on the active rows only).
+Only known-rotation problems (``kind == "known_rotation"``) are solved; float64 must be enabled
+(:mod:`.precision`). LP programs (``norm == "linf"``) on fewer than ``1 / SMALL_FRACTION`` of the measurements
+(Algorithm 1's certification solves on a removed set alone) are handed to the host ``ipm`` (same program, same
+tolerances, on the active rows only). SOCPs (``norm == "l2"``: each observation's cone ``||A_i x + b_i|| <= delta
+(c_i^T x + d_i) + s``, and its depth rows) are solved by the same predictor-corrector with the Nesterov-Todd scaling
+of each cone (:mod:`.rcs_cones`), at every size (no host interior point takes cones), not sharded (``mesh`` must be
+``None``); the statuses, tolerances and interior duals are the LP's.
 
 Shape buckets (``RCSBackend(buckets=True)``, the default): the compiled start and iteration take their shapes from
 the observations ``N``, points ``P``, cameras ``C`` and the observation pairs ``K`` of the camera system's sums
@@ -58,7 +61,7 @@ from jax.sharding import PartitionSpec as P
 from ..problems.fractional import Problem
 from ..problems.rows import linear_rows
 from ..status import RESULTS
-from . import schur
+from . import rcs_cones, rcs_socp, schur
 from .ipm import IPMBackend
 from .precision import require_float64
 from .rcs_ipm import Program, Rows, Sizes, solve_program, with_constants
@@ -119,8 +122,8 @@ def check_known_rotation(problem: Problem, backend: str = "rcs") -> None:
             f"the {backend} backend solves known-rotation structure and motion only; got a {problem.kind!r} problem "
             "(use 'ipm', 'pdhg' or 'exact')"
         )
-    if problem.norm != "linf":
-        raise ValueError(f"the {backend} backend solves LPs only (norm 'linf'); got norm {problem.norm!r}")
+    if problem.norm not in ("linf", "l2"):
+        raise ValueError(f"the {backend} backend solves norms 'linf' and 'l2'; got norm {problem.norm!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,8 +164,8 @@ class RCSBackend:
             raise ValueError(f"camera_solver must be one of {CAMERA_SOLVER_CHOICES}, got {self.camera_solver!r}")
 
     def solves(self, problem: Problem) -> bool:
-        """Whether this backend takes ``problem``: one known-rotation LP (``kind == "known_rotation"``, ``"linf"``)."""
-        return not problem.batch_shape and problem.kind == "known_rotation" and problem.norm == "linf"
+        """Whether this backend takes ``problem``: one known-rotation LP or SOCP (``kind == "known_rotation"``)."""
+        return not problem.batch_shape and problem.kind == "known_rotation" and problem.norm in ("linf", "l2")
 
     def solve(
         self, problem: Problem, program: str, *, active=None, weights=None, warm_start=None, slack_lower: float = 0.0
@@ -180,6 +183,8 @@ class RCSBackend:
         active = np.asarray(problem.mask) & (np.ones(m, bool) if active is None else np.asarray(active, bool))
         if not active.any():
             raise ValueError("no active measurements: the program is empty")
+        if problem.norm == "l2":
+            return self._solve_cones(problem, program, active, weights, slack_lower, begin)
         if active.sum() * SMALL_FRACTION < int(np.sum(problem.mask)):
             host = IPMBackend(self.tol, self.acceptable_tol, self.max_iterations, self.regularisation)
             return host.solve(problem, program, active=active, weights=weights, slack_lower=slack_lower)
@@ -209,20 +214,46 @@ class RCSBackend:
         X, T = X[:num_points], T[:num_cameras]  # the padded points and cameras (zero, unobserved) are dropped
         return _packaged(problem, program, solution, (X, T, y_rows), (residual, costs, active_rows), slack_lower, begin)
 
+    def _solve_cones(self, problem, program, active, weights, slack_lower, begin) -> ProgramSolution:
+        """The SOCP path (:mod:`.rcs_cones`): every program on the compiled iteration, the inactive measurements
+        frozen (no host interior point takes cones)."""
+        if self.mesh is not None:
+            raise ValueError("the rcs backend does not shard second-order cones (norm 'l2') yet; use mesh=None")
+        structure = problem_layout(problem, self.buckets)
+        size = structure[0].point.shape[0]
+        coef, costs = padded_rows(problem, size, rcs_socp.program_rows)
+        m, r = problem.num_measurements, coef.shape[1]
+        live = np.zeros(size, bool)
+        live[:m] = active & (weights > WEIGHT_FLOOR * weights[active].max(initial=0.0) if program == "l1" else True)
+        _, num_points, num_cameras = problem_sizes(problem)
+        if not live.any():  # every weight is 0: any x is optimal, with value 0
+            solution = StandardFormSolution(None, None, RESULTS.optimal, 0, 0.0, 0.0, 0.0)
+            X, T, y = np.zeros((structure[1], 3)), np.zeros((structure[2], 3)), np.zeros((m, r))
+        else:
+            prog, sizes = rcs_socp.standard_form(structure, program, coef, costs, weights, live, slack_lower)
+            sizes = sizes._replace(camera_solver=camera_solver_for(self.camera_solver, num_cameras))
+            solution = solve_program(prog, sizes, method=rcs_cones.METHOD, **self._limits())
+            X, T, _ = (np.asarray(part).T for part in jax.device_get(solution.multipliers))
+            y = np.where(live[:m, None], np.asarray(jax.device_get(solution.y.obs)).T[:m], 0.0)
+        residual = np.asarray(_row_residuals(coef, structure[0], jnp.asarray(X.T), jnp.asarray(T.T), costs)).T[:m]
+        return rcs_socp.packaged(problem, program, solution, (X[:num_points], T[:num_cameras], y),
+                                  (residual, weights, active), slack_lower, begin)  # fmt: skip
+
+    def _limits(self) -> dict:
+        return dict(
+            tol=self.tol,
+            acceptable_tol=self.acceptable_tol,
+            max_iterations=self.max_iterations,
+            regularisation=self.regularisation,
+        )
+
     def _solve(self, prog, sizes, program, costs, live, num_cameras):
         """The interior-point solve of ``prog`` (sharded by the caller when there is a mesh) on the device(s):
         ``(solution, X, T, row duals (m, r))`` on the host (``X``, ``T`` with the padded points and cameras, the
         duals of the ``m`` rows of ``costs``, ``live`` only); ``num_cameras``: the problem's own cameras, by which
         ``"auto"`` chooses the camera solver (padded or not, the same one)."""
         sizes = sizes._replace(camera_solver=camera_solver_for(self.camera_solver, num_cameras))
-        solution = solve_program(
-            prog,
-            sizes,
-            tol=self.tol,
-            acceptable_tol=self.acceptable_tol,
-            max_iterations=self.max_iterations,
-            regularisation=self.regularisation,
-        )
+        solution = solve_program(prog, sizes, **self._limits())
         X, T, _ = (np.asarray(part).T for part in jax.device_get(solution.multipliers))
         y_obs = np.asarray(jax.device_get(solution.y.obs)).T[: live.shape[0]]
         upper = costs if program == "l1" else np.inf
@@ -247,10 +278,11 @@ def program_rows(problem: Problem) -> tuple[jax.Array, jax.Array]:
     return jnp.transpose(coef, (2, 1, 0)), rhs.T
 
 
-def padded_rows(problem: Problem, size: int) -> tuple[jax.Array, jax.Array]:
-    """:func:`program_rows` with the observation axis padded with zeros to ``size`` (the rows of padded
-    observations: zero coefficients and right-hand sides, frozen by the caller)."""
-    coef, rhs = program_rows(problem)
+def padded_rows(problem: Problem, size: int, rows=None) -> tuple[jax.Array, jax.Array]:
+    """:func:`program_rows` (or ``rows``, e.g. :func:`.rcs_socp.program_rows`) with the observation axis padded
+    with zeros to ``size`` (the rows of padded observations: zero coefficients and right-hand sides, frozen by the
+    caller)."""
+    coef, rhs = (program_rows if rows is None else rows)(problem)
     extra = size - coef.shape[-1]
     if extra == 0:
         return coef, rhs

@@ -355,16 +355,29 @@ def _stepped(prog, state, alpha_p, alpha_d, d_y, d_lam, d_z, d_w) -> State:
     return State(y, z, w, lam)
 
 
-def _one_pass(prog, sizes, state: State, regularisation, tol, max_iterations, cautious) -> StandardFormSolution:
-    """One pass from ``state`` with the host ``ipm``'s termination and stall tests (host loop over :func:`iterate`,
-    each iterate judged by the measures of the call that steps from it; no earlier iterate is held)."""
+class Method(NamedTuple):
+    """The compiled parts of an interior point that the host loop (:func:`solve_program`) drives:
+    ``start(prog, sizes, regularisation) -> state``, ``iterate(prog, sizes, state, regularisation, tol, cautious)
+    -> (new state, measures(state), finite)`` and ``measures(prog, sizes, state)`` (this module's, for the LP;
+    :mod:`.rcs_cones`' for second-order cones)."""
+
+    start: object
+    iterate: object
+    measures: object
+    retries: tuple = (1.0, 1e3, 1e6)  # the regularisation's multiples tried where a step is not finite
+
+
+def _one_pass(prog, sizes, state, regularisation, tol, max_iterations, cautious, method) -> StandardFormSolution:
+    """One pass from ``state`` with the host ``ipm``'s termination and stall tests (host loop over
+    ``method.iterate``, each iterate judged by the measures of the call that steps from it; no earlier iterate is
+    held)."""
     status, message = RESULTS.iteration_limit, f"no convergence to {tol:g} in {max_iterations} iterations"
     history, iteration = [], 0
     for iteration in range(max_iterations + 1):
         if iteration < max_iterations:
-            values, stepped = _regularised_step(prog, sizes, state, regularisation, tol, cautious)
+            values, stepped = _regularised_step(prog, sizes, state, regularisation, tol, cautious, method)
         else:
-            values, stepped = np.asarray(measures(prog, sizes, state)), None
+            values, stepped = np.asarray(method.measures(prog, sizes, state)), None
         primal_residual, dual_residual, gap, mu = (float(v) for v in values)
         if not all(np.isfinite((primal_residual, dual_residual, gap))):
             status, message = RESULTS.numerical_error, f"non-finite iterate at iteration {iteration}"
@@ -386,24 +399,26 @@ def _one_pass(prog, sizes, state: State, regularisation, tol, max_iterations, ca
     return StandardFormSolution(state.y, state.lam, status, iteration, primal_residual, dual_residual, gap, message)
 
 
-def _regularised_step(prog, sizes, state, regularisation, tol, cautious):
-    """``(measures(state), new state)`` by :func:`iterate` with the regularisation, then 1e3 and 1e6 times it where
+def _regularised_step(prog, sizes, state, regularisation, tol, cautious, method):
+    """``(measures(state), new state)`` by ``method.iterate`` with the regularisation, then 1e3 and 1e6 times it where
     the step is not finite (the host ``ipm``'s retries of a failed factorisation); the new state is ``None`` when
     all three fail."""
-    for reg in (regularisation, 1e3 * regularisation, 1e6 * regularisation):
-        new, values, finite = iterate(prog, sizes, state, reg, tol, cautious)
+    for reg in (factor * regularisation for factor in method.retries):
+        new, values, finite = method.iterate(prog, sizes, state, reg, tol, cautious)
         if bool(finite):
             return np.asarray(values), new
     return np.asarray(values), None
 
 
-def solve_program(prog: Program, sizes: Sizes, *, tol, acceptable_tol, max_iterations, regularisation):
+def solve_program(prog: Program, sizes, *, tol, acceptable_tol, max_iterations, regularisation, method=None):
     """Both passes of the predictor-corrector on ``prog`` (statuses and messages of
     :func:`~dualoutlier_jax.solvers.ipm.solve_standard_form`); ``y`` is :class:`Rows`, ``multipliers``
-    ``(X, T, theta)``."""
+    ``(X, T, theta)``. ``method``: the compiled parts (:class:`Method`; default :data:`LP`, this module's)."""
+    method = LP if method is None else method
 
     def run_pass(cautious, iterations):  # each pass derives the start again rather than hold it through the first
-        return _one_pass(prog, sizes, start(prog, sizes, regularisation), regularisation, tol, iterations, cautious)
+        state = method.start(prog, sizes, regularisation)
+        return _one_pass(prog, sizes, state, regularisation, tol, iterations, cautious, method)
 
     return combine_passes(
         run_pass,
@@ -411,3 +426,6 @@ def solve_program(prog: Program, sizes: Sizes, *, tol, acceptable_tol, max_itera
         acceptable_tol=acceptable_tol,
         max_iterations=max_iterations,
     )
+
+
+LP = Method(start, iterate, measures)

@@ -409,11 +409,12 @@ class Bordered(NamedTuple):
     schur: jax.Array
 
 
-def bordered(f: Factor, corner, corner_regularised) -> Bordered:
-    """Prepare solves with ``[[N, d], [d^T, corner]]``, ``d = G^T D 1``: ``z = N^-1 d`` and the scalar Schur
-    complement ``corner_regularised - d^T z``, both once per factorisation."""
+def bordered(f: Factor, corner, corner_regularised, border=None) -> Bordered:
+    """Prepare solves with ``[[N, d], [d^T, corner]]``, ``d = G^T border`` (``border (r, N)``, default ``D``:
+    ``d = G^T D 1``): ``z = N^-1 d`` and the scalar Schur complement ``corner_regularised - d^T z``, both once per
+    factorisation."""
     P, C = f.U_inv.shape[2], f.V_reg.shape[2]
-    dX, dT = adjoint(f.coef, f.layout, f.D, P, C)
+    dX, dT = adjoint(f.coef, f.layout, f.D if border is None else border, P, C)
     zX, zT = solve(f, dX, dT)
     schur = corner_regularised - jnp.vdot(dX, zX) - jnp.vdot(dT, zT)
     return Bordered(f, dX, dT, corner, zX, zT, schur)

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..problems.fractional import Problem
 from ..status import RESULTS
-from .results import ProgramSolution, lp_solution
+from .results import lp_solution
 
 START_MARGIN = 1.0  # z, w start at |c - A^T lambda_ls| plus this times its mean
 STEP_FRACTION = 0.99  # fraction of the longest step to the boundary of y, u - y, z, w >= 0 (first pass)
@@ -109,14 +109,15 @@ def checked_weights(m: int, weights, slack_lower: float) -> np.ndarray:
     return weights
 
 
-def interior_solution(problem: Problem, solution, x, value, row_dual, row_slack, start: float) -> ProgramSolution:
+def interior_solution(problem: Problem, solution, x, value, row_dual, row_slack, start: float, cones=None):
     """The :class:`ProgramSolution` of an interior-point solve (interior duals), its message naming the relative
-    measures when the status is not optimal; ``start`` is the ``time.perf_counter()`` of the call."""
+    measures when the status is not optimal; ``start`` is the ``time.perf_counter()`` of the call; ``cones``:
+    ``(cone_z, cone_w, cone_slack)`` of an SOCP (zeros for an LP)."""
     detail = (
         f"{solution.iterations} interior-point iterations; relative primal residual "
         f"{solution.primal_residual:.1e}, dual residual {solution.dual_residual:.1e}, gap {solution.gap:.1e}"
     )
-    return lp_solution(
+    lp = lp_solution(
         x,
         value,
         row_dual,
@@ -128,6 +129,10 @@ def interior_solution(problem: Problem, solution, x, value, row_dual, row_slack,
         message=solution.message if solution.status == RESULTS.optimal else f"{solution.message}; {detail}",
         interior_duals=True,
     )
+    if cones is None:
+        return lp
+    cone_z, cone_w, cone_slack = cones
+    return lp._replace(cone_z=cone_z, cone_w=cone_w, cone_slack=cone_slack)
 
 
 def stall_message(iteration: int, primal_residual: float, dual_residual: float, gap: float) -> str:
