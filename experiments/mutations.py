@@ -1,12 +1,12 @@
 """The deliberate bugs of issue 33 (item 5), and the tests that kill them.
 
 Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
-issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's). ``python
-experiments/mutations.py`` applies each in
-turn, runs its killing tests (``--old``: the area's older tests instead, which it survived), reverts the file with
-``git checkout -- FILE`` and prints a Markdown table of the outcomes. ``apply N`` applies mutation ``N`` and leaves it
-(revert with ``git checkout -- FILE``); ``list`` prints the table of mutations. Run from the repository root, with a
-clean working tree for the mutated files (the script refuses a file with local changes).
+issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's; ``q1``-``q8``: issue 35's cone
+interior point). ``python experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the
+area's older tests instead, which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown
+table of the outcomes. ``apply N`` applies mutation ``N`` and leaves it (revert with ``git checkout -- FILE``);
+``list`` prints the table of mutations. Run from the repository root, with a clean working tree for the mutated files
+(the script refuses a file with local changes).
 
 Results: experiments/results/mutations/README.md.
 """
@@ -323,6 +323,70 @@ MUTATIONS = (
         '    settings = resolved(settings, "traced")\n',
         "",
         ("tests/test_vertex.py::test_traced_programs_finish_as_the_host_does",),
+        (),
+    ),
+    Mutation(
+        "q1: NT scaling wbar with J applied to the wrong point",
+        "dualoutlier_jax/solvers/cones.py",
+        "ybar[1] - zbar[1], ybar[2] - zbar[2]",
+        "ybar[1] + zbar[1], ybar[2] + zbar[2]",
+        ("tests/test_cones.py",),
+        (),
+    ),
+    Mutation(
+        "q2: cone step length twice the boundary's",
+        "dualoutlier_jax/solvers/cones.py",
+        "    return jnp.where(denominator > 0, c / jnp.where(denominator > 0, denominator, 1.0), jnp.inf)",
+        "    return jnp.where(denominator > 0, 2 * c / jnp.where(denominator > 0, denominator, 1.0), jnp.inf)",
+        ("tests/test_cones.py::test_max_step_reaches_the_boundary",),
+        (),
+    ),
+    Mutation(
+        "q3: Theta's bound factor M with the wrong sign",
+        "dualoutlier_jax/solvers/cone_newton.py",
+        "    return v - kappa * cones.dot(wt.q, v) * wt.q",
+        "    return v + kappa * cones.dot(wt.q, v) * wt.q",
+        ("tests/test_cones.py::test_newton_weights_are_the_inverse_of_the_scaled_barrier_and_its_factor",),
+        (),
+    ),
+    Mutation(
+        "q4: cones' complementarity target without its centring",
+        "dualoutlier_jax/solvers/rcs_cones.py",
+        "    r_cone = sigma_mu * inverse - lam_c",
+        "    r_cone = -lam_c",
+        ("tests/test_cones.py::test_complementarity_targets_are_the_scaled_centring_and_correction",),
+        ("tests/test_rcs_socp.py",),
+    ),
+    Mutation(
+        "q5: no whole-system refinement of the Newton direction",
+        "dualoutlier_jax/solvers/rcs_cones.py",
+        "NEWTON_REFINE_STEPS = 2  #",
+        "NEWTON_REFINE_STEPS = 0  #",
+        ("tests/test_rcs_socp.py::test_newton_direction_solves_the_linearised_equations",),
+        (),
+    ),
+    Mutation(
+        "q6: the cones' tails bounded by the weight too",
+        "dualoutlier_jax/solvers/rcs_socp.py",
+        "    bounded = live_rows & (np.arange(r) <= r - 3)[:, None] & l1",
+        "    bounded = live_rows & (np.arange(r) <= r - 1)[:, None] & l1",
+        ("tests/test_rcs_socp.py::test_standard_form_bounds_the_heads_of_l1_only",),
+        ("tests/test_rcs_socp.py::test_programs_match_clarabel",),
+    ),
+    Mutation(
+        "q7: the feasibility equation without the cone heads",
+        "dualoutlier_jax/solvers/cone_newton.py",
+        "    return jnp.asarray([1.0] * sizes.linear + [1.0, 0.0, 0.0], dtype)[:, None]",
+        "    return jnp.asarray([1.0] * sizes.linear + [0.0, 0.0, 0.0], dtype)[:, None]",
+        ("tests/test_rcs_socp.py::test_programs_match_clarabel",),
+        (),
+    ),
+    Mutation(
+        "q8: the cones' w_i duals returned with the wrong sign",
+        "dualoutlier_jax/solvers/rcs_socp.py",
+        "    cones_part = (np.maximum(y[:, L], 0.0), y[:, L + 1 :], cone_slack)",
+        "    cones_part = (np.maximum(y[:, L], 0.0), -y[:, L + 1 :], cone_slack)",
+        ("tests/test_rcs_socp.py::test_programs_match_clarabel",),
         (),
     ),
 )

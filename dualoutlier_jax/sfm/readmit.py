@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import jax
 import numpy as np
 
+from ..algorithms.backends import solves
 from ..algorithms.entry import remove_outliers
 from ..algorithms.result import OutlierRemovalResult
 from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals, with_norm
@@ -70,8 +71,8 @@ class ReadmitSettings:
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
         track_method: the algorithm of step 2, ``"l1"`` (Algorithm 2) or ``"iterated-dual"`` (Algorithm 1).
-        track_backend: step 2's solver: ``None`` (Algorithm 2's backend; ``"ipm"`` when that is ``rcs``, which
-            solves known-rotation problems only) or another backend of
+        track_backend: step 2's solver: ``None`` (Algorithm 2's backend; where that is ``rcs``, which solves
+            known-rotation problems only, ``"ipm"`` for LPs and ``"traced"`` for SOCPs) or another backend of
             :func:`~dualoutlier_jax.algorithms.entry.remove_outliers` (``"ipm"``, ``"exact"``, ``"pdhg"`` or an
             object) on the joint block-sparse program, or ``"traced"`` for the batched traced algorithm.
         chunk: tracks per compiled call with ``track_backend="traced"`` (one compile per chunk shape).
@@ -229,6 +230,15 @@ def _adopt(problem, point_idx, best, count, candidate, rtol):
     return best, np.maximum(count, new), better
 
 
+def _traced_tracks(problem: Problem, tracks: TrackBatch, settings: ReadmitSettings, backend) -> bool:
+    """Whether step 2 runs the batched traced algorithm: when asked (``track_backend="traced"``), or by default for
+    SOCP tracks (``norm == "l2"``) that Algorithm 2's backend does not take (``rcs``: no camera system; the LP's
+    fallback, ``ipm``, takes no cones)."""
+    if settings.track_backend is not None:
+        return isinstance(settings.track_backend, str) and settings.track_backend == "traced"
+    return problem.norm == "l2" and not solves(backend, joint_problem(problem, tracks))
+
+
 def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[np.ndarray, dict]:
     """Steps 2-4 from the rescaled Algorithm 2 point ``x``: the final ``x`` and the stage counts."""
     point_idx = np.asarray(problem.cols)[:, 0] // 3
@@ -241,11 +251,11 @@ def _readmit(problem: Problem, x, settings: ReadmitSettings, backend) -> tuple[n
     orphans = np.flatnonzero((count < 2) & (length >= 2))
     if orphans.size:
         tracks = track_batch(problem, best, point_idx, orphans)
-        if isinstance(settings.track_backend, str) and settings.track_backend == "traced":
+        if _traced_tracks(problem, tracks, settings, backend):
             X, ok = solve_tracks(problem, tracks, settings.track_method, settings.solver, settings.chunk)
         else:
-            # By default Algorithm 2's backend, or ipm where that one does not take the track program (rcs: it has
-            # no camera system); a track_backend the caller names is used as named.
+            # By default Algorithm 2's backend, or ipm where that one does not take the track LP (rcs: it has no
+            # camera system); a track_backend the caller names is used as named.
             chosen, fallback = (backend, "ipm") if settings.track_backend is None else (settings.track_backend, None)
             X, certified = solve_joint(problem, tracks, settings.track_method, chosen, fallback=fallback)
             ok = np.full(orphans.size, certified)

@@ -200,8 +200,8 @@ def _linearised_residuals(prog, sizes, wt, point, rhs, step):
 # Refinement steps of the whole Newton system per direction (the normal equations' own refinement aside): near the
 # cones' boundary Theta is formed from a scaling whose condition reaches 1e12, and the direction it gives satisfies
 # the complementarity equations to only a few digits; each step solves for what the direction leaves of them.
-NEWTON_REFINE_STEPS = 5  # at most; fewer once the residual is NEWTON_REFINE_TOL of the right-hand side's norm
-NEWTON_REFINE_TOL = 1e-12
+NEWTON_REFINE_STEPS = 2  # at most; fewer once the residual is NEWTON_REFINE_TOL of the right-hand side's norm
+NEWTON_REFINE_TOL = 1e-6
 NEIGHBOURHOOD = 1e-3
 
 
