@@ -29,15 +29,6 @@ class ConeSizes(NamedTuple):
     camera_solver: str = "cholesky"
 
 
-class State(NamedTuple):
-    """An interior iterate: ``y``, ``z`` (duals of ``y in K``), ``w`` (duals of ``y_h <= u``) and ``lam``."""
-
-    y: Rows
-    z: Rows
-    w: Rows
-    lam: tuple
-
-
 def _parts(v: jax.Array, L: int) -> tuple[jax.Array, jax.Array]:
     """``(linear rows (L, N), cone (3, N))`` of a ``(L + 3, N)`` array."""
     return v[:L], v[L:]

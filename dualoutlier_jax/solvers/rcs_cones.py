@@ -35,7 +35,6 @@ import jax.numpy as jnp
 from . import cones
 from .cone_newton import (
     ConeSizes,
-    State,
     Weights,
     _head_rows,
     _joined,
@@ -46,7 +45,7 @@ from .cone_newton import (
     apply_AT,
     normal_solver,
 )
-from .rcs_ipm import Method, Program, Rows, _b, _b_scale, _norm, _sum, _where
+from .rcs_ipm import Method, Program, Rows, State, _b, _b_scale, _norm, _sum, _where
 from .standard_form import (
     CAUTIOUS_NEIGHBOURHOOD,
     CAUTIOUS_STEP_FRACTION,

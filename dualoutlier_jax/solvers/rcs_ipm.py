@@ -97,7 +97,8 @@ class Sizes(NamedTuple):
 
 
 class State(NamedTuple):
-    """An interior iterate: ``y``, ``z`` (duals of ``y >= 0``), ``w`` (duals of ``y <= u``) and ``lam``."""
+    """An interior iterate: ``y``, ``z`` (duals of ``y >= 0``; of ``y in K`` with cones, :mod:`.rcs_cones`), ``w``
+    (duals of ``y <= u``) and ``lam``."""
 
     y: Rows
     z: Rows
