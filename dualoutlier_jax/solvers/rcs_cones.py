@@ -13,11 +13,15 @@ h_i - G_i x`` give ``G_i = -(delta c_i, A_i)`` and costs ``h_i = (delta d_i, b_i
 are ``y``'s cone entries); Algorithm 2's bound ``u`` is the measurement's weight on its linear rows and cone head.
 
 The Newton step is the LP's with the cone's 3x3 block in place of a diagonal weight: ``Theta = (W^-2 + (w / v)
-e e^T)^-1`` (``W`` the Nesterov-Todd scaling of ``(y_i, z_i)``, ``w / v`` the head bound's term). The normal matrix
-``G^T Theta G`` is handed to :func:`~.schur.factor` as the rows ``L_i^T G_i`` with weight 1, for ``Theta = L L^T``,
-``L = W M``, ``M = I - kappa q q^T`` (``q = W e``, ``kappa = beta / (sqrt(1 + beta |q|^2) (sqrt(1 + beta |q|^2)
-+ 1))``, ``beta = w / v``): closed forms, no factorisation of ``Theta``. The feasibility program's extra column is
-``G^T Theta a`` (``a`` the heads' indicator), handed to :func:`~.schur.bordered` as the rows' values ``L^T a``.
+e e^T + delta I)^-1`` (``W`` the Nesterov-Todd scaling of ``(y_i, z_i)``, ``w / v`` the head bound's term, ``delta``
+the cap :data:`~.cone_newton.CONE_REG`). The normal matrix ``G^T Theta G`` is handed to :func:`~.schur.factor` as
+the rows ``L_i^T G_i`` with weight 1, for ``Theta = L L^T``, ``L = R M`` (``R = (W^-2 + delta I)^-1/2`` in closed
+form, :func:`~.cones.regularised_root`; ``M = I - kappa q q^T``, ``q = R e``, ``kappa = beta / (sqrt(1 + beta
+|q|^2) (sqrt(1 + beta |q|^2) + 1))``, ``beta = w / v``): no factorisation of ``Theta``. The feasibility program's
+extra column is ``G^T Theta a`` (``a`` the heads' indicator), handed to :func:`~.schur.bordered` as the rows' values
+``L^T a``. Each direction is then refined against the Newton equations as written (uncapped, ``W`` and ``W^-1``
+applied directly, :func:`_refined_direction`); the cones' dual step comes from the dual equation and the head
+bound's from a closed form (:func:`_dual_steps`).
 
 Rows of inactive or padded observations are frozen (``y = z = e``, no step, out of every sum), as in :mod:`.rcs_ipm`,
 whose host loop, termination and stall tests and two passes (:func:`~.rcs_ipm.solve_program`) drive this module's
@@ -320,8 +324,9 @@ def _targets(prog, sizes, wt, point, sigma_mu, d_y=None, d_z=None, d_w=None):
 @functools.partial(jax.jit, static_argnames=("sizes", "cautious"))
 def iterate(prog: Program, sizes: ConeSizes, state: State, regularisation, tol, cautious: bool):
     """One predictor-corrector iteration from ``state`` (the contract of :func:`~.rcs_ipm.iterate`): the affine
-    direction, Mehrotra's centring ``sigma = (mu_affine / mu)^3`` and second-order correction, one solve each with
-    one factorisation of ``A Theta A^T``; returns ``(new state, measures(state), finite)``."""
+    direction, Mehrotra's centring ``sigma = (mu_affine / mu)^3`` and second-order correction, each refined
+    (:func:`_refined_direction`) with one factorisation of ``A Theta A^T``; the first pass's step is shortened until
+    every product is ``>= NEIGHBOURHOOD`` times their mean; returns ``(new state, measures(state), finite)``."""
     y, z, w, lam = state
     v = _gap_slack(prog, y)
     point = (y, z, w, v)
