@@ -138,8 +138,8 @@ def _scaled_point(wt: Weights, sizes: ConeSizes, point) -> jax.Array:
 
 
 def _direction(prog, sizes, solve_normal, wt, r_p, r_d, floor, point, r_yz, r_vw):
-    """``(dy, dlambda)`` for the complementarity targets ``r_yz`` (linear rows: of ``y z``; cones: of ``W dz + W^-1
-    dy``, :func:`_targets`) and ``r_vw``; the LP's normal equations with ``Theta`` for ``D``."""
+    """``(dy, dlambda, A^T dlambda)`` for the complementarity targets ``r_yz`` (linear rows: of ``y z``; cones: of
+    ``W dz + W^-1 dy``, :func:`_targets`) and ``r_vw``; the LP's normal equations with ``Theta`` for ``D``."""
     y, z, w, v = point
     L = sizes.linear
     rho = _tm(lambda rd, ryz, y, rvw, v, bd: rd - ryz / y + jnp.where(bd, rvw / v, 0.0), r_d, r_yz, y, r_vw, v,
@@ -152,8 +152,9 @@ def _direction(prog, sizes, solve_normal, wt, r_p, r_d, floor, point, r_yz, r_vw
     # round rho's large entries again
     rhs = _tm(jnp.add, r_p, apply_A(prog, sizes, theta_rho))
     d_lam = solve_normal(rhs, floor)
-    d_y = _tm(jnp.subtract, _theta(wt, sizes, apply_AT(prog, sizes, d_lam)), theta_rho)
-    return _where(prog.live, d_y, 0.0), d_lam
+    a = apply_AT(prog, sizes, d_lam)  # returned: the dual steps need it too
+    d_y = _tm(jnp.subtract, _theta(wt, sizes, a), theta_rho)
+    return _where(prog.live, d_y, 0.0), d_lam, a
 
 
 def _cone_rho(wt, sizes, r_d, r_yz) -> jax.Array:
@@ -162,15 +163,14 @@ def _cone_rho(wt, sizes, r_d, r_yz) -> jax.Array:
     return r_d.obs[L:] - cones.times_W_inverse(wt.scale, r_yz.obs[L:])
 
 
-def _dual_steps(prog, sizes, wt, r_d, d_lam, point, d_y, r_yz, r_vw):
-    """``(dz, dw)`` of the direction ``(dy, dlambda)``: bounds ``dw = (r_vw + w dy) / v``; linear rows ``(r_yz - z dy)
-    / y``; cones from the dual equation, ``dz = r_d - A^T dlambda + e dw`` (equal to ``W^-1 (lambda \\ r_yz) -
-    W^-2 dy`` in exact arithmetic, and keeping the dual residual's linear decrease where the cones' scaling has lost
-    digits near their boundary)."""
+def _dual_steps(prog, sizes, wt, r_d, a, point, d_y, r_yz, r_vw):
+    """``(dz, dw)`` of the direction ``(dy, dlambda)`` (``a = A^T dlambda``, from :func:`_direction`): bounds
+    ``dw = (r_vw + w dy) / v``; linear rows ``(r_yz - z dy) / y``; cones from the dual equation, ``dz = r_d - a +
+    e dw`` (equal to ``W^-1 (lambda \\ r_yz) - W^-2 dy`` in exact arithmetic, and keeping the dual residual's linear
+    decrease where the cones' scaling has lost digits near their boundary)."""
     y, z, w, v = point
     L = sizes.linear
     d_w = _where(prog.bounded, _tm(lambda rvw, w, dy, v: (rvw + w * dy) / v, r_vw, w, d_y, v), 0.0)
-    a = apply_AT(prog, sizes, d_lam)
     # The cones' head bound: dw = (r_vw + w e^T R^2 g) / (v + w |q|^2), g = A^T dlambda - (r_d - W^-1 target), from
     # R^-2 dy + e dw = g and v dw - w dy_0 = r_vw: (r_vw + w dy_0) / v would multiply dy_0's rounding by w / v.
     g = a.obs[L:] - _cone_rho(wt, sizes, r_d, r_yz)
@@ -214,8 +214,8 @@ def _refined_direction(prog, sizes, solve_normal, wt, r_p, r_d, floor, point, r_
     norm and it is above ``NEWTON_REFINE_TOL`` of the right-hand side's)."""
 
     def once(rhs):
-        d_y, d_lam = _direction(prog, sizes, solve_normal, wt, rhs[0], rhs[1], floor, point, rhs[2], rhs[3])
-        d_z, d_w = _dual_steps(prog, sizes, wt, rhs[1], d_lam, point, d_y, rhs[2], rhs[3])
+        d_y, d_lam, a = _direction(prog, sizes, solve_normal, wt, rhs[0], rhs[1], floor, point, rhs[2], rhs[3])
+        d_z, d_w = _dual_steps(prog, sizes, wt, rhs[1], a, point, d_y, rhs[2], rhs[3])
         return d_y, d_lam, d_z, d_w
 
     rhs = (r_p, r_d, r_yz, r_vw)
