@@ -1,3 +1,4 @@
+import collections
 import os
 import tempfile
 
@@ -48,3 +49,13 @@ def sfm_problem():
 
     scene = known_rotation_scene(4, num_cameras=5, num_points=30, outlier_fraction=0.08, noise_px=0.3)
     return known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Modules in the order the workers should take them: those that hold ``slow`` tests first, then by their number
+    of tests (xdist's own default order), each module's tests together and in order. xdist's ``--dist loadfile``
+    hands modules out in this order (``--no-loadscope-reorder`` in pyproject.toml), so the longest modules start at
+    once instead of ending the run on one worker while the other is idle."""
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    count = collections.Counter(item.path for item in items)
+    items.sort(key=lambda item: (item.path not in slow, -count[item.path]))  # stable: each module's order is kept
