@@ -15,10 +15,12 @@ import pytest
 IMPORT_ONLY = """
 import logging, warnings, json
 import jax, jax.numpy, numpy, scipy.sparse, scipy.sparse.linalg, equinox, optimistix  # the dependencies' own filters
+from jax._src import xla_bridge
 filters, handlers = list(warnings.filters), list(logging.root.handlers)
-import dualoutlier_jax
+import dualoutlier_jax, dualoutlier_jax.cli
 print(json.dumps({
     "x64": bool(jax.config.jax_enable_x64),
+    "backend_started": xla_bridge.backends_are_initialized(),  # a caller may still choose jax_platforms
     "filters_unchanged": list(warnings.filters) == filters,
     "handlers_unchanged": list(logging.root.handlers) == handlers,
     "public": sorted(dualoutlier_jax.__all__),
@@ -93,6 +95,7 @@ def test_import_changes_no_global_state():
     report = _run(IMPORT_ONLY)
     assert report == {
         "x64": False,
+        "backend_started": False,
         "filters_unchanged": True,
         "handlers_unchanged": True,
         "public": report["public"],

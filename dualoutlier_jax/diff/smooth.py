@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..status import RESULTS
 from .implicit import implicit_root
@@ -42,7 +43,7 @@ from .result import DiffSolution
 
 NEWTON_TOL = 1e-24
 MAX_STEPS = 100
-STEP_LENGTHS = 0.5 ** jnp.arange(24)
+STEP_LENGTHS = 0.5 ** np.arange(24.0)  # numpy: a jnp array here would start XLA's backend on import
 
 
 def _row_weights(data: ProgramData, mask: jax.Array, norm: str) -> tuple[jax.Array, jax.Array]:
@@ -79,7 +80,7 @@ def newton_minimise(objective, x_start, tol=NEWTON_TOL, max_steps=MAX_STEPS) -> 
         trial = jax.vmap(lambda t: objective(state.x + t * direction))(STEP_LENGTHS)
         accept = (trial <= value + 1e-4 * STEP_LENGTHS * slope) & jnp.isfinite(trial)
         good = jnp.any(accept) & jnp.isfinite(slope) & (slope < 0)
-        step = STEP_LENGTHS[jnp.argmax(accept)]
+        step = jnp.asarray(STEP_LENGTHS)[jnp.argmax(accept)]
         x = jnp.where(good, state.x + step * direction, state.x)
         decrement = jnp.where(good, -slope / 2.0 / (1.0 + jnp.abs(value)), 0.0)
         return NewtonState(x=x, decrement=decrement, steps=state.steps + 1, stalled=~good)
