@@ -203,10 +203,10 @@ def _stage_rows(stages) -> tuple:
     if "groups" in stages:
         phases = "; ".join(f"{p['groups']}: {p['programs']} programs, {p['removed']} removed" for p in stages["groups"])
         return (("groups", phases),)
-    rows = (
-        ("removed by Algorithm 2", str(stages["algorithm2"]["removed"])),
-        ("re-admitted", str(stages["readmission"]["readmitted"])),
-    )
+    rows = (("removed by Algorithm 2", str(stages["algorithm2"]["removed"])),)
+    if "readmission" not in stages:  # Algorithm 2 did not certify: nothing was re-admitted (the status says why)
+        return rows
+    rows += (("re-admitted", str(stages["readmission"]["readmitted"])),)
     if "least_squares" in stages:
         fit = stages["least_squares"]
         rows += (("least squares: re-admitted / dropped", f"{fit['readmitted']} / {fit['dropped']}"),)

@@ -84,6 +84,7 @@ class ReadmitSettings:
     least_squares_rounds: int = 2
     robust_scale: float = 0.25
     robust_steps: int = 2
+    choose_by_cost: bool = True
     pairs: int = 64
     refits: int = 2
     irls_steps: int = 3
@@ -197,21 +198,78 @@ def _pair_slots(length: np.ndarray, width: int, pairs: int, seed: int = 0) -> np
 def _pair_seeds(problem: Problem, tracks: TrackBatch, X: np.ndarray, settings) -> np.ndarray:
     """Step 3's seeds: per track, the point fitted (:func:`_refit`) to the pair of its observations whose fit keeps
     the most of the track consistent, then re-fitted to that consistent set; ``X`` where no pair does better."""
+    joint = host_copy(joint_problem(problem, tracks))
+    kept = lambda X: track_consistent(problem, tracks, X, settings.rtol, joint)  # noqa: E731
+    refit = lambda X: _refit(tracks, X, kept(X), settings.irls_steps)  # noqa: E731
+    return _best_pair_fit(tracks, X, settings, refit, lambda X: -kept(X).sum(axis=1))
+
+
+def _best_pair_fit(tracks: TrackBatch, X: np.ndarray, settings, refine, score) -> np.ndarray:
+    """Per track, of ``X`` and each pair fit (the point fitted to a pair of its observations by :func:`_refit`, then
+    ``refine(X)``), the one of lowest ``score(X) (B,)``; the earlier one on ties."""
     length = tracks.mask.sum(axis=1)
     slots = _pair_slots(length, tracks.mask.shape[1], settings.pairs)
     rows = np.arange(length.size)[:, None]
-    joint = host_copy(joint_problem(problem, tracks))
-    kept = lambda X: track_consistent(problem, tracks, X, settings.rtol, joint)  # noqa: E731
-    best, count = np.array(X, copy=True), kept(X).sum(axis=1)
+    best, low = np.array(X, copy=True), score(X)
     for q in range(slots.shape[1]):
         keep = np.zeros(tracks.mask.shape, bool)
         keep[rows, slots[:, q]] = True
-        candidate = _refit(tracks, X, keep, settings.irls_steps)
-        candidate = _refit(tracks, candidate, kept(candidate), settings.irls_steps)
-        new = kept(candidate).sum(axis=1)
-        better = new > count
-        best[better], count[better] = candidate[better], new[better]
+        candidate = refine(_refit(tracks, X, keep, settings.irls_steps))
+        new = score(candidate)
+        better = new < low
+        best[better], low[better] = candidate[better], new[better]
     return best
+
+
+def _track_residuals(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float, joint) -> np.ndarray:
+    """``(B, L)`` residuals (pixels) of every slot at its track's point ``X (B, 3)``; ``inf`` where a slot leaves its
+    depth bounds or is not finite, 0 on padding."""
+    res, violation = _measured(joint, X.reshape(-1))
+    ok = np.isfinite(res)
+    if violation is not None:
+        ok &= violation <= rtol * max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
+    out = np.zeros(tracks.mask.shape)
+    out[tracks.mask] = np.where(ok, res, np.inf)
+    return out
+
+
+def cauchy_cost(problem: Problem, tracks: TrackBatch, X: np.ndarray, scale: float, rtol: float, joint) -> np.ndarray:
+    """``(B,)``: each track's ``sum_k log(1 + (r_k / scale)^2)`` at its point ``X (B, 3)`` (``r_k`` in pixels; a slot
+    outside its depth bounds costs as much as ``r_k = 1e3 scale``)."""
+    r = np.minimum(_track_residuals(problem, tracks, X, rtol, joint), 1e3 * scale)
+    return np.sum(np.where(tracks.mask, np.log1p((r / scale) ** 2), 0.0), axis=1)
+
+
+def _robust_refit(problem, tracks: TrackBatch, X: np.ndarray, scale: float, steps: int, rtol: float, joint):
+    """``steps`` reweightings of every track's point: the least squares of its numerators weighted by Cauchy's
+    ``1 / (1 + (r_k / scale)^2)`` over ``den_k^2`` (``r_k`` at the previous point; 0 outside the depth bounds)."""
+    X = np.array(X, dtype=np.float64, copy=True)
+    for _ in range(steps):
+        r = _track_residuals(problem, tracks, X, rtol, joint)
+        den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
+        usable = tracks.mask & np.isfinite(r) & (den > 0)
+        w = np.where(usable, 1.0 / (1.0 + (np.where(usable, r, 0.0) / scale) ** 2), 0.0)
+        new = track_least_squares(tracks, w / np.where(den > 0, den, 1.0) ** 2)
+        X = np.where(((w > 0).sum(axis=1) >= 2)[:, None] & np.all(np.isfinite(new), axis=1)[:, None], new, X)
+    return X
+
+
+def choose_by_cost(problem: Problem, x, settings) -> np.ndarray:
+    """Step 5's per-track choice: at the translations of ``x``, every track of at least 3 observations gets, of its
+    point in ``x`` and its pair fits, each refined by Cauchy-reweighted least squares (scale ``robust_scale *
+    delta``), the one of least :func:`cauchy_cost` (the robust fit's best local minimum of several starts)."""
+    point_idx = np.asarray(problem.cols)[:, 0] // 3
+    num_points = int(np.asarray(problem.aux["num_points"]))
+    todo = np.flatnonzero(np.bincount(point_idx[np.asarray(problem.mask, bool)], minlength=num_points) >= 3)
+    x = np.asarray(x, np.float64)
+    if not (settings.pairs and todo.size):
+        return x
+    tracks = track_batch(problem, x, point_idx, todo)
+    joint = host_copy(joint_problem(problem, tracks))
+    scale = settings.robust_scale * float(np.asarray(problem.delta_user))
+    cost = lambda X: cauchy_cost(problem, tracks, X, scale, settings.rtol, joint)  # noqa: E731
+    refine = lambda X: _robust_refit(problem, tracks, X, scale, settings.irls_steps, settings.rtol, joint)  # noqa: E731
+    return _with_points(x, todo, _best_pair_fit(tracks, x[_point_columns(todo)].reshape(-1, 3), settings, refine, cost))
 
 
 def _track_counts(ok: np.ndarray, point_idx: np.ndarray, num_points: int) -> np.ndarray:
@@ -322,6 +380,9 @@ def _least_squares(problem: Problem, x, inliers, settings: ReadmitSettings):
         x, inliers, fit = least_squares_round(
             problem, x, inliers, settings.rtol, settings.robust_scale, settings.robust_steps, observations
         )
+        if settings.choose_by_cost:
+            x = choose_by_cost(problem, x, settings)
+            inliers = consistent(problem, x, settings.rtol)
         steps.append({"status": to_json(fit.status), "rms_px": float(fit.rms_after), "kept": int(inliers.sum())})
     info = {
         "rounds": steps,
@@ -366,7 +427,9 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     Returns:
         An :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult` with ``method="l1-readmit"``, the final
         inliers and ``x``, ``status`` ``CERTIFIED`` when :func:`certify_readmission` passes (else ``NOT_CERTIFIED``;
-        Algorithm 2's own status where it did not certify, with its result unchanged), and ``stages``: what
+        Algorithm 2's own status where it did not certify and left no finite iterate to start from, with its result
+        unchanged; where its solver stopped short at a finite ``x`` the re-admission starts from the observations
+        consistent there, the message and ``stages["algorithm2"]["seeded_from_iterate"]`` say so), and ``stages``: what
         Algorithm 2 removed, what the gauge and the tracks re-admitted, what the final set keeps, and the times.
     """
     if problem.kind != "known_rotation" or problem.batch_shape:
@@ -376,16 +439,20 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     first = remove_outliers(problem, "l1", backend, rtol=settings.rtol)
     l1_seconds = time.perf_counter() - start
     stages = {"algorithm2": _stage(first, l1_seconds)}
-    if first.status != RESULTS.certified:
+    kept_before = _seed(problem, first, settings.rtol)
+    if kept_before is None:
         first.method, first.stages = "l1-readmit", stages
         first.message = f"Algorithm 2 ended '{to_json(first.status)}', nothing re-admitted: {first.message}"
         return first
+    note = ""
+    if first.status != RESULTS.certified:
+        note = f"Algorithm 2 stopped short ({to_json(first.status)}: {first.message}); re-admitted from its iterate"
+        stages["algorithm2"].update(seeded_from_iterate=True, kept=int(kept_before.sum()), message=first.message)
     started = time.perf_counter()
-    x, factor = rescaled(problem, first.x, first.inliers)
+    x, factor = rescaled(problem, first.x, kept_before)
     gauge = consistent(problem, x, settings.rtol)
     x, info = _readmit(problem, x, settings, backend)
     inliers = consistent(problem, x, settings.rtol)
-    kept_before = np.asarray(first.inliers, bool)
     stages["readmission"] = dict(
         info,
         gauge_factor=factor,
@@ -413,10 +480,24 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
         certificates=[],
         feasibility=feasibility,
         seconds=time.perf_counter() - start,
-        message=message,
+        message="; ".join(part for part in (message, note) if part),
         solver_iterations=list(first.solver_iterations),
         stages=stages,
     )
+
+
+def _seed(problem: Problem, first: OutlierRemovalResult, rtol: float) -> np.ndarray | None:
+    """The kept set the re-admission starts from: Algorithm 2's where it certified; where its solver stopped short
+    (``solver_failed``: a stall or the iteration limit) at a finite ``x``, the observations consistent at that ``x``
+    (steps 1-5 and :func:`certify_readmission` check the final set at its own ``x``, so they do not rest on Algorithm
+    2's optimality, only start from its iterate); None when there is nothing to start from."""
+    if first.status == RESULTS.certified:
+        return np.asarray(first.inliers, bool)
+    x = np.asarray(first.x)
+    if first.status != RESULTS.solver_failed or x.shape != (problem.n,) or not np.all(np.isfinite(x)):
+        return None
+    seed = consistent(problem, x, rtol)
+    return seed if seed.any() else None
 
 
 def _stage(result: OutlierRemovalResult, seconds: float) -> dict:
