@@ -2,10 +2,11 @@
 
 Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
 issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's; ``q1``-``q8``: issue 35's cone
-interior point). ``python experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the
-area's older tests instead, which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown
-table of the outcomes. ``apply N`` applies mutation ``N`` and leaves it (revert with ``git checkout -- FILE``);
-``list`` prints the table of mutations. Run from the repository root, with a clean working tree for the mutated files
+interior point; ``r1``-``r6``: issue 32's step 5 choice and the re-admission from a stalled Algorithm 2). ``python
+experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the area's older tests instead,
+which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown table of the outcomes.
+``apply N`` applies mutation ``N`` and leaves it (revert with ``git checkout -- FILE``); ``list`` prints the table of
+mutations. Run from the repository root, with a clean working tree for the mutated files
 (the script refuses a file with local changes).
 
 Results: experiments/results/mutations/README.md.
@@ -38,6 +39,7 @@ _FINISH = "tests/test_finish_stages.py"
 _ALG1 = "tests/test_iterated_dual_stages.py"
 _READMIT = "tests/test_readmit_stages.py"
 _RCS = "tests/test_rcs_stages.py"
+_CHOICE = "tests/test_readmit_least_squares.py::test_choice_by_cost_lowers_costs_and_catches_near_mismatches"
 
 MUTATIONS = (
     Mutation(
@@ -197,8 +199,8 @@ MUTATIONS = (
     Mutation(
         "c9: pair seeds never adopted",
         "dualoutlier_jax/sfm/readmit.py",
-        "        better = new > count\n",
-        "        better = new < 0\n",
+        "        better = new < low\n",
+        "        better = new < -np.inf\n",
         ("tests/test_readmit_least_squares.py::test_pair_seeds_find_the_largest_consistent_pair_fit",),
         (),
     ),
@@ -379,6 +381,55 @@ MUTATIONS = (
         "    return jnp.asarray([1.0] * sizes.linear + [1.0, 0.0, 0.0], dtype)[:, None]",
         "    return jnp.asarray([1.0] * sizes.linear + [0.0, 0.0, 0.0], dtype)[:, None]",
         ("tests/test_rcs_socp.py::test_programs_match_clarabel",),
+        (),
+    ),
+    # Issue 32's step 5 choice by Cauchy cost and the re-admission from a stalled Algorithm 2 (2026-12-25, later).
+    Mutation(
+        "r1: the choice's candidates not refined by the robust refit",
+        "dualoutlier_jax/sfm/readmit.py",
+        "    refine = lambda X: _robust_refit(problem, tracks, X, scale, settings.irls_steps, settings.rtol, joint)",
+        "    refine = lambda X: X",
+        (_CHOICE,),
+        (),
+    ),
+    Mutation(
+        "r2: the robust refit without Cauchy's weights",
+        "dualoutlier_jax/sfm/readmit.py",
+        "        w = np.where(usable, 1.0 / (1.0 + (np.where(usable, r, 0.0) / scale) ** 2), 0.0)",
+        "        w = np.where(usable, 1.0, 0.0)",
+        ("tests/test_readmit_least_squares.py::test_robust_refit_is_cauchy_weighted_least_squares",),
+        (),
+    ),
+    Mutation(
+        "r3: the Cauchy cost of r / s instead of (r / s)^2",
+        "dualoutlier_jax/sfm/readmit.py",
+        "np.log1p((r / scale) ** 2)",
+        "np.log1p(r / scale)",
+        ("tests/test_readmit_least_squares.py::test_cauchy_cost_from_the_whole_problems_residuals",),
+        (),
+    ),
+    Mutation(
+        "r4: step 5's choice computed and dropped",
+        "dualoutlier_jax/sfm/readmit.py",
+        "            x = choose_by_cost(problem, x, settings)",
+        "            choose_by_cost(problem, x, settings)",
+        (_CHOICE,),
+        (),
+    ),
+    Mutation(
+        "r5: no re-admission after a solver that stopped short",
+        "dualoutlier_jax/sfm/readmit.py",
+        "    if first.status != RESULTS.solver_failed or x.shape",
+        "    if True or x.shape",
+        ("tests/test_readmit_least_squares.py::test_readmission_from_a_solver_that_stopped_short",),
+        (),
+    ),
+    Mutation(
+        "r6: the COLMAP model written from a failed removal",
+        "dualoutlier_jax/cli/sfm.py",
+        "    if model is not None and result.status == RESULTS.solver_failed:",
+        "    if False:",
+        ("tests/test_colmap.py::test_cli_writes_no_model_from_a_failed_removal",),
         (),
     ),
     Mutation(

@@ -356,3 +356,27 @@ def test_cli_without_pycolmap(planted_model, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "pycolmap", None)
     assert cli.main(["sfm", "--colmap", str(folder / "sparse"), "--quiet"]) == 3
     assert "dualoutlier_jax[colmap]" in capsys.readouterr().err
+
+
+def test_cli_writes_no_model_from_a_failed_removal(planted_model, tmp_path, monkeypatch):
+    """Algorithm 2 cut at 3 interior-point iterations: ``--method l1`` exits 4 with status ``solver_failed`` and writes
+    no model (there is no solution to clean it at); the default method re-admits from that iterate and writes a
+    certified model, its JSON saying where it started."""
+    from dualoutlier_jax.cli import sfm as sfm_cli
+    from dualoutlier_jax.solvers.ipm import IPMBackend
+
+    monkeypatch.setattr(sfm_cli, "_sfm_backend", lambda args, n: ("ipm", IPMBackend(max_iterations=3)))
+    folder, planted = planted_model
+    for method, code in (("l1", 4), ("l1-readmit", 0)):
+        out, clean = tmp_path / f"{method}.json", tmp_path / method
+        argv = ["sfm", "--colmap", str(folder / "sparse"), "--out", str(clean), "--json", str(out), "--no-ba"]
+        assert cli.main([*argv, "--method", method, "--quiet"]) == code
+        payload = json.loads(out.read_text())
+        if method == "l1":
+            assert payload["status"] == "solver_failed" and payload["colmap"]["out"] is None
+            assert not clean.exists()
+        else:
+            assert payload["status"] == "certified" and payload["stages"]["algorithm2"]["seeded_from_iterate"]
+            assert payload["colmap"]["certified"] and (clean / "points3D.bin").is_file()
+            removed = {tuple(k) for k in payload["colmap"]["removed_observations"]}
+            assert len(planted - removed) <= 0.05 * len(planted)

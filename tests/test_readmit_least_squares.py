@@ -207,9 +207,9 @@ def test_pair_seeds_keep_the_good_observations(sequence):
     assert lost1 < 0.5 * lost0 and recall1 >= recall0 - 0.01
 
 
-def _near_outliers(seed=6):
+def _near_outliers(seed=6, track_length=(2, 12)):
     """A sequence with 10% of its observations displaced 8-12 px (a wrong match next door)."""
-    scene = synthetic.sequence_scene(seed, num_cameras=8, num_points=400)
+    scene = synthetic.sequence_scene(seed, num_cameras=8, num_points=400, track_length=track_length)
     rng = np.random.default_rng(seed)
     planted = np.zeros(len(scene.uv), bool)
     planted[rng.choice(len(scene.uv), len(scene.uv) // 10, replace=False)] = True
@@ -239,7 +239,7 @@ def test_least_squares_criterion_removes_near_mismatches():
     assert "least_squares" in strict.stages and "least_squares" not in loose.stages
     recall_loose, lost_loose = _rates(loose.inliers, planted)
     recall_strict, lost_strict = _rates(strict.inliers, planted)
-    assert recall_loose < 0.5 and recall_strict > recall_loose + 0.4  # measured: 0.26 and 0.79
+    assert recall_loose < 0.5 and recall_strict > recall_loose + 0.4  # measured: 0.26 and 0.91
     assert lost_strict <= lost_loose
 
 
@@ -311,3 +311,92 @@ def test_robust_round_is_iteratively_reweighted_least_squares():
 def test_settings_are_checked(kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         ReadmitSettings(**kwargs)
+
+
+def _loose_tracks():
+    """The near-mismatch run's ``x``, every track of at least 3 observations there, and its points moved a little."""
+    _, _, problem, loose = _near_outliers_loose()
+    point_idx = np.asarray(problem.cols)[:, 0] // 3
+    x = np.asarray(loose.x)
+    todo = np.flatnonzero(np.bincount(point_idx) >= 3)
+    tracks = track_batch(problem, x, point_idx, todo)
+    X = x[R._point_columns(todo)].reshape(-1, 3)
+    return problem, x, todo, tracks, X + 0.01 * np.random.default_rng(2).normal(size=X.shape)
+
+
+def test_cauchy_cost_from_the_whole_problems_residuals():
+    """:func:`cauchy_cost` against the whole problem's residuals (JAX) at ``x`` with the tracks' points put in:
+    ``sum log(1 + (r / s)^2)`` per track, a slot outside its depth bounds as ``r = 1e3 s``."""
+    from dualoutlier_jax.problems.fractional import depth_violations, residuals
+
+    problem, x, todo, tracks, X = _loose_tracks()
+    moved = R._with_points(x, todo, X)
+    r = np.asarray(residuals(problem, moved))
+    outside = np.asarray(depth_violations(problem, moved)) > 1e-6
+    scale = 1.25
+    per_obs = np.log1p((np.where(outside, 1e3 * scale, np.minimum(r, 1e3 * scale)) / scale) ** 2)
+    expected = np.where(tracks.mask, per_obs[np.maximum(tracks.obs, 0)], 0.0).sum(axis=1)
+    joint = R.host_copy(R.joint_problem(problem, tracks))
+    got = R.cauchy_cost(problem, tracks, X, scale, 1e-6, joint)
+    np.testing.assert_allclose(got, expected, rtol=1e-9)
+    assert outside.any() or np.ptp(got) > 0
+
+
+def test_robust_refit_is_cauchy_weighted_least_squares():
+    """One step of the robust refit, per track against ``numpy.linalg.lstsq`` on the rows ``sqrt(w) (A X + b)``,
+    ``w = 1 / (1 + (r / s)^2) / den^2`` at the previous point."""
+    problem, x, todo, tracks, X = _loose_tracks()
+    joint = R.host_copy(R.joint_problem(problem, tracks))
+    scale = 1.25
+    got = R._robust_refit(problem, tracks, X, scale, 1, 1e-6, joint)
+    r = R._track_residuals(problem, tracks, X, 1e-6, joint)
+    for b in range(0, todo.size, 7):
+        live = tracks.mask[b] & np.isfinite(r[b])
+        den = tracks.c[b] @ X[b] + tracks.d[b]
+        w = 1.0 / (1.0 + (r[b] / scale) ** 2) / den**2
+        rows = np.sqrt(w[live])[:, None, None] * tracks.A[b][live]
+        rhs = -np.sqrt(w[live])[:, None] * tracks.b[b][live]
+        direct = np.linalg.lstsq(rows.reshape(-1, 3), rhs.reshape(-1), rcond=None)[0]
+        np.testing.assert_allclose(got[b], direct, rtol=1e-7, atol=1e-9 * np.abs(direct).max())
+
+
+def test_choice_by_cost_lowers_costs_and_catches_near_mismatches():
+    """Step 5's per-track choice: no track's Cauchy cost rises above its starting point's, some fall; and on a
+    sequence of 5-view tracks with 10% near mismatches (a point can be pulled into a compromise that keeps a
+    mismatch within delta) the default catches more of them than without the choice, at no more good observations
+    lost, both certified (measured: recall 0.94 without, 0.98 with; 3 and 2 good observations lost)."""
+    problem, x, todo, tracks, X0 = _loose_tracks()
+    start = R._with_points(x, todo, X0)
+    chosen = R.choose_by_cost(problem, start, ReadmitSettings())
+    joint = R.host_copy(R.joint_problem(problem, tracks))
+    before = R.cauchy_cost(problem, tracks, X0, 1.25, 1e-6, joint)
+    after = R.cauchy_cost(problem, tracks, chosen[R._point_columns(todo)].reshape(-1, 3), 1.25, 1e-6, joint)
+    assert np.all(after <= before) and np.sum(after < before - 1e-9) > 10
+    scene, planted = _near_outliers(6, track_length=(5, 5))
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)
+    without = l1_readmit(problem, "ipm", ReadmitSettings(choose_by_cost=False))
+    default = l1_readmit(problem, "ipm")
+    for result in (without, default):
+        assert result.status == RESULTS.certified, result.message
+    recall0, lost0 = _rates(without.inliers, planted)
+    recall1, lost1 = _rates(default.inliers, planted)
+    assert recall1 > recall0 + 0.02 and lost1 <= lost0, (recall0, recall1, lost0, lost1)
+
+
+def test_readmission_from_a_solver_that_stopped_short(sequence):
+    """Algorithm 2 cut at 12 interior-point iterations ends ``solver_failed``; l1-readmit starts from its iterate
+    (the observations consistent there) and still certifies its final set (every kept observation consistent at its
+    ``x``, every removed one not), saying so in its stages and message."""
+    from dualoutlier_jax.solvers.ipm import IPMBackend
+
+    _, planted, problem = sequence
+    backend = IPMBackend(max_iterations=12)
+    first = R.remove_outliers(problem, "l1", backend)
+    assert first.status == RESULTS.solver_failed and np.all(np.isfinite(first.x))
+    result = l1_readmit(problem, backend)
+    assert result.status == RESULTS.certified, result.message
+    assert result.stages["algorithm2"]["seeded_from_iterate"] and "stopped short" in result.message
+    valid, _, message = R.certify_readmission(problem, result.inliers, result.x)
+    assert valid, message
+    recall, lost = _rates(result.inliers, planted)
+    assert recall > 0.9 and lost < 0.05, (recall, lost)

@@ -274,7 +274,9 @@ def run(args) -> int:
         rms_after_ba = float(refined.rms_after)
         points, solved = np.asarray(refined.points), np.asarray(refined.cameras)
         payload.update(cameras_after_ba=solved, ba_converged=bool(refined.converged))
-    if model is not None:
+    if model is not None and result.status == RESULTS.solver_failed:  # no solution to clean the model at
+        payload["colmap"] = {"out": None, "certified": False, "message": "the model is not written: the removal failed"}
+    elif model is not None:
         payload["colmap"] = _colmap_output(args, model, inliers, solved, points)
     payload.update(
         command="sfm",
@@ -372,6 +374,8 @@ def _counts(ids) -> dict:
 def _colmap_rows(record) -> tuple:
     if record is None:
         return ()
+    if "n_removed" not in record:  # not written (the removal failed)
+        return (("COLMAP: written", "- (the removal failed)"),)
     return (
         ("COLMAP: beyond delta at the solution", str(record["n_over_delta"])),
         ("COLMAP: re-admitted at the solution", str(record["n_readmitted"])),

@@ -67,6 +67,9 @@ class ReadmitSettings:
             delta`` (weight ``1 / (1 + (r / scale)^2)`` of each kept observation, ``r`` its Euclidean reprojection
             error), so that a mismatch near its point does not pull the point onto itself; 0 steps: plain least
             squares.
+        choose_by_cost: after each round of step 5, give every track of at least 3 observations the point of least
+            Cauchy cost (same scale) among its fitted point and its pair fits, each refined by Cauchy-reweighted
+            least squares at the round's translations (:func:`choose_by_cost`); False: the fitted point alone.
         pairs: pair seeds per track in step 3 (every pair when a track has at most that many); 0 turns them off.
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
