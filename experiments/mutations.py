@@ -118,8 +118,8 @@ MUTATIONS = (
     Mutation(
         "9: refit weighted by 1/depth, not 1/depth^2",
         "dualoutlier_jax/sfm/readmit.py",
-        "1.0 / np.where(den > 0, den, 1.0) ** 2",
-        "1.0 / np.where(den > 0, den, 1.0)",
+        "w / np.where(den > 0, den, 1.0) ** 2",
+        "w / np.where(den > 0, den, 1.0)",
         (_READMIT,),
         ("tests/test_precise_removal.py",),
     ),
@@ -387,7 +387,7 @@ MUTATIONS = (
     Mutation(
         "r1: the choice's candidates not refined by the robust refit",
         "dualoutlier_jax/sfm/readmit.py",
-        "    refine = lambda X: _robust_refit(problem, tracks, X, scale, settings.irls_steps, settings.rtol, joint)",
+        "    refine = lambda X: _robust_refit(problem, tracks, X, scale, settings.robust_steps, settings.rtol, joint)",
         "    refine = lambda X: X",
         (_CHOICE,),
         (),
@@ -395,8 +395,8 @@ MUTATIONS = (
     Mutation(
         "r2: the robust refit without Cauchy's weights",
         "dualoutlier_jax/sfm/readmit.py",
-        "        w = np.where(usable, 1.0 / (1.0 + (np.where(usable, r, 0.0) / scale) ** 2), 0.0)",
-        "        w = np.where(usable, 1.0, 0.0)",
+        "np.where(np.isfinite(r), 1.0 / (1.0 + (np.minimum(r, 1e150) / scale) ** 2), 0.0)",
+        "np.where(np.isfinite(r), 1.0, 0.0)",
         ("tests/test_readmit_least_squares.py::test_robust_refit_is_cauchy_weighted_least_squares",),
         (),
     ),

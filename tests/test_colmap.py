@@ -373,10 +373,15 @@ def test_cli_writes_no_model_from_a_failed_removal(planted_model, tmp_path, monk
         assert cli.main([*argv, "--method", method, "--quiet"]) == code
         payload = json.loads(out.read_text())
         if method == "l1":
-            assert payload["status"] == "solver_failed" and payload["colmap"]["out"] is None
+            assert payload["status"] == "solver_failed" and payload["colmap"] == {
+                "out": None,
+                "written": False,
+                "message": "not written: the removal failed",
+            }
             assert not clean.exists()
         else:
             assert payload["status"] == "certified" and payload["stages"]["algorithm2"]["seeded_from_iterate"]
             assert payload["colmap"]["certified"] and (clean / "points3D.bin").is_file()
             removed = {tuple(k) for k in payload["colmap"]["removed_observations"]}
             assert len(planted - removed) <= 0.05 * len(planted)
+            assert len(removed - planted) <= 0.05 * (len(payload["colmap"]["kept"]) - len(planted))

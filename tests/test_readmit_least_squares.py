@@ -327,16 +327,16 @@ def _loose_tracks():
 def test_cauchy_cost_from_the_whole_problems_residuals():
     """:func:`cauchy_cost` against the whole problem's residuals (JAX) at ``x`` with the tracks' points put in:
     ``sum log(1 + (r / s)^2)`` per track, a slot outside its depth bounds as ``r = 1e3 s``."""
-    from dualoutlier_jax.problems.fractional import depth_violations, residuals
+    from dualoutlier_jax.problems.fractional import depth_violations, residuals, with_norm
 
     problem, x, todo, tracks, X = _loose_tracks()
     moved = R._with_points(x, todo, X)
-    r = np.asarray(residuals(problem, moved))
+    r = np.asarray(residuals(with_norm(problem, "l2"), moved))  # Euclidean errors, as step 5's fit
     outside = np.asarray(depth_violations(problem, moved)) > 1e-6
     scale = 1.25
     per_obs = np.log1p((np.where(outside, 1e3 * scale, np.minimum(r, 1e3 * scale)) / scale) ** 2)
     expected = np.where(tracks.mask, per_obs[np.maximum(tracks.obs, 0)], 0.0).sum(axis=1)
-    joint = R.host_copy(R.joint_problem(problem, tracks))
+    joint = R.host_copy(R.with_norm(R.joint_problem(problem, tracks), "l2"))
     got = R.cauchy_cost(problem, tracks, X, scale, 1e-6, joint)
     np.testing.assert_allclose(got, expected, rtol=1e-9)
     assert outside.any() or np.ptp(got) > 0
@@ -369,7 +369,7 @@ def test_choice_by_cost_lowers_costs_and_catches_near_mismatches():
     problem, x, todo, tracks, X0 = _loose_tracks()
     start = R._with_points(x, todo, X0)
     chosen = R.choose_by_cost(problem, start, ReadmitSettings())
-    joint = R.host_copy(R.joint_problem(problem, tracks))
+    joint = R.host_copy(R.with_norm(R.joint_problem(problem, tracks), "l2"))
     before = R.cauchy_cost(problem, tracks, X0, 1.25, 1e-6, joint)
     after = R.cauchy_cost(problem, tracks, chosen[R._point_columns(todo)].reshape(-1, 3), 1.25, 1e-6, joint)
     assert np.all(after <= before) and np.sum(after < before - 1e-9) > 10
@@ -402,7 +402,24 @@ def test_readmission_from_a_solver_that_stopped_short(sequence):
     result = l1_readmit(problem, backend)
     assert result.status == RESULTS.certified, result.message
     assert result.stages["algorithm2"]["seeded_from_iterate"] and "stopped short" in result.message
+    seed = R.consistent(problem, first.x)
+    assert result.stages["algorithm2"]["kept"] == seed.sum() and result.stages["algorithm2"]["removed"] == (~seed).sum()
     valid, _, message = R.certify_readmission(problem, result.inliers, result.x)
     assert valid, message
     recall, lost = _rates(result.inliers, planted)
     assert recall > 0.9 and lost < 0.05, (recall, lost)
+
+
+def test_nothing_to_start_from_returns_algorithm_2s_result(sequence, monkeypatch):
+    """An Algorithm 2 that ended ``solver_failed`` at a non-finite ``x``: l1-readmit returns its result (as method
+    ``l1-readmit``, with Algorithm 2's stage only), and the sfm table prints it."""
+    from dualoutlier_jax.cli.sfm import _stage_rows
+
+    _, _, problem = sequence
+    failed = R.remove_outliers(problem, "l1", "ipm")
+    failed.status, failed.x = RESULTS.solver_failed, np.full(problem.n, np.nan)
+    monkeypatch.setattr(R, "remove_outliers", lambda *a, **k: failed)
+    result = l1_readmit(problem, "ipm")
+    assert result.status == RESULTS.solver_failed and result.method == "l1-readmit"
+    assert list(result.stages) == ["algorithm2"] and "nothing re-admitted" in result.message
+    assert _stage_rows(result.stages) == (("removed by Algorithm 2", str(result.stages["algorithm2"]["removed"])),)

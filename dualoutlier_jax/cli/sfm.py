@@ -204,7 +204,7 @@ def _stage_rows(stages) -> tuple:
         phases = "; ".join(f"{p['groups']}: {p['programs']} programs, {p['removed']} removed" for p in stages["groups"])
         return (("groups", phases),)
     rows = (("removed by Algorithm 2", str(stages["algorithm2"]["removed"])),)
-    if "readmission" not in stages:  # Algorithm 2 did not certify: nothing was re-admitted (the status says why)
+    if "readmission" not in stages:  # Algorithm 2 left nothing to start from: nothing re-admitted (see the status)
         return rows
     rows += (("re-admitted", str(stages["readmission"]["readmitted"])),)
     if "least_squares" in stages:
@@ -275,7 +275,7 @@ def run(args) -> int:
         points, solved = np.asarray(refined.points), np.asarray(refined.cameras)
         payload.update(cameras_after_ba=solved, ba_converged=bool(refined.converged))
     if model is not None and result.status == RESULTS.solver_failed:  # no solution to clean the model at
-        payload["colmap"] = {"out": None, "certified": False, "message": "the model is not written: the removal failed"}
+        payload["colmap"] = {"out": None, "written": False, "message": "not written: the removal failed"}
     elif model is not None:
         payload["colmap"] = _colmap_output(args, model, inliers, solved, points)
     payload.update(
@@ -303,7 +303,7 @@ def run(args) -> int:
     if args.json is not None:
         write_json(args, payload)
     outcomes = [(f"sfm {source}", payload["status"], payload["message"])]
-    if model is not None and not payload["colmap"]["certified"]:
+    if model is not None and payload["colmap"].get("written", True) and not payload["colmap"]["certified"]:
         outcomes.append((f"sfm {source}: written model", RESULTS.not_certified, payload["colmap"]["message"]))
     return exit_code(outcomes)
 
@@ -374,7 +374,7 @@ def _counts(ids) -> dict:
 def _colmap_rows(record) -> tuple:
     if record is None:
         return ()
-    if "n_removed" not in record:  # not written (the removal failed)
+    if not record.get("written", True):  # the removal failed
         return (("COLMAP: written", "- (the removal failed)"),)
     return (
         ("COLMAP: beyond delta at the solution", str(record["n_over_delta"])),

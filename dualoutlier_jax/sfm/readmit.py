@@ -45,7 +45,7 @@ from ..algorithms.result import OutlierRemovalResult
 from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals, with_norm
 from ..problems.known_rotation import decode_known_rotation, known_rotation_observations, known_rotation_x
 from ..refine import refine_structure_and_motion
-from ..solvers.certificates import FeasibilityCertificate, certify_feasible
+from ..solvers.certificates import FeasibilityCertificate, certify_feasible, depth_tolerance
 from ..solvers.settings import PDHG
 from ..status import RESULTS, to_json
 from .tracks import TRACK_METHODS, TrackBatch, joint_problem, solve_joint, solve_tracks, track_batch
@@ -68,8 +68,9 @@ class ReadmitSettings:
             error), so that a mismatch near its point does not pull the point onto itself; 0 steps: plain least
             squares.
         choose_by_cost: after each round of step 5, give every track of at least 3 observations the point of least
-            Cauchy cost (same scale) among its fitted point and its pair fits, each refined by Cauchy-reweighted
-            least squares at the round's translations (:func:`choose_by_cost`); False: the fitted point alone.
+            Cauchy cost (same scale, Euclidean errors) among its fitted point and the candidates refined from it and
+            from its pair fits by ``robust_steps`` Cauchy reweightings at the round's translations
+            (:func:`choose_by_cost`); False, or ``pairs = 0``: the fitted point alone.
         pairs: pair seeds per track in step 3 (every pair when a track has at most that many); 0 turns them off.
         refits: rounds of re-centring (step 3); 0 turns it off.
         irls_steps: reweightings of the ``1 / den``-weighted least squares within a round.
@@ -124,8 +125,7 @@ def _passes(problem: Problem, mask, res, violation, rtol: float) -> np.ndarray:
     """The kept-set rule on residuals ``res`` (pixels) and depth violations (None without depth rows), any shape."""
     ok = mask & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
     if violation is not None:
-        scale = max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
-        ok &= violation <= rtol * scale
+        ok &= violation <= depth_tolerance(problem, rtol)
     return ok
 
 
@@ -167,12 +167,19 @@ def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> n
     """Step 3 for every track: ``argmin_X sum_{k in keep} ||A_k X + b_k||^2 / den_k^2`` with ``den_k`` from the
     previous iterate (``steps`` times); a track with fewer than 2 kept observations keeps ``X``."""
     X = np.array(X, dtype=np.float64, copy=True)
-    usable = keep.sum(axis=1) >= 2
     for _ in range(steps):
-        den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
-        new = track_least_squares(tracks, np.where(keep & (den > 0), 1.0 / np.where(den > 0, den, 1.0) ** 2, 0.0))
-        X = np.where((usable & np.all(np.isfinite(new), axis=1))[:, None], new, X)
+        X = _weighted_step(tracks, X, keep.astype(np.float64))
     return X
+
+
+def _weighted_step(tracks: TrackBatch, X: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Every track's ``argmin_X sum_k w_k ||A_k X + b_k||^2 / den_k^2`` (``den_k`` at ``X``, slots with ``den_k <= 0``
+    left out); ``X`` where fewer than 2 slots have weight or the fit is not finite."""
+    den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
+    w = np.where(tracks.mask & (den > 0), w, 0.0)
+    new = track_least_squares(tracks, w / np.where(den > 0, den, 1.0) ** 2)
+    usable = ((w > 0).sum(axis=1) >= 2) & np.all(np.isfinite(new), axis=1)
+    return np.where(usable[:, None], new, X)
 
 
 def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float, joint=None) -> np.ndarray:
@@ -230,7 +237,7 @@ def _track_residuals(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: 
     res, violation = _measured(joint, X.reshape(-1))
     ok = np.isfinite(res)
     if violation is not None:
-        ok &= violation <= rtol * max(float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)), 1e-12)
+        ok &= violation <= depth_tolerance(problem, rtol)
     out = np.zeros(tracks.mask.shape)
     out[tracks.mask] = np.where(ok, res, np.inf)
     return out
@@ -244,23 +251,21 @@ def cauchy_cost(problem: Problem, tracks: TrackBatch, X: np.ndarray, scale: floa
 
 
 def _robust_refit(problem, tracks: TrackBatch, X: np.ndarray, scale: float, steps: int, rtol: float, joint):
-    """``steps`` reweightings of every track's point: the least squares of its numerators weighted by Cauchy's
-    ``1 / (1 + (r_k / scale)^2)`` over ``den_k^2`` (``r_k`` at the previous point; 0 outside the depth bounds)."""
+    """``steps`` reweightings of every track's point by :func:`_weighted_step` with Cauchy's weights ``1 / (1 + (r_k /
+    scale)^2)`` (``r_k`` at the previous point; 0 outside the depth bounds)."""
     X = np.array(X, dtype=np.float64, copy=True)
     for _ in range(steps):
         r = _track_residuals(problem, tracks, X, rtol, joint)
-        den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
-        usable = tracks.mask & np.isfinite(r) & (den > 0)
-        w = np.where(usable, 1.0 / (1.0 + (np.where(usable, r, 0.0) / scale) ** 2), 0.0)
-        new = track_least_squares(tracks, w / np.where(den > 0, den, 1.0) ** 2)
-        X = np.where(((w > 0).sum(axis=1) >= 2)[:, None] & np.all(np.isfinite(new), axis=1)[:, None], new, X)
+        X = _weighted_step(tracks, X, np.where(np.isfinite(r), 1.0 / (1.0 + (np.minimum(r, 1e150) / scale) ** 2), 0.0))
     return X
 
 
 def choose_by_cost(problem: Problem, x, settings) -> np.ndarray:
     """Step 5's per-track choice: at the translations of ``x``, every track of at least 3 observations gets, of its
-    point in ``x`` and its pair fits, each refined by Cauchy-reweighted least squares (scale ``robust_scale *
-    delta``), the one of least :func:`cauchy_cost` (the robust fit's best local minimum of several starts)."""
+    point in ``x`` and the candidates refined from it and from each pair fit by ``robust_steps`` Cauchy reweightings
+    (:func:`_robust_refit`, scale ``robust_scale * delta``), the one of least :func:`cauchy_cost`. Residuals are the
+    Euclidean reprojection errors (pixels), as in step 5's fit, whatever the problem's norm; ``x`` itself where
+    ``pairs`` is 0."""
     point_idx = np.asarray(problem.cols)[:, 0] // 3
     num_points = int(np.asarray(problem.aux["num_points"]))
     todo = np.flatnonzero(np.bincount(point_idx[np.asarray(problem.mask, bool)], minlength=num_points) >= 3)
@@ -268,11 +273,19 @@ def choose_by_cost(problem: Problem, x, settings) -> np.ndarray:
     if not (settings.pairs and todo.size):
         return x
     tracks = track_batch(problem, x, point_idx, todo)
-    joint = host_copy(joint_problem(problem, tracks))
-    scale = settings.robust_scale * float(np.asarray(problem.delta_user))
+    joint = host_copy(with_norm(joint_problem(problem, tracks), "l2"))
+    scale = _robust_scale(problem, settings.robust_scale)
     cost = lambda X: cauchy_cost(problem, tracks, X, scale, settings.rtol, joint)  # noqa: E731
-    refine = lambda X: _robust_refit(problem, tracks, X, scale, settings.irls_steps, settings.rtol, joint)  # noqa: E731
-    return _with_points(x, todo, _best_pair_fit(tracks, x[_point_columns(todo)].reshape(-1, 3), settings, refine, cost))
+    refine = lambda X: _robust_refit(problem, tracks, X, scale, settings.robust_steps, settings.rtol, joint)  # noqa: E731
+    X0 = x[_point_columns(todo)].reshape(-1, 3)
+    X1 = refine(X0)
+    start = np.where((cost(X1) < cost(X0))[:, None], X1, X0)
+    return _with_points(x, todo, _best_pair_fit(tracks, start, settings, refine, cost))
+
+
+def _robust_scale(problem: Problem, robust_scale: float) -> float:
+    """Cauchy's scale of step 5 in pixels: ``robust_scale * delta``."""
+    return robust_scale * float(np.asarray(problem.delta_user))
 
 
 def _track_counts(ok: np.ndarray, point_idx: np.ndarray, num_points: int) -> np.ndarray:
@@ -356,7 +369,7 @@ def least_squares_round(
     Q, cam_idx, point_idx, uv = known_rotation_observations(problem) if observations is None else observations
     inliers = np.asarray(inliers, bool)
     euclidean = with_norm(problem, "l2")
-    scale = robust_scale * float(np.asarray(problem.delta_user))
+    scale = _robust_scale(problem, robust_scale)
     weights, fit = None, None
     for _ in range(1 + robust_steps):
         points, translations = (np.asarray(a) for a in decode_known_rotation(problem, x))
@@ -430,9 +443,10 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     Returns:
         An :class:`~dualoutlier_jax.algorithms.result.OutlierRemovalResult` with ``method="l1-readmit"``, the final
         inliers and ``x``, ``status`` ``CERTIFIED`` when :func:`certify_readmission` passes (else ``NOT_CERTIFIED``;
-        Algorithm 2's own status where it did not certify and left no finite iterate to start from, with its result
-        unchanged; where its solver stopped short at a finite ``x`` the re-admission starts from the observations
-        consistent there, the message and ``stages["algorithm2"]["seeded_from_iterate"]`` say so), and ``stages``: what
+        Algorithm 2's own status and result, as method ``l1-readmit`` with its stages, where it did not certify
+        unless it ended ``solver_failed`` at a finite ``x`` where some observation is consistent: the re-admission
+        then starts from those, the message and ``stages["algorithm2"]["seeded_from_iterate"]`` say so), and
+        ``stages``: what
         Algorithm 2 removed, what the gauge and the tracks re-admitted, what the final set keeps, and the times.
     """
     if problem.kind != "known_rotation" or problem.batch_shape:
@@ -450,7 +464,9 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     note = ""
     if first.status != RESULTS.certified:
         note = f"Algorithm 2 stopped short ({to_json(first.status)}: {first.message}); re-admitted from its iterate"
-        stages["algorithm2"].update(seeded_from_iterate=True, kept=int(kept_before.sum()), message=first.message)
+        removed = int(np.sum(np.asarray(problem.mask, bool) & ~kept_before))
+        stages["algorithm2"].update(seeded_from_iterate=True, kept=int(kept_before.sum()), removed=removed)
+        stages["algorithm2"]["message"] = first.message
     started = time.perf_counter()
     x, factor = rescaled(problem, first.x, kept_before)
     gauge = consistent(problem, x, settings.rtol)
