@@ -364,8 +364,8 @@ def test_choice_by_cost_lowers_costs_and_catches_near_mismatches():
     """Step 5's per-track choice: no track's Cauchy cost rises above its starting point's, some fall, and the chosen
     points are at the robust refit's fixed point; and on a sequence of 5-view tracks with 10% near mismatches (a
     point can be pulled into a compromise that keeps a mismatch within delta) the default catches more of them than
-    without the choice, at no more good observations lost, both certified (measured: recall 0.94 without, 0.98
-    with; 3 and 2 good observations lost)."""
+    without the choice, at no more good observations lost, both certified (measured: recall 0.94 without, 0.99
+    with; 3 and 0 good observations lost)."""
     problem, x, todo, tracks, X0 = _loose_tracks()
     start = R._with_points(x, todo, X0)
     chosen = R.choose_by_cost(problem, start, ReadmitSettings())
@@ -373,8 +373,8 @@ def test_choice_by_cost_lowers_costs_and_catches_near_mismatches():
     before = R.cauchy_cost(problem, tracks, X0, 1.25, 1e-6, joint)
     after = R.cauchy_cost(problem, tracks, chosen[R._point_columns(todo)].reshape(-1, 3), 1.25, 1e-6, joint)
     assert np.all(after <= before) and np.sum(after < before - 1e-9) > 10
-    # the chosen points are refined: one more robust refit step hardly lowers any track's cost (measured: 2 tracks
-    # by more than 0.01, the total rising 0.2%; from the unrefined pair fits, 287 tracks and 3.3% lower)
+    # the chosen points are refined: one more robust refit step hardly lowers any track's cost (measured: 1 track
+    # by more than 0.01, the total 0.02% lower; from the unrefined pair fits, 326 tracks and 3.1% lower)
     X = chosen[R._point_columns(todo)].reshape(-1, 3)
     again = R.cauchy_cost(problem, tracks, R._robust_refit(problem, tracks, X, 1.25, 1, 1e-6, joint), 1.25, 1e-6, joint)
     assert np.sum(after - again > 0.01) < 0.05 * todo.size and np.sum(after - again) < 0.01 * np.sum(after)
