@@ -117,7 +117,7 @@ MUTATIONS = (
     ),
     Mutation(
         "9: refit weighted by 1/depth, not 1/depth^2",
-        "dualoutlier_jax/sfm/readmit.py",
+        "dualoutlier_jax/sfm/track_fits.py",
         "w / np.where(den > 0, den, 1.0) ** 2",
         "w / np.where(den > 0, den, 1.0)",
         (_READMIT,),
@@ -198,7 +198,7 @@ MUTATIONS = (
     ),
     Mutation(
         "c9: pair seeds never adopted",
-        "dualoutlier_jax/sfm/readmit.py",
+        "dualoutlier_jax/sfm/track_fits.py",
         "        better = new < low\n",
         "        better = new < -np.inf\n",
         ("tests/test_readmit_least_squares.py::test_pair_seeds_find_the_largest_consistent_pair_fit",),
@@ -206,7 +206,7 @@ MUTATIONS = (
     ),
     Mutation(
         "c10: pair slots: i == j",
-        "dualoutlier_jax/sfm/readmit.py",
+        "dualoutlier_jax/sfm/track_fits.py",
         "        i, j = np.triu_indices(width, k=1)",
         "        i, j = np.triu_indices(width, k=0)",
         ("tests/test_readmit_least_squares.py::test_pair_slots_enumerate_or_sample_pairs",),
@@ -394,7 +394,7 @@ MUTATIONS = (
     ),
     Mutation(
         "r2: the robust refit without Cauchy's weights",
-        "dualoutlier_jax/sfm/readmit.py",
+        "dualoutlier_jax/sfm/track_fits.py",
         "np.where(np.isfinite(r), 1.0 / (1.0 + (np.minimum(r, 1e150) / scale) ** 2), 0.0)",
         "np.where(np.isfinite(r), 1.0, 0.0)",
         ("tests/test_readmit_least_squares.py::test_robust_refit_is_cauchy_weighted_least_squares",),
@@ -402,7 +402,7 @@ MUTATIONS = (
     ),
     Mutation(
         "r3: the Cauchy cost of r / s instead of (r / s)^2",
-        "dualoutlier_jax/sfm/readmit.py",
+        "dualoutlier_jax/sfm/track_fits.py",
         "np.log1p((r / scale) ** 2)",
         "np.log1p(r / scale)",
         ("tests/test_readmit_least_squares.py::test_cauchy_cost_from_the_whole_problems_residuals",),

@@ -121,7 +121,7 @@ def given_camera_x(problem, cameras, point_idx) -> np.ndarray:
     least-squares points (of their numerators, at those translations) lie in front of the cameras: ``x`` and ``-x``
     have the same residuals, and only one of them has positive depths."""
     from dualoutlier_jax.problems.known_rotation import known_rotation_x
-    from dualoutlier_jax.sfm.readmit import track_least_squares
+    from dualoutlier_jax.sfm.track_fits import track_least_squares
     from dualoutlier_jax.sfm.tracks import track_batch
 
     num_points = int(problem.aux["num_points"])

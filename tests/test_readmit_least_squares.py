@@ -20,6 +20,7 @@ from dualoutlier_jax.problems.known_rotation import (
 from dualoutlier_jax.refine import refine_structure_and_motion
 from dualoutlier_jax.sfm import ReadmitSettings, l1_readmit
 from dualoutlier_jax.sfm import readmit as R
+from dualoutlier_jax.sfm import track_fits as F
 from dualoutlier_jax.sfm.tracks import track_batch
 from dualoutlier_jax.status import RESULTS
 
@@ -135,11 +136,11 @@ def test_bundle_adjustment_weights_equal_the_sliced_observations():
 
 def test_pair_slots_enumerate_or_sample_pairs():
     length = np.array([2, 3, 5])
-    slots = R._pair_slots(length, 5, 64)
+    slots = F._pair_slots(length, 5, 64)
     for b, L in enumerate(length):
         pairs = {tuple(p) for p in slots[b]}
         assert pairs == {(i, j) for i in range(L) for j in range(i + 1, L)}
-    sampled = R._pair_slots(np.array([30, 40]), 40, 16)
+    sampled = F._pair_slots(np.array([30, 40]), 40, 16)
     assert sampled.shape == (2, 16, 2)
     assert np.all(sampled[..., 0] != sampled[..., 1])
     assert np.all(sampled < np.array([30, 40])[:, None, None])
@@ -186,8 +187,8 @@ def test_pair_seeds_find_the_largest_consistent_pair_fit(sequence):
             for j in range(i + 1, L):
                 keep = np.zeros(tracks.mask.shape, bool)
                 keep[b, [i, j]] = True
-                X = R._refit(tracks, X0, keep, settings.irls_steps)
-                X = R._refit(tracks, X, R.track_consistent(problem, tracks, X, 1e-6), settings.irls_steps)
+                X = F._refit(tracks, X0, keep, settings.irls_steps)
+                X = F._refit(tracks, X, R.track_consistent(problem, tracks, X, 1e-6), settings.irls_steps)
                 best = max(best, int(R.track_consistent(problem, tracks, X, 1e-6)[b].sum()))
         assert got[b] == best
     assert np.sum(got > R.track_consistent(problem, tracks, X0, 1e-6).sum(axis=1)) > 0  # seeds do move points
@@ -337,7 +338,7 @@ def test_cauchy_cost_from_the_whole_problems_residuals():
     per_obs = np.log1p((np.where(outside, 1e3 * scale, np.minimum(r, 1e3 * scale)) / scale) ** 2)
     expected = np.where(tracks.mask, per_obs[np.maximum(tracks.obs, 0)], 0.0).sum(axis=1)
     joint = R.host_copy(R.with_norm(R.joint_problem(problem, tracks), "l2"))
-    got = R.cauchy_cost(problem, tracks, X, scale, 1e-6, joint)
+    got = F.cauchy_cost(problem, tracks, X, scale, 1e-6, joint)
     np.testing.assert_allclose(got, expected, rtol=1e-9)
     assert outside.any() or np.ptp(got) > 0
 
@@ -348,8 +349,8 @@ def test_robust_refit_is_cauchy_weighted_least_squares():
     problem, x, todo, tracks, X = _loose_tracks()
     joint = R.host_copy(R.joint_problem(problem, tracks))
     scale = 1.25
-    got = R._robust_refit(problem, tracks, X, scale, 1, 1e-6, joint)
-    r = R._track_residuals(problem, tracks, X, 1e-6, joint)
+    got = F._robust_refit(problem, tracks, X, scale, 1, 1e-6, joint)
+    r = F._track_residuals(problem, tracks, X, 1e-6, joint)
     for b in range(0, todo.size, 7):
         live = tracks.mask[b] & np.isfinite(r[b])
         den = tracks.c[b] @ X[b] + tracks.d[b]
@@ -370,13 +371,13 @@ def test_choice_by_cost_lowers_costs_and_catches_near_mismatches():
     start = R._with_points(x, todo, X0)
     chosen = R.choose_by_cost(problem, start, ReadmitSettings())
     joint = R.host_copy(R.with_norm(R.joint_problem(problem, tracks), "l2"))
-    before = R.cauchy_cost(problem, tracks, X0, 1.25, 1e-6, joint)
-    after = R.cauchy_cost(problem, tracks, chosen[R._point_columns(todo)].reshape(-1, 3), 1.25, 1e-6, joint)
+    before = F.cauchy_cost(problem, tracks, X0, 1.25, 1e-6, joint)
+    after = F.cauchy_cost(problem, tracks, chosen[R._point_columns(todo)].reshape(-1, 3), 1.25, 1e-6, joint)
     assert np.all(after <= before) and np.sum(after < before - 1e-9) > 10
     # the chosen points are refined: one more robust refit step hardly lowers any track's cost (measured: 1 track
     # by more than 0.01, the total 0.02% lower; from the unrefined pair fits, 326 tracks and 3.1% lower)
     X = chosen[R._point_columns(todo)].reshape(-1, 3)
-    again = R.cauchy_cost(problem, tracks, R._robust_refit(problem, tracks, X, 1.25, 1, 1e-6, joint), 1.25, 1e-6, joint)
+    again = F.cauchy_cost(problem, tracks, F._robust_refit(problem, tracks, X, 1.25, 1, 1e-6, joint), 1.25, 1e-6, joint)
     assert np.sum(after - again > 0.01) < 0.05 * todo.size and np.sum(after - again) < 0.01 * np.sum(after)
     scene, planted = _near_outliers(6, track_length=(5, 5))
     problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 5.0)

@@ -13,7 +13,7 @@ import scipy.optimize
 
 import dualoutlier_jax as dj
 from dualoutlier_jax.problems.fractional import denominators, depth_violations
-from dualoutlier_jax.sfm import readmit, tracks
+from dualoutlier_jax.sfm import readmit, track_fits, tracks
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +156,7 @@ def test_refit_is_the_inverse_depth_squared_least_squares(stage):
     keep = readmit.consistent(problem, x)[np.maximum(batch.obs, 0)] & batch.mask
     X0 = x[(3 * points[:, None] + np.arange(3)).reshape(-1)].reshape(-1, 3)
     steps = 3
-    got = readmit._refit(batch, X0, keep, steps)
+    got = track_fits._refit(batch, X0, keep, steps)
     expected = X0.copy()
     for j in range(points.size):
         if keep[j].sum() < 2:

@@ -42,12 +42,19 @@ import numpy as np
 from ..algorithms.backends import solves
 from ..algorithms.entry import remove_outliers
 from ..algorithms.result import OutlierRemovalResult
-from ..problems.fractional import Problem, denominators, depth_violations, host_copy, residuals, with_norm
+from ..problems.fractional import Problem, denominators, host_copy, residuals, with_norm
 from ..problems.known_rotation import decode_known_rotation, known_rotation_observations, known_rotation_x
 from ..refine import refine_structure_and_motion
 from ..solvers.certificates import FeasibilityCertificate, certify_feasible, depth_tolerance
 from ..solvers.settings import PDHG
 from ..status import RESULTS, to_json
+from .track_fits import (
+    _best_pair_fit,
+    _measured,
+    _refit,
+    _robust_refit,
+    cauchy_cost,
+)
 from .tracks import TRACK_METHODS, TrackBatch, joint_problem, solve_joint, solve_tracks, track_batch
 
 CRITERIA = ("least-squares", "max-residual")
@@ -115,12 +122,6 @@ def consistent(problem: Problem, x, rtol: float = 1e-6) -> np.ndarray:
     return _passes(problem, np.asarray(problem.mask, bool), *_measured(host_copy(problem), x), rtol)
 
 
-def _measured(host: Problem, x) -> tuple[np.ndarray, np.ndarray | None]:
-    """Residuals (pixels) and depth violations (None without depth rows) of a :func:`host_copy` at ``x``."""
-    x = np.asarray(x, np.float64)
-    return residuals(host, x, np), depth_violations(host, x, np) if host.has_depth else None
-
-
 def _passes(problem: Problem, mask, res, violation, rtol: float) -> np.ndarray:
     """The kept-set rule on residuals ``res`` (pixels) and depth violations (None without depth rows), any shape."""
     ok = mask & (res <= float(np.asarray(problem.delta_user)) * (1.0 + rtol))
@@ -155,33 +156,6 @@ def _with_points(x: np.ndarray, points: np.ndarray, X: np.ndarray) -> np.ndarray
     return out
 
 
-def track_least_squares(tracks: TrackBatch, w: np.ndarray) -> np.ndarray:
-    """``(B, 3)``: every track's ``argmin_X sum_k w_k ||A_k X + b_k||^2`` (``w (B, L)``; pseudo-inverse where the
-    weighted observations do not fix ``X``)."""
-    M = np.einsum("bl,blkq,blkr->bqr", w, tracks.A, tracks.A)
-    r = np.einsum("bl,blkq,blk->bq", w, tracks.A, tracks.b)
-    return -np.einsum("bqr,br->bq", np.linalg.pinv(M), r)
-
-
-def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> np.ndarray:
-    """Step 3 for every track: ``argmin_X sum_{k in keep} ||A_k X + b_k||^2 / den_k^2`` with ``den_k`` from the
-    previous iterate (``steps`` times); a track with fewer than 2 kept observations keeps ``X``."""
-    X = np.array(X, dtype=np.float64, copy=True)
-    for _ in range(steps):
-        X = _weighted_step(tracks, X, keep.astype(np.float64))
-    return X
-
-
-def _weighted_step(tracks: TrackBatch, X: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Every track's ``argmin_X sum_k w_k ||A_k X + b_k||^2 / den_k^2`` (``den_k`` at ``X``, slots with ``den_k <= 0``
-    left out); ``X`` where fewer than 2 slots have weight or the fit is not finite."""
-    den = np.einsum("blq,bq->bl", tracks.c, X) + tracks.d
-    w = np.where(tracks.mask & (den > 0), w, 0.0)
-    new = track_least_squares(tracks, w / np.where(den > 0, den, 1.0) ** 2)
-    usable = ((w > 0).sum(axis=1) >= 2) & np.all(np.isfinite(new), axis=1)
-    return np.where(usable[:, None], new, X)
-
-
 def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float, joint=None) -> np.ndarray:
     """``(B, L)`` bool: each slot passes :func:`consistent`'s rule with its track's point at ``X (B, 3)`` (the
     translations of the batch held). ``joint``: ``host_copy(joint_problem(problem, tracks))``, when the caller
@@ -192,19 +166,6 @@ def track_consistent(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: 
     return ok
 
 
-def _pair_slots(length: np.ndarray, width: int, pairs: int, seed: int = 0) -> np.ndarray:
-    """``(B, Q, 2)`` slot pairs per track: all ``L (L - 1) / 2`` pairs of the ``width`` slots when that is at most
-    ``pairs`` (pairs past a track's length repeat its first pair), else ``pairs`` pairs drawn uniformly (seeded)."""
-    if width * (width - 1) // 2 <= pairs:
-        i, j = np.triu_indices(width, k=1)
-        both = np.stack([i, j], axis=1)[None].repeat(length.size, axis=0)
-        return np.where((both[..., 1:] < length[:, None, None]), both, np.array([0, 1]))
-    rng = np.random.default_rng(seed)
-    i = np.floor(rng.random((length.size, pairs)) * length[:, None]).astype(np.int64)
-    j = (i + 1 + np.floor(rng.random((length.size, pairs)) * (length[:, None] - 1)).astype(np.int64)) % length[:, None]
-    return np.stack([i, j], axis=2)
-
-
 def _pair_seeds(problem: Problem, tracks: TrackBatch, X: np.ndarray, settings) -> np.ndarray:
     """Step 3's seeds: per track, the point fitted (:func:`_refit`) to the pair of its observations whose fit keeps
     the most of the track consistent, then re-fitted to that consistent set; ``X`` where no pair does better."""
@@ -212,52 +173,6 @@ def _pair_seeds(problem: Problem, tracks: TrackBatch, X: np.ndarray, settings) -
     kept = lambda X: track_consistent(problem, tracks, X, settings.rtol, joint)  # noqa: E731
     refit = lambda X: _refit(tracks, X, kept(X), settings.irls_steps)  # noqa: E731
     return _best_pair_fit(tracks, X, settings, refit, lambda X: -kept(X).sum(axis=1))
-
-
-def _best_pair_fit(tracks: TrackBatch, X: np.ndarray, settings, refine, score) -> np.ndarray:
-    """Per track, of ``X`` and each pair fit (the point fitted to a pair of its observations by :func:`_refit`, then
-    ``refine(X)``), the one of lowest ``score(X) (B,)``; the earlier one on ties."""
-    length = tracks.mask.sum(axis=1)
-    slots = _pair_slots(length, tracks.mask.shape[1], settings.pairs)
-    rows = np.arange(length.size)[:, None]
-    best, low = np.array(X, copy=True), score(X)
-    for q in range(slots.shape[1]):
-        keep = np.zeros(tracks.mask.shape, bool)
-        keep[rows, slots[:, q]] = True
-        candidate = refine(_refit(tracks, X, keep, settings.irls_steps))
-        new = score(candidate)
-        better = new < low
-        best[better], low[better] = candidate[better], new[better]
-    return best
-
-
-def _track_residuals(problem: Problem, tracks: TrackBatch, X: np.ndarray, rtol: float, joint) -> np.ndarray:
-    """``(B, L)`` residuals (pixels) of every slot at its track's point ``X (B, 3)``; ``inf`` where a slot leaves its
-    depth bounds or is not finite, 0 on padding."""
-    res, violation = _measured(joint, X.reshape(-1))
-    ok = np.isfinite(res)
-    if violation is not None:
-        ok &= violation <= depth_tolerance(problem, rtol)
-    out = np.zeros(tracks.mask.shape)
-    out[tracks.mask] = np.where(ok, res, np.inf)
-    return out
-
-
-def cauchy_cost(problem: Problem, tracks: TrackBatch, X: np.ndarray, scale: float, rtol: float, joint) -> np.ndarray:
-    """``(B,)``: each track's ``sum_k log(1 + (r_k / scale)^2)`` at its point ``X (B, 3)`` (``r_k`` in pixels; a slot
-    outside its depth bounds costs as much as ``r_k = 1e3 scale``)."""
-    r = np.minimum(_track_residuals(problem, tracks, X, rtol, joint), 1e3 * scale)
-    return np.sum(np.where(tracks.mask, np.log1p((r / scale) ** 2), 0.0), axis=1)
-
-
-def _robust_refit(problem, tracks: TrackBatch, X: np.ndarray, scale: float, steps: int, rtol: float, joint):
-    """``steps`` reweightings of every track's point by :func:`_weighted_step` with Cauchy's weights ``1 / (1 + (r_k /
-    scale)^2)`` (``r_k`` at the previous point; 0 outside the depth bounds)."""
-    X = np.array(X, dtype=np.float64, copy=True)
-    for _ in range(steps):
-        r = _track_residuals(problem, tracks, X, rtol, joint)
-        X = _weighted_step(tracks, X, np.where(np.isfinite(r), 1.0 / (1.0 + (np.minimum(r, 1e150) / scale) ** 2), 0.0))
-    return X
 
 
 def choose_by_cost(problem: Problem, x, settings) -> np.ndarray:
