@@ -2,7 +2,8 @@
 
 Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
 issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's; ``q1``-``q8``: issue 35's cone
-interior point; ``r1``-``r6``: issue 32's step 5 choice and the re-admission from a stalled Algorithm 2). ``python
+interior point; ``r1``-``r7``: issue 32's step 5 choice, the re-admission from a stalled Algorithm 2 and the tracks' least
+squares). ``python
 experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the area's older tests instead,
 which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown table of the outcomes.
 ``apply N`` applies mutation ``N`` and leaves it (revert with ``git checkout -- FILE``); ``list`` prints the table of
@@ -430,6 +431,14 @@ MUTATIONS = (
         "    if model is not None and result.status == RESULTS.solver_failed:",
         "    if False:",
         ("tests/test_colmap.py::test_cli_writes_no_model_from_a_failed_removal",),
+        (),
+    ),
+    Mutation(
+        "r7: the tracks' least squares without the pseudo-inverse for the ill-conditioned",
+        "dualoutlier_jax/sfm/track_fits.py",
+        '    X[~direct] = -np.einsum("bqr,br->bq", np.linalg.pinv(M[~direct]), r[~direct])',
+        "    X[~direct] = 0.0",
+        ("tests/test_readmit_stages.py::test_track_least_squares_is_each_tracks_minimum_norm_least_squares",),
         (),
     ),
     Mutation(

@@ -171,3 +171,20 @@ def test_refit_is_the_inverse_depth_squared_least_squares(stage):
     moved = np.linalg.norm(expected - X0, axis=1)
     assert moved.max() > 1e-6 * np.linalg.norm(X0, axis=1).max()  # the refit moves points
     np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12 * np.abs(X0).max())
+
+
+def test_track_least_squares_is_each_tracks_minimum_norm_least_squares():
+    """The batched least squares (a direct solve where the normal matrix is well conditioned, the pseudo-inverse
+    elsewhere) against ``scipy.linalg.lstsq`` per track on ``sqrt(w) (A X + b)``, including tracks whose weighted
+    observations do not fix ``X`` (one observation: rank 2; none: rank 0), where it is the minimum-norm solution."""
+    rng = np.random.default_rng(5)
+    A, b, w = rng.normal(size=(40, 4, 2, 3)), rng.normal(size=(40, 4, 2)), rng.random((40, 4))
+    w[:6, 1:] = 0.0  # one observation
+    w[6:9] = 0.0  # none
+    A[9, :, :, 2] = A[9, :, :, 1]  # two columns equal: rank 2 with every observation
+    batch = track_fits.TrackBatch(*(None,) * 2, A, b, *(None,) * 6)
+    got = track_fits.track_least_squares(batch, w)
+    for k in range(40):
+        rows = np.sqrt(w[k])[:, None, None] * A[k]
+        direct = scipy.linalg.lstsq(rows.reshape(-1, 3), -(np.sqrt(w[k])[:, None] * b[k]).reshape(-1))[0]
+        np.testing.assert_allclose(got[k], direct, rtol=1e-8, atol=1e-10)

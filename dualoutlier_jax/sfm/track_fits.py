@@ -24,11 +24,19 @@ def _measured(host: Problem, x) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def track_least_squares(tracks: TrackBatch, w: np.ndarray) -> np.ndarray:
-    """``(B, 3)``: every track's ``argmin_X sum_k w_k ||A_k X + b_k||^2`` (``w (B, L)``; pseudo-inverse where the
-    weighted observations do not fix ``X``)."""
+    """``(B, 3)``: every track's ``argmin_X sum_k w_k ||A_k X + b_k||^2`` (``w (B, L)``): the normal equations solved
+    directly where ``det M >= 1e-12 (tr M / 3)^3`` (condition up to about 1e12), by the pseudo-inverse elsewhere (where
+    the weighted observations do not fix ``X``); the direct solve is an order of magnitude faster than the batched
+    pseudo-inverse's SVD."""
     M = np.einsum("bl,blkq,blkr->bqr", w, tracks.A, tracks.A)
     r = np.einsum("bl,blkq,blk->bq", w, tracks.A, tracks.b)
-    return -np.einsum("bqr,br->bq", np.linalg.pinv(M), r)
+    with np.errstate(invalid="ignore", over="ignore"):
+        det, size = np.linalg.det(M), np.trace(M, axis1=1, axis2=2) / 3.0
+        direct = np.isfinite(det) & (size > 0) & (det >= 1e-12 * size**3)
+    X = np.empty(r.shape)
+    X[direct] = -np.linalg.solve(M[direct], r[direct][..., None])[..., 0]
+    X[~direct] = -np.einsum("bqr,br->bq", np.linalg.pinv(M[~direct]), r[~direct])
+    return X
 
 
 def _refit(tracks: TrackBatch, X: np.ndarray, keep: np.ndarray, steps: int) -> np.ndarray:
