@@ -2,10 +2,10 @@
 
 Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
 issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's; ``q1``-``q8``: issue 35's cone
-interior point; ``r1``-``r7``: issue 32's step 5 choice, the re-admission from a stalled Algorithm 2 and the tracks' least
-squares). ``python
-experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the area's older tests instead,
-which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown table of the outcomes.
+interior point; ``r1``-``r7``: issue 32's step 5 choice, the re-admission from a stalled Algorithm 2 and the tracks'
+least squares). ``python experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the
+area's older tests instead, which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown
+table of the outcomes.
 ``apply N`` applies mutation ``N`` and leaves it (revert with ``git checkout -- FILE``); ``list`` prints the table of
 mutations. Run from the repository root, with a clean working tree for the mutated files
 (the script refuses a file with local changes).
