@@ -2,10 +2,10 @@
 
 Each mutation is one exact text replacement in one library file (``1``-``10``: issue 33's; ``c1``-``c17``: the stages
 issue 32 added, which have no older tests; ``s1``-``s7``: the 2026-12-25 session's; ``q1``-``q8``: issue 35's cone
-interior point; ``r1``-``r7``: issue 32's step 5 choice, the re-admission from a stalled Algorithm 2 and the tracks'
-least squares). ``python experiments/mutations.py`` applies each in turn, runs its killing tests (``--old``: the
-area's older tests instead, which it survived), reverts the file with ``git checkout -- FILE`` and prints a Markdown
-table of the outcomes.
+interior point; ``r1``-``r9``: issue 32's step 5 choice, the re-admission from a stalled Algorithm 2, the tracks'
+least squares and the one depth tolerance). ``python experiments/mutations.py`` applies each in turn, runs its
+killing tests (``--old``: the area's older tests instead, which it survived), reverts the file with ``git checkout --
+FILE`` and prints a Markdown table of the outcomes.
 ``apply N`` applies mutation ``N`` and leaves it (revert with ``git checkout -- FILE``); ``list`` prints the table of
 mutations. Run from the repository root, with a clean working tree for the mutated files
 (the script refuses a file with local changes).
@@ -40,6 +40,7 @@ _FINISH = "tests/test_finish_stages.py"
 _ALG1 = "tests/test_iterated_dual_stages.py"
 _READMIT = "tests/test_readmit_stages.py"
 _RCS = "tests/test_rcs_stages.py"
+_DEPTH = "tests/test_certify.py::test_depth_tolerance_is_one_rule_on_the_host_in_a_trace_and_in_the_readmission"
 _CHOICE = "tests/test_readmit_least_squares.py::test_choice_by_cost_lowers_costs_and_catches_near_mismatches"
 
 MUTATIONS = (
@@ -439,6 +440,22 @@ MUTATIONS = (
         '    X[~direct] = -np.einsum("bqr,br->bq", np.linalg.pinv(M[~direct]), r[~direct])',
         "    X[~direct] = 0.0",
         ("tests/test_readmit_stages.py::test_track_least_squares_is_each_tracks_minimum_norm_least_squares",),
+        (),
+    ),
+    Mutation(
+        "r8: the depth tolerance's scale 1e6 at least",
+        "dualoutlier_jax/solvers/certificates.py",
+        "    return rtol * xp.max(xp.abs(xp.asarray(problem.depth_lower)), initial=1.0)",
+        "    return rtol * xp.max(xp.abs(xp.asarray(problem.depth_lower)), initial=1e6)",
+        (_DEPTH,),
+        (),
+    ),
+    Mutation(
+        "r9: the traced kept-set check's depth tolerance 1000x looser",
+        "dualoutlier_jax/algorithms/checks.py",
+        "depth_tolerance(problem, rtol, jnp)",
+        "depth_tolerance(problem, 1000 * rtol, jnp)",
+        (_DEPTH,),
         (),
     ),
     Mutation(

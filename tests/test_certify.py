@@ -149,3 +149,35 @@ def test_certified_support_keeps_the_first_level_when_it_passes():
     support, bound = certified_support(problem, active, noisy, np.zeros(m), np.zeros((m, k)), 1e-6)
     np.testing.assert_array_equal(np.asarray(support), mass > 1e-6 * mass.sum())
     assert bool(bound.valid) and not bool(np.asarray(support)[outside])
+
+
+@pytest.mark.parametrize("k, valid", [(0.5, True), (2.0, False)])
+def test_depth_tolerance_is_one_rule_on_the_host_in_a_trace_and_in_the_readmission(k, valid):
+    """A kept observation whose depth falls ``k`` times the tolerance ``rtol * max(1, max |lower|)`` below its lower
+    bound (the bound raised to the depth at ``x`` plus that much, another bound set to fix the scale):
+    ``certify_feasible``, the traced ``inlier_check`` and ``l1-readmit``'s consistency rule accept it at ``k = 0.5``
+    and refuse it at ``k = 2``."""
+    import dataclasses
+
+    from dualoutlier_jax.algorithms.checks import inlier_check
+    from dualoutlier_jax.problems.fractional import denominators
+    from dualoutlier_jax.problems.known_rotation import known_rotation_problem, known_rotation_x
+    from dualoutlier_jax.sfm.readmit import consistent
+    from dualoutlier_jax.solvers.certificates import certify_feasible
+
+    scene = dj.synthetic.known_rotation_scene(2, num_cameras=4, num_points=10, outlier_fraction=0.0, noise_px=0.1)
+    problem = known_rotation_problem(scene.cameras, scene.cam_idx, scene.point_idx, scene.uv, 3.0)
+    x = np.asarray(known_rotation_x(problem, scene.points, scene.cameras[:, :, 3]))
+    den = np.asarray(denominators(problem, x))
+    lower = np.asarray(problem.depth_lower).copy()
+    lower[0] = -10.0 * max(1.0, den.max())  # the largest |lower| (and always met): the tolerance's scale, fixed
+    rtol = 1e-6
+    tolerance = rtol * abs(lower[0])
+    lower[3] = den[3] + k * tolerance
+    problem = dataclasses.replace(problem, depth_lower=jnp.asarray(lower))
+    inliers = np.ones(problem.num_measurements, bool)
+    assert certify_feasible(problem, inliers, x, rtol=rtol).valid is valid
+    assert (
+        bool(jax.jit(inlier_check, static_argnums=3)(problem, jnp.asarray(inliers), jnp.asarray(x), rtol)[0]) is valid
+    )
+    assert bool(consistent(problem, x, rtol)[3]) is valid and consistent(problem, x, rtol).sum() >= len(inliers) - 1

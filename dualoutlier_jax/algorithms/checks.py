@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from ..problems.fractional import Problem, denominators, depth_violations, numerators, residuals
+from ..solvers.certificates import depth_tolerance
 from ..solvers.operators import gather, linear_rows, scatter
 
 EQUALITY_TOL = 1e-9
@@ -113,8 +114,7 @@ def inlier_check(problem: Problem, inliers, x, rtol: float):
     ok = jnp.all(jnp.isfinite(x)) & (max_res <= problem.delta_user * (1.0 + rtol))
     if problem.has_depth:
         depth = jnp.max(jnp.where(inliers, depth_violations(problem, x), 0.0), initial=0.0)
-        scale = jnp.maximum(jnp.max(jnp.abs(problem.depth_lower), initial=1.0), 1e-12)
-        ok = ok & (depth <= rtol * scale)
+        ok = ok & (depth <= depth_tolerance(problem, rtol, jnp))
     return ok, jnp.where(jnp.all(jnp.isfinite(x)), max_res, jnp.inf)
 
 

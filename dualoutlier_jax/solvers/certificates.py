@@ -160,10 +160,12 @@ def certify_infeasible(
     return InfeasibilityCertificate(True, lower, residual, idx)
 
 
-def depth_tolerance(problem: Problem, rtol: float) -> float:
-    """The largest depth violation the kept-set rule allows: ``rtol * max(1, max |lower|)`` (the bounds' size)."""
-    scale = float(np.abs(np.asarray(problem.depth_lower)).max(initial=1.0)) if problem.has_depth else 1.0
-    return rtol * scale
+def depth_tolerance(problem: Problem, rtol, xp=np):
+    """The largest depth violation the kept-set rule allows: ``rtol * max(1, max |lower|)`` (the bounds' size), with
+    ``xp`` numpy (host leaves) or ``jax.numpy`` (inside a trace)."""
+    if not problem.has_depth:
+        return rtol * 1.0
+    return rtol * xp.max(xp.abs(xp.asarray(problem.depth_lower)), initial=1.0)
 
 
 def certify_feasible(problem: Problem, inliers, x, *, rtol: float = 1e-6) -> FeasibilityCertificate:
@@ -181,6 +183,6 @@ def certify_feasible(problem: Problem, inliers, x, *, rtol: float = 1e-6) -> Fea
         den = denominators(problem, x, np)
     max_res = float(res[inliers].max(initial=0.0))
     max_depth = float(depth[inliers].max(initial=0.0))
-    valid = max_res <= delta * (1.0 + rtol) and max_depth <= depth_tolerance(problem, rtol)
+    valid = max_res <= delta * (1.0 + rtol) and max_depth <= float(depth_tolerance(problem, rtol))
     min_den = float(den[inliers].min(initial=np.inf))
     return FeasibilityCertificate(bool(valid), max_res, max_depth, delta, min_den)
