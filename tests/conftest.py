@@ -3,9 +3,9 @@ import os
 import tempfile
 
 # XLA's CPU backend at its lowest optimisation level: the suite's time is mostly compiling programs that then run for
-# milliseconds, and this level compiles them faster (the whole suite on 2 cores: 1,291 s before, 819 s after). The
-# programs compute the same thing; only their machine code is less optimised. Set before JAX starts its backend;
-# subprocesses (the CLI, the four-device checks) inherit it.
+# milliseconds, and this level compiles them faster (measured: README, "Development"). The programs compute the same
+# thing; only their machine code is less optimised. Set before JAX starts its backend; subprocesses (the CLI, the
+# four-device checks) inherit it.
 os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS"), "--xla_backend_optimization_level=0"]))
 
 import jax  # noqa: E402

@@ -380,8 +380,8 @@ def l1_readmit(problem: Problem, backend="ipm", settings: ReadmitSettings | None
     if first.status != RESULTS.certified:
         note = f"Algorithm 2 stopped short ({to_json(first.status)}: {first.message}); re-admitted from its iterate"
         removed = int(np.sum(np.asarray(problem.mask, bool) & ~kept_before))
-        stages["algorithm2"].update(seeded_from_iterate=True, kept=int(kept_before.sum()), removed=removed)
-        stages["algorithm2"]["message"] = first.message
+        seeded = dict(seeded_from_iterate=True, kept=int(kept_before.sum()), removed=removed, message=first.message)
+        stages["algorithm2"].update(seeded)
     started = time.perf_counter()
     x, factor = rescaled(problem, first.x, kept_before)
     gauge = consistent(problem, x, settings.rtol)

@@ -164,7 +164,7 @@ def depth_tolerance(problem: Problem, rtol, xp=np):
     """The largest depth violation the kept-set rule allows: ``rtol * max(1, max |lower|)`` (the bounds' size), with
     ``xp`` numpy (host leaves) or ``jax.numpy`` (inside a trace)."""
     if not problem.has_depth:
-        return rtol * 1.0
+        return rtol
     return rtol * xp.max(xp.abs(xp.asarray(problem.depth_lower)), initial=1.0)
 
 
